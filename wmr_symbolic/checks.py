@@ -1,0 +1,84 @@
+"""Validation helpers: one shape checker and a few value checkers.
+
+Every message says the quantity, what was expected and what was found, in the style
+``"Q: expected shape (4, 4), found (3, 3)"``.
+"""
+
+from __future__ import annotations
+
+import math
+from numbers import Real
+
+import numpy as np
+
+from wmr_symbolic.errors import ParameterError, ShapeError, WMRInputError, WMRTypeError
+
+
+def as_array(value, name: str, shape: tuple[int, ...] | None = None, *,
+             finite: bool = True) -> np.ndarray:
+    """Convert ``value`` to a float array and check its shape and finiteness.
+
+    Parameters
+    ----------
+    value : array_like
+        The value to check.
+    name : str
+        Name of the quantity, used in error messages.
+    shape : tuple of int, optional
+        Expected shape; ``-1`` in an entry accepts any length along that axis.
+        A 1-D expected shape ``(n,)`` also accepts column ``(n, 1)`` and row ``(1, n)`` input,
+        which is flattened.
+    finite : bool
+        Require all entries finite.
+
+    Returns
+    -------
+    numpy.ndarray
+        A float64 copy with the expected shape.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise WMRTypeError(f"{name}: expected a numeric array, found {type(value).__name__}") from exc
+    if shape is not None:
+        if len(shape) == 1 and arr.ndim == 2 and 1 in arr.shape and arr.size == (
+                shape[0] if shape[0] >= 0 else arr.size):
+            arr = arr.reshape(-1)
+        if arr.ndim != len(shape) or any(e >= 0 and e != f for e, f in zip(shape, arr.shape)):
+            exp = "(" + ", ".join("n" if e < 0 else str(e) for e in shape) + ("," if len(shape) == 1 else "") + ")"
+            raise ShapeError(f"{name}: expected shape {exp}, found {tuple(arr.shape)}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise WMRInputError(f"{name}: expected finite values, found {arr.ravel()[~np.isfinite(arr.ravel())][:3].tolist()}")
+    return arr
+
+
+def check_spd(value, name: str, n: int, *, rtol: float = 1e-10) -> np.ndarray:
+    """Check that ``value`` is a symmetric positive definite ``(n, n)`` matrix."""
+    arr = as_array(value, name, (n, n))
+    if not np.allclose(arr, arr.T, rtol=rtol, atol=rtol * max(1.0, float(np.abs(arr).max()))):
+        raise WMRInputError(f"{name}: expected a symmetric matrix, found max |A - A^T| = "
+                            f"{float(np.abs(arr - arr.T).max()):.3g}")
+    eig = np.linalg.eigvalsh(0.5 * (arr + arr.T))
+    if eig.min() <= 0:
+        raise WMRInputError(f"{name}: expected a positive definite matrix, found smallest eigenvalue "
+                            f"{eig.min():.6g}")
+    return arr
+
+
+def check_real(value, name: str, *, positive: bool = False, nonnegative: bool = False,
+               integer: bool = False) -> float:
+    """Check a real scalar (finite, optionally > 0, >= 0 or integral) and return it as float/int."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise WMRTypeError(f"{name}: expected a real number, found {type(value).__name__} {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ParameterError(f"{name}: expected a finite number, found {value!r}")
+    if positive and not x > 0:
+        raise ParameterError(f"{name}: expected a value > 0, found {value!r}")
+    if nonnegative and not x >= 0:
+        raise ParameterError(f"{name}: expected a value >= 0, found {value!r}")
+    if integer:
+        if x != int(x):
+            raise ParameterError(f"{name}: expected an integer, found {value!r}")
+        return int(x)
+    return x

@@ -1,0 +1,61 @@
+"""Exception types of the toolkit.
+
+Bad input raises a subclass of :class:`ValueError` or :class:`TypeError` whose message names the
+quantity, what was expected and what was found.  Numerical failure during a computation (singular
+matrix, non-finite state, solver that did not converge) raises :class:`NumericalFailure`, which
+carries *when*, *where* and *why*.
+"""
+
+from __future__ import annotations
+
+
+class WMRInputError(ValueError):
+    """A value given to the toolkit is not acceptable (base class of all input errors)."""
+
+
+class ShapeError(WMRInputError):
+    """An array does not have the expected shape."""
+
+
+class ParameterError(WMRInputError):
+    """A physical or design parameter violates its rule (e.g. a mass that is not > 0)."""
+
+
+class ConfigError(WMRInputError):
+    """A TOML configuration or specification file is malformed or has unknown keys."""
+
+
+class WMRTypeError(TypeError):
+    """A value of the wrong type was given."""
+
+
+class NumericalFailure(RuntimeError):
+    """A computation failed numerically.
+
+    Parameters
+    ----------
+    cause : str
+        Short machine-readable cause, e.g. ``"singular_kappa"``, ``"non_finite_state"``,
+        ``"torque_bound"``, ``"solver_failed"``.
+    message : str
+        Human-readable explanation.
+    time : float or None
+        Simulation time [s] at which the failure was detected, if applicable.
+    where : str or None
+        Name of the component that failed (e.g. ``"plant"``, ``"nmpc"``).
+    state : sequence of float or None
+        The last finite state, if applicable.
+    """
+
+    def __init__(self, cause: str, message: str, *, time: float | None = None,
+                 where: str | None = None, state=None):
+        self.cause = cause
+        self.time = time
+        self.where = where
+        self.state = None if state is None else [float(s) for s in state]
+        parts = [message]
+        if where is not None:
+            parts.append(f"in {where}")
+        if time is not None:
+            parts.append(f"at t = {time:.6g} s")
+        super().__init__(f"{cause}: " + ", ".join(parts))
