@@ -1,0 +1,28 @@
+"""Shared fixtures: the derivation and the CasADi model are built once per test session."""
+
+import numpy as np
+import pytest
+
+from wmr_symbolic.params import WMRParams
+
+
+@pytest.fixture(scope="session")
+def derivation():
+    from wmr_symbolic.derivation import derive
+    return derive()
+
+
+@pytest.fixture(scope="session")
+def model():
+    from wmr_symbolic.model import build_model
+    return build_model()
+
+
+@pytest.fixture(scope="session")
+def p_table1():
+    return WMRParams().vector()
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

@@ -1,0 +1,89 @@
+"""`wmr derive`: committed derivations are fresh, output is deterministic, bad input exits 2."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from wmr_symbolic.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_committed_derivations_are_fresh(tmp_path):
+    assert main(["derive", "--quiet", "--out", str(tmp_path)]) == 0
+    for name in ("wmr_model.md", "model.json"):
+        committed = (ROOT / "derivations" / name).read_bytes()
+        assert (tmp_path / name).read_bytes() == committed, (
+            f"derivations/{name} is stale: rerun `wmr derive`")
+
+
+def test_model_json_values(tmp_path):
+    main(["derive", "--quiet", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "model.json").read_text())
+    assert data["M"] == [[0.47455, -0.01455], [-0.01455, 0.47455]]
+    assert data["det_kappa_at_origin"] == pytest.approx(-0.15 ** 2 * 0.3 / 1.5, rel=1e-15)
+    assert data["det_kappa"] == "-r**2*(L + e_p1)/(2*b)"
+    assert set(data["_keys"]) == set(data)
+    assert "timestamp" not in json.dumps(data).lower()
+
+
+def test_params_file_changes_output(tmp_path):
+    pfile = tmp_path / "p.toml"
+    pfile.write_text("L = 0.0\nm_G = 40\n")
+    out = tmp_path / "out"
+    assert main(["derive", "--quiet", "--params", str(pfile), "--out", str(out)]) == 0
+    data = json.loads((out / "model.json").read_text())
+    assert data["det_kappa_at_origin"] == 0.0
+    assert data["params"]["m_G"] == 40.0
+
+
+def _run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "wmr_symbolic", *args], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("m_G = -3\n", "m_G [kg]: expected a value > 0, found -3"),
+    ("mass = 3\n", "unknown parameter key(s) 'mass'"),
+    ("m_G = 'heavy'\n", "m_G: expected a real number, found str"),
+    ("m_G = \n", "expected valid TOML"),
+    ("L = -0.1\n", "L [m]: expected a value >= 0"),
+])
+def test_bad_parameter_file_exits_2(tmp_path, content, fragment):
+    pfile = tmp_path / "bad.toml"
+    pfile.write_text(content)
+    out = tmp_path / "out"
+    res = _run_cli("derive", "--params", str(pfile), "--out", str(out))
+    assert res.returncode == 2
+    assert fragment in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in res.stderr
+    assert not out.exists()
+
+
+def test_missing_parameter_file_exits_2(tmp_path):
+    res = _run_cli("derive", "--params", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2 and "expected an existing file" in res.stderr
+
+
+def test_unwritable_output_exits_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    res = _run_cli("derive", "--out", str(blocker / "sub"))
+    assert res.returncode == 2
+    assert res.stderr.startswith("wmr derive: error: output folder")
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_failure_leaves_no_partial_output(tmp_path, monkeypatch):
+    import wmr_symbolic.derive as derive_mod
+    out = tmp_path / "o"
+
+    def boom(params, digest):
+        raise ValueError("injected failure")
+    monkeypatch.setattr(derive_mod, "markdown", boom)
+    assert main(["derive", "--quiet", "--out", str(out)]) == 2
+    assert not out.exists()

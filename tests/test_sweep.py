@@ -1,0 +1,287 @@
+"""Tests of the generic sweep engine (wmr_symbolic.sweep) with the toy run function."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from wmr_symbolic._sweep_toy import TOY_KEYS, inputs_digest, toy_run
+from wmr_symbolic.errors import ConfigError
+from wmr_symbolic.sweep import (SweepSpec, benchmark_scaling, load_runs, run_sweep, summarize,
+                                write_report)
+
+
+def make_spec(calls_dir="", *, batch_size=2, samples=3, seed=5, modes=("ok",)):
+    data = {"sweep": {"name": "toy", "seed": seed, "batch_size": batch_size},
+            "grid": {"x": [-1.0, 0.5, 2], "mode": list(modes)},
+            "random": {"samples": samples, "y": {"dist": "uniform", "low": 0.0, "high": 1.0},
+                       "n": {"dist": "choice", "values": [1, 2, 3]}},
+            "fixed": {"calls_dir": str(calls_dir), "flag": True}}
+    return SweepSpec.from_mapping(data, allowed=TOY_KEYS)
+
+
+def calls(calls_dir) -> Counter:
+    return Counter(p.name.split(".")[0] for p in Path(calls_dir).glob("*.call"))
+
+
+@pytest.fixture(scope="module")
+def cluster_address():
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster:
+        yield cluster.scheduler_address
+
+
+# ------------------------------------------------------------------ specification
+def test_spec_from_toml_counts_order_and_ids(tmp_path):
+    path = tmp_path / "spec.toml"
+    path.write_text('[sweep]\nname = "t"\nseed = 1\n\n[grid]\nx = [1, 2]\nmode = ["ok", "nan", "raise"]\n'
+                    '\n[random]\nsamples = 4\ny = {dist = "uniform", low = -1, high = 1}\n'
+                    '\n[fixed]\nflag = false\n')
+    spec = SweepSpec.from_toml(path, allowed=TOY_KEYS)
+    runs = spec.runs()
+    assert spec.n_runs == len(runs) == 24
+    assert [r.index for r in runs] == list(range(24))
+    assert runs[0].inputs == {"x": 1.0, "mode": "ok", "y": runs[0].inputs["y"], "flag": False}
+    assert [r.inputs["mode"] for r in runs[:12:4]] == ["ok", "nan", "raise"]
+    assert [r.sample for r in runs[:5]] == [0, 1, 2, 3, 0]
+    assert len({r.run_id for r in runs}) == 24
+    assert [r.run_id for r in SweepSpec.from_toml(path, allowed=TOY_KEYS).runs()] == \
+        [r.run_id for r in runs]
+    assert spec.swept_keys == ("x", "mode", "y")
+
+
+def test_random_samples_reproducible_and_independent():
+    a, b = make_spec(samples=10), make_spec(samples=10)
+    assert [r.inputs for r in a.runs()] == [r.inputs for r in b.runs()]
+    # the s-th sample does not depend on the number of samples or on other random keys
+    small = make_spec(samples=4)
+    assert [small.random_sample(s) for s in range(4)] == [a.random_sample(s) for s in range(4)]
+    only_y = SweepSpec.from_mapping({"sweep": {"name": "t", "seed": 5}, "random": {
+        "samples": 4, "y": {"dist": "uniform", "low": 0.0, "high": 1.0}}}, allowed=TOY_KEYS)
+    assert [only_y.random_sample(s)["y"] for s in range(4)] == \
+        [a.random_sample(s)["y"] for s in range(4)]
+    assert make_spec(seed=6).random_sample(0) != a.random_sample(0)
+    ys = [a.random_sample(s)["y"] for s in range(10)]
+    assert all(0.0 <= y < 1.0 for y in ys) and len(set(ys)) == 10
+    assert {a.random_sample(s)["n"] for s in range(10)} <= {1, 2, 3}
+
+
+def test_duplicate_inputs_get_distinct_ids():
+    spec = SweepSpec.from_mapping({"sweep": {"name": "t"}, "random": {
+        "samples": 20, "n": {"dist": "choice", "values": [1, 2]}}}, allowed=TOY_KEYS)
+    assert len({r.run_id for r in spec.runs()}) == 20
+
+
+BAD_SPECS = [
+    ({"sweep": {"name": "t"}, "grid": {"speed": [1.0]}}, "unknown key 'speed'"),
+    ({"sweep": {"name": "t"}, "fixed": {"x": 1.0, "wheel": 2}}, "unknown key 'wheel'"),
+    ({"sweep": {"name": "t"}, "grid": {"x": []}}, "[grid] x: expected a non-empty list"),
+    ({"sweep": {"name": "t"}, "grid": {}}, "nothing to sweep"),
+    ({"sweep": {"name": "t"}, "grid": {"x": 1.0}}, "[grid] x: expected a list"),
+    ({"sweep": {"name": "t"}, "grid": {"x": [1.0, "a"]}}, "[grid] x: expected a number, found str"),
+    ({"sweep": {"name": "t"}, "grid": {"n": [1.5]}}, "[grid] n: expected an integer"),
+    ({"sweep": {"name": "t"}, "grid": {"x": [1.0, 1]}}, "distinct values"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 2, "x": {"dist": "normal"}}},
+     "dist: expected one of 'uniform', 'choice', found 'normal'"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 2, "x": {"dist": "uniform", "low": 1, "high": 0}}},
+     "expected finite low < high"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 2, "x": {"dist": "uniform", "low": 0}}},
+     "missing 'high'"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 2, "n": {"dist": "uniform", "low": 0, "high": 1}}},
+     "needs a float key"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 2, "mode": {"dist": "choice", "values": []}}},
+     "non-empty list"),
+    ({"sweep": {"name": "t"}, "random": {"x": {"dist": "uniform", "low": 0, "high": 1}}},
+     "samples: expected an integer >= 1, found none"),
+    ({"sweep": {"name": "t"}, "random": {"samples": 0, "x": {"dist": "uniform", "low": 0, "high": 1}}},
+     "samples: expected an integer >= 1, found 0"),
+    ({"sweep": {"name": "t"}, "grid": {"x": [1.0]}, "fixed": {"x": 2.0}}, "more than one of"),
+    ({"sweep": {"name": "t", "batch_size": 0}, "grid": {"x": [1.0]}}, "batch_size: expected an integer >= 1"),
+    ({"sweep": {"name": "t", "workers": 3}, "grid": {"x": [1.0]}}, "[sweep] unknown key(s) 'workers'"),
+    ({"sweep": {}, "grid": {"x": [1.0]}}, "name"),
+    ({"sweep": {"name": "t"}, "grid": {"x": [1.0]}, "options": {}}, "unknown section(s) 'options'"),
+]
+
+
+@pytest.mark.parametrize("data, message", BAD_SPECS)
+def test_bad_spec_gives_clear_config_error(data, message):
+    with pytest.raises(ConfigError) as info:
+        SweepSpec.from_mapping(data, allowed=TOY_KEYS)
+    assert message in str(info.value)
+
+
+def test_bad_toml_file(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[sweep\nname = 't'\n")
+    with pytest.raises(ConfigError, match="expected valid TOML"):
+        SweepSpec.from_toml(path, allowed=TOY_KEYS)
+    with pytest.raises(ConfigError, match="expected an existing file"):
+        SweepSpec.from_toml(tmp_path / "missing.toml", allowed=TOY_KEYS)
+
+
+def test_bad_run_sweep_arguments(tmp_path):
+    spec = make_spec()
+    with pytest.raises(ConfigError, match="scheduler"):
+        run_sweep(spec, toy_run, out_dir=tmp_path, scheduler=3)
+    with pytest.raises(ConfigError, match="n_workers: only valid"):
+        run_sweep(spec, toy_run, out_dir=tmp_path, scheduler="serial", n_workers=2)
+    with pytest.raises(ConfigError, match="n_workers: expected an integer"):
+        run_sweep(spec, toy_run, out_dir=tmp_path, n_workers=0)
+
+
+# ------------------------------------------------------------------ running
+def test_failing_runs_become_rows(tmp_path):
+    modes = ("ok", "raise", "numerical", "status", "nonfinite", "bad_output")
+    res = run_sweep(make_spec(modes=modes, samples=2), toy_run, out_dir=tmp_path,
+                    scheduler="serial", progress=False)
+    by_mode = {}
+    for r in res.rows:
+        by_mode.setdefault(r["mode"], set()).add(r["status"])
+    assert by_mode == {"ok": {"ok"}, "raise": {"error"}, "numerical": {"numerical_failure"},
+                       "status": {"diverged"}, "nonfinite": {"ok"}, "bad_output": {"error"}}
+    err = {r["mode"]: r["error"] for r in res.rows}
+    assert err["raise"].startswith("ValueError: toy failure")
+    assert "non_finite_state" in err["numerical"] and err["status"] == "toy run diverged"
+    assert "expected a scalar" in err["bad_output"] and err["ok"] is None
+    nan_rows = [r for r in res.rows if r["mode"] == "nonfinite"]
+    assert all(r["cost"] is None and r["non_finite"] == "cost;t_conv" for r in nan_rows)
+    text = (tmp_path / "runs.csv").read_text()
+    assert "nan" not in text.lower() and "inf" not in text.lower()
+    meta = json.loads((tmp_path / "runs.json").read_text())
+    assert meta["counts"]["n_runs"] == 36 and meta["counts"]["n_ok"] == 12
+    assert meta["counts"]["status"] == {"diverged": 6, "error": 12, "numerical_failure": 6, "ok": 12}
+    assert meta["header"][1].startswith("inputs-sha256: ")
+    cols = {c["name"]: c for c in meta["columns"]}
+    assert cols["x"]["meaning"] == "first toy coordinate" and cols["cost"]["group"] == "output"
+    assert list(cols)[:6] == ["run_index", "run_id", "sample", "status", "error", "non_finite"]
+    back = load_runs(tmp_path)
+    assert back.rows == res.rows and back.columns == res.columns
+
+
+def test_serial_and_dask_rows_identical(tmp_path, cluster_address):
+    c1, c2 = tmp_path / "c1", tmp_path / "c2"
+    c1.mkdir()
+    c2.mkdir()
+    modes = ("ok", "raise", "nonfinite")
+    ser = run_sweep(make_spec(c1, modes=modes), toy_run, out_dir=tmp_path / "s",
+                    scheduler="serial", progress=False)
+    par = run_sweep(make_spec(c2, modes=modes), toy_run, out_dir=tmp_path / "d",
+                    scheduler=cluster_address, progress=False)
+    strip = [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in ser.rows]
+    assert strip == [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in par.rows]
+    # same spec in the same process -> byte-identical files
+    par2 = run_sweep(make_spec(c1, modes=modes), toy_run, out_dir=tmp_path / "d2",
+                     scheduler=cluster_address, progress=False)
+    assert par2.rows == ser.rows
+    assert (tmp_path / "d2" / "runs.csv").read_bytes() == (tmp_path / "s" / "runs.csv").read_bytes()
+    assert (tmp_path / "d2" / "runs.json").read_bytes() == (tmp_path / "s" / "runs.json").read_bytes()
+    assert set(calls(c2).values()) == {1} and sum(calls(c2).values()) == 18   # 'raise' writes none
+
+
+def test_batch_size_does_not_change_rows(tmp_path):
+    a = run_sweep(make_spec(batch_size=1), toy_run, out_dir=tmp_path / "a", scheduler="serial",
+                  progress=False)
+    b = run_sweep(make_spec(batch_size=4), toy_run, out_dir=tmp_path / "b", scheduler="serial",
+                  progress=False)
+    assert a.rows == b.rows
+    assert len(list((tmp_path / "a" / "parts").glob("part-*.json"))) == 9
+    assert len(list((tmp_path / "b" / "parts").glob("part-*.json"))) == 3
+
+
+def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path):
+    cdir = tmp_path / "calls"
+    cdir.mkdir()
+    spec = make_spec(cdir, batch_size=3)        # 9 runs, 3 batches
+    out = tmp_path / "out"
+    (cdir / "STOP_AFTER").write_text("4")       # Ctrl-C in the 5th run (inside batch 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+    assert sum(calls(cdir).values()) == 4 and not (out / "runs.csv").exists()
+    (cdir / "STOP_AFTER").unlink()
+    res = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+    assert res.counts["n_skipped"] == 4 and res.counts["n_executed"] == 5
+    count = calls(cdir)
+    assert sorted(count) == sorted(inputs_digest(r.inputs) for r in spec.runs())
+    assert set(count.values()) == {1}
+    ref = run_sweep(make_spec(batch_size=3), toy_run, out_dir=tmp_path / "ref",
+                    scheduler="serial", progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in rows]
+    assert strip(res.rows) == strip(ref.rows)
+    # a complete rerun executes nothing and rewrites identical files
+    before = (out / "runs.csv").read_bytes()
+    again = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+    assert again.counts["n_executed"] == 0 and (out / "runs.csv").read_bytes() == before
+
+
+def test_resume_after_lost_part_on_dask(tmp_path, cluster_address):
+    cdir = tmp_path / "calls"
+    cdir.mkdir()
+    spec = make_spec(cdir, batch_size=2)
+    out = tmp_path / "out"
+    first = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, progress=False)
+    before = (out / "runs.csv").read_bytes()
+    part = sorted((out / "parts").glob("part-*.json"))[0]
+    lost = {r["run_id"] for r in json.loads(part.read_text())["rows"]}
+    part.unlink()
+    (out / "runs.csv").unlink()
+    (out / "runs.json").unlink()
+    (out / "parts" / ".part-junk.tmp").write_text("{")          # leftover of a killed writer
+    res = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, progress=False)
+    assert res.counts["n_executed"] == len(lost) and res.rows == first.rows
+    assert (out / "runs.csv").read_bytes() == before
+    by_id = {inputs_digest(r.inputs): r.run_id for r in spec.runs()}
+    assert {by_id[d]: n for d, n in calls(cdir).items()} == \
+        {r.run_id: (2 if r.run_id in lost else 1) for r in spec.runs()}
+    assert not list((out / "parts").glob("*.tmp"))
+
+
+def test_other_run_fn_in_same_folder_is_rejected(tmp_path):
+    run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", progress=False)
+    with pytest.raises(ConfigError, match="holds results of run_fn"):
+        run_sweep(make_spec(), summarize, out_dir=tmp_path, scheduler="serial", progress=False)
+
+
+# ------------------------------------------------------------------ reports
+def test_summarize_and_report(tmp_path):
+    modes = ("ok", "raise", "nonfinite", "status")
+    res = run_sweep(make_spec(modes=modes, samples=4), toy_run, out_dir=tmp_path,
+                    scheduler="serial", progress=False)
+    s = summarize(res)
+    assert (s["n_runs"], s["n_ok"], s["n_failed"]) == (48, 24, 24)
+    assert s["success_rate"] == 0.5
+    assert s["metrics"]["cost"]["n"] == 12 and s["metrics"]["cost"]["n_non_finite"] == 12
+    assert [g["success_rate"] for g in s["by_parameter"]["mode"]] == [1.0, 1.0, 0.0, 0.0]
+    assert set(s["by_parameter"]) == {"x", "mode", "y", "n"}
+    files = write_report(res, tmp_path, worst_key="cost", title="toy sweep")
+    names = {f.name for f in files}
+    assert {"sweep.md", "status.png", "hist_cost.png", "hist_t_conv.png", "success_vs_x.png",
+            "success_vs_mode.png", "success_vs_y.png"} <= names
+    assert all(f.exists() and f.stat().st_size > 0 for f in files)
+    md = (tmp_path / "sweep.md").read_text()
+    assert md.startswith("<!-- Generated by")
+    assert "nan" not in md.lower() and "inf" not in md.lower() and "None" not in md
+    assert "12 non-finite dropped" in md and "success rate: 50.0 %" in md
+    # a plain list of dicts works too, with explicit NaN values dropped and counted
+    rows = [{"status": "ok", "m": 1.0}, {"status": "ok", "m": math.nan}, {"status": "bad", "m": 2.0}]
+    s2 = summarize(rows, metrics=["m"])
+    assert s2["metrics"]["m"]["n"] == 1 and s2["metrics"]["m"]["n_non_finite"] == 1
+    write_report(rows, tmp_path / "list")
+    assert "NaN" not in (tmp_path / "list" / "sweep.md").read_text()
+
+
+def test_summarize_empty_table():
+    s = summarize([])
+    assert s["n_runs"] == 0 and s["success_rate"] is None
+
+
+@pytest.mark.slow
+def test_benchmark_scaling_smoke():
+    out = benchmark_scaling(toy_run, [{"x": float(i)} for i in range(8)], workers=(1, 2))
+    assert out["workers"] == [1, 2] and out["n_runs"] == 8 and out["n_failed"] == [0, 0]
+    assert all(math.isfinite(r) and r > 0 for r in out["runs_per_s"])
+    assert out["efficiency"][0] == 1.0 and len(out["efficiency"]) == 2

@@ -1,0 +1,936 @@
+"""Generic C code generation, compilation and verification of CasADi functions.
+
+This module turns a set of named :class:`casadi.Function` objects into **one** C99 source file
+plus header (:func:`generate_c`), compiles it with the system C compiler (:func:`compile_shared`),
+lists the symbols a shared object exports (:func:`exported_symbols`), checks the compiled code
+against the in-memory functions (:func:`verify_external`) and runs it under AddressSanitizer and
+UndefinedBehaviorSanitizer from a small C driver (:func:`sanitizer_check`).  It knows nothing
+about the wheeled mobile robot; the WMR functions are passed in by the caller.
+
+Code-generation options (CasADi 3.8.2, verified)
+-----------------------------------------------
+* ``casadi_real = "double"``.  With ``"float"`` the library builds and :func:`casadi.external`
+  loads it without complaint, but every result is garbage (the caller passes ``double`` buffers).
+* ``casadi_int = "long long int"`` (CasADi's own default, 8 bytes, what the Python build of
+  CasADi uses for ``casadi_int``).  With ``"int"`` the library builds but
+  ``casadi.external`` *segfaults* the Python process while reading the sparsity patterns;
+  ``"long int"`` happens to work on LP64 Linux only.  Neither option is configurable here, and
+  :func:`verify_external` calls the library's ``<prefix>casadi_int_size`` /
+  ``<prefix>casadi_real_size`` through :mod:`ctypes` before loading it, so a library built with
+  other types is rejected with an error instead of crashing or returning garbage.
+* ``with_header = True``, ``with_mem = False``, ``main = False``, ``mex = False``.
+* ``prefix``: CasADi appends ``_`` to its ``prefix`` option for *internal* symbols
+  (``prefix="wmr_"`` would give ``wmr__sq``), so the symbol prefix ``"wmr_"`` is passed to CasADi
+  as ``"wmr"``.  The CasADi prefix only renames internal helpers (``wmr_sq``, ``wmr_copy``,
+  ``wmr_casadi_version``, ...); the public entry points are named after the functions, so every
+  function name must itself start with the prefix (``wmr_controller_tau`` ...).
+
+Symbols
+-------
+For every function ``F`` the generated file exports exactly (see :func:`expected_symbols`)::
+
+    F  F_checkout  F_release  F_incref  F_decref  F_n_in  F_n_out  F_default_in
+    F_name_in  F_name_out  F_sparsity_in  F_sparsity_out  F_work  F_work_bytes
+
+plus, once per file, ``<prefix>casadi_version``, ``<prefix>casadi_int_size`` and
+``<prefix>casadi_real_size``.  CasADi also emits a few *non-static* internal helpers
+(``<prefix>sq``, ``<prefix>copy``, ``<prefix>fill`` ... depending on the operations used).  They
+carry the prefix, so they cannot collide with other code, but they are not part of the API:
+:func:`compile_shared` builds with ``-fvisibility=hidden -DGCC_HASCLASSVISIBILITY`` (the switch
+CasADi's ``CASADI_SYMBOL_EXPORT`` macro honours) so that only the documented entry points are
+exported from the shared object.  The header also defines ``F_SZ_ARG``, ``F_SZ_RES``,
+``F_SZ_IW`` and ``F_SZ_W``.
+
+Warnings
+--------
+CasADi gives every function the uniform signature
+``int F(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)``
+and does not use all of the parameters, so ``-Wextra -Werror`` fails on ``-Wunused-parameter``
+(the only warning seen with ``-std=c99 -pedantic -Wall -Wextra``).  :func:`generate_c` therefore
+wraps the source in ``#pragma GCC diagnostic push / ignored "-Wunused-parameter" / pop``
+(guarded by ``__GNUC__``, which GCC and Clang define; other compilers do not warn about unused
+parameters at their default levels).  No other warning is suppressed.
+
+Memory and thread safety of the generated C API
+-----------------------------------------------
+* **No dynamic allocation.**  :func:`generate_c` refuses a source that calls ``malloc``,
+  ``calloc``, ``realloc``, ``free`` or ``alloca``.  All working memory is passed in by the
+  caller: ``arg`` (``F_SZ_ARG`` input pointers), ``res`` (``F_SZ_RES`` output pointers),
+  ``iw`` (``F_SZ_IW`` ``casadi_int``) and ``w`` (``F_SZ_W`` ``casadi_real``); the sizes are also
+  returned at run time by ``F_work`` (counts) and ``F_work_bytes`` (bytes), and recorded in the
+  manifest.  They are the sizes of the *generated* code, which can be smaller than
+  ``Function.sz_w()`` of the in-memory function (CasADi's SX virtual machine keeps one work
+  entry per register, the generated C uses local variables instead): e.g. 0 instead of 5 for a
+  small SX function, 363 instead of 464 for the RK4 mapaccum of the tests.  A C caller must use
+  the generated values (``F_SZ_*`` or ``F_work``).  (``casadi.external(...).sz_arg()``
+  is larger again: the wrapper adds ``n_in``/``n_out`` slots of its own.)  Only the first
+  ``n_in`` / ``n_out`` entries of ``arg`` / ``res`` are set by the caller; the rest is
+  scratch space the function uses for nested calls.  Inputs and outputs are the *nonzeros*
+  of each argument in column-major (CCS) order; ``F_sparsity_in(i)`` returns the pattern
+  ``{nrow, ncol, colind[ncol+1], row[nnz]}`` (or the compact dense form ``{nrow, ncol, 1}``).
+  A null ``arg[i]`` means "all zeros"; a null ``res[i]`` means "do not compute this output".
+* **Re-entrancy.**  For the functions generated here (SX functions and MX graphs of them,
+  including ``map``/``mapaccum``), the generated code has no mutable static data:
+  ``F_checkout`` returns ``0``, ``F_release``/``F_incref``/``F_decref`` are empty, and ``mem`` is
+  unused.  :func:`generate_c` checks this (manifest key ``"stateless"``) and raises otherwise.
+  Concurrent calls from several threads are therefore safe **provided each thread uses its own
+  ``arg``, ``res``, ``iw`` and ``w`` arrays** (and its own output buffers).
+* **checkout/release are not thread-safe in general.**  For functions that need a memory object
+  (embedded solvers, externals, ``with_mem``), CasADi generates ``F_checkout``/``F_release``
+  around *unprotected* static counters and a static stack of ``CASADI_MAX_NUM_THREADS`` memory
+  slots (``F_mem_counter``, ``F_unused_stack``), and ``F_incref``/``F_decref`` around static
+  reference counts.  Such code must call ``F_incref`` and ``F_checkout`` once per thread during
+  initialisation, under a lock (or from one thread), keep the returned ``mem`` index for that
+  thread, pass it to every call, and call ``F_release``/``F_decref`` at shutdown, again under a
+  lock.  The calling pattern is the same for the stateless functions here, so C code written
+  this way stays correct if a stateful function is added later.
+
+Determinism
+-----------
+CasADi's own header comment is ``This file was automatically generated by CasADi 3.8.2.`` plus
+a fixed licence note; it contains no time stamp, path or host name, and the rest of the output is
+a deterministic function of the functions and options (checked by regenerating in a fresh
+process).  The CasADi version is part of :func:`wmr_symbolic.artifacts.inputs_hash`, so the
+comment is kept.  The files start with the :func:`wmr_symbolic.artifacts.commented_header`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import re
+import subprocess
+import tempfile
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from wmr_symbolic import artifacts
+from wmr_symbolic.errors import NumericalFailure, WMRInputError, WMRTypeError
+
+__all__ = [
+    "CodegenError", "CompileError", "API_SUFFIXES", "FILE_SYMBOLS", "DEFAULT_FLAGS",
+    "CASADI_REAL", "CASADI_INT", "generate_c", "expected_symbols", "compile_shared",
+    "exported_symbols", "verify_external", "sanitizer_available", "sanitizer_check",
+]
+
+#: Suffixes of the per-function entry points CasADi 3.8.2 exports (``""`` is the function).
+API_SUFFIXES = ("", "_checkout", "_release", "_incref", "_decref", "_n_in", "_n_out",
+                "_default_in", "_name_in", "_name_out", "_sparsity_in", "_sparsity_out",
+                "_work", "_work_bytes")
+#: Per-file entry points, after the symbol prefix.
+FILE_SYMBOLS = ("casadi_version", "casadi_int_size", "casadi_real_size")
+#: Default compiler flags of :func:`compile_shared`.
+DEFAULT_FLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
+#: Floating-point type of the generated code (the only one :func:`casadi.external` can use).
+CASADI_REAL = "double"
+#: Integer type of the generated code (the one the Python build of CasADi uses, 8 bytes).
+CASADI_INT = "long long int"
+
+_SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+                   "-fno-omit-frame-pointer", "-g")
+_HIDE_FLAGS = ("-fvisibility=hidden", "-DGCC_HASCLASSVISIBILITY")
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_DEFAULT_NAME = re.compile(r"^[io][0-9]+$")
+_ALLOC = re.compile(r"\b(malloc|calloc|realloc|free|alloca)\s*\(")
+_EXPORT = re.compile(r"^CASADI_SYMBOL_EXPORT\s+[^(]*?\b([A-Za-z_][A-Za-z0-9_]*)\s*\(", re.M)
+# Mutable file-scope data: "static <type> name" not followed by "const" and not a function.
+_STATIC_DATA = re.compile(r"^static\s+(?!const\b)[^(;]*?\b[A-Za-z_][A-Za-z0-9_]*\s*(\[|=|;)",
+                          re.M)
+_PRAGMA_PUSH = ("#if defined(__GNUC__)\n#pragma GCC diagnostic push\n"
+                "#pragma GCC diagnostic ignored \"-Wunused-parameter\"\n#endif\n")
+_PRAGMA_POP = "#if defined(__GNUC__)\n#pragma GCC diagnostic pop\n#endif\n"
+
+
+class CodegenError(RuntimeError):
+    """Generated or compiled code violates a contract of this module.
+
+    Raised when CasADi's output does something the generated C API promises not to (dynamic
+    allocation, mutable static state, a symbol without the prefix) or when a compiled library
+    does not match the functions it should implement (I/O names, sparsity, type sizes).  It is a
+    :class:`RuntimeError`, not an input error: the values given were acceptable, the produced
+    artefact is not.
+    """
+
+
+class CompileError(CodegenError):
+    """The C compiler (or ``nm``) failed; ``stderr`` holds its diagnostics.
+
+    A :class:`RuntimeError` (through :class:`CodegenError`) rather than a
+    :class:`~wmr_symbolic.errors.WMRInputError`: a compiler failure is a failure of the tool
+    chain or of the generated code, discovered while running, not a bad value passed by the
+    user, and code that catches ``ValueError`` for bad input must not swallow it.
+
+    Attributes
+    ----------
+    command : list of str
+        The command that failed.
+    returncode : int or None
+        Its exit status (``None`` if it could not be started or timed out).
+    stderr : str
+        The compiler's standard error.
+    """
+
+    def __init__(self, message: str, *, command=(), returncode=None, stderr: str = ""):
+        self.command = [str(c) for c in command]
+        self.returncode = returncode
+        self.stderr = stderr
+        text = message
+        if self.command:
+            text += "\ncommand: " + " ".join(self.command)
+        if stderr:
+            text += "\ncompiler stderr:\n" + stderr.rstrip()
+        super().__init__(text)
+
+
+# ----------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------
+
+def _casadi():
+    import casadi
+    return casadi
+
+
+def _check_prefix(prefix) -> str:
+    if not isinstance(prefix, str):
+        raise WMRTypeError(f"prefix: expected a str, found {type(prefix).__name__}")
+    if not _IDENT.match(prefix) or prefix.startswith("_"):
+        raise WMRInputError(f"prefix: expected a C identifier not starting with '_' "
+                            f"(e.g. 'wmr_'), found {prefix!r}")
+    return prefix
+
+
+def _casadi_prefix(prefix: str) -> str:
+    """CasADi's ``prefix`` option that makes internal symbols start with ``prefix``."""
+    return prefix[:-1] if prefix.endswith("_") and len(prefix) > 1 else prefix
+
+
+def _normalize_functions(functions, *, prefix: str | None) -> dict:
+    """``{c_name: Function}`` from a dict or a sequence, with names and I/O names checked."""
+    ca = _casadi()
+    if isinstance(functions, Mapping):
+        items = list(functions.items())
+    elif isinstance(functions, Sequence) and not isinstance(functions, (str, bytes)):
+        items = []
+        for i, f in enumerate(functions):
+            if not isinstance(f, ca.Function):
+                raise WMRTypeError(f"functions[{i}]: expected a casadi.Function, "
+                                   f"found {type(f).__name__}")
+            items.append((f.name(), f))
+    else:
+        raise WMRTypeError(f"functions: expected a dict or list of casadi.Function, "
+                           f"found {type(functions).__name__}")
+    if not items:
+        raise WMRInputError("functions: expected at least one function, found none")
+    out = {}
+    for name, f in items:
+        if not isinstance(f, ca.Function):
+            raise WMRTypeError(f"functions[{name!r}]: expected a casadi.Function, "
+                               f"found {type(f).__name__}")
+        if not isinstance(name, str) or not _IDENT.match(name):
+            raise WMRInputError(f"functions: expected C identifiers as names, found {name!r}")
+        if prefix is not None and not name.startswith(prefix):
+            raise WMRInputError(f"functions[{name!r}]: expected a name starting with the symbol "
+                                f"prefix {prefix!r}, found {name!r}")
+        if name in out:
+            raise WMRInputError(f"functions: expected unique names, found {name!r} twice")
+        for kind, names in (("input", f.name_in()), ("output", f.name_out())):
+            bad = [n for n in names if _DEFAULT_NAME.match(n)]
+            if bad:
+                raise WMRInputError(f"functions[{name!r}]: expected every {kind} to be named "
+                                    f"(name_in/name_out), found default names {bad}")
+            if len(set(names)) != len(names):
+                raise WMRInputError(f"functions[{name!r}]: expected unique {kind} names, "
+                                    f"found {list(names)}")
+        if f.name() != name:
+            ins = f.mx_in()
+            f = ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out())
+        out[name] = f
+    return out
+
+
+def _io_entry(name: str, sp) -> dict:
+    return {"name": name, "shape": [int(sp.size1()), int(sp.size2())], "nnz": int(sp.nnz()),
+            "dense": bool(sp.is_dense())}
+
+
+def _generated_work(c_body: str, name: str) -> dict:
+    """Work sizes the generated ``<name>_work`` reports (parsed from the source)."""
+    m = re.search(r"\b" + re.escape(name) + r"_work\(casadi_int \*sz_arg[^{]*\{(.*?)\n\}",
+                  c_body, re.S)
+    sizes = {}
+    if m:
+        for key in ("sz_arg", "sz_res", "sz_iw", "sz_w"):
+            k = re.search(r"\*" + key + r"\s*=\s*(\d+)\s*;", m.group(1))
+            if k:
+                sizes[key] = int(k.group(1))
+    if len(sizes) != 4:
+        raise CodegenError(f"{name}_work: expected the four work sizes in the generated source, "
+                           f"found {sizes}")
+    return sizes
+
+
+def _function_entry(name: str, f, c_body: str) -> dict:
+    entry = {
+        "c_name": name,
+        "inputs": [_io_entry(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())],
+        "outputs": [_io_entry(f.name_out(i), f.sparsity_out(i)) for i in range(f.n_out())],
+    }
+    entry.update(_generated_work(c_body, name))
+    entry["function_sz"] = {"sz_arg": int(f.sz_arg()), "sz_res": int(f.sz_res()),
+                            "sz_iw": int(f.sz_iw()), "sz_w": int(f.sz_w())}
+    return entry
+
+
+def expected_symbols(function_names, *, prefix: str = "wmr_") -> list[str]:
+    """The documented exported symbols of a file generated for ``function_names``.
+
+    Parameters
+    ----------
+    function_names : iterable of str
+        C names of the functions (as in the manifest).
+    prefix : str
+        Symbol prefix given to :func:`generate_c`.
+
+    Returns
+    -------
+    list of str
+        Sorted symbol names: :data:`API_SUFFIXES` for each function and :data:`FILE_SYMBOLS`.
+    """
+    _check_prefix(prefix)
+    names = {prefix + s for s in FILE_SYMBOLS}
+    for fn in function_names:
+        names.update(fn + s for s in API_SUFFIXES)
+    return sorted(names)
+
+
+def _run(cmd, *, what: str, timeout: float = 600.0, env=None) -> subprocess.CompletedProcess:
+    try:
+        r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True,
+                           timeout=timeout, env=env)
+    except FileNotFoundError as exc:
+        raise CompileError(f"{what}: expected the program {cmd[0]!r} on PATH, found none",
+                           command=cmd) from exc
+    except subprocess.TimeoutExpired as exc:
+        raise CompileError(f"{what}: timed out after {timeout:g} s", command=cmd,
+                           stderr=(exc.stderr or b"").decode(errors="replace")
+                           if isinstance(exc.stderr, bytes) else (exc.stderr or "")) from exc
+    return r
+
+
+# ----------------------------------------------------------------------------------------------
+# generation
+# ----------------------------------------------------------------------------------------------
+
+def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: str = "wmr_",
+               command: str = "wmr codegen", inputs=None) -> dict:
+    """Generate one C99 source file and header for a set of CasADi functions.
+
+    Writes ``<basename>.c``, ``<basename>.h`` and ``<basename>.json`` (the manifest).  The C
+    files start with the :mod:`wmr_symbolic.artifacts` header (command and inputs hash) and are
+    byte-identical when regenerated from the same functions and inputs.
+
+    Parameters
+    ----------
+    functions : dict of str to casadi.Function, or list of casadi.Function
+        The functions to export.  A dict key is the C name (the function is renamed if it
+        differs); for a list the function's own name is used.  Every name must start with
+        ``prefix`` and every input and output must be named (no CasADi default ``i0``/``o0``).
+        The order given is the order in the file.
+    out_dir : path-like or wmr_symbolic.artifacts.Stage
+        Output folder (written through :func:`wmr_symbolic.artifacts.staged_output`, so a
+        failure writes nothing), or a stage of a caller's ``staged_output`` to add the files to.
+    basename : str
+        Base name of the files (a C identifier).
+    prefix : str
+        Prefix every exported and internal symbol starts with.
+    command : str
+        Command recorded in the header.
+    inputs : JSON-serialisable, optional
+        What the functions were built from (parameters, settings); hashed together with the
+        options, the function signatures, a SHA-256 of CasADi's generated text and the tool
+        versions into ``inputs_sha256``.
+
+    Returns
+    -------
+    dict
+        The manifest (also written as JSON): ``functions`` (per function: ``c_name``,
+        ``inputs``/``outputs`` as lists of ``{name, shape, nnz, dense}``, ``sz_arg``,
+        ``sz_res``, ``sz_iw``, ``sz_w`` as reported by the generated ``<name>_work`` -- what a
+        C caller must allocate, smaller than the in-memory ``Function.sz_*`` for SX code,
+        which are recorded under ``function_sz``), ``exported_symbols``, ``files``, ``options``,
+        ``prefix``, ``compile_flags_hint``, ``stateless``, ``command`` and ``inputs_sha256``.
+
+    Raises
+    ------
+    wmr_symbolic.errors.WMRInputError, wmr_symbolic.errors.WMRTypeError
+        Bad names, unnamed I/O, wrong types.
+    CodegenError
+        The generated code allocates memory, has mutable static state or exports a symbol
+        without the prefix.
+    wmr_symbolic.artifacts.OutputError
+        ``out_dir`` is not writable.
+    """
+    ca = _casadi()
+    prefix = _check_prefix(prefix)
+    if not isinstance(basename, str) or not _IDENT.match(basename):
+        raise WMRInputError(f"basename: expected a C identifier, found {basename!r}")
+    if not isinstance(command, str) or not command:
+        raise WMRTypeError(f"command: expected a non-empty str, found {command!r}")
+    funcs = _normalize_functions(functions, prefix=prefix)
+
+    options = {"casadi_real": CASADI_REAL, "casadi_int": CASADI_INT, "with_header": True,
+               "with_mem": False, "main": False, "mex": False, "verbose": True,
+               "prefix": _casadi_prefix(prefix)}
+
+    with tempfile.TemporaryDirectory(prefix="wmr-codegen-") as tmp:
+        cg = ca.CodeGenerator(basename, dict(options))
+        for f in funcs.values():
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        c_body = Path(tmp, basename + ".c").read_text(encoding="utf-8")
+        h_body = Path(tmp, basename + ".h").read_text(encoding="utf-8")
+
+    allocs = sorted(set(_ALLOC.findall(c_body)))
+    if allocs:
+        raise CodegenError(f"{basename}.c: expected no dynamic allocation, found calls to "
+                           f"{allocs}")
+    statics = [m.group(0).strip() for m in _STATIC_DATA.finditer(c_body)]
+    if statics:
+        raise CodegenError(f"{basename}.c: expected no mutable static data (stateless, "
+                           f"re-entrant code), found {statics[:3]}")
+    exported = sorted(set(_EXPORT.findall(c_body)))
+    stray = [s for s in exported if not s.startswith(prefix)]
+    if stray:
+        raise CodegenError(f"{basename}.c: expected every exported symbol to start with "
+                           f"{prefix!r}, found {stray}")
+    documented = expected_symbols(funcs, prefix=prefix)
+    if exported != documented:
+        missing = sorted(set(documented) - set(exported))
+        extra = sorted(set(exported) - set(documented))
+        raise CodegenError(f"{basename}.c: expected the documented entry points, found "
+                           f"missing {missing} and undocumented {extra} (CasADi version "
+                           f"{ca.__version__} changed its API?)")
+
+    entries = {name: _function_entry(name, f, c_body) for name, f in funcs.items()}
+    digest = artifacts.inputs_hash({
+        "inputs": inputs, "options": options, "prefix": prefix, "basename": basename,
+        "functions": entries,
+        "casadi_text_sha256": hashlib.sha256((c_body + h_body).encode()).hexdigest(),
+    })
+    head = artifacts.commented_header(command, digest, "c")
+    c_text = head + _PRAGMA_PUSH + c_body + _PRAGMA_POP
+    h_text = head + h_body
+
+    manifest = {
+        "command": command,
+        "inputs_sha256": digest,
+        "generated_by": artifacts.header_text(command, digest)[0],
+        "prefix": prefix,
+        "options": options,
+        "files": {"c": basename + ".c", "h": basename + ".h", "manifest": basename + ".json"},
+        "functions": entries,
+        "exported_symbols": exported,
+        "stateless": True,
+        "compile_flags_hint": list(DEFAULT_FLAGS) + ["-fPIC", "-shared", *_HIDE_FLAGS, "-lm"],
+    }
+    json_text = artifacts.json_text(manifest)
+
+    def write(stage):
+        stage.write_text(basename + ".c", c_text)
+        stage.write_text(basename + ".h", h_text)
+        stage.write_text(basename + ".json", json_text)
+
+    if isinstance(out_dir, artifacts.Stage):
+        write(out_dir)
+    else:
+        with artifacts.staged_output(out_dir) as stage:
+            write(stage)
+    return manifest
+
+
+# ----------------------------------------------------------------------------------------------
+# compilation and symbols
+# ----------------------------------------------------------------------------------------------
+
+def compile_shared(c_file, *, out_dir, flags=DEFAULT_FLAGS, sanitize: bool = False,
+                   optimize: str = "-O2", hide_internal: bool = True, compiler: str = "cc",
+                   extra_sources=(), timeout: float = 600.0) -> Path:
+    """Compile a generated C file into a shared object with the system compiler.
+
+    Runs ``cc <flags> <optimize> -fPIC -shared [-fvisibility=hidden -DGCC_HASCLASSVISIBILITY]
+    [sanitizer flags] -o <out_dir>/<stem>[_asan].so <c_file> -lm``.  The library is written to a
+    temporary name and renamed on success, so a failed build leaves nothing behind.
+
+    Parameters
+    ----------
+    c_file : path-like
+        The C source (e.g. from :func:`generate_c`).
+    out_dir : path-like
+        Folder for the shared object (created if needed).
+    flags : sequence of str
+        Warning/standard flags; the default treats every warning as an error.
+    sanitize : bool
+        Add ``-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer
+        -g`` and name the result ``<stem>_asan.so``.  Such a library links against the ASan
+        runtime and **cannot be loaded into an uninstrumented Python** (ASan aborts with "ASan
+        runtime does not come first in initial library list" unless ``libasan`` is preloaded with
+        ``LD_PRELOAD``).  Use it to check that the code builds with the sanitizers; to *run* the
+        code under them use :func:`sanitizer_check`, which links a C driver executable.
+    optimize : str
+        Optimisation flag (``-O2``; the C99 mode keeps ``-ffp-contract=off``, so results match
+        CasADi's virtual machine to rounding).
+    hide_internal : bool
+        Export only the documented entry points (see the module docstring).
+    compiler : str
+        The C compiler command.
+    extra_sources : sequence of path-like
+        Further C files to compile into the same library.
+    timeout : float
+        Seconds before the compiler is killed.
+
+    Returns
+    -------
+    pathlib.Path
+        Path of the shared object.
+
+    Raises
+    ------
+    CompileError
+        The compiler is missing, failed or timed out; the message carries its stderr.
+    """
+    c_path = Path(c_file)
+    if not c_path.is_file():
+        raise WMRInputError(f"c_file: expected an existing C file, found {str(c_path)!r}")
+    if isinstance(flags, str) or not all(isinstance(f, str) for f in flags):
+        raise WMRTypeError(f"flags: expected a sequence of str, found {flags!r}")
+    out = artifacts.check_writable(out_dir)
+    target = out / (c_path.stem + ("_asan" if sanitize else "") + ".so")
+    fd, tmp_name = tempfile.mkstemp(prefix=".wmr-build-", suffix=".so", dir=out)
+    os.close(fd)
+    cmd = [compiler, *flags, *([optimize] if optimize else []), "-fPIC", "-shared",
+           *(_HIDE_FLAGS if hide_internal else ()), *(_SANITIZE_FLAGS if sanitize else ()),
+           "-o", tmp_name, str(c_path), *(str(s) for s in extra_sources), "-lm"]
+    try:
+        r = _run(cmd, what=f"compiling {c_path.name}", timeout=timeout)
+        if r.returncode != 0:
+            raise CompileError(f"compiling {c_path.name}: expected exit status 0, found "
+                               f"{r.returncode}", command=cmd, returncode=r.returncode,
+                               stderr=r.stderr)
+        os.replace(tmp_name, target)
+    finally:
+        if os.path.exists(tmp_name):
+            os.unlink(tmp_name)
+    return target
+
+
+def exported_symbols(path, *, kinds: str = "T") -> list[str]:
+    """Global defined symbols of a shared object or object file, listed with ``nm``.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``.so`` or ``.o`` file.
+    kinds : str
+        ``nm`` symbol types to keep (``"T"``: global text, i.e. functions).
+
+    Returns
+    -------
+    list of str
+        Sorted symbol names.  For a shared object built with ``hide_internal=True`` these are
+        exactly the documented entry points; for an object file, hidden symbols are still
+        global, so the internal ``<prefix>*`` helpers appear too.
+
+    Raises
+    ------
+    CompileError
+        ``nm`` is missing or fails.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise WMRInputError(f"path: expected an existing object or library, found {str(p)!r}")
+    cmd = ["nm", "-g", "--defined-only", "-P", str(p)]
+    r = _run(cmd, what=f"listing the symbols of {p.name}", timeout=120)
+    if r.returncode != 0 and "no symbols" not in r.stderr:
+        raise CompileError(f"nm {p.name}: expected exit status 0, found {r.returncode}",
+                           command=cmd, returncode=r.returncode, stderr=r.stderr)
+    names = set()
+    for line in r.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 2 and parts[1] in kinds:
+            names.add(parts[0])
+    return sorted(names)
+
+
+# ----------------------------------------------------------------------------------------------
+# verification
+# ----------------------------------------------------------------------------------------------
+
+def _check_type_sizes(so_path: Path, prefix_guess: str | None):
+    """Reject a library whose casadi_int/casadi_real differ from what casadi.external expects."""
+    syms = exported_symbols(so_path)
+    int_syms = [s for s in syms if s.endswith("casadi_int_size")]
+    real_syms = [s for s in syms if s.endswith("casadi_real_size")]
+    if prefix_guess is not None:
+        int_syms = [s for s in int_syms if s == prefix_guess + "casadi_int_size"] or int_syms
+        real_syms = [s for s in real_syms if s == prefix_guess + "casadi_real_size"] or real_syms
+    if len(int_syms) != 1 or len(real_syms) != 1:
+        raise CodegenError(f"{so_path.name}: expected one *casadi_int_size and one "
+                           f"*casadi_real_size symbol, found {int_syms + real_syms}")
+    lib = ctypes.CDLL(str(so_path))
+    try:
+        isz = int(getattr(lib, int_syms[0])())
+        rsz = int(getattr(lib, real_syms[0])())
+    finally:
+        del lib
+    want_i, want_r = ctypes.sizeof(ctypes.c_longlong), ctypes.sizeof(ctypes.c_double)
+    if (isz, rsz) != (want_i, want_r):
+        raise CodegenError(f"{so_path.name}: expected sizeof(casadi_int) = {want_i} and "
+                           f"sizeof(casadi_real) = {want_r} (what casadi.external passes), found "
+                           f"{isz} and {rsz}; generate with casadi_int='{CASADI_INT}' and "
+                           f"casadi_real='{CASADI_REAL}'")
+
+
+def _range_for(ranges, fname: str, iname: str):
+    lo_hi = (-1.0, 1.0)
+    if ranges is not None:
+        if f"{fname}.{iname}" in ranges:
+            lo_hi = ranges[f"{fname}.{iname}"]
+        elif iname in ranges:
+            lo_hi = ranges[iname]
+    try:
+        lo, hi = (float(v) for v in lo_hi)
+    except (TypeError, ValueError) as exc:
+        raise WMRInputError(f"ranges[{iname!r}]: expected a pair (low, high), found "
+                            f"{lo_hi!r}") from exc
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi):
+        raise WMRInputError(f"ranges[{iname!r}]: expected finite low <= high, found {lo_hi!r}")
+    return lo, hi
+
+
+def _samples(f, fname: str, n: int, rng, ranges) -> list[np.ndarray]:
+    """Dense random inputs, the samples side by side: input i has shape (rows, cols * n)."""
+    out = []
+    for i in range(f.n_in()):
+        sp = f.sparsity_in(i)
+        lo, hi = _range_for(ranges, fname, f.name_in(i))
+        out.append(rng.uniform(lo, hi, size=(sp.size1(), sp.size2() * n)))
+    return out
+
+
+def _compare(a: np.ndarray, b: np.ndarray):
+    """Max abs and rel error of ``a`` against reference ``b``; equal non-finite entries match."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    finite = np.isfinite(a) & np.isfinite(b)
+    bad = ~same & ~finite
+    if np.any(bad):
+        return float("inf"), float("inf"), int(np.count_nonzero(~np.isfinite(b)))
+    diff = np.where(finite, np.abs(a - b), 0.0)
+    rel = diff / np.maximum(1.0, np.abs(np.where(finite, b, 0.0)))
+    return (float(diff.max(initial=0.0)), float(rel.max(initial=0.0)),
+            int(np.count_nonzero(~np.isfinite(b))))
+
+
+def verify_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0,
+                    rtol: float = 1e-12, ranges=None, prefix: str | None = "wmr_",
+                    raise_on_failure: bool = True) -> dict:
+    """Compare compiled functions, loaded with :func:`casadi.external`, with the originals.
+
+    Each function is evaluated (with ``Function.map``) on ``n_samples`` random inputs drawn
+    uniformly from ``ranges`` with ``numpy.random.default_rng(seed)``, in the order of
+    ``functions`` and of their inputs, by the in-memory function and by the external one.  The
+    error of an output entry ``a`` (compiled) against ``b`` (in-memory) is
+
+    * absolute: ``|a - b|``,
+    * relative: ``|a - b| / max(1, |b|)`` (absolute near zero, relative for large values).
+
+    Entries that are non-finite in both with the same value (``inf``/``-inf``/``nan``) match;
+    any other non-finite entry is an infinite error.
+
+    Parameters
+    ----------
+    so_path : path-like
+        Shared object from :func:`compile_shared` (not a sanitizer build).
+    functions : dict or list of casadi.Function
+        As given to :func:`generate_c`.
+    n_samples : int
+        Number of random input sets per function.
+    seed : int
+        Seed of the random generator.
+    rtol : float
+        Bound on the maximum relative error.
+    ranges : mapping, optional
+        ``{input_name: (low, high)}`` or ``{"function.input": (low, high)}`` (the latter wins);
+        default ``(-1, 1)`` for every input.
+    prefix : str or None
+        Symbol prefix, used to find ``<prefix>casadi_int_size``; ``None`` accepts any.
+    raise_on_failure : bool
+        Raise :class:`~wmr_symbolic.errors.NumericalFailure` if a function exceeds ``rtol``.
+
+    Returns
+    -------
+    dict
+        ``{"passed", "rtol", "n_samples", "seed", "error_definition", "functions": {name:
+        {"max_abs_error", "max_rel_error", "nonfinite_reference", "passed"}}}``.
+
+    Raises
+    ------
+    CodegenError
+        The library has the wrong ``casadi_int``/``casadi_real`` size, or an external function
+        differs from the in-memory one in its I/O names or sparsity.
+    wmr_symbolic.errors.NumericalFailure
+        ``cause="codegen_mismatch"``: some function exceeds ``rtol`` (if ``raise_on_failure``).
+    """
+    ca = _casadi()
+    so = Path(so_path)
+    if not so.is_file():
+        raise WMRInputError(f"so_path: expected an existing shared object, found {str(so)!r}")
+    if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+        raise WMRInputError(f"n_samples: expected an integer >= 1, found {n_samples!r}")
+    if not isinstance(rtol, (int, float)) or not rtol > 0:
+        raise WMRInputError(f"rtol: expected a number > 0, found {rtol!r}")
+    funcs = _normalize_functions(functions, prefix=None)
+    _check_type_sizes(so, prefix)
+    rng = np.random.default_rng(seed)
+    report = {"rtol": float(rtol), "n_samples": n_samples, "seed": seed,
+              "error_definition": "abs = |a - b|, rel = |a - b| / max(1, |b|); a = compiled, "
+                                  "b = in-memory", "functions": {}}
+    failed = []
+    for name, f in funcs.items():
+        try:
+            ext = ca.external(name, str(so))
+        except RuntimeError as exc:
+            raise CodegenError(f"{so.name}: expected an entry point {name!r} loadable with "
+                               f"casadi.external, found error: {exc}") from exc
+        if list(ext.name_in()) != list(f.name_in()) or list(ext.name_out()) != list(f.name_out()):
+            raise CodegenError(f"{name}: expected I/O names {f.name_in()} -> {f.name_out()}, "
+                               f"found {ext.name_in()} -> {ext.name_out()}")
+        for i in range(f.n_in()):
+            if ext.sparsity_in(i) != f.sparsity_in(i):
+                raise CodegenError(f"{name}: expected the sparsity of input {f.name_in(i)!r} "
+                                   f"to match the in-memory function, found a different one")
+        for i in range(f.n_out()):
+            if ext.sparsity_out(i) != f.sparsity_out(i):
+                raise CodegenError(f"{name}: expected the sparsity of output {f.name_out(i)!r}"
+                                   f" to match the in-memory function, found a different one")
+        args = _samples(f, name, n_samples, rng, ranges)
+        ref = f.map(n_samples)(*args) if n_samples > 1 else f(*args)
+        got = ext.map(n_samples)(*args) if n_samples > 1 else ext(*args)
+        if f.n_out() == 1:
+            ref, got = [ref], [got]
+        max_abs = max_rel = 0.0
+        nonfinite = 0
+        for r_, g_ in zip(ref, got):
+            a_, r_e, nf = _compare(np.array(ca.DM(g_).full()), np.array(ca.DM(r_).full()))
+            max_abs, max_rel, nonfinite = max(max_abs, a_), max(max_rel, r_e), nonfinite + nf
+        ok = max_rel <= rtol
+        report["functions"][name] = {"max_abs_error": max_abs, "max_rel_error": max_rel,
+                                     "nonfinite_reference": nonfinite, "passed": bool(ok)}
+        if not ok:
+            failed.append(f"{name} (max rel error {max_rel:.3g})")
+    report["passed"] = not failed
+    if failed and raise_on_failure:
+        raise NumericalFailure("codegen_mismatch",
+                               f"compiled code differs from the in-memory functions by more "
+                               f"than rtol = {rtol:g}: " + ", ".join(failed),
+                               where="verify_external")
+    return report
+
+
+# ----------------------------------------------------------------------------------------------
+# sanitizers
+# ----------------------------------------------------------------------------------------------
+
+def sanitizer_available(*, compiler: str = "cc") -> tuple[bool, str]:
+    """Whether ``-fsanitize=address,undefined`` programs can be built and run here.
+
+    Returns
+    -------
+    (bool, str)
+        Availability and, if unavailable, the reason (compiler stderr or run failure).
+    """
+    with tempfile.TemporaryDirectory(prefix="wmr-asan-probe-") as tmp:
+        src = Path(tmp, "probe.c")
+        src.write_text("int main(void) { return 0; }\n")
+        exe = Path(tmp, "probe")
+        try:
+            r = _run([compiler, *_SANITIZE_FLAGS, "-o", exe, src], what="sanitizer probe",
+                     timeout=120)
+        except CompileError as exc:
+            return False, str(exc)
+        if r.returncode != 0:
+            return False, ("the compiler cannot link -fsanitize=address,undefined programs "
+                           "(sanitizer runtime missing?): " + r.stderr.strip()[-500:])
+        env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0")
+        try:
+            run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60, env=env)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            return False, f"a sanitizer-instrumented program cannot run here: {exc}"
+        if run.returncode != 0:
+            return False, ("a sanitizer-instrumented program fails to run here: "
+                           + run.stderr.strip()[-500:])
+    return True, ""
+
+
+def _c_double(x: float) -> str:
+    return repr(float(x)) if np.isfinite(x) else "0.0"
+
+
+def _driver_source(header: str, funcs: dict, data: dict) -> str:
+    """A C99 program that calls each function through the documented API and prints results."""
+    lines = ["/* Sanitizer driver generated by wmr_symbolic.codegen.sanitizer_check. */",
+             "#include <stdio.h>", f'#include "{header}"', "", "int main(void) {",
+             "  casadi_int n_arg, n_res, n_iw, n_w;", "  int s, k, mem;"]
+    for fi, (name, f) in enumerate(funcs.items()):
+        samples = data[name]
+        n = len(samples)
+        lines.append("  {")
+        for i in range(f.n_in()):
+            vals = [v for smp in samples for v in smp[i]]
+            nnz = int(f.sparsity_in(i).nnz())
+            body = ", ".join(_c_double(v) for v in vals) if vals else "0.0"
+            lines.append(f"    static const casadi_real in{i}[{max(1, nnz * n)}] = {{{body}}};")
+        for j in range(f.n_out()):
+            lines.append(f"    casadi_real out{j}[{max(1, int(f.sparsity_out(j).nnz()))}];")
+        lines += [f"    const casadi_real* arg[{name}_SZ_ARG > 0 ? {name}_SZ_ARG : 1];",
+                  f"    casadi_real* res[{name}_SZ_RES > 0 ? {name}_SZ_RES : 1];",
+                  f"    casadi_int iw[{name}_SZ_IW > 0 ? {name}_SZ_IW : 1];",
+                  f"    casadi_real w[{name}_SZ_W > 0 ? {name}_SZ_W : 1];",
+                  f"    {name}_work(&n_arg, &n_res, &n_iw, &n_w);",
+                  f"    if (n_arg != {name}_SZ_ARG || n_res != {name}_SZ_RES || "
+                  f"n_iw != {name}_SZ_IW || n_w != {name}_SZ_W) return {10 + fi};",
+                  f"    {name}_incref();",
+                  f"    mem = {name}_checkout();",
+                  f"    for (s = 0; s < {n}; ++s) {{"]
+        for i in range(f.n_in()):
+            nnz = int(f.sparsity_in(i).nnz())
+            lines.append(f"      arg[{i}] = in{i} + s * {nnz};")
+        for j in range(f.n_out()):
+            lines.append(f"      res[{j}] = out{j};")
+        lines.append(f"      if ({name}(arg, res, iw, w, mem) != 0) return {100 + fi};")
+        for j in range(f.n_out()):
+            nnz = int(f.sparsity_out(j).nnz())
+            lines.append(f'      for (k = 0; k < {nnz}; ++k) printf("%.17g\\n", out{j}[k]);')
+        lines += ["    }", f"    {name}_release(mem);", f"    {name}_decref();", "  }"]
+    lines += ["  return 0;", "}", ""]
+    return "\n".join(lines)
+
+
+def sanitizer_check(c_file, functions, *, out_dir, n_samples: int = 16, seed: int = 0,
+                    rtol: float = 1e-12, ranges=None, compiler: str = "cc",
+                    flags=DEFAULT_FLAGS, timeout: float = 600.0) -> dict:
+    """Run the generated code under AddressSanitizer and UBSan from a C driver.
+
+    Writes ``<out_dir>/<stem>_asan_driver.c``, a C99 program that, for every function, checks
+    ``F_work`` against the manifest sizes, calls ``F_incref``/``F_checkout``, evaluates ``F`` on
+    ``n_samples`` random inputs with caller-owned stack work arrays of **exactly** the sizes
+    ``F_work`` reports (so any overrun is a stack-buffer-overflow ASan reports), then
+    ``F_release``/``F_decref``.  It is compiled together with ``c_file`` using ``flags`` and
+    ``-fsanitize=address,undefined -fno-sanitize-recover=all``, run, and its printed outputs
+    are compared with the in-memory functions (relative error as in :func:`verify_external`).
+
+    Parameters
+    ----------
+    c_file : path-like
+        Generated C file; its header ``<stem>.h`` must be next to it.
+    functions : dict or list of casadi.Function
+        As given to :func:`generate_c`.
+    out_dir : path-like
+        Folder for the driver source and executable.
+    n_samples, seed, rtol, ranges
+        As in :func:`verify_external`.
+    compiler : str
+        The C compiler command.
+    flags : sequence of str
+        Warning/standard flags.
+    timeout : float
+        Seconds allowed for compiling and for running.
+
+    Returns
+    -------
+    dict
+        ``{"passed", "max_rel_error", "executable", "functions": {name: max_rel_error}}``.
+
+    Raises
+    ------
+    CompileError
+        The driver does not compile, or the sanitized run fails (the sanitizer report is in
+        ``stderr``).
+    wmr_symbolic.errors.NumericalFailure
+        The outputs differ from the in-memory functions by more than ``rtol``.
+    """
+    ca = _casadi()
+    c_path = Path(c_file)
+    h_path = c_path.with_suffix(".h")
+    if not c_path.is_file() or not h_path.is_file():
+        raise WMRInputError(f"c_file: expected a C file with its header next to it, found "
+                            f"{str(c_path)!r} (header exists: {h_path.is_file()})")
+    funcs = _normalize_functions(functions, prefix=None)
+    out = artifacts.check_writable(out_dir)
+    rng = np.random.default_rng(seed)
+    data, refs = {}, {}
+    for name, f in funcs.items():
+        args = _samples(f, name, n_samples, rng, ranges)
+        per_sample, per_ref = [], []
+        for s in range(n_samples):
+            xs = []
+            for i, a in enumerate(args):
+                sp = f.sparsity_in(i)
+                block = a[:, s * sp.size2():(s + 1) * sp.size2()]
+                xs.append(np.array(ca.DM(block).full()))
+            nzs = [np.array(ca.DM(ca.project(ca.DM(x), f.sparsity_in(i))).nonzeros())
+                   for i, x in enumerate(xs)]
+            res = f(*xs)
+            res = [res] if f.n_out() == 1 else list(res)
+            per_sample.append(nzs)
+            per_ref.append(np.concatenate(
+                [np.array(ca.DM(ca.project(ca.DM(r), f.sparsity_out(j))).nonzeros(), dtype=float)
+                 for j, r in enumerate(res)] or [np.zeros(0)]))
+        data[name], refs[name] = per_sample, per_ref
+    driver = out / (c_path.stem + "_asan_driver.c")
+    driver.write_text(_driver_source(h_path.name, funcs, data), encoding="utf-8")
+    exe = out / (c_path.stem + "_asan_driver")
+    cmd = [compiler, *flags, "-O1", *_SANITIZE_FLAGS, "-I", str(h_path.parent), "-o", exe,
+           driver, c_path, "-lm"]
+    r = _run(cmd, what="compiling the sanitizer driver", timeout=timeout)
+    if r.returncode != 0:
+        raise CompileError(f"compiling {driver.name}: expected exit status 0, found "
+                           f"{r.returncode}", command=cmd, returncode=r.returncode,
+                           stderr=r.stderr)
+    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    try:
+        run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired as exc:
+        raise CompileError(f"running {exe.name}: timed out after {timeout:g} s",
+                           command=[exe]) from exc
+    if run.returncode != 0 or "runtime error" in run.stderr:
+        raise CompileError(f"running {exe.name} under the sanitizers: expected exit status 0 "
+                           f"and no report, found exit status {run.returncode}", command=[exe],
+                           returncode=run.returncode, stderr=run.stderr)
+    values = np.array([float(v) for v in run.stdout.split()], dtype=float)
+    report = {"executable": str(exe), "functions": {}}
+    pos = 0
+    for name in funcs:
+        ref = np.concatenate(refs[name]) if refs[name] else np.zeros(0)
+        got = values[pos:pos + ref.size]
+        pos += ref.size
+        if got.size != ref.size:
+            raise CodegenError(f"{exe.name}: expected {ref.size} output values for {name}, "
+                               f"found {got.size}")
+        report["functions"][name] = _compare(got, ref)[1]
+    if pos != values.size:
+        raise CodegenError(f"{exe.name}: expected {pos} output values, found {values.size}")
+    report["max_rel_error"] = max(report["functions"].values(), default=0.0)
+    report["passed"] = report["max_rel_error"] <= rtol
+    if not report["passed"]:
+        raise NumericalFailure("codegen_mismatch", f"sanitized C driver differs from the "
+                               f"in-memory functions by {report['max_rel_error']:.3g} > "
+                               f"rtol = {rtol:g}", where="sanitizer_check")
+    return report
+
