@@ -121,6 +121,26 @@ def check_writable(out_dir) -> Path:
     return out
 
 
+def probe_writable(out_dir) -> None:
+    """Check, without creating anything, that ``out_dir`` could be created and written.
+
+    Walks up to the nearest existing ancestor; that must be a writable folder.  Commands call
+    this before long computations so that a bad ``--out`` fails at once.
+    """
+    out = Path(out_dir).absolute()
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise OutputError(f"output folder {str(out_dir)!r}: expected a folder, found the file "
+                          f"{str(probe)!r} in its path")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise OutputError(f"output folder {str(out_dir)!r}: expected a writable folder, found "
+                          f"{str(probe)!r} not writable")
+
+
 @contextmanager
 def staged_output(out_dir):
     """Context manager yielding a :class:`Stage`; files land in ``out_dir`` only on success.

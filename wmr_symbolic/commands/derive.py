@@ -20,8 +20,10 @@ def load_params(args):
 
 
 def run(args) -> int:
+    from wmr_symbolic.artifacts import probe_writable
     from wmr_symbolic.derive import write_derivations
     params = load_params(args)
+    probe_writable(args.out)
     if not args.quiet:
         sys.stderr.write("wmr derive: deriving the model (sympy, ~10 s) ...\n")
     files = write_derivations(out_dir=args.out, params=params)

@@ -1,0 +1,242 @@
+"""The WMR closed loop: plant (slip, τ_d) + online ADP (18)/(19) + observer (22)/(21).
+
+The controller measures the pose, its rate and the wheel speeds; from them it forms the error
+state x = (e_p, ė_p + λ e_p) and the yaw rate ω exactly (a measurement, so with the plant's
+true kinematics).  Its *model* f(x, ω), g_u(x) uses the nominal parameters.  The applied torque
+is τ = u_r + u_d (+ probing, if enabled), u_r from the critic (19), u_d = −Z⁻¹ d̂ (21).
+
+Simulation state ``z = (xp (5), W (10), eta (2), J (1))``; J accumulates
+∫ xᵀQx + u_rᵀRu_r dt.  The time loop is a CasADi RK4 step folded with ``mapaccum`` over the
+horizon (:meth:`WMRClosedLoop.simulate`); an adaptive CVODES mode
+(:meth:`WMRClosedLoop.simulate_cvodes`) is used to show that the fixed-step result is converged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.basis import quadratic_basis
+from wmr_symbolic.errors import NumericalFailure
+from wmr_symbolic.model import build_model
+from wmr_symbolic.observer import DisturbanceObserver
+from wmr_symbolic.scenarios import ScenarioConfig
+
+NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
+MONITOR = ("tau", "u_r", "x", "d_hat", "det_kappa", "omega")
+
+
+def controller_parts(cfg: ScenarioConfig):
+    """ADP engine and observer of the nominal model for ``cfg`` (built from CasADi symbols)."""
+    model = build_model()
+    p_nom = ca.DM(cfg.params.vector())
+    x = ca.SX.sym("x", 4)
+    omega = ca.SX.sym("omega")
+    f = model.f(x, omega, p_nom)
+    g_u = model.g_u(x, p_nom)
+    system = ControlAffineSystem(x=x, f=f, g=g_u, w=omega, w_name="omega")
+    c = cfg.controller
+    settings = ADPSettings(Q=c.Q, R=c.R, alpha1=c.alpha1, alpha2=c.alpha2,
+                           probe_amplitude=c.probe_amplitude, probe_frequencies=c.probe_frequencies,
+                           probe_t_end=c.probe_t_end, stabilizing_switch=c.stabilizing_switch,
+                           weight_bound=c.weight_bound)
+    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=settings)
+    g_d = np.vstack([np.zeros((2, 2)), np.eye(2)])
+    if c.compensate_nominal:
+        # observer model ẋ = f + g_d d_nominal + g_u u + g_d d_rest: d_nominal enters as a
+        # measured signal, the observer estimates d_rest only
+        w_obs = ca.SX.sym("w_obs", 3)
+        f_obs = ca.substitute(f, omega, w_obs[0]) + ca.mtimes(ca.DM(g_d), w_obs[1:3])
+        g_obs = g_u
+        obs_system = ControlAffineSystem(x=x, f=f_obs, g=g_obs, w=w_obs, w_name="w_obs")
+    else:
+        obs_system = system
+    observer = DisturbanceObserver(system=obs_system, g_d=g_d, gain=c.observer_gain)
+    return adp, observer
+
+
+@dataclass(frozen=True)
+class StepFunctions:
+    """Named CasADi functions of one closed loop."""
+
+    rhs: ca.Function        # (z, t) -> (z_dot, tau, u_r, x, d_hat, det_kappa, omega)
+    step: ca.Function       # (z, t, dt) -> (z_next, monitor)
+    signals: ca.Function    # t -> (ref, slip_rate, slip_acc, tau_d)
+
+
+class WMRClosedLoop:
+    """Closed loop of one scenario.
+
+    Parameters
+    ----------
+    config : ScenarioConfig
+    jit : bool
+        Compile the RK4 step to native code with CasADi's JIT (the system C compiler ``cc`` via
+        CasADi's "shell" compiler, ``-O1``; about 0.5 s once, then ~10x faster than CasADi's
+        virtual machine).  ``False`` uses the virtual machine.  A missing compiler is an error,
+        not a silent fallback.
+    """
+
+    JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
+
+    def __init__(self, config: ScenarioConfig, *, jit: bool = True):
+        if not isinstance(config, ScenarioConfig):
+            from wmr_symbolic.errors import WMRTypeError
+            raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
+        self.config = config
+        self.jit = bool(jit)
+        self.model = build_model()
+        self.adp, self.observer = controller_parts(config)
+        self.fns = self._build()
+
+    # ------------------------------------------------------------------ construction
+    def _build(self) -> StepFunctions:
+        cfg, m = self.config, self.model
+        p_true = ca.DM(cfg.plant_params.vector())
+        p_nom = ca.DM(cfg.params.vector())
+        t = ca.SX.sym("t")
+        ref = cfg.reference.expression(t)
+        sr, sa, td = cfg.disturbance.expression(t)
+        signals = ca.Function("signals", [t], [ref, sr, sa, td], ["t"],
+                              ["ref", "slip_rate", "slip_acc", "tau_d"])
+        z = ca.SX.sym("z", NZ)
+        xp, W, eta = z[0:5], z[5:15], z[15:17]
+        x = m.error_state(xp, ref, sr, p_true)
+        omega = m.yaw_rate(xp, sr, p_true)
+        u_r = self.adp.policy(x, W, omega)
+        w_obs = omega
+        if cfg.controller.compensate_nominal:
+            w_obs = ca.vertcat(omega, m.d_nominal(xp, ref, p_nom))
+        d_hat = self.observer.d_hat(x, eta)
+        u_d = self.observer.compensation(x, d_hat, w_obs)
+        tau = u_r + u_d + self.adp.probe(t)
+        xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
+        W_dot = self.adp.weight_rate(x, W, omega)
+        eta_dot = self.observer.eta_rate(x, tau, eta, w_obs)
+        Q, R = ca.DM(cfg.controller.Q), ca.DM(cfg.controller.R)
+        J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
+        z_dot = ca.vertcat(xp_dot, W_dot, eta_dot, J_dot)
+        det_k = m.det_kappa(x, p_nom)
+        mon = ca.vertcat(tau, u_r, x, d_hat, det_k, omega)
+        rhs = ca.Function("closed_loop_rhs", [z, t], [z_dot, mon], ["z", "t"], ["z_dot", "monitor"])
+        dt = ca.SX.sym("dt")
+        k1, mon0 = rhs(z, t)
+        k2, _ = rhs(z + dt / 2 * k1, t + dt / 2)
+        k3, _ = rhs(z + dt / 2 * k2, t + dt / 2)
+        k4, _ = rhs(z + dt * k3, t + dt)
+        z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
+                           ["z_next", "monitor"], self.JIT_OPTIONS if self.jit else {})
+        return StepFunctions(rhs=rhs, step=step, signals=signals)
+
+    def z0(self) -> np.ndarray:
+        """Initial simulation state (pose, wheel speeds, W0, η0 so that d̂(0) = d_hat0, J = 0)."""
+        cfg = self.config
+        xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
+        ref0, sr0, _, _ = self.fns.signals(0.0)
+        x0 = np.array(self.model.error_state(xp0, ref0, sr0, cfg.plant_params.vector())).ravel()
+        eta0 = self.observer.eta0_for(x0=x0, d_hat0=np.array(cfg.d_hat0))
+        return np.r_[xp0, cfg.W0, np.ravel(eta0), 0.0]
+
+    @cached_property
+    def horizon(self) -> ca.Function:
+        """The RK4 step folded over ``config.steps`` steps (time loop inside CasADi)."""
+        return self.fns.step.mapaccum("closed_loop_horizon", self.config.steps, [0], [0])
+
+    # ------------------------------------------------------------------ simulation
+    def simulate(self, *, progress=None):
+        """Run the fixed-step closed loop; returns a :class:`~wmr_symbolic.results.SimulationResult`.
+
+        The horizon is evaluated in chunks of at most 5000 steps (one compiled ``mapaccum`` per
+        chunk length) so that a progress callback can be called; failure checks run on every
+        sample afterwards.
+        """
+        from wmr_symbolic.results import SimulationResult
+        cfg = self.config
+        steps, dt = cfg.steps, cfg.dt
+        chunk = min(steps, 5000)
+        fold = self.fns.step.mapaccum("closed_loop_chunk", chunk, [0], [0])
+        z = self.z0()
+        zs, mons = [], []
+        t0 = time.perf_counter()
+        done = 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            f = fold if n == chunk else self.fns.step.mapaccum("closed_loop_tail", n, [0], [0])
+            tgrid = (done + np.arange(n)) * dt
+            zn, mon = f(z, ca.DM(tgrid).T, dt)
+            zn, mon = np.array(zn), np.array(mon)
+            zs.append(zn)
+            mons.append(mon)
+            z = zn[:, -1]
+            done += n
+            if progress is not None:
+                progress(done, steps)
+            if not np.all(np.isfinite(z)):
+                break
+        wall = time.perf_counter() - t0
+        Z = np.hstack([self.z0()[:, None]] + zs)
+        MON = np.hstack(mons)
+        return SimulationResult.from_run(loop=self, Z=Z, MON=MON, wall_time=wall, method="rk4")
+
+    def simulate_cvodes(self, *, t_final=None, rtol=1e-9, atol=1e-9, samples=None):
+        """Adaptive-step reference solution (CVODES) sampled on the fixed-step grid.
+
+        Returns the state matrix ``(NZ, K)`` at ``t = 0, dt, ...`` up to ``t_final``.
+        """
+        cfg = self.config
+        t_final = cfg.t_final if t_final is None else t_final
+        z = ca.SX.sym("z", NZ)
+        t = ca.SX.sym("t")
+        zdot, _ = self.fns.rhs(z, t)
+        dae = {"x": ca.vertcat(z, t), "ode": ca.vertcat(zdot, 1)}
+        k = int(round(t_final / cfg.dt)) if samples is None else samples
+        grid = np.linspace(0.0, t_final, k + 1)[1:]
+        integ = ca.integrator("cvodes_ref", "cvodes", dae, 0.0, grid,
+                              {"abstol": atol, "reltol": rtol, "max_num_steps": 10 ** 7})
+        out = np.array(integ(x0=np.r_[self.z0(), 0.0])["xf"])[:NZ]
+        return np.hstack([self.z0()[:, None], out])
+
+
+def check_failures(*, t, Z, MON, config: ScenarioConfig):
+    """Find the first failure in a simulated trajectory.
+
+    Returns
+    -------
+    (int, NumericalFailure or None)
+        The number of valid samples and the failure (cause ``non_finite_state``,
+        ``singular_kappa`` or ``torque_bound``) naming the time, state and cause.
+    """
+    K = Z.shape[1]
+    L = config.params.L
+    c = config.controller
+    finite = np.all(np.isfinite(Z), axis=0)
+    mon_finite = np.r_[np.all(np.isfinite(MON), axis=0), True]
+    e_p1 = np.r_[MON[4, :], np.nan]
+    tau = np.r_[np.abs(MON[0:2, :]).max(axis=0), 0.0] if MON.size else np.zeros(K)
+    events = []
+    bad = np.flatnonzero(~(finite & mon_finite))
+    if bad.size:
+        events.append((bad[0], "non_finite_state", "the closed-loop state or controller output "
+                       "turned non-finite"))
+    sing = np.flatnonzero(np.abs(e_p1[:K - 1] + L) < c.kappa_margin)
+    if sing.size:
+        events.append((sing[0], "singular_kappa", f"|e_p1 + L| < kappa_margin = {c.kappa_margin:g} m "
+                       f"(det kappa near 0; L = {L:g} m)"))
+    over = np.flatnonzero(tau[:K - 1] > c.torque_bound)
+    if over.size:
+        events.append((over[0], "torque_bound", f"|tau| = {tau[over[0]]:.4g} N m exceeds "
+                       f"torque_bound = {c.torque_bound:g} N m"))
+    if not events:
+        return K, None
+    k, cause, why = min(events, key=lambda e: e[0])
+    k_valid = max(int(k), 1)
+    state = Z[:5, max(k_valid - 1, 0)]
+    where = "plant" if cause == "non_finite_state" else "controller"
+    return k_valid, NumericalFailure(cause, why, time=float(t[k]), where=where,
+                                     state=state if np.all(np.isfinite(state)) else None)

@@ -1,0 +1,281 @@
+"""Closed-loop results: a documented object with metrics, save/load (NPZ + JSON) and plots."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.errors import ConfigError
+
+CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
+
+METRIC_KEYS = {
+    "status": "'ok' or the failure cause (non_finite_state, singular_kappa, torque_bound)",
+    "failure": "message of the failure (time, place, cause) or null",
+    "t_end": "last valid simulated time [s]",
+    "convergence_time": "first time after which |e_p| stays below 0.02 m [s]; null if never",
+    "final_error": "|e_p| at the last valid sample [m]",
+    "rms_error_after_convergence": "RMS of |e_p| after convergence_time [m]; null if never",
+    "max_error_after_convergence": "max of |e_p| after convergence_time [m]; null if never",
+    "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run",
+    "peak_torque": "max |tau_i| over the run [N m]",
+    "observer_error_rms": "RMS of |d_hat - d| over the run (d known in simulation)",
+    "observer_error_rms_last_10s": "RMS of |d_hat - d| over the last 10 s",
+    "final_weights": "critic weights W at the end (quadratic basis, see wmr_symbolic.basis)",
+    "wall_time": "wall-clock time of the closed-loop integration [s]",
+    "realtime_factor": "simulated seconds per wall-clock second",
+    "method": "integrator: rk4 (fixed step) or cvodes",
+    "dt": "fixed step [s]",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Result of one closed-loop run.
+
+    Arrays have one row per sample ``t = 0, dt, ..., t_end`` (K samples); controller outputs are
+    given at the same samples (the last sample repeats the previous controller output).
+
+    Attributes
+    ----------
+    name : str
+        Scenario name.
+    t : ndarray (K,)
+        Time [s].
+    xp : ndarray (K, 5)
+        Plant state (x_M, y_M, θ, φ̇_R, φ̇_L).
+    W : ndarray (K, 10)
+        Critic weights.
+    eta : ndarray (K, 2)
+        Observer state.
+    J : ndarray (K,)
+        Accumulated cost.
+    x : ndarray (K, 4)
+        Error state (e_p, x2).
+    tau, u_r, d_hat, d : ndarray (K, 2)
+        Applied torque, optimal part, disturbance estimate, true lumped disturbance.
+    ref : ndarray (K, 6)
+        Reference (x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T).
+    pose_rate : ndarray (K, 3)
+        (ẋ_M, ẏ_M, θ̇).
+    status : str
+        ``"ok"`` or the failure cause; see :data:`METRIC_KEYS`.
+    metrics : dict
+        See :data:`METRIC_KEYS`.
+    config : dict
+        The scenario configuration.
+    """
+
+    name: str
+    t: np.ndarray
+    xp: np.ndarray
+    W: np.ndarray
+    eta: np.ndarray
+    J: np.ndarray
+    x: np.ndarray
+    tau: np.ndarray
+    u_r: np.ndarray
+    d_hat: np.ndarray
+    d: np.ndarray
+    ref: np.ndarray
+    pose_rate: np.ndarray
+    status: str
+    metrics: dict
+    config: dict = field(repr=False)
+
+    ARRAYS = ("t", "xp", "W", "eta", "J", "x", "tau", "u_r", "d_hat", "d", "ref", "pose_rate")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_run(cls, *, loop, Z, MON, wall_time, method):
+        from wmr_symbolic.closedloop import check_failures
+        cfg = loop.config
+        K_all = Z.shape[1]
+        t = np.arange(K_all) * cfg.dt
+        K, failure = check_failures(t=t, Z=Z, MON=MON, config=cfg)
+        Z = Z[:, :K]
+        t = t[:K]
+        M = MON[:, :K]
+        if M.shape[1] < K:   # controller output at the final sample: repeat the last one
+            M = np.hstack([M, M[:, -1:]])
+        sig = loop.fns.signals.map(K)
+        ref, sr, sa, td = (np.array(a) for a in sig(ca.DM(t).T))
+        p_true = cfg.plant_params.vector()
+        xp = Z[:5]
+        d = np.array(loop.model.d.map(K)(xp, ref, sr, sa, td, p_true))
+        pose_rate = np.array(loop.model.pose_rate.map(K)(xp, sr, p_true))
+        res = dict(t=t, xp=xp.T, W=Z[5:15].T, eta=Z[15:17].T, J=Z[17], x=M[4:8].T, tau=M[0:2].T,
+                   u_r=M[2:4].T, d_hat=M[8:10].T, d=d.T, ref=ref.T, pose_rate=pose_rate.T)
+        status = "ok" if failure is None else failure.cause
+        metrics = compute_metrics(res, status=status, failure=failure, wall_time=wall_time,
+                                  method=method, dt=cfg.dt)
+        return cls(name=cfg.name, status=status, metrics=metrics, config=cfg.to_dict(), **res)
+
+    # ------------------------------------------------------------------ save / load
+    def save(self, path) -> tuple[Path, Path]:
+        """Write ``<path>.npz`` (arrays) and ``<path>.json`` (name, status, metrics, config)."""
+        path = Path(path)
+        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
+        np.savez(npz, **{k: getattr(self, k) for k in self.ARRAYS})
+        js.write_text(json.dumps({"name": self.name, "status": self.status, "metrics": self.metrics,
+                                  "config": self.config, "arrays": list(self.ARRAYS)},
+                                 indent=2, sort_keys=True, allow_nan=False) + "\n")
+        return npz, js
+
+    @classmethod
+    def load(cls, path) -> "SimulationResult":
+        """Load a result written by :meth:`save` (``path`` with or without suffix)."""
+        path = Path(path)
+        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
+        for p in (npz, js):
+            if not p.is_file():
+                raise ConfigError(f"result {str(path)!r}: expected file {str(p)!r}, found none")
+        meta = json.loads(js.read_text())
+        with np.load(npz) as data:
+            arrays = {k: data[k] for k in cls.ARRAYS}
+        return cls(name=meta["name"], status=meta["status"], metrics=meta["metrics"],
+                   config=meta["config"], **arrays)
+
+    # ------------------------------------------------------------------ plots
+    def plot_trajectory(self, ax=None):
+        """xy trajectory of the tracked point and of M against the reference (Figures 3/5)."""
+        import matplotlib.pyplot as plt
+        ax = ax or plt.subplots(figsize=(5.5, 5))[1]
+        L = self.config["params"]["L"]
+        th = self.xp[:, 2]
+        px, py = self.xp[:, 0] + L * np.cos(th), self.xp[:, 1] + L * np.sin(th)
+        ax.plot(self.ref[:, 0], self.ref[:, 1], "k--", lw=1.2, label="reference T")
+        ax.plot(px, py, "C0", lw=1.5, label=f"tracked point P (L = {L:g} m)")
+        if L > 0:
+            ax.plot(self.xp[:, 0], self.xp[:, 1], "C1", lw=0.8, alpha=0.7, label="axle midpoint M")
+        ax.plot(px[0], py[0], "C0o")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.axis("equal")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+        ax.set_title(f"{self.name}: trajectory")
+        return ax
+
+    def _axes(self, n, title):
+        import matplotlib.pyplot as plt
+        fig, axs = plt.subplots(n, 1, figsize=(7, 1.8 * n + 0.6), sharex=True, squeeze=False)
+        axs = axs[:, 0]
+        axs[0].set_title(title)
+        axs[-1].set_xlabel("t [s]")
+        for a in axs:
+            a.grid(alpha=0.3)
+        return fig, axs
+
+    def plot_position_errors(self):
+        """Position errors in x, y, θ (world frame) and e_p (Figures 4a/6a)."""
+        L = self.config["params"]["L"]
+        th = self.xp[:, 2]
+        ex = self.ref[:, 0] - (self.xp[:, 0] + L * np.cos(th))
+        ey = self.ref[:, 1] - (self.xp[:, 1] + L * np.sin(th))
+        th_ref = np.unwrap(np.arctan2(self.ref[:, 3], self.ref[:, 2]))
+        eth = np.angle(np.exp(1j * (th_ref - th)))
+        fig, axs = self._axes(3, f"{self.name}: position tracking errors")
+        axs[0].plot(self.t, ex, label="x_T − x_P")
+        axs[0].plot(self.t, ey, label="y_T − y_P")
+        axs[0].set_ylabel("[m]")
+        axs[0].legend(fontsize=8)
+        axs[1].plot(self.t, self.x[:, 0], label="e_p1")
+        axs[1].plot(self.t, self.x[:, 1], label="e_p2")
+        axs[1].axhline(CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
+        axs[1].axhline(-CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
+        axs[1].set_ylabel("[m]")
+        axs[1].legend(fontsize=8)
+        axs[2].plot(self.t, eth, label="θ_T − θ")
+        axs[2].set_ylabel("[rad]")
+        axs[2].legend(fontsize=8)
+        tc = self.metrics.get("convergence_time")
+        if tc is not None:
+            for a in axs:
+                a.axvline(tc, color="C3", lw=0.8, ls="--")
+        return fig
+
+    def plot_velocity_errors(self):
+        """Linear and angular velocity errors against the reference (Figures 4b/6b)."""
+        vx, vy = self.ref[:, 2], self.ref[:, 3]
+        ax_, ay_ = self.ref[:, 4], self.ref[:, 5]
+        speed_ref = np.hypot(vx, vy)
+        omega_ref = (vx * ay_ - vy * ax_) / np.maximum(speed_ref ** 2, 1e-12)
+        th = self.xp[:, 2]
+        beta = self.pose_rate[:, 0] * np.cos(th) + self.pose_rate[:, 1] * np.sin(th)
+        fig, axs = self._axes(2, f"{self.name}: velocity errors")
+        axs[0].plot(self.t, speed_ref - beta)
+        axs[0].set_ylabel("v_T − β [m/s]")
+        axs[1].plot(self.t, omega_ref - self.pose_rate[:, 2])
+        axs[1].set_ylabel("ω_T − ω [rad/s]")
+        return fig
+
+    def plot_weights(self):
+        """Critic weights over time."""
+        from wmr_symbolic.basis import quadratic_basis
+        labels = quadratic_basis(4).labels
+        fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ")
+        for i in range(self.W.shape[1]):
+            axs[0].plot(self.t, self.W[:, i], label=labels[i])
+        axs[0].legend(fontsize=7, ncol=5)
+        return fig
+
+    def plot_disturbance(self):
+        """Observer estimate d̂ against the true lumped disturbance d."""
+        fig, axs = self._axes(2, f"{self.name}: disturbance estimate")
+        for i in range(2):
+            axs[i].plot(self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1}")
+            axs[i].plot(self.t, self.d_hat[:, i], "C3--", lw=1.0, label=f"d̂_{i + 1}")
+            axs[i].legend(fontsize=8)
+        return fig
+
+    def plot_torques(self):
+        fig, axs = self._axes(1, f"{self.name}: wheel torques")
+        axs[0].plot(self.t, self.tau[:, 0], label="τ_R")
+        axs[0].plot(self.t, self.tau[:, 1], label="τ_L")
+        axs[0].set_ylabel("[N m]")
+        axs[0].legend(fontsize=8)
+        return fig
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(a ** 2))) if a.size else None
+
+
+def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dict:
+    """Metrics of :data:`METRIC_KEYS` from the arrays of a run (all finite by construction)."""
+    t = res["t"]
+    err = np.hypot(res["x"][:, 0], res["x"][:, 1])
+    outside = np.flatnonzero(err >= CONVERGENCE_RADIUS)
+    if outside.size == 0:
+        tc = 0.0
+    elif outside[-1] + 1 < t.size and status == "ok":
+        tc = float(t[outside[-1] + 1])
+    else:
+        tc = None
+    after = err[t >= tc] if tc is not None else np.array([])
+    obs_err = np.linalg.norm(res["d_hat"] - res["d"], axis=1)
+    last = t >= t[-1] - 10.0
+    sim_time = float(t[-1])
+    return {
+        "status": status,
+        "failure": None if failure is None else str(failure),
+        "t_end": sim_time,
+        "convergence_time": tc,
+        "final_error": float(err[-1]),
+        "rms_error_after_convergence": _rms(after),
+        "max_error_after_convergence": float(after.max()) if after.size else None,
+        "cost": float(res["J"][-1]),
+        "peak_torque": float(np.abs(res["tau"]).max()),
+        "observer_error_rms": _rms(obs_err),
+        "observer_error_rms_last_10s": _rms(obs_err[last]),
+        "final_weights": [float(w) for w in res["W"][-1]],
+        "wall_time": float(wall_time),
+        "realtime_factor": float(sim_time / wall_time) if wall_time > 0 else None,
+        "method": method,
+        "dt": dt,
+    }

@@ -1,0 +1,357 @@
+"""Closed-loop scenarios: reference, disturbance/slip profiles, controller settings, from TOML.
+
+A scenario is a frozen :class:`ScenarioConfig`.  The built-in ones (:data:`BUILTIN`) are what
+``wmr all`` runs; ``wmr simulate --config FILE`` starts from a built-in scenario (``base = NAME``)
+and overrides any key.  Unknown keys are rejected by name.
+
+TOML layout (every key optional except where noted)::
+
+    base = "circle_disturbed"        # built-in scenario to start from (default: line_nominal)
+    name = "my_run"
+    t_final = 30.0                   # [s]
+    dt = 0.001                       # [s] fixed step (1 kHz)
+    [reference]   kind = "line" | "circle" | "switch", speed, radius, heading, start, switch_time
+    [initial]     pose = [x_M, y_M, theta], wheel_speeds = [.., ..], weights = [...10...],
+                  d_hat = [.., ..]
+    [controller]  Q_diag = [4 values], R_diag = [2 values], alpha1, alpha2, observer_gain,
+                  compensate_nominal, stabilizing_switch, probe_amplitude, probe_frequencies,
+                  probe_t_end, weight_bound, torque_bound, kappa_margin
+    [disturbance] tau_d = [amp_R, amp_L], tau_d_frequency, slip_long = [amp_R, amp_L],
+                  slip_lat, slip_frequency, onset
+    [params]      robot parameters of the controller's nominal model (WMRParams keys)
+    [plant_scale] factors on the plant's true parameters (model error), e.g. m_G = 1.2
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.checks import as_array, check_real
+from wmr_symbolic.errors import ConfigError, ParameterError, WMRTypeError
+from wmr_symbolic.params import PARAM_NAMES, WMRParams, load_toml
+
+
+def _tuple(value, name, n):
+    return tuple(float(v) for v in as_array(value, name, (n,)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReferenceSpec:
+    """Desired trajectory of the tracked point.
+
+    Parameters
+    ----------
+    kind : {"line", "circle", "switch"}
+        ``line``: straight line from ``start`` with ``heading`` [rad] at ``speed`` [m/s];
+        ``circle``: counter-clockwise circle of ``radius`` [m] starting at ``start`` with
+        tangent ``heading``; ``switch``: the line until ``switch_time`` [s], then the circle
+        (tangent to the line at the switch, so position and velocity are continuous and the
+        acceleration jumps: a change of the desired trajectory mid-run).
+    """
+
+    kind: str = "line"
+    speed: float = 0.5
+    radius: float = 2.0
+    heading: float = 0.0
+    start: tuple = (0.0, 0.0)
+    switch_time: float = 15.0
+
+    def __post_init__(self):
+        if self.kind not in ("line", "circle", "switch"):
+            raise ConfigError(f"reference.kind: expected 'line', 'circle' or 'switch', found {self.kind!r}")
+        object.__setattr__(self, "speed", check_real(self.speed, "reference.speed", positive=True))
+        object.__setattr__(self, "radius", check_real(self.radius, "reference.radius", positive=True))
+        object.__setattr__(self, "heading", check_real(self.heading, "reference.heading"))
+        object.__setattr__(self, "start", _tuple(self.start, "reference.start", 2))
+        object.__setattr__(self, "switch_time",
+                           check_real(self.switch_time, "reference.switch_time", positive=True))
+
+    def expression(self, t):
+        """(x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T) as a CasADi expression of the time symbol ``t``."""
+        v, R, psi = self.speed, self.radius, self.heading
+        x0, y0 = self.start
+        e = np.array([np.cos(psi), np.sin(psi)])
+        n = np.array([-np.sin(psi), np.cos(psi)])
+
+        def line(tt):
+            return ca.vertcat(x0 + v * tt * e[0], y0 + v * tt * e[1])
+
+        def circle(tt, origin):
+            w = v / R
+            c = origin + R * n
+            ang = w * tt
+            return ca.vertcat(c[0] - R * (n[0] * ca.cos(ang) - e[0] * ca.sin(ang)),
+                              c[1] - R * (n[1] * ca.cos(ang) - e[1] * ca.sin(ang)))
+
+        if self.kind == "line":
+            pos = line(t)
+        elif self.kind == "circle":
+            pos = circle(t, np.array([x0, y0]))
+        else:
+            ts = self.switch_time
+            origin = np.array([x0, y0]) + v * ts * e
+            pos = ca.if_else(t < ts, line(t), circle(t - ts, origin))
+        vel = ca.jacobian(pos, t)
+        acc = ca.jacobian(vel, t)
+        return ca.vertcat(pos, vel, acc)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DisturbanceSpec:
+    """External torque disturbance and wheel slip, switched on smoothly at ``onset`` [s].
+
+    τ_d = s(t) (A_R sin(ω_d t), A_L cos(ω_d t)) [N m];
+    μ̇ = s(t) (B_R sin(ω_s t), B_L sin(ω_s t + 1)) [m/s], δ̇ = s(t) C sin(0.5 ω_s t) [m/s],
+    with the smooth onset s(t) = 1 − exp(−(t − onset)²) for t > onset, 0 before.
+    All zero (default) is the nominal case.
+    """
+
+    tau_d: tuple = (0.0, 0.0)
+    tau_d_frequency: float = 1.0
+    slip_long: tuple = (0.0, 0.0)
+    slip_lat: float = 0.0
+    slip_frequency: float = 0.5
+    onset: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "tau_d", _tuple(self.tau_d, "disturbance.tau_d", 2))
+        object.__setattr__(self, "slip_long", _tuple(self.slip_long, "disturbance.slip_long", 2))
+        for name in ("tau_d_frequency", "slip_frequency"):
+            object.__setattr__(self, name, check_real(getattr(self, name), f"disturbance.{name}",
+                                                      positive=True))
+        object.__setattr__(self, "slip_lat", check_real(self.slip_lat, "disturbance.slip_lat"))
+        object.__setattr__(self, "onset", check_real(self.onset, "disturbance.onset",
+                                                     nonnegative=True))
+
+    @property
+    def active(self) -> bool:
+        return any(self.tau_d) or any(self.slip_long) or self.slip_lat != 0
+
+    def expression(self, t):
+        """(slip_rate (3), slip_acc (3), tau_d (2)) as CasADi expressions of ``t``."""
+        dt_on = t - self.onset
+        s = ca.if_else(dt_on > 0, 1 - ca.exp(-dt_on ** 2), 0)
+        wd, ws = self.tau_d_frequency, self.slip_frequency
+        tau_d = s * ca.vertcat(self.tau_d[0] * ca.sin(wd * t), self.tau_d[1] * ca.cos(wd * t))
+        slip_rate = s * ca.vertcat(self.slip_long[0] * ca.sin(ws * t),
+                                   self.slip_long[1] * ca.sin(ws * t + 1),
+                                   self.slip_lat * ca.sin(0.5 * ws * t))
+        slip_acc = ca.jacobian(slip_rate, t)
+        return slip_rate, slip_acc, tau_d
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerSettings:
+    """ADP + observer settings of the WMR closed loop.
+
+    Parameters
+    ----------
+    Q_diag : 4 floats
+        Diagonal of Q in r = xᵀQx + u_rᵀRu_r (x = (e_p, x2)).
+    R_diag : 2 floats
+        Diagonal of R.
+    alpha1, alpha2 : float
+        Learning rate and stabilizing gain of (18) (paper: 0.25, 0.01).
+    observer_gain : float
+        k of the default observer design ρ(x) = k x2, so h = [0, kI] and h g_d = k I [1/s].
+    compensate_nominal : bool
+        Beyond the paper: compensate d_nominal (the part of d known from the model) and let the
+        observer estimate only the rest.  Default False (the paper's observer for all of d).
+    stabilizing_switch, probe_amplitude, probe_frequencies, probe_t_end, weight_bound :
+        Options of :class:`wmr_symbolic.adp.ADPSettings` beyond the paper (off by default).
+    torque_bound : float
+        A run stops with status ``torque_bound`` when |τ_i| exceeds this [N m].
+    kappa_margin : float
+        A run stops with status ``singular_kappa`` when |e_p1 + L| < kappa_margin [m], i.e.
+        |det κ| < r² kappa_margin / (2b).
+    """
+
+    Q_diag: tuple = (20.0, 20.0, 1.0, 1.0)
+    R_diag: tuple = (0.01, 0.01)
+    alpha1: float = 0.25
+    alpha2: float = 0.01
+    observer_gain: float = 20.0
+    compensate_nominal: bool = False
+    stabilizing_switch: bool = False
+    probe_amplitude: float = 0.0
+    probe_frequencies: tuple = ()
+    probe_t_end: float = 0.0
+    weight_bound: float | None = None
+    torque_bound: float = 100.0
+    kappa_margin: float = 0.01
+
+    def __post_init__(self):
+        q = _tuple(self.Q_diag, "controller.Q_diag", 4)
+        rr = _tuple(self.R_diag, "controller.R_diag", 2)
+        for name, vals in (("Q_diag", q), ("R_diag", rr)):
+            if min(vals) <= 0:
+                raise ParameterError(f"controller.{name}: expected entries > 0, found {list(vals)}")
+        object.__setattr__(self, "Q_diag", q)
+        object.__setattr__(self, "R_diag", rr)
+        object.__setattr__(self, "alpha1", check_real(self.alpha1, "controller.alpha1", positive=True))
+        object.__setattr__(self, "alpha2", check_real(self.alpha2, "controller.alpha2", nonnegative=True))
+        object.__setattr__(self, "observer_gain",
+                           check_real(self.observer_gain, "controller.observer_gain", positive=True))
+        for name in ("compensate_nominal", "stabilizing_switch"):
+            if not isinstance(getattr(self, name), bool):
+                raise WMRTypeError(f"controller.{name}: expected true or false, found "
+                                   f"{getattr(self, name)!r}")
+        object.__setattr__(self, "probe_frequencies",
+                           tuple(check_real(f, "controller.probe_frequencies", positive=True)
+                                 for f in self.probe_frequencies))
+        object.__setattr__(self, "probe_amplitude", check_real(
+            self.probe_amplitude, "controller.probe_amplitude", nonnegative=True))
+        object.__setattr__(self, "probe_t_end", check_real(
+            self.probe_t_end, "controller.probe_t_end", nonnegative=True))
+        if self.weight_bound is not None:
+            object.__setattr__(self, "weight_bound", check_real(
+                self.weight_bound, "controller.weight_bound", positive=True))
+        object.__setattr__(self, "torque_bound",
+                           check_real(self.torque_bound, "controller.torque_bound", positive=True))
+        object.__setattr__(self, "kappa_margin",
+                           check_real(self.kappa_margin, "controller.kappa_margin", positive=True))
+
+    @property
+    def Q(self) -> np.ndarray:
+        return np.diag(self.Q_diag)
+
+    @property
+    def R(self) -> np.ndarray:
+        return np.diag(self.R_diag)
+
+
+#: Default initial critic weights (quadratic basis of x, see wmr_symbolic.basis): V0 = xᵀP0x with
+#: P0 = diag(1, 1, 1, 1), i.e. W0 = 1 on the squares, 0 on the cross terms.  A deliberately
+#: uninformed start (not the LQR solution) so that learning is visible.
+DEFAULT_W0 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScenarioConfig:
+    """Everything one closed-loop run needs (see the module docstring for the TOML form)."""
+
+    name: str
+    t_final: float = 30.0
+    dt: float = 0.001
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    pose0: tuple = (-0.5, -0.5, 0.0)
+    wheel_speeds0: tuple = (0.0, 0.0)
+    W0: tuple = DEFAULT_W0
+    d_hat0: tuple = (0.0, 0.0)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    disturbance: DisturbanceSpec = field(default_factory=DisturbanceSpec)
+    params: WMRParams = field(default_factory=WMRParams)
+    plant_scale: tuple = ()   # ((name, factor), ...)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"name: expected a non-empty string, found {self.name!r}")
+        object.__setattr__(self, "t_final", check_real(self.t_final, "t_final", positive=True))
+        object.__setattr__(self, "dt", check_real(self.dt, "dt", positive=True))
+        steps = round(self.t_final / self.dt)
+        if abs(steps * self.dt - self.t_final) > 1e-9 * self.t_final:
+            raise ParameterError(f"t_final: expected an integer multiple of dt = {self.dt:g}, "
+                                 f"found {self.t_final:g}")
+        object.__setattr__(self, "pose0", _tuple(self.pose0, "initial.pose", 3))
+        object.__setattr__(self, "wheel_speeds0", _tuple(self.wheel_speeds0, "initial.wheel_speeds", 2))
+        object.__setattr__(self, "W0", _tuple(self.W0, "initial.weights", 10))
+        object.__setattr__(self, "d_hat0", _tuple(self.d_hat0, "initial.d_hat", 2))
+        scale = dict(self.plant_scale)
+        unknown = sorted(set(scale) - set(PARAM_NAMES))
+        if unknown:
+            raise ConfigError(f"plant_scale: unknown parameter key(s) {', '.join(map(repr, unknown))}")
+        for k, v in scale.items():
+            check_real(v, f"plant_scale.{k}", positive=True)
+        object.__setattr__(self, "plant_scale", tuple(sorted((k, float(v)) for k, v in scale.items())))
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+    @property
+    def plant_params(self) -> WMRParams:
+        """True parameters of the simulated plant (nominal × plant_scale)."""
+        return self.params.replace(**{k: getattr(self.params, k) * v for k, v in self.plant_scale})
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["plant_scale"] = dict(self.plant_scale)
+        return d
+
+
+def _disturbed() -> DisturbanceSpec:
+    return DisturbanceSpec(tau_d=(1.0, 0.8), tau_d_frequency=1.0, slip_long=(0.03, 0.02),
+                           slip_lat=0.02, slip_frequency=0.5, onset=2.0)
+
+
+def _builtin():
+    line = ReferenceSpec(kind="line", speed=0.5, heading=0.0, start=(0.0, 0.0))
+    circle = ReferenceSpec(kind="circle", speed=0.5, radius=2.0, heading=0.0, start=(0.0, 0.0))
+    switch = ReferenceSpec(kind="switch", speed=0.5, radius=2.0, heading=0.0, start=(0.0, 0.0),
+                           switch_time=15.0)
+    out = {}
+    for ref_name, ref in (("line", line), ("circle", circle), ("switch", switch)):
+        out[f"{ref_name}_nominal"] = ScenarioConfig(name=f"{ref_name}_nominal", reference=ref)
+        out[f"{ref_name}_disturbed"] = ScenarioConfig(name=f"{ref_name}_disturbed", reference=ref,
+                                                      disturbance=_disturbed())
+    return out
+
+
+#: Built-in scenarios: {line, circle, switch} × {nominal, disturbed}.
+BUILTIN: dict[str, ScenarioConfig] = _builtin()
+
+_TOP_KEYS = {"base", "name", "t_final", "dt", "reference", "initial", "controller", "disturbance",
+             "params", "plant_scale"}
+_INITIAL_KEYS = {"pose": "pose0", "wheel_speeds": "wheel_speeds0", "weights": "W0",
+                 "d_hat": "d_hat0"}
+
+
+def _check_keys(table, allowed, where):
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table, found {type(table).__name__}")
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; expected some "
+                          f"of {', '.join(sorted(allowed))}")
+
+
+def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConfig:
+    """Build a scenario from a parsed TOML mapping (see the module docstring)."""
+    _check_keys(data, _TOP_KEYS, source)
+    base_name = data.get("base", "line_nominal")
+    if base_name not in BUILTIN:
+        raise ConfigError(f"{source}: base: expected one of {', '.join(BUILTIN)}, found {base_name!r}")
+    cfg = BUILTIN[base_name]
+    changes = {}
+    for key in ("name", "t_final", "dt"):
+        if key in data:
+            changes[key] = data[key]
+    sub = {"reference": ReferenceSpec, "controller": ControllerSettings,
+           "disturbance": DisturbanceSpec}
+    for key, cls in sub.items():
+        if key in data:
+            _check_keys(data[key], {f.name for f in fields(cls)}, f"{source}: [{key}]")
+            try:
+                changes[key] = replace(getattr(cfg, key), **data[key])
+            except TypeError as exc:
+                raise ConfigError(f"{source}: [{key}]: {exc}") from None
+    if "initial" in data:
+        _check_keys(data["initial"], _INITIAL_KEYS, f"{source}: [initial]")
+        for k, v in data["initial"].items():
+            changes[_INITIAL_KEYS[k]] = v
+    if "params" in data:
+        changes["params"] = WMRParams.from_mapping(data["params"], source=f"{source}: [params]")
+    if "plant_scale" in data:
+        _check_keys(data["plant_scale"], set(PARAM_NAMES), f"{source}: [plant_scale]")
+        changes["plant_scale"] = tuple(data["plant_scale"].items())
+    if "name" not in changes:
+        changes["name"] = cfg.name if not (set(data) - {"base"}) else f"{cfg.name}_custom"
+    return replace(cfg, **changes)
+
+
+def load_scenario(path) -> ScenarioConfig:
+    """Load a scenario TOML file (see the module docstring)."""
+    return scenario_from_mapping(load_toml(path, "config file"), source=f"config file {str(path)!r}")
