@@ -75,6 +75,9 @@ class WMRClosedLoop:
     Parameters
     ----------
     config : ScenarioConfig
+    policy : casadi.Function, optional
+        Replaces the critic's policy (19): ``(x) -> u_r`` or ``(x, omega) -> u_r`` (e.g. an LQR
+        or NMPC law); the critic is then frozen.
     jit : bool
         Compile the RK4 step to native code with CasADi's JIT (the system C compiler ``cc`` via
         CasADi's "shell" compiler, ``-O1``; about 0.5 s once, then ~10x faster than CasADi's
@@ -84,17 +87,57 @@ class WMRClosedLoop:
 
     JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
 
-    def __init__(self, config: ScenarioConfig, *, jit: bool = True):
+    def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None):
         if not isinstance(config, ScenarioConfig):
             from wmr_symbolic.errors import WMRTypeError
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
         self.config = config
         self.jit = bool(jit)
+        if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
+                                   or policy.size_out(0) != (2, 1)):
+            from wmr_symbolic.errors import WMRTypeError
+            raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
+                               f"found {policy!r}")
+        self.policy = policy
         self.model = build_model()
         self.adp, self.observer = controller_parts(config)
         self.fns = self._build()
 
     # ------------------------------------------------------------------ construction
+    def _controller(self) -> ca.Function:
+        """The controller as one function of what it measures (nominal parameters baked in).
+
+        ``controller(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)`` with
+        ``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)`` (pose, pose rate, wheel speeds).
+        """
+        cfg, m = self.config, self.model
+        p_nom = ca.DM(cfg.params.vector())
+        meas = ca.SX.sym("meas", 8)
+        ref = ca.SX.sym("ref", 6)
+        W = ca.SX.sym("W", 10)
+        eta = ca.SX.sym("eta", 2)
+        t = ca.SX.sym("t")
+        x = m.error_state_from_pose(meas[0:3], meas[3:6], ref, p_nom)
+        omega = meas[5]
+        if self.policy is None:
+            u_r = self.adp.policy(x, W, omega)
+        else:
+            u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
+        w_obs = omega
+        if cfg.controller.compensate_nominal:
+            xp_meas = ca.vertcat(meas[0:3], meas[6:8])
+            w_obs = ca.vertcat(omega, m.d_nominal(xp_meas, ref, p_nom))
+        d_hat = self.observer.d_hat(x, eta)
+        u_d = self.observer.compensation(x, d_hat, w_obs)
+        tau = u_r + u_d + self.adp.probe(t)
+        learning = cfg.controller.learning and self.policy is None
+        W_dot = self.adp.weight_rate(x, W, omega) if learning else ca.SX.zeros(10)
+        eta_dot = self.observer.eta_rate(x, tau, eta, w_obs)
+        return ca.Function("controller", [meas, ref, W, eta, t],
+                           [tau, W_dot, eta_dot, u_r, d_hat, x],
+                           ["meas", "ref", "W", "eta", "t"],
+                           ["tau", "W_dot", "eta_dot", "u_r", "d_hat", "x"])
+
     def _build(self) -> StepFunctions:
         cfg, m = self.config, self.model
         p_true = ca.DM(cfg.plant_params.vector())
@@ -104,25 +147,17 @@ class WMRClosedLoop:
         sr, sa, td = cfg.disturbance.expression(t)
         signals = ca.Function("signals", [t], [ref, sr, sa, td], ["t"],
                               ["ref", "slip_rate", "slip_acc", "tau_d"])
+        self.controller = self._controller()
         z = ca.SX.sym("z", NZ)
         xp, W, eta = z[0:5], z[5:15], z[15:17]
-        x = m.error_state(xp, ref, sr, p_true)
-        omega = m.yaw_rate(xp, sr, p_true)
-        u_r = self.adp.policy(x, W, omega)
-        w_obs = omega
-        if cfg.controller.compensate_nominal:
-            w_obs = ca.vertcat(omega, m.d_nominal(xp, ref, p_nom))
-        d_hat = self.observer.d_hat(x, eta)
-        u_d = self.observer.compensation(x, d_hat, w_obs)
-        tau = u_r + u_d + self.adp.probe(t)
+        meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
+        tau, W_dot, eta_dot, u_r, d_hat, x = self.controller(meas, ref, W, eta, t)
         xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
-        W_dot = self.adp.weight_rate(x, W, omega)
-        eta_dot = self.observer.eta_rate(x, tau, eta, w_obs)
         Q, R = ca.DM(cfg.controller.Q), ca.DM(cfg.controller.R)
         J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
         z_dot = ca.vertcat(xp_dot, W_dot, eta_dot, J_dot)
         det_k = m.det_kappa(x, p_nom)
-        mon = ca.vertcat(tau, u_r, x, d_hat, det_k, omega)
+        mon = ca.vertcat(tau, u_r, x, d_hat, det_k, meas[5])
         rhs = ca.Function("closed_loop_rhs", [z, t], [z_dot, mon], ["z", "t"], ["z_dot", "monitor"])
         dt = ca.SX.sym("dt")
         k1, mon0 = rhs(z, t)

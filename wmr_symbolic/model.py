@@ -15,6 +15,7 @@ Functions (inputs -> outputs)
 ``yaw_rate(xp, slip_rate, p) -> omega``
 ``error(xp, ref, p) -> e_p``  (3) for the tracked point P = M + L e.
 ``error_state(xp, ref, slip_rate, p) -> x``  x = (e_p, ė_p + λ e_p).
+``error_state_from_pose(pose, pose_rate, ref, p) -> x``  the same from a pose measurement.
 ``kappa(x, p) -> kappa``, ``det_kappa(x, p) -> det_kappa``
 ``xi1(x, xp, ref, slip_rate, p) -> xi1``
 ``M(p)``, ``Q(p)``, ``G(p)``, ``B(omega, p)``, ``C(omega, p)``, ``B_mu(omega, p)``
@@ -195,6 +196,14 @@ def build_model() -> WMRModel:
     f_true = ca.substitute(f_x, ca.vertcat(x, omega), ca.vertcat(x_true, om_true))
     g_u_true = ca.substitute(g_u_x, x, x_true)
     x_dot = f_true + ca.mtimes(g_u_true, tau) + ca.mtimes(cx(der.g_d), d_true)
+    # the error state from a measurement of pose and pose rate (what a controller sees):
+    # ė_p by automatic differentiation of e_p(pose, T) along (pose_rate, Ṫ)
+    pose = ca.SX.sym("pose", 3)
+    prate = ca.SX.sym("pose_rate", 3)
+    e_pose = ca.substitute(e_p, xp[0:3], pose)
+    e_pose_dot = (ca.mtimes(ca.jacobian(e_pose, pose), prate)
+                  + ca.mtimes(ca.jacobian(e_pose, ref[0:2]), ref[2:4]))
+    x_meas = ca.vertcat(e_pose, e_pose_dot + p[8] * e_pose)
     T_kin = cx(der.T_kin, {D.omega: om_true})
 
     expr = dict(xp_dot=xp_dot, pose_dot=pose_dot, omega=om_true, e_p=e_p, x=x_true, d=d_true,
@@ -211,6 +220,8 @@ def build_model() -> WMRModel:
     F["error"] = _fn("error", [("xp", xp), ("ref", ref), ("p", p)], [("e_p", e_p)])
     F["error_state"] = _fn("error_state", [("xp", xp), ("ref", ref), ("slip_rate", slip_rate),
                                            ("p", p)], [("x", x_true)])
+    F["error_state_from_pose"] = _fn("error_state_from_pose", [("pose", pose), ("pose_rate", prate),
+                                                               ("ref", ref), ("p", p)], [("x", x_meas)])
     F["kappa"] = _fn("kappa", [("x", x), ("p", p)], [("kappa", cx(der.kappa, ex))])
     F["det_kappa"] = _fn("det_kappa", [("x", x), ("p", p)], [("det_kappa", cx(der.det_kappa, ex))])
     F["xi1"] = _fn("xi1", [("x", x), ("xp", xp), ("ref", ref), ("slip_rate", slip_rate), ("p", p)],

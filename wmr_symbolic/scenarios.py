@@ -162,6 +162,8 @@ class ControllerSettings:
         observer estimate only the rest.  Default False (the paper's observer for all of d).
     stabilizing_switch, probe_amplitude, probe_frequencies, probe_t_end, weight_bound :
         Options of :class:`wmr_symbolic.adp.ADPSettings` beyond the paper (off by default).
+    learning : bool
+        False freezes the critic (Ẇ = 0): the policy (19) with fixed weights W0.
     torque_bound : float
         A run stops with status ``torque_bound`` when |τ_i| exceeds this [N m].
     kappa_margin : float
@@ -180,6 +182,7 @@ class ControllerSettings:
     probe_frequencies: tuple = ()
     probe_t_end: float = 0.0
     weight_bound: float | None = None
+    learning: bool = True
     torque_bound: float = 100.0
     kappa_margin: float = 0.01
 
@@ -195,7 +198,7 @@ class ControllerSettings:
         object.__setattr__(self, "alpha2", check_real(self.alpha2, "controller.alpha2", nonnegative=True))
         object.__setattr__(self, "observer_gain",
                            check_real(self.observer_gain, "controller.observer_gain", positive=True))
-        for name in ("compensate_nominal", "stabilizing_switch"):
+        for name in ("compensate_nominal", "stabilizing_switch", "learning"):
             if not isinstance(getattr(self, name), bool):
                 raise WMRTypeError(f"controller.{name}: expected true or false, found "
                                    f"{getattr(self, name)!r}")
