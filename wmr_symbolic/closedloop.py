@@ -124,11 +124,15 @@ class WMRClosedLoop:
         else:
             u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
         w_obs = omega
-        if cfg.controller.compensate_nominal:
-            xp_meas = ca.vertcat(meas[0:3], meas[6:8])
-            w_obs = ca.vertcat(omega, m.d_nominal(xp_meas, ref, p_nom))
         d_hat = self.observer.d_hat(x, eta)
-        u_d = self.observer.compensation(x, d_hat, w_obs)
+        d_comp = d_hat
+        if cfg.controller.compensate_nominal:
+            # u_d = −Z⁻¹(d_nominal + d̂): the known part from the model, the rest observed
+            xp_meas = ca.vertcat(meas[0:3], meas[6:8])
+            d_nom = m.d_nominal(xp_meas, ref, p_nom)
+            w_obs = ca.vertcat(omega, d_nom)
+            d_comp = d_hat + d_nom
+        u_d = self.observer.compensation(x, d_comp, w_obs)
         tau = u_r + u_d + self.adp.probe(t)
         learning = cfg.controller.learning and self.policy is None
         W_dot = self.adp.weight_rate(x, W, omega) if learning else ca.SX.zeros(10)

@@ -57,7 +57,9 @@ class SimulationResult:
     x : ndarray (K, 4)
         Error state (e_p, x2).
     tau, u_r, d_hat, d : ndarray (K, 2)
-        Applied torque, optimal part, disturbance estimate, true lumped disturbance.
+        Applied torque, optimal part, disturbance estimate, and the true value the observer
+        estimates: the lumped disturbance d of (6), or d − d_nominal when the controller
+        compensates d_nominal from the model.
     ref : ndarray (K, 6)
         Reference (x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T).
     pose_rate : ndarray (K, 3)
@@ -107,6 +109,9 @@ class SimulationResult:
         p_true = cfg.plant_params.vector()
         xp = Z[:5]
         d = np.array(loop.model.d.map(K)(xp, ref, sr, sa, td, p_true))
+        if cfg.controller.compensate_nominal:
+            # the observer estimates only what the model does not know: d − d_nominal
+            d = d - np.array(loop.model.d_nominal.map(K)(xp, ref, cfg.params.vector()))
         pose_rate = np.array(loop.model.pose_rate.map(K)(xp, sr, p_true))
         res = dict(t=t, xp=xp.T, W=Z[5:15].T, eta=Z[15:17].T, J=Z[17], x=M[4:8].T, tau=M[0:2].T,
                    u_r=M[2:4].T, d_hat=M[8:10].T, d=d.T, ref=ref.T, pose_rate=pose_rate.T)
@@ -229,7 +234,7 @@ class SimulationResult:
         fig, axs = self._axes(2, f"{self.name}: disturbance estimate")
         for i in range(2):
             axs[i].plot(self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1}")
-            axs[i].plot(self.t, self.d_hat[:, i], "C3--", lw=1.0, label=f"d̂_{i + 1}")
+            axs[i].plot(self.t, self.d_hat[:, i], "C3--", lw=1.0, label=rf"$\hat d_{i + 1}$")
             axs[i].legend(fontsize=8)
         return fig
 

@@ -1,0 +1,58 @@
+"""``wmr simulate --scenario NAME [--config FILE] [--out DIR]``."""
+
+from __future__ import annotations
+
+import sys
+
+HELP = "run one closed-loop scenario (ADP + observer) and write its figures and metrics"
+
+
+def add_arguments(parser):
+    from wmr_symbolic.scenarios import BUILTIN
+    parser.add_argument("--scenario", metavar="NAME", help="built-in scenario: " + ", ".join(BUILTIN)
+                        + " (default line_nominal; with --config: the base unless the file sets 'base')")
+    parser.add_argument("--config", metavar="FILE", help="TOML scenario file (see "
+                        "wmr_symbolic/scenarios.py for the keys)")
+    parser.add_argument("--out", metavar="DIR", default="reports/simulate",
+                        help="output folder; files go to DIR/<scenario name>/ (default reports/simulate)")
+    parser.add_argument("--no-jit", action="store_true", help="use CasADi's virtual machine "
+                        "instead of compiling the step with the C compiler")
+
+
+def load_config(args):
+    from wmr_symbolic.errors import ConfigError
+    from wmr_symbolic.params import load_toml
+    from wmr_symbolic.scenarios import BUILTIN, scenario_from_mapping
+    if args.config:
+        data = load_toml(args.config, "config file")
+        if args.scenario and "base" not in data:
+            data = {**data, "base": args.scenario}
+        return scenario_from_mapping(data, source=f"config file {args.config!r}")
+    name = args.scenario or "line_nominal"
+    if name not in BUILTIN:
+        raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
+    return BUILTIN[name]
+
+
+def run(args) -> int:
+    from wmr_symbolic.artifacts import probe_writable, staged_output
+    from wmr_symbolic.progress import Progress
+    from wmr_symbolic.simreport import run_config, write_scenario
+    cfg = load_config(args)
+    probe_writable(args.out)
+    if not args.quiet:
+        sys.stderr.write(f"wmr simulate: building {cfg.name} (model derivation ~10 s, JIT ~1 s)\n")
+    bar = Progress(cfg.steps, f"simulate {cfg.name}", enabled=not args.quiet)
+    result = run_config(cfg, jit=not args.no_jit,
+                        progress=lambda done, total: bar.update(done - bar.count))
+    with staged_output(args.out) as stage:
+        write_scenario(stage, result, prefix=f"{cfg.name}/", command="wmr simulate")
+    m = result.metrics
+    if not args.quiet:
+        sys.stderr.write(f"wmr simulate: {cfg.name}: status {m['status']}, convergence time "
+                         f"{m['convergence_time']}, final error {m['final_error']:.3g} m, "
+                         f"{m['realtime_factor']:.0f}x real time -> {args.out}/{cfg.name}/\n")
+    if result.status != "ok":
+        sys.stderr.write(f"wmr simulate: run stopped: {m['failure']}\n")
+        return 1
+    return 0
