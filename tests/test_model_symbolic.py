@@ -16,7 +16,7 @@ def test_mass_matrix_closed_form(derivation):
     m11 = D.I_w + D.r ** 2 * (m * D.b ** 2 + inertia) / (4 * D.b ** 2)
     m12 = D.r ** 2 * (m * D.b ** 2 - inertia) / (4 * D.b ** 2)
     expected = sp.Matrix([[m11, m12], [m12, m11]])
-    assert (derivation.M - expected).applyfunc(_zero) == sp.ones(2, 2).applyfunc(lambda _: True)
+    assert all(_zero(e) for e in derivation.M - expected)
 
 
 def test_mass_matrix_table1_numbers(derivation):

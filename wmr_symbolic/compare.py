@@ -98,9 +98,9 @@ class CompareSettings:
         Seed of the HJB sample set.
     """
 
-    interval: float = 0.05
+    interval: float = 0.1
     substeps: int = 2
-    rhc_horizon: float = 4.0
+    rhc_horizon: float = 2.0
     solver: str = "ipopt"
     tol: float = 1e-8
     eps: float = 1e-9
@@ -389,7 +389,7 @@ class OptimalCostSolver:
         self.cfg = cfg
         N = int(round(horizon / interval))
         self.settings = NMPCSettings(horizon=N * interval, intervals=N, substeps=substeps,
-                                     solver=solver, tol=tol, max_iter=500)
+                                     solver=solver, tol=tol, max_iter=500, expand=False)
         P_aug = np.zeros((6, 6))
         P_aug[:4, :4] = design.P
         self.P_aug = P_aug
@@ -701,3 +701,235 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
                                         for r in hist]),
                   iterations=np.array([r.iterations for r in hist]),
                   statuses=tuple(r.status for r in hist))
+
+
+# ---------------------------------------------------------------------------------------------
+# one scenario, the report
+# ---------------------------------------------------------------------------------------------
+#: Documented keys of ``compare.json`` (per scenario unless marked).
+COMPARE_KEYS = {
+    "horizon_s": "T = the scenario's t_final [s]; every cost is int_0^T (x'Qx + u_r'R u_r) dt "
+                 "+ x(T)' P x(T) with the LQR P",
+    "interval_s": "shooting interval h of J* and sampling period of the RHC [s]",
+    "lqr": "K (2x4), P (4x4), weights (quadratic basis), omega_ref [rad/s], Riccati residuals",
+    "initial_states": "list, one entry per initial pose: pose0, s0 = (x, theta, t), costs "
+                      "{J_star, J_ADP, J_ADP_frozen, J_LQR, J_NMPC, J_LQR_quadratic}, ratios "
+                      "(cost / J_star), critic value W'Phi(x0) (learned) and x0'Px0, statuses; "
+                      "null = not computed (the reason is in 'notes')",
+    "J_star_check": "own x0 only: J*(2T) and the relative change of the doubling; J*(h/2) and the "
+                    "discretisation-gap estimate J*(h) - J*(h/2) and the Richardson "
+                    "extrapolation J*(h/2) - gap/3 (O(h^2) zero-order-hold error)",
+    "rhc": "own x0 only: status, solve-time median/max [s], mean iterations, number of failed "
+           "solves (a failed solve ends the run and its cost is null)",
+    "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for the "
+                    "learned weights and for the LQR weights: mean |r|, median |r|, p95 |r|, max |r|, "
+                    "and the same relative to x'Qx + u_r'R u_r",
+    "weights": "learned (final, own x0) and LQR quadratic-basis weights, and their labels",
+    "notes": "strings: what was not computed and why; caveats",
+}
+
+
+def _oc_dict(oc: OptimalCost | None):
+    if oc is None:
+        return None
+    return {"cost": oc.cost, "running_cost": oc.running_cost, "terminal_cost": oc.terminal_cost,
+            "regularization": oc.regularization, "horizon_s": oc.horizon, "interval_s": oc.interval,
+            "status": oc.status, "iterations": oc.iterations, "solve_time_s": oc.solve_time,
+            "build_time_s": oc.build_time}
+
+
+def _stats(a):
+    a = np.abs(np.asarray(a, dtype=float))
+    return {"mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "max": float(a.max())}
+
+
+def _hjb_stats(cfg, design, W_learned, *, samples, seed):
+    from wmr_symbolic.closedloop import controller_parts
+    adp, _ = controller_parts(_scored_config(cfg))
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.uniform(-0.2, 0.5, samples), rng.uniform(-0.5, 0.5, samples),
+                         rng.uniform(-0.5, 0.5, samples), rng.uniform(-0.5, 0.5, samples)])
+    Q, R = cfg.controller.Q, cfg.controller.R
+    out, raw = {}, {}
+    pol = adp.policy.map(samples)
+    res_f = adp.hjb_residual.map(samples)
+    for name, W in (("learned", np.asarray(W_learned)), ("lqr", design.weights)):
+        r = np.array(res_f(X.T, W, design.omega_ref)).ravel()
+        u = np.array(pol(X.T, W, design.omega_ref)).T
+        scale = np.einsum("ij,jk,ik->i", X, Q, X) + np.einsum("ij,jk,ik->i", u, R, u)
+        out[name] = {"absolute": _stats(r), "relative": _stats(r / scale)}
+        raw[name] = r / scale
+    return out, raw
+
+
+def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = None,
+                     progress=None, with_rhc: bool = True) -> tuple[dict, dict]:
+    """Compare ADP, frozen ADP, LQR, NMPC and J* on one scenario.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+    settings : CompareSettings, optional
+    progress : callable, optional
+        ``progress(note)`` called after each unit of work.
+    with_rhc : bool
+        Run the receding-horizon closed loop (own initial state only).
+
+    Returns
+    -------
+    report : dict
+        JSON-ready, see :data:`COMPARE_KEYS`.
+    arrays : dict
+        Data for the plots (slices, residuals).
+    """
+    settings = settings or CompareSettings()
+    tick = progress or (lambda note: None)
+    disturbed = cfg.disturbance.active or bool(cfg.plant_scale)
+    bm = benchmark_model(cfg, eps=settings.eps)
+    design = lqr_design(cfg)
+    notes = []
+    if disturbed:
+        notes.append("disturbed plant: J* is the optimum of the *nominal* benchmark problem and "
+                     "is no lower bound here; ratios only show how far the disturbance pushes "
+                     "each controller (all use the same observer and compensation)")
+    cache: dict = {}
+    poses = [tuple(cfg.pose0)] + [p for p in settings.extra_poses if tuple(p) != tuple(cfg.pose0)]
+    entries, W_own = [], None
+    for i, pose in enumerate(poses):
+        own = i == 0
+        xp0 = np.r_[pose, cfg.wheel_speeds0]
+        s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
+        js = optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=settings.gap_check and own),
+                          bm=bm, design=design, check_doubling=own, solver_cache=cache)
+        tick("J*")
+        adp = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose), design=design)
+        W = adp["final_weights"]
+        frozen = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose, W0=W, learning=False),
+                                  design=design)
+        lq = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose, learning=False), design=design,
+                              policy=design.policy)
+        tick("closed loops")
+        rhc = None
+        if with_rhc and own:
+            rhc = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose)
+            tick("RHC")
+        if own:
+            W_own = W
+        J = js["J_star"].cost
+        costs = {"J_star": J,
+                 "J_ADP": adp["cost"] if adp["status"] == "ok" else None,
+                 "J_ADP_frozen": frozen["cost"] if frozen["status"] == "ok" else None,
+                 "J_LQR": lq["cost"] if lq["status"] == "ok" else None,
+                 "J_NMPC": rhc.cost if rhc is not None else None,
+                 "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])}
+        ratios = {k: (None if v is None else v / J) for k, v in costs.items() if k != "J_star"}
+        from wmr_symbolic.closedloop import controller_parts
+        adp_parts, _ = controller_parts(_scored_config(cfg))
+        entry = {"pose0": list(pose), "s0": [float(v) for v in s0], "costs": costs, "ratios": ratios,
+                 "critic_value_learned": float(adp_parts.critic_value(s0[:4], W)),
+                 "statuses": {"ADP": adp["status"], "ADP_frozen": frozen["status"],
+                              "LQR": lq["status"], "NMPC": None if rhc is None else rhc.status,
+                              "J_star": js["J_star"].status},
+                 "final_weights": W}
+        if own:
+            e_half = js["J_star_half_h"]
+            gap = None if e_half is None else J - e_half.cost
+            entry["J_star_check"] = {
+                "J_star": _oc_dict(js["J_star"]), "J_star_2T": _oc_dict(js["J_star_2T"]),
+                "doubling_relative_change": js["doubling_relative_change"],
+                "J_star_half_h": _oc_dict(e_half), "discretization_gap": gap,
+                "J_star_extrapolated": None if gap is None else e_half.cost - gap / 3}
+            if rhc is not None:
+                ok = rhc.solve_times[rhc.solve_times >= 0]
+                entry["rhc"] = {"status": rhc.status, "failure": rhc.failure,
+                                "solver": settings.solver, "horizon_s": settings.rhc_horizon,
+                                "sample_s": settings.interval,
+                                "solve_time_median_s": float(np.median(ok[1:] if ok.size > 1 else ok)),
+                                "solve_time_max_s": float(ok.max()),
+                                "first_solve_time_s": float(ok[0]),
+                                "iterations_mean": float(rhc.iterations.mean()),
+                                "failed_solves": int(sum(s not in ("Solve_Succeeded",)
+                                                         for s in rhc.statuses)),
+                                "steps": int(len(rhc.statuses))}
+        else:
+            notes.append(f"pose {list(pose)}: NMPC closed loop, J*(2T) and J*(h/2) computed for "
+                         "the scenario's own initial state only (run time)")
+        entries.append(entry)
+    hjb, hjb_raw = _hjb_stats(cfg, design, W_own, samples=settings.hjb_samples, seed=settings.seed)
+    tick("HJB")
+    # value-function slices through the own x0 direction: x0 = a * e_i (theta = 0, t = 0)
+    slices = {}
+    if settings.slice_points and not disturbed:
+        from wmr_symbolic.closedloop import controller_parts
+        adp_parts, _ = controller_parts(_scored_config(cfg))
+        for idx, lo, hi in ((0, -0.2, 0.5), (1, -0.5, 0.5)):
+            a = np.linspace(lo, hi, settings.slice_points)
+            js_v, adp_v, lqr_v = [], [], []
+            for ai in a:
+                s0 = np.zeros(6)
+                s0[idx] = ai
+                s0[4] = cfg.reference.heading
+                js_v.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
+                                         bm=bm, design=design, check_doubling=False,
+                                         solver_cache=cache)["J_star"].cost)
+                adp_v.append(float(adp_parts.critic_value(s0[:4], W_own)))
+                lqr_v.append(float(s0[:4] @ design.P @ s0[:4]))
+            slices[idx] = {"a": a, "J_star": np.array(js_v), "ADP": np.array(adp_v),
+                           "LQR": np.array(lqr_v)}
+            tick("slice")
+    report = {"scenario": cfg.name, "horizon_s": cfg.t_final, "interval_s": settings.interval,
+              "disturbed": disturbed,
+              "lqr": {"omega_ref": design.omega_ref, "K": design.K.tolist(), "P": design.P.tolist(),
+                      "weights": design.weights.tolist(),
+                      "riccati_residual": design.riccati_residual,
+                      "riccati_residual_relative": design.riccati_residual_relative},
+              "initial_states": entries, "hjb_residual": hjb,
+              "weights": {"labels": list(quadratic_basis(4).labels), "learned": W_own,
+                          "lqr": design.weights.tolist()},
+              "model_consistency_error": bm.consistency_error, "notes": notes}
+    return report, {"slices": slices, "hjb": hjb_raw}
+
+
+def _progress_steps(settings, n_poses, with_rhc, disturbed):
+    n = 2 * n_poses + (1 if with_rhc else 0) + 1
+    if settings.slice_points and not disturbed:
+        n += 2
+    return n
+
+
+def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
+                progress=None) -> tuple[dict, dict]:
+    """Run :func:`compare_scenario` for several built-in scenarios.
+
+    Parameters
+    ----------
+    scenarios : sequence of str
+        Names in :data:`wmr_symbolic.scenarios.BUILTIN`.
+    settings : CompareSettings, optional
+    progress : wmr_symbolic.progress.Progress, optional
+
+    Returns
+    -------
+    report : dict
+        ``{"settings": ..., "scenarios": {name: report}}``.
+    arrays : dict
+        ``{name: arrays}`` for the plots.
+    """
+    settings = settings or CompareSettings()
+    names = list(scenarios)
+    bad = [n for n in names if n not in BUILTIN]
+    if bad or not names:
+        raise ConfigError(f"scenarios: expected names among {', '.join(BUILTIN)}, found "
+                          f"{', '.join(map(repr, bad)) or 'none'}")
+    rep = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+           "scenarios": {}, "keys": COMPARE_KEYS}
+    arrays = {}
+    for name in names:
+        cfg = BUILTIN[name]
+        def tick(note, _n=name):
+            if progress is not None:
+                progress.update(1, f"{_n}: {note}")
+        rep["scenarios"][name], arrays[name] = compare_scenario(cfg=cfg, settings=settings,
+                                                                progress=tick)
+    return rep, arrays

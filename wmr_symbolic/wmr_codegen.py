@@ -25,7 +25,7 @@ Exported functions (C name: inputs -> outputs, shapes in brackets)
     parameters as an input (``p`` last, :meth:`wmr_symbolic.params.WMRParams.vector`).
 ``wmr_closed_loop_step``
     ``(z[18], t, dt, ref[6x3], slip_rate[3x3], slip_acc[3x3], tau_d[2x3]) -> (z_next[18],
-    monitor[13])`` -- one classical RK4 step of plant + controller, ``z = (xp, W, eta, J)``
+    monitor[12])`` -- one classical RK4 step of plant + controller, ``z = (xp, W, eta, J)``
     and ``monitor = (tau, u_r, x, d_hat, det_kappa, omega)`` at the step start, exactly the
     formulation of ``WMRClosedLoop.fns.step``.
 
@@ -75,7 +75,7 @@ SIGNAL_STAGES = 3
 #: Size of the closed-loop state z = (xp 5, W 10, eta 2, J 1).
 NZ = 18
 #: Size of the monitor output (tau 2, u_r 2, x 4, d_hat 2, det_kappa 1, omega 1).
-N_MONITOR = 13
+N_MONITOR = 12
 #: Default scenario of ``wmr codegen`` and of the example.
 DEFAULT_SCENARIO = "line_nominal"
 
@@ -111,6 +111,12 @@ INPUT_RANGES = {
         "ref": [(0.25, 0.35), (-0.05, 0.05), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0)],
         "slip_rate": [(-0.05, 0.05)], "slip_acc": [(-0.2, 0.2)], "tau_d": [(-2.0, 2.0)]},
 }
+
+
+#: Options of every exported function: common-subexpression elimination (merges identical
+#: subexpressions, so the values are bitwise those of the original graph; about 1/3 fewer
+#: operations, e.g. 904 -> 596 for the controller step).
+FUNCTION_OPTIONS = {"cse": True}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -186,12 +192,6 @@ def closed_loop_step_function(loop) -> ca.Function:
     return ca.Function("wmr_closed_loop_step", [z, t, dt, REF, SR, SA, TD], [z_next, mon0],
                        ["z", "t", "dt", "ref", "slip_rate", "slip_acc", "tau_d"],
                        ["z_next", "monitor"], dict(FUNCTION_OPTIONS))
-
-
-#: Options of every exported function: common-subexpression elimination (merges identical
-#: subexpressions, so the values are bitwise those of the original graph; about 1/3 fewer
-#: operations, e.g. 904 -> 596 for the controller step).
-FUNCTION_OPTIONS = {"cse": True}
 
 
 def _rename(name, f):

@@ -1,0 +1,28 @@
+"""The committed closed-loop reports are what `wmr all` writes today (staleness test)."""
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN_DEPENDENT = ("timing.json", "result.npz", "result.json")   # git-ignored, see .gitignore
+
+
+@pytest.mark.slow
+def test_committed_simulation_reports_are_fresh(tmp_path):
+    from wmr_symbolic.simreport import write_simulation_reports
+    write_simulation_reports(out_dir=tmp_path, quiet=True)
+    produced = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")
+                      if p.is_file() and p.name not in RUN_DEPENDENT)
+    assert produced, "nothing was generated"
+    stale = [str(rel) for rel in produced
+             if not (ROOT / "reports" / rel).is_file()
+             or (ROOT / "reports" / rel).read_bytes() != (tmp_path / rel).read_bytes()]
+    assert not stale, f"reports/ is stale, rerun `wmr all`: {stale}"
+
+
+def test_reports_contain_no_nan():
+    for path in (ROOT / "reports").rglob("*"):
+        if path.suffix in (".json", ".md"):
+            text = path.read_text()
+            assert "NaN" not in text and "Infinity" not in text, path
