@@ -6,7 +6,7 @@ from wmr_symbolic import derivation as D
 
 
 def _zero(expr):
-    return sp.simplify(sp.expand(expr)) == 0
+    return D.reduces_to_zero(expr)
 
 
 def test_mass_matrix_closed_form(derivation):
@@ -30,11 +30,11 @@ def test_mass_matrix_table1_numbers(derivation):
 
 def test_coriolis_form_and_skew(derivation):
     c = D.r ** 2 * D.m_G * D.a * D.omega / (2 * D.b)
-    assert sp.simplify(derivation.B - c * sp.Matrix([[0, 1], [-1, 0]])) == sp.zeros(2, 2)
-    assert sp.simplify(derivation.B + derivation.B.T) == sp.zeros(2, 2)
+    assert _zero(derivation.B - c * sp.Matrix([[0, 1], [-1, 0]]))
+    assert _zero(derivation.B + derivation.B.T)
     # the μ̇ coupling the paper's (2) omits: size m_G a ω (times r/(2b))
     cmu = D.r * D.m_G * D.a * D.omega / (2 * D.b)
-    assert sp.simplify(derivation.B_mu - cmu * sp.Matrix([[0, 1], [-1, 0]])) == sp.zeros(2, 2)
+    assert _zero(derivation.B_mu - cmu * sp.Matrix([[0, 1], [-1, 0]]))
 
 
 def test_energy_balance_no_slip(derivation):
@@ -50,8 +50,7 @@ def test_energy_balance_no_slip(derivation):
 def test_newton_euler_agrees_with_lagrange(derivation):
     from wmr_symbolic.newton_euler import torques
     tau_lag = (derivation.eom_residual + D.tau).subs(D.omega, derivation.omega_kin)
-    diff = (tau_lag - torques()).applyfunc(lambda e: sp.simplify(sp.expand(e)))
-    assert diff == sp.zeros(2, 1)
+    assert _zero(tau_lag - torques())
 
 
 def test_det_kappa_closed_form(derivation):
@@ -61,10 +60,17 @@ def test_det_kappa_closed_form(derivation):
 
 
 def test_g_d_equals_g_u_Z_inverse(derivation):
-    assert (derivation.g_u * derivation.Z.inv() - derivation.g_d).applyfunc(sp.simplify) == sp.zeros(4, 2)
+    assert _zero(derivation.g_u * derivation.Z.inv() - derivation.g_d)
 
 
 def test_inertia_coefficients_constant(derivation):
     state = {D.theta, D.omega, *D.v, *D.slip_rate, *D.e_p}
     for name in ("M", "Q", "G"):
         assert not (getattr(derivation, name).free_symbols & state), name
+
+
+def test_reduces_to_zero_is_not_vacuous():
+    """The zero test must reject a non-identity (guards against a test that cannot fail)."""
+    assert not _zero(sp.sin(D.theta) ** 2 - sp.cos(D.theta) ** 2)
+    assert _zero(sp.sin(D.theta) ** 2 + sp.cos(D.theta) ** 2 - 1)
+    assert not _zero(D.r ** 2 / (2 * D.b) - D.r / 2)

@@ -76,6 +76,35 @@ def _simp(expr):
     return sp.factor_terms(sp.cancel(sp.expand(expr)))
 
 
+def trig_normal(expr):
+    """Normal form of an expression polynomial in sin θ, cos θ: sin²θ -> 1 − cos²θ, expanded.
+
+    Replaces ``sympy.simplify`` where only sin² + cos² = 1 is needed: deterministic and fast
+    (``simplify``'s run time depends on the hash seed and can explode).
+    """
+    if isinstance(expr, sp.MatrixBase):
+        return expr.applyfunc(trig_normal)
+    s = sp.sin(theta)
+
+    def rule(e):
+        return (1 - sp.cos(theta) ** 2) ** (e.exp // 2) * s ** (e.exp % 2)
+
+    e = sp.expand(expr)
+    e = e.replace(lambda a: a.is_Pow and a.base == s and a.exp.is_Integer and a.exp >= 2, rule)
+    return sp.expand(e)
+
+
+def reduces_to_zero(expr) -> bool:
+    """True if ``expr`` (scalar or matrix) reduces to exactly 0 by :func:`trig_normal` + cancel.
+
+    A deterministic proof of an identity (rational in the parameters, polynomial in sin θ and
+    cos θ): the normal form of a zero expression is the literal 0.
+    """
+    if isinstance(expr, sp.MatrixBase):
+        return all(reduces_to_zero(e) for e in expr)
+    return sp.cancel(trig_normal(sp.together(sp.expand(expr)))) == 0
+
+
 @dataclass(frozen=True)
 class Derivation:
     """Container of the derived sympy quantities (see module docstring for conventions).
@@ -181,7 +210,7 @@ def _lagrange_dynamics():
     # projection onto the virtual displacements δq = S δφ
     S = sp.Matrix([[r * c / 2, r * c / 2], [r * s / 2, r * s / 2], [r / (2 * b), -r / (2 * b)],
                    [1, 0], [0, 1]])
-    proj = (S.T * lag).applyfunc(lambda e: sp.expand(sp.simplify(sp.expand(e))))
+    proj = trig_normal(S.T * lag)
     accel = list(dv) + list(ddmu) + [dddelta]
     Mm = proj.jacobian(dv).applyfunc(_simp)
     Qm = proj.jacobian(ddmu).applyfunc(_simp)
@@ -192,7 +221,7 @@ def _lagrange_dynamics():
     Bm = N.jacobian(v).applyfunc(_simp)
     Bmu = N.jacobian(dmu).applyfunc(_simp)
     Cm = N.jacobian(sp.Matrix([ddelta])).applyfunc(_simp)
-    rest = (N - Bm * v - Bmu * dmu - Cm * ddelta).applyfunc(sp.simplify)
+    rest = trig_normal(N - Bm * v - Bmu * dmu - Cm * ddelta).applyfunc(sp.cancel)
     if rest != sp.zeros(2, 1):  # pragma: no cover - a derivation bug, not user input
         raise RuntimeError(f"velocity terms not linear in (v, mu_dot, delta_dot): {rest}")
     for mat in (Mm, Qm, Gm):
@@ -216,10 +245,10 @@ def _error_model(Mm, Qm, Gm, Bm, Cm, Bmu):
     # express in e_p (eliminate x_M, y_M): x_T − x_P = Hᵀ e_p
     world_err = H.T * e_p
     d_e = d_e.subs({x_M: x_T - L * c - world_err[0], y_M: y_T - L * s - world_err[1]})
-    d_e = d_e.applyfunc(lambda e: sp.expand(sp.simplify(e)))
+    d_e = trig_normal(d_e)
     kappa = d_e.jacobian(v).applyfunc(_simp)
     xi1 = (d_e - kappa * v).applyfunc(_simp)
-    det_kappa = sp.factor(sp.simplify(kappa.det()))
+    det_kappa = sp.factor(sp.cancel(trig_normal(kappa.det())))
     # time derivatives along the motion: chain rule over every time-varying symbol
     rates = {e_p1: d_e[0], e_p2: d_e[1], theta: omega_kin,
              dmu_R: ddmu_R, dmu_L: ddmu_L, ddelta: dddelta,
@@ -230,13 +259,13 @@ def _error_model(Mm, Qm, Gm, Bm, Cm, Bmu):
 
     kappa_dot = ddt(kappa).applyfunc(_simp)
     xi1_dot = ddt(xi1).applyfunc(_simp)
-    Minv = Mm.inv().applyfunc(sp.simplify)
+    Minv = _simp(Mm.inv())
     # ξ2 collects everything of v̇ except M⁻¹τ − M⁻¹B v, including the μ̇ coupling
     xi2 = (-Minv * (Qm * ddmu + Cm * sp.Matrix([ddelta]) + Gm * sp.Matrix([dddelta]) + tau_d
                     + Bmu * dmu)).applyfunc(_simp)
     xi3 = kappa * xi2 + kappa_dot * v + xi1_dot + lam * kappa * v + lam * xi1
     E1 = (-kappa * Minv * Bm).applyfunc(_simp)
-    kinv = kappa.inv().applyfunc(sp.simplify)
+    kinv = _simp(kappa.inv())
     E = (E1 * kinv).applyfunc(_simp)
     Z = (kappa * Minv).applyfunc(_simp)
     d = xi3 - E1 * kinv * xi1
@@ -246,7 +275,7 @@ def _error_model(Mm, Qm, Gm, Bm, Cm, Bmu):
     g_u = sp.Matrix.vstack(sp.zeros(2, 2), Z)
     g_d = sp.Matrix.vstack(sp.zeros(2, 2), sp.eye(2))
     # e_p symbols in κ etc. are the error state's x1
-    v_of_x = (kinv * (x2 - lam * x1 - xi1)).applyfunc(sp.simplify)
+    v_of_x = _simp(kinv * (x2 - lam * x1 - xi1))
     return (e_p_expr, pose_rate, kappa, det_kappa, xi1, kappa_dot, xi1_dot, xi2, xi3, E1, E, Z,
             d, f, g_u, g_d, v_of_x)
 

@@ -56,4 +56,4 @@ def torques() -> sp.Matrix:
     F_L = (D.tau_L - D.tau_dL - D.I_w * D.ddphi_L) / D.r
     sol = sp.solve([sp.Eq(F_R + F_L, eq_forward), sp.Eq(D.b * (F_R - F_L), eq_yaw)],
                    [D.tau_R, D.tau_L], dict=True)[0]
-    return sp.Matrix([sp.expand(sp.simplify(sol[D.tau_R])), sp.expand(sp.simplify(sol[D.tau_L]))])
+    return D.trig_normal(sp.Matrix([sp.cancel(sol[D.tau_R]), sp.cancel(sol[D.tau_L])]))
