@@ -178,7 +178,10 @@ class WMRClosedLoop:
         cfg = self.config
         xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
         ref0, sr0, _, _ = self.fns.signals(0.0)
-        x0 = np.array(self.model.error_state(xp0, ref0, sr0, cfg.plant_params.vector())).ravel()
+        # the controller's own measurement of x(0) (nominal L and λ), as in _controller
+        prate0 = self.model.pose_rate(xp0, sr0, cfg.plant_params.vector())
+        x0 = np.array(self.model.error_state_from_pose(xp0[0:3], prate0, ref0,
+                                                       cfg.params.vector())).ravel()
         eta0 = self.observer.eta0_for(x0=x0, d_hat0=np.array(cfg.d_hat0))
         return np.r_[xp0, cfg.W0, np.ravel(eta0), 0.0]
 
