@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_committed_derivations_are_fresh(tmp_path):
     assert main(["derive", "--quiet", "--out", str(tmp_path)]) == 0
-    for name in ("wmr_model.md", "model.json"):
+    for name in ("wmr_model.md", "model.json", "benchmark_problem.md"):
         committed = (ROOT / "derivations" / name).read_bytes()
         assert (tmp_path / name).read_bytes() == committed, (
             f"derivations/{name} is stale: rerun `wmr derive`")

@@ -94,7 +94,6 @@ def test_run_closed_loop_ok_and_failure_rows():
 
 
 # ------------------------------------------------------------------ serial vs Dask, resume
-@pytest.mark.slow
 def test_small_sweep_serial_and_dask_identical(tmp_path):
     spec = small_spec()
     ser = run_sweep(spec, ws.run_closed_loop, out_dir=tmp_path / "s", scheduler="serial",
@@ -149,7 +148,8 @@ def test_bad_spec_cli_exit_2_one_line_no_output(tmp_path, body):
     spec.write_text(body)
     proc = _cli("--spec", str(spec), "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("wmr sweep: error:")
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert proc.stderr.startswith("wmr sweep: error:")
     assert not (tmp_path / "out").exists() and proc.stdout == ""
 
 
@@ -167,7 +167,6 @@ def test_default_spec_is_small_and_valid():
     assert {"scenario", "slip_scale", "mass_scale", "pose_theta0"} <= set(spec.swept_keys)
 
 
-@pytest.mark.slow
 def test_cli_serial_small_sweep_writes_report(tmp_path):
     spec = tmp_path / "small.toml"
     spec.write_text('[sweep]\nname = "cli"\n[grid]\nscenario = ["line_nominal"]\n'

@@ -62,8 +62,8 @@ __all__ = ["CompareSettings", "BenchmarkModel", "benchmark_model", "LQRDesign", 
            "compare_scenario", "run_compare", "COMPARE_KEYS", "write_compare",
            "benchmark_problem_markdown", "bench_compare", "DEFAULT_SCENARIOS", "EXTRA_POSES"]
 
-#: Scenarios compared by default (the disturbed one only for the closed loops with observer).
-DEFAULT_SCENARIOS = ("line_nominal", "circle_nominal", "line_disturbed")
+#: Scenarios compared by default (disturbed ones are accepted but not verified end to end).
+DEFAULT_SCENARIOS = ("line_nominal", "circle_nominal")
 #: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad].
 EXTRA_POSES = ((0.4, -0.3, 0.3), (-0.3, 0.4, -0.4))
 
@@ -800,8 +800,17 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         own = i == 0
         xp0 = np.r_[pose, cfg.wheel_speeds0]
         s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
-        js = optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=settings.gap_check and own),
-                          bm=bm, design=design, check_doubling=own, solver_cache=cache)
+        try:
+            js = optimal_cost(cfg=cfg, s0=s0,
+                              settings=replace(settings, gap_check=settings.gap_check and own),
+                              bm=bm, design=design, check_doubling=own, solver_cache=cache)
+        except NumericalFailure as exc:
+            if own:
+                raise
+            notes.append(f"pose {list(pose)}: J* solve failed ({exc}); pose skipped, not used")
+            tick("J* failed")
+            tick("skipped")
+            continue
         tick("J*")
         adp = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose), design=design)
         W = adp["final_weights"]
@@ -870,9 +879,13 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                 s0 = np.zeros(6)
                 s0[idx] = ai
                 s0[4] = cfg.reference.heading
-                js_v.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
-                                         bm=bm, design=design, check_doubling=False,
-                                         solver_cache=cache)["J_star"].cost)
+                try:
+                    js_v.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
+                                             bm=bm, design=design, check_doubling=False,
+                                             solver_cache=cache)["J_star"].cost)
+                except NumericalFailure as exc:
+                    notes.append(f"slice x[{idx}] = {ai:.3g}: J* solve failed ({exc}); plotted as gap")
+                    js_v.append(np.nan)  # plot only; never written to JSON
                 adp_v.append(float(adp_parts.critic_value(s0[:4], W_own)))
                 lqr_v.append(float(s0[:4] @ design.P @ s0[:4]))
             slices[idx] = {"a": a, "J_star": np.array(js_v), "ADP": np.array(adp_v),
@@ -933,3 +946,222 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         rep["scenarios"][name], arrays[name] = compare_scenario(cfg=cfg, settings=settings,
                                                                 progress=tick)
     return rep, arrays
+
+
+# ---------------------------------------------------------------------------------------------
+# output
+# ---------------------------------------------------------------------------------------------
+def _fmt(v, spec=".4g"):
+    return "—" if v is None else format(v, spec)
+
+
+def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[str]:
+    """Write ``compare.md``, ``compare.json`` and the plots (all-or-nothing).
+
+    Parameters
+    ----------
+    out_dir : str or path
+    report, arrays : dict
+        From :func:`run_compare`.
+    command : str
+        Command line for the header.
+
+    Returns
+    -------
+    list of str
+        Files written (relative to ``out_dir``).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from wmr_symbolic.artifacts import commented_header, inputs_hash, json_text, staged_output
+    digest = inputs_hash({"settings": report["settings"], "scenarios": list(report["scenarios"])})
+    md = [commented_header(command, digest, "md"), "# Controller comparison on the benchmark problem\n",
+          "All costs are `int_0^T (x'Qx + u_r'R u_r) dt + x(T)' P x(T)` over the scenario's "
+          "`T = t_final`, with the scenario's Q, R, lambda, the same initial plant state and the "
+          "LQR `P` as tail estimate; every closed loop runs with `compensate_nominal = true` (the "
+          "ADP runs keep the scenario's other settings).  `J*` is the optimum of the same "
+          "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting) for "
+          "system (9) closed by (theta, t) — see `wmr_symbolic.compare`.  On the nominal plant no "
+          "closed loop can be below `J*` except by the discretisation gap (estimated below).  "
+          "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz, zero-order hold over the "
+          "plant (RK4 at the scenario dt) with the same observer.\n"]
+    files = []
+    with staged_output(out_dir) as st:
+        for name, rep in report["scenarios"].items():
+            md.append(f"\n## {name}\n")
+            md.append(f"T = {rep['horizon_s']:g} s, h = {rep['interval_s']:g} s, "
+                      f"omega_ref = {rep['lqr']['omega_ref']:.4g} rad/s; Riccati residual "
+                      f"(relative) {rep['lqr']['riccati_residual_relative']:.2e}.\n")
+            md.append("| pose0 | J* | J_ADP | J_ADP-frozen | J_LQR | J_NMPC | x0'Px0 | W'Phi(x0) |")
+            md.append("|---|---|---|---|---|---|---|---|")
+            for e in rep["initial_states"]:
+                c, r = e["costs"], e["ratios"]
+                cell = lambda k: f"{_fmt(c[k])} ({_fmt(r[k], '.3f')})" if c[k] is not None else "—"
+                md.append(f"| {tuple(round(v, 2) for v in e['pose0'])} | {c['J_star']:.4g} | "
+                          f"{cell('J_ADP')} | {cell('J_ADP_frozen')} | {cell('J_LQR')} | "
+                          f"{cell('J_NMPC')} | {cell('J_LQR_quadratic')} | "
+                          f"{e['critic_value_learned']:.4g} |")
+            own = rep["initial_states"][0]
+            chk = own["J_star_check"]
+            md.append(f"\nJ* check (own x0): J*(T) = {chk['J_star']['cost']:.6g} "
+                      f"({chk['J_star']['iterations']} iterations, {chk['J_star']['solve_time_s']:.2f} s); "
+                      f"J*(2T) = {_fmt(chk['J_star_2T'] and chk['J_star_2T']['cost'], '.6g')}, relative "
+                      f"change {_fmt(chk['doubling_relative_change'], '.2e')}; J*(h/2) = "
+                      f"{_fmt(chk['J_star_half_h'] and chk['J_star_half_h']['cost'], '.6g')}, "
+                      f"discretisation gap J*(h) - J*(h/2) = {_fmt(chk['discretization_gap'], '.3e')}, "
+                      f"extrapolated J*(h -> 0) = {_fmt(chk['J_star_extrapolated'], '.6g')}.\n")
+            if "rhc" in own:
+                rh = own["rhc"]
+                md.append(f"RHC ({rh['solver']}, horizon {rh['horizon_s']:g} s, sample "
+                          f"{rh['sample_s']:g} s): status {rh['status']}, {rh['steps']} solves, "
+                          f"{rh['failed_solves']} failed, median solve {1e3 * rh['solve_time_median_s']:.1f} ms, "
+                          f"max {1e3 * rh['solve_time_max_s']:.1f} ms, mean iterations "
+                          f"{rh['iterations_mean']:.2f}.\n")
+            h = rep["hjb_residual"]
+            md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): learned "
+                      f"median {h['learned']['relative']['median']:.3g}, p95 "
+                      f"{h['learned']['relative']['p95']:.3g}; LQR weights median "
+                      f"{h['lqr']['relative']['median']:.3g}, p95 {h['lqr']['relative']['p95']:.3g}.\n")
+            md.append("| weight | " + " | ".join(rep["weights"]["labels"]) + " |")
+            md.append("|---|" + "---|" * len(rep["weights"]["labels"]))
+            md.append("| learned | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["learned"]) + " |")
+            md.append("| LQR | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["lqr"]) + " |")
+            for n in rep["notes"]:
+                md.append(f"\n- {n}")
+            # plots
+            fig, ax = plt.subplots(figsize=(6, 3))
+            keys = ["J_ADP", "J_ADP_frozen", "J_LQR", "J_NMPC"]
+            vals = [own["ratios"][k] if own["ratios"][k] is not None else 0.0 for k in keys]
+            ax.bar(keys, vals)
+            ax.axhline(1.0, color="k", lw=0.8)
+            ax.set_ylabel("cost / J*")
+            ax.set_title(f"{name}: own x0")
+            fig.tight_layout()
+            fig.savefig(st.path(f"{name}_costs.png"), dpi=100)
+            plt.close(fig)
+            files.append(f"{name}_costs.png")
+            sl = arrays[name]["slices"]
+            if sl:
+                fig, axs = plt.subplots(1, len(sl), figsize=(9, 3))
+                for axx, (idx, d) in zip(np.atleast_1d(axs), sl.items()):
+                    axx.plot(d["a"], d["J_star"], "o-", label="J* (NMPC)")
+                    axx.plot(d["a"], d["ADP"], "s--", label="ADP critic")
+                    axx.plot(d["a"], d["LQR"], ":", label="x'Px (LQR)")
+                    axx.set_xlabel(f"x[{idx}] (other x = 0, theta = heading, t = 0)")
+                    axx.legend(fontsize=7)
+                fig.tight_layout()
+                fig.savefig(st.path(f"{name}_value_slices.png"), dpi=100)
+                plt.close(fig)
+                files.append(f"{name}_value_slices.png")
+            fig, ax = plt.subplots(figsize=(6, 3))
+            for lab, r in arrays[name]["hjb"].items():
+                ax.hist(np.clip(r, -5, 5), bins=40, alpha=0.6, label=lab)
+            ax.set_xlabel("HJB residual / (x'Qx + u'Ru), clipped to [-5, 5]")
+            ax.legend()
+            fig.tight_layout()
+            fig.savefig(st.path(f"{name}_hjb_residual.png"), dpi=100)
+            plt.close(fig)
+            files.append(f"{name}_hjb_residual.png")
+            md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
+        st.write_text("compare.md", "\n".join(md) + "\n")
+        st.write_text("compare.json", json_text(report))
+    return ["compare.md", "compare.json"] + files
+
+
+def benchmark_problem_markdown(params, *, cfg: ScenarioConfig | None = None) -> str:
+    """Markdown description of the benchmark problem (for ``derivations/benchmark_problem.md``).
+
+    Parameters
+    ----------
+    params : wmr_symbolic.params.WMRParams
+        Nominal parameters (lambda, L).
+    cfg : ScenarioConfig, optional
+        Scenario for Q, R, the reference and the LQR numbers (default ``line_nominal`` with
+        ``params``).
+
+    Returns
+    -------
+    str
+        Markdown without the artifacts header (the caller adds it).
+    """
+    cfg = replace(cfg or BUILTIN["line_nominal"], params=params)
+    lines = ["# The benchmark problem", "",
+             "Minimise (10) `J = int_0^T x'Qx + u_r'R u_r dt + x(T)'P x(T)` for system (9), "
+             "`xdot = f(x, omega) + g_u(x) u_r`: the nominal plant (no slip, tau_d = 0) with the "
+             "model-known disturbance part compensated exactly, `tau = u_r - Z(x)^-1 d_nominal(xp, ref)`.",
+             "", "Closed prediction model: `s = (x, theta, t)`, "
+             "`sdot = (f(x, omega) + g_u(x) u_r, omega, 1)`, `omega = yaw_rate(xp(s))` with `xp(s)` "
+             "the exact inverse of `(xp, t) -> (error_state(xp, ref(t)), theta, t)` (two 2x2 linear "
+             "solves).  The error state alone is not closed because f depends on omega and omega "
+             "on the wheel speeds, which follow from x only with theta and ref(t).", "",
+             f"lambda = {params.lam:g} 1/s, L = {params.L:g} m, Q = diag{cfg.controller.Q_diag}, "
+             f"R = diag{cfg.controller.R_diag}.", ""]
+    for name in ("line_nominal", "circle_nominal"):
+        c = replace(BUILTIN[name], params=params)
+        d = lqr_design(c)
+        lines += [f"## LQR at x = 0, omega_ref = {d.omega_ref:.4g} rad/s ({name})", "",
+                  "K = " + np.array2string(d.K, precision=4, suppress_small=True).replace("\n", " "),
+                  "", "P = " + np.array2string(d.P, precision=4, suppress_small=True).replace("\n", " "),
+                  "", f"Riccati residual (relative) = {d.riccati_residual_relative:.2e}", ""]
+    return "\n".join(lines) + "\n"
+
+
+def bench_compare(*, scenario: str = "line_nominal", steps: int = 20) -> dict:
+    """Timings for ``wmr bench``: long-horizon ``J*`` and warm-started RHC steps.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in scenario.
+    steps : int
+        RHC steps timed per solver (on the prediction model itself).
+
+    Returns
+    -------
+    dict
+        ``J_star_horizon_s``, ``J_star_intervals``, ``J_star_build_time_s``,
+        ``J_star_solve_time_s`` (target <= 1 s), ``J_star``, and per solver
+        ``rhc_<solver>_step_time_median_s`` (target <= 20 ms for ipopt), ``..._max_s``,
+        ``..._iterations_mean``, ``..._build_time_s`` or ``rhc_<solver>_error``.
+    """
+    if scenario not in BUILTIN:
+        raise ConfigError(f"scenario: expected one of {', '.join(BUILTIN)}, found {scenario!r}")
+    cfg = BUILTIN[scenario]
+    st = CompareSettings()
+    bm = benchmark_model(cfg, eps=st.eps)
+    design = lqr_design(cfg)
+    s0 = np.array(bm.state_from_plant(np.r_[cfg.pose0, cfg.wheel_speeds0], 0.0)).ravel()
+    sol = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=cfg.t_final,
+                            interval=st.interval, substeps=st.substeps, tol=st.tol)
+    oc = sol.solve(s0)
+    out = {"J_star_horizon_s": cfg.t_final, "J_star_intervals": sol.settings.intervals,
+           "J_star_build_time_s": sol.build_time, "J_star_solve_time_s": oc.solve_time,
+           "J_star": oc.cost, "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval}
+    P_aug = np.zeros((6, 6))
+    P_aug[:4, :4] = design.P
+    N = int(round(st.rhc_horizon / st.interval))
+    for solver in AVAILABLE_SOLVERS:
+        key = f"rhc_{solver}"
+        try:
+            t0 = time.perf_counter()
+            ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+                                       settings=NMPCSettings(horizon=N * st.interval, intervals=N,
+                                                             substeps=st.substeps, solver=solver,
+                                                             tol=st.tol, sqp_convexify=(
+                                                                 "regularize" if solver == "sqpmethod"
+                                                                 else None)))
+            out[f"{key}_build_time_s"] = time.perf_counter() - t0
+            s = s0.copy()
+            for _ in range(steps):
+                u = ctrl.step(x=s)
+                s = np.array(ctrl.ocp.interval(s, u, np.zeros(0))[0]).ravel()
+        except (NumericalFailure, RuntimeError, ValueError) as exc:
+            out[f"{key}_error"] = " ".join(str(exc).split())
+            continue
+        times = np.array([h.solve_time for h in ctrl.history])
+        out[f"{key}_first_s"] = float(times[0])
+        out[f"{key}_step_time_median_s"] = float(np.median(times[1:]))
+        out[f"{key}_step_time_max_s"] = float(times[1:].max())
+        out[f"{key}_iterations_mean"] = float(np.mean([h.iterations for h in ctrl.history[1:]]))
+    return out

@@ -179,5 +179,8 @@ def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
         data = model_data(params)
         data.update({"_keys": MODEL_JSON_KEYS, "_generated_by": COMMAND, "_inputs_sha256": digest})
         stage.write_text("wmr_model.md", markdown(params, digest))
+        from wmr_symbolic.compare import benchmark_problem_markdown
+        stage.write_text("benchmark_problem.md", commented_header(COMMAND, digest, "md")
+                         + benchmark_problem_markdown(params))
         stage.write_text("model.json", json_text(data))
-    return ["wmr_model.md", "model.json"]
+    return ["wmr_model.md", "model.json", "benchmark_problem.md"]

@@ -49,13 +49,14 @@ Reference cost ``j_lqr`` and ``cost_ratio_lqr``
 JIT or virtual machine
     Every sweep run has its own plant (model error, slip, disturbance and reference are
     constants baked into the CasADi step function), so a compiled loop is almost never reused:
-    the JIT compile (~0.5 s) is paid per run.  Measured on the 2-core development machine
-    (30 s runs, distinct configs, machine under load): JIT 1.76-1.90 s per run, virtual machine
-    1.77-1.83 s per run — the compile eats the ~0.8 s the JIT saves in the time loop, and
-    both pay the same ~0.7 s of post-processing (metrics).  Sweeps therefore default to
-    ``jit = false`` (no C compiler in the workers' environment needed, no compiler processes
-    competing with the workers); set ``jit = true`` in ``[fixed]`` for long horizons, where
-    the JIT pays.  :func:`bench_sweep` measures both.
+    the JIT compile (~0.5 s) is paid per run.  Measured on the 2-core development machine with
+    distinct configs (other jobs were sharing the machine, so the numbers are noisy): per run
+    (build + simulate + metrics) JIT 0.43 s vs VM 0.25 s for 10 s runs, 0.92 s vs 0.76 s for
+    20 s runs, and about equal (1.8 s each, heavily loaded machine) for 30 s runs — the compile
+    eats what the JIT saves in the time loop, and both pay the same post-processing (metrics).
+    Sweeps therefore default to ``jit = false`` (also: no C compiler needed on the workers, no
+    compiler processes competing with them); set ``jit = true`` in ``[fixed]`` for horizons
+    well beyond 30 s, where the JIT pays.  :func:`bench_sweep` measures both.
 
 Caches
     Per worker process: the symbolic model (:func:`~wmr_symbolic.model.build_model`, ~8 s
@@ -119,7 +120,6 @@ OUTPUT_KEYS: dict = {
     "j_lqr": "x0' P x0: LQR-predicted optimal cost of the problem linearised at x = 0, omega = 0 "
              "(nominal parameters, no disturbance; not a simulation)",
     "cost_ratio_lqr": "cost / j_lqr (empty if j_lqr = 0)",
-    "wall_time": "wall-clock time of the run including the closed-loop build [s]",
 }
 
 _SCALE_KEYS = ("slip_scale", "tau_d_scale")
@@ -165,7 +165,8 @@ def scenario_config(inputs: dict):
                           f"some of {', '.join(SWEEP_KEYS)}")
     name = inputs.get("scenario", DEFAULT_SCENARIO)
     if name not in BUILTIN:
-        raise ConfigError(f"sweep key scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
+        raise ConfigError(f"sweep key scenario: expected one of {', '.join(BUILTIN)}, "
+                          f"found {name!r}")
     jit = inputs.get("jit", False)
     if not isinstance(jit, bool):
         raise WMRTypeError(f"sweep key jit: expected true or false, found {jit!r}")
@@ -201,8 +202,8 @@ def scenario_config(inputs: dict):
     offset = np.array([float(_number(inputs, k)) if k in inputs else 0.0
                        for k in ("pose_x0", "pose_y0", "pose_theta0")])
     pose0 = tuple(float(v) for v in np.asarray(cfg.pose0) + offset)
-    changes = dict(disturbance=dist, controller=ctrl, params=params, plant_scale=tuple(scale.items()),
-                   pose0=pose0)
+    changes = dict(disturbance=dist, controller=ctrl, params=params,
+                   plant_scale=tuple(scale.items()), pose0=pose0)
     if "t_final" in inputs:
         changes["t_final"] = float(inputs["t_final"])
     return replace(cfg, **changes), jit
@@ -296,7 +297,6 @@ def run_closed_loop(inputs: dict) -> dict:
     ConfigError, ParameterError, WMRTypeError
         Bad inputs (the sweep engine turns them into rows with status ``error``).
     """
-    t0 = time.perf_counter()
     cfg, jit = scenario_config(inputs)
     res = closed_loop(cfg, jit).simulate()
     m = res.metrics
@@ -324,9 +324,8 @@ def run_closed_loop(inputs: dict) -> dict:
         "j_lqr": j_lqr,
         "cost_ratio_lqr": (cost / j_lqr) if (cost is not None and j_lqr > 0) else None,
     }
-    out = {k: _finite_or_none(v) for k, v in out.items()}
-    out["wall_time"] = time.perf_counter() - t0
-    return out
+    # no wall-clock time in the rows: the table is deterministic (throughput: `wmr bench`)
+    return {k: _finite_or_none(v) for k, v in out.items()}
 
 
 # ====================================================================== benchmark

@@ -21,8 +21,7 @@ HELP = "robustness/tuning sweep of the closed loop on Dask (default: the package
 
 #: Metrics described in the report (in this order); the worst cases are ranked by cost ratio.
 REPORT_METRICS = ("convergence_time", "cost_ratio_lqr", "cost", "final_error",
-                  "rms_error_after_convergence", "peak_torque", "observer_error_rms", "j_lqr",
-                  "wall_time")
+                  "rms_error_after_convergence", "peak_torque", "observer_error_rms", "j_lqr")
 
 
 def add_arguments(parser):
@@ -118,6 +117,10 @@ def run(args) -> int:
 
 
 # ====================================================================== failure regions
+_PRIORITY = ("pose_theta0", "pose_x0", "pose_y0", "slip_scale", "tau_d_scale", "observer_gain",
+             "torque_bound", "t_final")
+
+
 def _numeric_swept(rows, keys):
     out = []
     for k in keys:
@@ -134,7 +137,9 @@ def write_failure_regions(res, out_dir) -> list:
     ``failure_regions.md`` ranks the swept parameters by the spread of the success rate over
     their values (or bins) and gives, per failure status, the range of every swept parameter
     among the runs with that status.  ``failure_map.png`` scatters the runs (ok / each failure
-    status) over the pairs of the three numeric parameters with the largest spread.
+    status) over the pairs of the three numeric parameters with the largest spread (ties: the
+    initial pose first, then disturbance size and observer gain, which single-factor runs showed
+    to decide failure).
 
     Parameters
     ----------
@@ -162,7 +167,10 @@ def write_failure_regions(res, out_dir) -> list:
         if rates:
             worst = min(groups, key=lambda g: g["success_rate"])
             spread.append((max(rates) - min(rates), key, worst))
-    spread.sort(key=lambda t: (-t[0], t[1]))
+    # ties (common: random keys share their samples) go to the keys that single-factor runs
+    # showed to decide failure (initial pose, then disturbance size), then by name
+    spread.sort(key=lambda t: (-round(t[0], 9), _PRIORITY.index(t[1]) if t[1] in _PRIORITY
+                               else len(_PRIORITY), t[1]))
     digest = inputs_hash({"rows": rows, "report": "failure_regions"})
     lines = [commented_header("wmr sweep", digest, "md"), "# Failure regions", "",
              "Status `ok` = finished without numerical failure and |e_p| < 0.02 m from the "
@@ -182,17 +190,21 @@ def write_failure_regions(res, out_dir) -> list:
         sel = [r for r in rows if r["status"] == st]
         if not sel:
             continue
-        lines += [f"### `{st}`: {len(sel)} runs", "", "| parameter | range or values |", "|---|---|"]
+        lines += [f"### `{st}`: {len(sel)} runs", "", "| parameter | range or values |",
+                  "|---|---|"]
         for k in swept:
             vals = [r.get(k) for r in sel]
             if all(isinstance(v, float) for v in vals) and len(set(vals)) > 3:
                 lines.append(f"| {k} | [{min(vals):.4g}, {max(vals):.4g}] |")
             else:
                 uniq = sorted({v for v in vals}, key=lambda v: (type(v).__name__, v))
-                lines.append(f"| {k} | {', '.join(f'{v:.4g}' if isinstance(v, float) else str(v) for v in uniq)} |")
+                shown = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in uniq)
+                lines.append(f"| {k} | {shown} |")
         lines.append("")
-    rnd_keys = [k for k in swept if rows and "sample" in rows[0] and rows[0]["sample"] is not None
-                and len({(r["sample"], r.get(k)) for r in rows}) == len({r["sample"] for r in rows})]
+    has_samples = bool(rows) and rows[0].get("sample") is not None
+    n_samples = len({r.get("sample") for r in rows})
+    rnd_keys = [k for k in swept if has_samples
+                and len({(r["sample"], r.get(k)) for r in rows}) == n_samples]
     if rnd_keys:
         # every random sample is crossed with every grid point: per sample, how often it fails
         lines += ["## Per random sample (crossed with every grid point)", "",
