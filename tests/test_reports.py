@@ -26,3 +26,28 @@ def test_reports_contain_no_nan():
         if path.suffix in (".json", ".md"):
             text = path.read_text()
             assert "NaN" not in text and "Infinity" not in text, path
+
+
+def _stale_files(produced_root, committed_root):
+    produced = sorted(p.relative_to(produced_root) for p in produced_root.rglob("*")
+                      if p.is_file() and p.name not in RUN_DEPENDENT and "parts" not in p.parts)
+    assert produced, "nothing was generated"
+    return [str(rel) for rel in produced
+            if not (committed_root / rel).is_file()
+            or (committed_root / rel).read_bytes() != (produced_root / rel).read_bytes()]
+
+
+@pytest.mark.slow
+def test_committed_compare_report_is_fresh(tmp_path):
+    from wmr_symbolic.cli import main
+    assert main(["compare", "--quiet", "--out", str(tmp_path)]) == 0
+    stale = _stale_files(tmp_path, ROOT / "reports" / "compare")
+    assert not stale, f"reports/compare is stale, rerun `wmr compare --out reports/compare`: {stale}"
+
+
+@pytest.mark.slow
+def test_committed_sweep_report_is_fresh(tmp_path):
+    from wmr_symbolic.cli import main
+    assert main(["sweep", "--quiet", "--out", str(tmp_path)]) == 0
+    stale = _stale_files(tmp_path, ROOT / "reports" / "sweep")
+    assert not stale, f"reports/sweep is stale, rerun `wmr sweep --out reports/sweep`: {stale}"

@@ -1005,7 +1005,7 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
             own = rep["initial_states"][0]
             chk = own["J_star_check"]
             md.append(f"\nJ* check (own x0): J*(T) = {chk['J_star']['cost']:.6g} "
-                      f"({chk['J_star']['iterations']} iterations, {chk['J_star']['solve_time_s']:.2f} s); "
+                      f"({chk['J_star']['iterations']} iterations); "
                       f"J*(2T) = {_fmt(chk['J_star_2T'] and chk['J_star_2T']['cost'], '.6g')}, relative "
                       f"change {_fmt(chk['doubling_relative_change'], '.2e')}; J*(h/2) = "
                       f"{_fmt(chk['J_star_half_h'] and chk['J_star_half_h']['cost'], '.6g')}, "
@@ -1015,9 +1015,8 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
                 rh = own["rhc"]
                 md.append(f"RHC ({rh['solver']}, horizon {rh['horizon_s']:g} s, sample "
                           f"{rh['sample_s']:g} s): status {rh['status']}, {rh['steps']} solves, "
-                          f"{rh['failed_solves']} failed, median solve {1e3 * rh['solve_time_median_s']:.1f} ms, "
-                          f"max {1e3 * rh['solve_time_max_s']:.1f} ms, mean iterations "
-                          f"{rh['iterations_mean']:.2f}.\n")
+                          f"{rh['failed_solves']} failed, mean iterations "
+                          f"{rh['iterations_mean']:.2f} (solve times: timing.json, `wmr bench`).\n")
             h = rep["hjb_residual"]
             md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): learned "
                       f"median {h['learned']['relative']['median']:.3g}, p95 "
@@ -1065,8 +1064,45 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
             files.append(f"{name}_hjb_residual.png")
             md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
         st.write_text("compare.md", "\n".join(md) + "\n")
-        st.write_text("compare.json", json_text(report))
-    return ["compare.md", "compare.json"] + files
+        clean, timing = split_timing(report)
+        st.write_text("compare.json", json_text(_round_floats(clean)))
+        st.write_text("timing.json", json_text(timing))   # run-dependent, not committed
+    return ["compare.md", "compare.json", "timing.json"] + files
+
+
+def _is_timing_key(key: str) -> bool:
+    return "time" in key and key.endswith("_s")
+
+
+def split_timing(obj):
+    """Split a report into its deterministic part and its wall-clock timings (``*time*_s`` keys)."""
+    if isinstance(obj, dict):
+        clean, timing = {}, {}
+        for k, v in obj.items():
+            if _is_timing_key(str(k)):
+                timing[k] = v
+                continue
+            c, t = split_timing(v)
+            clean[k] = c
+            if t not in (None, {}, []):
+                timing[k] = t
+        return clean, timing
+    if isinstance(obj, list):
+        pairs = [split_timing(v) for v in obj]
+        ts = [t for _, t in pairs]
+        return [c for c, _ in pairs], (ts if any(t not in (None, {}, []) for t in ts) else None)
+    return obj, None
+
+
+def _round_floats(obj):
+    """Floats to 10 significant digits, so that last-bit differences do not change the file."""
+    if isinstance(obj, float):
+        return float(f"{obj:.10g}")
+    if isinstance(obj, dict):
+        return {k: _round_floats(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_round_floats(v) for v in obj]
+    return obj
 
 
 def benchmark_problem_markdown(params, *, cfg: ScenarioConfig | None = None) -> str:
