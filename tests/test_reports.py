@@ -21,11 +21,24 @@ def test_committed_simulation_reports_are_fresh(tmp_path):
     assert not stale, f"reports/ is stale, rerun `wmr all`: {stale}"
 
 
+def _reject(constant):
+    raise ValueError(f"non-finite JSON constant {constant}")
+
+
 def test_reports_contain_no_nan():
+    """No NaN/Infinity number in any committed JSON, CSV cell or Markdown table cell."""
+    import json
+    import re
+    cell = re.compile(r"(^|[|,])\s*[-+]?(nan|inf|infinity)\s*($|[|,])", re.IGNORECASE | re.MULTILINE)
+    checked = 0
     for path in (ROOT / "reports").rglob("*"):
-        if path.suffix in (".json", ".md"):
-            text = path.read_text()
-            assert "NaN" not in text and "Infinity" not in text, path
+        if path.suffix == ".json":
+            json.loads(path.read_text(), parse_constant=_reject)
+            checked += 1
+        elif path.suffix in (".md", ".csv"):
+            assert not cell.search(path.read_text()), path
+            checked += 1
+    assert checked > 10
 
 
 def _stale_files(produced_root, committed_root):

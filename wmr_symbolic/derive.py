@@ -171,6 +171,17 @@ def markdown(params: WMRParams, digest: str) -> str:
     return "".join(o)
 
 
+def _benchmark_problem(params: WMRParams) -> str:
+    if params.L == 0:
+        # literal mode: κ, hence Z = κM⁻¹ and the LQR design at x = 0, do not exist
+        return ("# The benchmark problem\n\nNot defined for L = 0 (the paper's literal mode): "
+                "det κ = −r² e_p1/(2b) vanishes on the reference, so Z = κ M⁻¹ and the "
+                "linearization at x = 0 used by the LQR/NMPC references do not exist. See "
+                "wmr_model.md, 'Singularity of κ'.\n")
+    from wmr_symbolic.compare import benchmark_problem_markdown
+    return benchmark_problem_markdown(params)
+
+
 def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
     """Write ``wmr_model.md`` and ``model.json`` into ``out_dir`` (all or nothing)."""
     params = params or WMRParams()
@@ -179,8 +190,7 @@ def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
         data = model_data(params)
         data.update({"_keys": MODEL_JSON_KEYS, "_generated_by": COMMAND, "_inputs_sha256": digest})
         stage.write_text("wmr_model.md", markdown(params, digest))
-        from wmr_symbolic.compare import benchmark_problem_markdown
         stage.write_text("benchmark_problem.md", commented_header(COMMAND, digest, "md")
-                         + benchmark_problem_markdown(params))
+                         + _benchmark_problem(params))
         stage.write_text("model.json", json_text(data))
     return ["wmr_model.md", "model.json", "benchmark_problem.md"]

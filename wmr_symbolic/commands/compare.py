@@ -36,7 +36,8 @@ def run(args) -> int:
         total += _progress_steps(settings, npos, True, dist)
     prog = Progress(total, "wmr compare", enabled=not args.quiet)
     report, arrays = run_compare(scenarios=args.scenarios, settings=settings, progress=prog)
-    cmd = "wmr compare --scenarios " + " ".join(args.scenarios) + f" --out {args.out}"
+    # the header names the command and what determines the content, not where it was written
+    cmd = "wmr compare --scenarios " + " ".join(args.scenarios)
     files = write_compare(out_dir=args.out, report=report, arrays=arrays, command=cmd)
     if not args.quiet:
         sys.stderr.write(f"wmr compare: wrote {len(files)} files to {args.out}\n")
