@@ -62,8 +62,10 @@ __all__ = ["CompareSettings", "BenchmarkModel", "benchmark_model", "LQRDesign", 
            "compare_scenario", "run_compare", "COMPARE_KEYS", "write_compare",
            "benchmark_problem_markdown", "bench_compare", "DEFAULT_SCENARIOS", "EXTRA_POSES"]
 
-#: Scenarios compared by default (disturbed ones are accepted but not verified end to end).
-DEFAULT_SCENARIOS = ("line_nominal", "circle_nominal")
+#: Scenarios compared by default: every built-in one.  For the disturbed ones the closed loops
+#: run with slip and τ_d (same observer for every controller) while J* is the optimum of the
+#: nominal benchmark problem, so their ratios are not bounded below by 1.
+DEFAULT_SCENARIOS = tuple(BUILTIN)
 #: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad].
 EXTRA_POSES = ((0.4, -0.3, 0.3), (-0.3, 0.4, -0.4))
 
