@@ -85,7 +85,12 @@ class WMRClosedLoop:
         not a silent fallback.
     """
 
-    JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
+    #: CasADi JIT settings.  CasADi writes the temporary C source and objects into the working
+    #: directory under unique names (``wmr_jit_closed_loop*``, ``tmp_casadi_compiler_shell*``)
+    #: and removes them after compiling; a process killed mid-compile can leave them behind.
+    JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_name": "wmr_jit_closed_loop",
+                   "jit_temp_suffix": True,
+                   "jit_options": {"flags": ["-O1"], "verbose": False}}
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None):
         if not isinstance(config, ScenarioConfig):
