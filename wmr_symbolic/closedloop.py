@@ -147,17 +147,22 @@ class WMRClosedLoop:
                            ["meas", "ref", "W", "eta", "t"],
                            ["tau", "W_dot", "eta_dot", "u_r", "d_hat", "x"])
 
-    def _build(self) -> StepFunctions:
+    def _rhs_signals(self) -> ca.Function:
+        """Closed-loop right-hand side with the exogenous signals as inputs.
+
+        ``closed_loop_rhs_signals(z, t, ref, slip_rate, slip_acc, tau_d) -> (z_dot, monitor)``;
+        shared by the simulator (signals from the scenario) and the C code generator (signals
+        as inputs).
+        """
         cfg, m = self.config, self.model
         p_true = ca.DM(cfg.plant_params.vector())
         p_nom = ca.DM(cfg.params.vector())
-        t = ca.SX.sym("t")
-        ref = cfg.reference.expression(t)
-        sr, sa, td = cfg.disturbance.expression(t)
-        signals = ca.Function("signals", [t], [ref, sr, sa, td], ["t"],
-                              ["ref", "slip_rate", "slip_acc", "tau_d"])
-        self.controller = self._controller()
         z = ca.SX.sym("z", NZ)
+        t = ca.SX.sym("t")
+        ref = ca.SX.sym("ref", 6)
+        sr = ca.SX.sym("slip_rate", 3)
+        sa = ca.SX.sym("slip_acc", 3)
+        td = ca.SX.sym("tau_d", 2)
         xp, W, eta = z[0:5], z[5:15], z[15:17]
         meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
         tau, W_dot, eta_dot, u_r, d_hat, x = self.controller(meas, ref, W, eta, t)
@@ -167,6 +172,21 @@ class WMRClosedLoop:
         z_dot = ca.vertcat(xp_dot, W_dot, eta_dot, J_dot)
         det_k = m.det_kappa(x, p_nom)
         mon = ca.vertcat(tau, u_r, x, d_hat, det_k, meas[5])
+        return ca.Function("closed_loop_rhs_signals", [z, t, ref, sr, sa, td], [z_dot, mon],
+                           ["z", "t", "ref", "slip_rate", "slip_acc", "tau_d"],
+                           ["z_dot", "monitor"])
+
+    def _build(self) -> StepFunctions:
+        cfg = self.config
+        t = ca.SX.sym("t")
+        ref = cfg.reference.expression(t)
+        sr, sa, td = cfg.disturbance.expression(t)
+        signals = ca.Function("signals", [t], [ref, sr, sa, td], ["t"],
+                              ["ref", "slip_rate", "slip_acc", "tau_d"])
+        self.controller = self._controller()
+        self.rhs_signals = self._rhs_signals()
+        z = ca.SX.sym("z", NZ)
+        z_dot, mon = self.rhs_signals(z, t, ref, sr, sa, td)
         rhs = ca.Function("closed_loop_rhs", [z, t], [z_dot, mon], ["z", "t"], ["z_dot", "monitor"])
         dt = ca.SX.sym("dt")
         k1, mon0 = rhs(z, t)

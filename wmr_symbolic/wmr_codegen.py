@@ -155,25 +155,9 @@ def closed_loop_step_function(loop) -> ca.Function:
     casadi.Function
         ``(z, t, dt, ref, slip_rate, slip_acc, tau_d) -> (z_next, monitor)`` (SX).
     """
-    cfg, m = loop.config, loop.model
-    p_true = ca.DM(cfg.plant_params.vector())
-    p_nom = ca.DM(cfg.params.vector())
+    rhs = loop.rhs_signals   # the simulator's own right-hand side, signals as inputs
     z = ca.SX.sym("z", NZ)
     t = ca.SX.sym("t")
-    ref = ca.SX.sym("ref", 6)
-    sr = ca.SX.sym("slip_rate", 3)
-    sa = ca.SX.sym("slip_acc", 3)
-    td = ca.SX.sym("tau_d", 2)
-    xp, W, eta = z[0:5], z[5:15], z[15:17]
-    meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
-    tau, W_dot, eta_dot, u_r, d_hat, x = loop.controller(meas, ref, W, eta, t)
-    xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
-    Q, R = ca.DM(cfg.controller.Q), ca.DM(cfg.controller.R)
-    J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
-    z_dot = ca.vertcat(xp_dot, W_dot, eta_dot, J_dot)
-    det_k = m.det_kappa(x, p_nom)
-    mon = ca.vertcat(tau, u_r, x, d_hat, det_k, meas[5])
-    rhs = ca.Function("closed_loop_rhs_signals", [z, t, ref, sr, sa, td], [z_dot, mon])
     dt = ca.SX.sym("dt")
     S = SIGNAL_STAGES
     REF = ca.SX.sym("ref", 6, S)
