@@ -67,6 +67,21 @@ def commented_header(command: str, digest: str, style: str) -> str:
     raise ValueError(f"style: expected 'md', 'c' or 'hash', found {style!r}")
 
 
+def round_floats(obj, digits: int = 10):
+    """Copy of ``obj`` with every float rounded to ``digits`` significant digits.
+
+    Used for generated JSON so that last-bit differences (JIT vs virtual machine, BLAS) do not
+    change committed files.  Tuples become lists.
+    """
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}")
+    if isinstance(obj, dict):
+        return {k: round_floats(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [round_floats(v, digits) for v in obj]
+    return obj
+
+
 def json_text(obj) -> str:
     """Pretty, deterministic JSON text (sorted keys, 2-space indent, trailing newline)."""
     return json.dumps(obj, sort_keys=True, indent=2, allow_nan=False) + "\n"

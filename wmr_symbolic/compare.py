@@ -41,7 +41,6 @@ error no closed loop can be below ``J*``.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -976,7 +975,8 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from wmr_symbolic.artifacts import commented_header, inputs_hash, json_text, staged_output
+    from wmr_symbolic.artifacts import (commented_header, inputs_hash, json_text, round_floats,
+                                        staged_output)
     digest = inputs_hash({"settings": report["settings"], "scenarios": list(report["scenarios"])})
     md = [commented_header(command, digest, "md"), "# Controller comparison on the benchmark problem\n",
           "All costs are `int_0^T (x'Qx + u_r'R u_r) dt + x(T)' P x(T)` over the scenario's "
@@ -1067,7 +1067,7 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
             md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
         st.write_text("compare.md", "\n".join(md) + "\n")
         clean, timing = split_timing(report)
-        st.write_text("compare.json", json_text(_round_floats(clean)))
+        st.write_text("compare.json", json_text(round_floats(clean)))
         st.write_text("timing.json", json_text(timing))   # run-dependent, not committed
     return ["compare.md", "compare.json", "timing.json"] + files
 
@@ -1096,15 +1096,6 @@ def split_timing(obj):
     return obj, None
 
 
-def _round_floats(obj):
-    """Floats to 10 significant digits, so that last-bit differences do not change the file."""
-    if isinstance(obj, float):
-        return float(f"{obj:.10g}")
-    if isinstance(obj, dict):
-        return {k: _round_floats(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_round_floats(v) for v in obj]
-    return obj
 
 
 def benchmark_problem_markdown(params, *, cfg: ScenarioConfig | None = None) -> str:

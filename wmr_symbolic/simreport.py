@@ -13,21 +13,12 @@ from dataclasses import replace
 import numpy as np
 
 from wmr_symbolic.artifacts import commented_header, inputs_hash, json_text
+from wmr_symbolic.artifacts import round_floats as _round
 from wmr_symbolic.results import METRIC_KEYS, SimulationResult
 from wmr_symbolic.scenarios import BUILTIN, ScenarioConfig
 
 TIMING_KEYS = ("wall_time", "realtime_factor")
 FIGURES = ("trajectory", "position_errors", "velocity_errors", "weights", "disturbance", "torques")
-
-
-def _round(obj):
-    if isinstance(obj, float):
-        return float(f"{obj:.10g}")
-    if isinstance(obj, dict):
-        return {k: _round(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_round(v) for v in obj]
-    return obj
 
 
 def deterministic_metrics(result: SimulationResult) -> dict:
