@@ -53,7 +53,7 @@ from wmr_symbolic.errors import ConfigError, NumericalFailure, ParameterError, W
 from wmr_symbolic.lqr import dynamics_function, linearize, lqr
 from wmr_symbolic.model import build_model
 from wmr_symbolic.nmpc import (AVAILABLE_SOLVERS, MultipleShootingOCP, NMPCSettings,
-                               RecedingHorizonNMPC)
+                               RecedingHorizonNMPC, rk4_quadrature)
 from wmr_symbolic.scenarios import BUILTIN, ScenarioConfig
 
 __all__ = ["CompareSettings", "BenchmarkModel", "benchmark_model", "LQRDesign", "lqr_design",
@@ -318,15 +318,7 @@ def _exact_cost_fn(F: ca.Function, Q, R, dt, substeps) -> ca.Function:
     def rhs(ss):
         return F(ss, u), ca.bilin(Qd, ss[0:4], ss[0:4]) + ca.bilin(Rd, u, u)
 
-    h = dt / substeps
-    sf, q = s, 0
-    for _ in range(substeps):
-        k1, l1 = rhs(sf)
-        k2, l2 = rhs(sf + h / 2 * k1)
-        k3, l3 = rhs(sf + h / 2 * k2)
-        k4, l4 = rhs(sf + h * k3)
-        sf = sf + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        q = q + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
+    _, q = rk4_quadrature(rhs, s, dt=dt, substeps=substeps)
     return ca.Function("exact_cost", [s, u], [q], ["s", "u"], ["q"])
 
 

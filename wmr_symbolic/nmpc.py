@@ -225,6 +225,29 @@ def _interval_function(dyn: Dynamics, Q, R, dt, substeps) -> ca.Function:
     except RuntimeError:  # MX-only dynamics
         sym = ca.MX
         x, u, w = sym.sym("x", dyn.nx), sym.sym("u", dyn.nu), sym.sym("w", dyn.nw)
+    xf, q = rk4_quadrature(rhs, x, dt=dt, substeps=substeps)
+    return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])
+
+
+def rk4_quadrature(rhs, x, *, dt, substeps):
+    """``substeps`` RK4 steps over ``dt`` of a state and its running-cost integral.
+
+    Parameters
+    ----------
+    rhs : callable
+        ``rhs(x) -> (xdot, l)``: state derivative and running cost (CasADi expressions).
+    x : casadi.SX or casadi.MX
+        Initial state of the interval.
+    dt : float
+        Interval length [s].
+    substeps : int
+        Number of RK4 steps.
+
+    Returns
+    -------
+    (xf, q)
+        State at the end of the interval and the integral of ``l`` over it.
+    """
     h = dt / substeps
     xf, q = x, 0
     for _ in range(substeps):
@@ -234,7 +257,7 @@ def _interval_function(dyn: Dynamics, Q, R, dt, substeps) -> ca.Function:
         k4, l4 = rhs(xf + h * k3)
         xf = xf + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         q = q + h / 6 * (l1 + 2 * l2 + 2 * l3 + l4)
-    return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])
+    return xf, q
 
 
 def _check_w_traj(dyn: Dynamics, w, N) -> np.ndarray:
