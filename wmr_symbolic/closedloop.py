@@ -228,7 +228,8 @@ class WMRClosedLoop:
         steps, dt = cfg.steps, cfg.dt
         chunk = min(steps, 5000)
         fold = self.fns.step.mapaccum("closed_loop_chunk", chunk, [0], [0])
-        z = self.z0()
+        z_init = self.z0()
+        z = z_init
         zs, mons = [], []
         t0 = time.perf_counter()
         done = 0
@@ -247,7 +248,7 @@ class WMRClosedLoop:
             if not np.all(np.isfinite(z)):
                 break
         wall = time.perf_counter() - t0
-        Z = np.hstack([self.z0()[:, None]] + zs)
+        Z = np.hstack([z_init[:, None]] + zs)
         MON = np.hstack(mons)
         return SimulationResult.from_run(loop=self, Z=Z, MON=MON, wall_time=wall, method="rk4")
 
