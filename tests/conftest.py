@@ -3,18 +3,18 @@
 import numpy as np
 import pytest
 
-from wmr_symbolic.params import WMRParams
+from wmr_symbolic.robot.params import WMRParams
 
 
 @pytest.fixture(scope="session")
 def derivation():
-    from wmr_symbolic.derivation import derive
+    from wmr_symbolic.robot.derivation import derive
     return derive()
 
 
 @pytest.fixture(scope="session")
 def model():
-    from wmr_symbolic.model import build_model
+    from wmr_symbolic.robot.model import build_model
     return build_model()
 
 

@@ -27,9 +27,14 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from wmr_symbolic.adp import ADPSettings, ControlAffineSystem, OnlineADP
-from wmr_symbolic.basis import polynomial_basis, quadratic_basis
-from wmr_symbolic.errors import NumericalFailure, ParameterError, ShapeError, WMRInputError
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+)
+from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.engines.basis import polynomial_basis, quadratic_basis
 
 A_STABLE = np.array([[-1.0, -2.0], [1.0, -4.0]])
 B = np.array([[0.0], [1.0]])

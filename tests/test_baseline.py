@@ -1,4 +1,4 @@
-"""The numpy/scipy baseline (wmr_symbolic.baseline) is the same closed loop as WMRClosedLoop.
+"""The numpy/scipy baseline (wmr_symbolic.robot.baseline) is the same closed loop as WMRClosedLoop.
 
 Tolerance of the trajectory comparison
 --------------------------------------
@@ -20,9 +20,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmr_symbolic.baseline import BaselineRHS, signals, simulate_baseline
-from wmr_symbolic.errors import ParameterError, WMRTypeError
-from wmr_symbolic.scenarios import BUILTIN
+from wmr_symbolic.core.errors import ParameterError, WMRTypeError
+from wmr_symbolic.robot.baseline import BaselineRHS, signals, simulate_baseline
+from wmr_symbolic.robot.scenarios import BUILTIN
 
 T_SHORT = 3.0
 TRAJ_RTOL = 1e-6
@@ -32,7 +32,7 @@ SCENARIOS = ("line_disturbed", "circle_disturbed")
 @pytest.fixture(scope="module")
 def runs():
     """CasADi (VM, RK4 1 kHz) and baseline runs of the short scenarios, computed once."""
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     out = {}
     for name in SCENARIOS:
         cfg = replace(BUILTIN[name], t_final=T_SHORT)
@@ -82,7 +82,7 @@ def test_signals_and_rhs_match_casadi(runs, name):
 def test_rhs_with_model_error_matches_casadi():
     """Plant parameters differing from the controller's (r, b, m_G): the measured error state
     uses the true kinematics r, b and the nominal L, as the CasADi controller does."""
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     cfg = replace(BUILTIN["circle_disturbed"], t_final=0.01,
                   plant_scale=(("r", 1.1), ("b", 0.9), ("m_G", 1.2)))
     loop = WMRClosedLoop(cfg, jit=False)
@@ -96,7 +96,7 @@ def test_rhs_with_model_error_matches_casadi():
 
 
 def test_switch_reference_signals():
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     cfg = replace(BUILTIN["switch_disturbed"], t_final=0.01)
     loop = WMRClosedLoop(cfg, jit=False)
     for t in (0.0, 14.9, 15.0, 15.3, 29.0):

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 
-from wmr_symbolic.basis import quadratic_basis
-from wmr_symbolic.closedloop import WMRClosedLoop
-from wmr_symbolic.results import SimulationResult
-from wmr_symbolic.scenarios import BUILTIN, load_scenario
+from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.robot.closedloop import WMRClosedLoop
+from wmr_symbolic.robot.results import SimulationResult
+from wmr_symbolic.robot.scenarios import BUILTIN, load_scenario
 
 
 def _cfg(name="line_nominal", t_final=3.0, **controller):

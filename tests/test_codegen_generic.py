@@ -1,6 +1,6 @@
 """Generic code generation: toy SX functions and an MX mapaccum of an RK4 step.
 
-Checks the contract of :mod:`wmr_symbolic.codegen`: strict C99 compile, external == in-memory on
+Checks the contract of :mod:`wmr_symbolic.engines.codegen`: strict C99 compile, external == in-memory on
 1000 seeded random inputs to 1e-12, exactly the documented prefixed symbols, byte-identical
 regeneration (also in a fresh process), no dynamic allocation, and a sanitizer build/run.
 """
@@ -15,9 +15,9 @@ import sys
 import casadi as ca
 import pytest
 
-from wmr_symbolic import codegen
-from wmr_symbolic.codegen import CodegenError, CompileError
-from wmr_symbolic.errors import NumericalFailure, WMRInputError, WMRTypeError
+from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
+from wmr_symbolic.engines import codegen
+from wmr_symbolic.engines.codegen import CodegenError, CompileError
 
 N_STEPS = 100
 
@@ -130,7 +130,7 @@ def test_regeneration_byte_identical(tmp_path, generated, funcs):
     fresh = tmp_path / "fresh"
     code = ("import sys; sys.argv=['x']; import importlib.util as u; "
             f"spec=u.spec_from_file_location('t', {str(__file__)!r}); m=u.module_from_spec(spec); "
-            "spec.loader.exec_module(m); from wmr_symbolic import codegen; "
+            "spec.loader.exec_module(m); from wmr_symbolic.engines import codegen; "
             f"codegen.generate_c(m._toy_functions(), out_dir={str(fresh)!r}, basename='wmr_toy',"
             " command='pytest toy', inputs={'toy': 1})")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

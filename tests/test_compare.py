@@ -1,4 +1,4 @@
-"""Tests of wmr_symbolic.compare: the benchmark problem, J*, and the compare CLI."""
+"""Tests of wmr_symbolic.studies.compare: the benchmark problem, J*, and the compare CLI."""
 
 import subprocess
 import sys
@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from wmr_symbolic.lqr import lqr
-from wmr_symbolic.nmpc import NMPCSettings, example_lq_system, solve_open_loop
+from wmr_symbolic.engines.lqr import lqr
+from wmr_symbolic.engines.nmpc import NMPCSettings, example_lq_system, solve_open_loop
 
 
 def test_lq_nmpc_cost_equals_care_and_riccati_residual():
@@ -35,9 +35,15 @@ def test_cli_bad_scenario_exits_2_with_one_line():
 
 @pytest.mark.slow
 def test_wmr_no_closed_loop_below_j_star():
-    from wmr_symbolic.compare import (CompareSettings, _scored_config, benchmark_model,
-                                      closed_loop_cost, lqr_design, optimal_cost)
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.compare import (
+        CompareSettings,
+        _scored_config,
+        benchmark_model,
+        closed_loop_cost,
+        lqr_design,
+        optimal_cost,
+    )
     cfg = BUILTIN["line_nominal"]
     st = CompareSettings()
     bm = benchmark_model(cfg)

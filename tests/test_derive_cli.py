@@ -79,7 +79,7 @@ def test_unwritable_output_exits_2(tmp_path):
 
 
 def test_failure_leaves_no_partial_output(tmp_path, monkeypatch):
-    import wmr_symbolic.derive as derive_mod
+    import wmr_symbolic.studies.derive as derive_mod
     out = tmp_path / "o"
 
     def boom(params, digest):

@@ -1,15 +1,27 @@
-"""Tests of wmr_symbolic.lqr: linearisation by AD and the continuous-time LQR."""
+"""Tests of wmr_symbolic.engines.lqr: linearisation by AD and the continuous-time LQR."""
 
 import dataclasses
 
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from wmr_symbolic.errors import NumericalFailure, ShapeError, WMRInputError, WMRTypeError
-from wmr_symbolic.lqr import (check_dynamics, dynamics_function, is_detectable, is_stabilizable,
-                              linearize, lqr)
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.lqr import (
+    check_dynamics,
+    dynamics_function,
+    is_detectable,
+    is_stabilizable,
+    linearize,
+    lqr,
+)
 
 # Riccati residual tolerance.  scipy's solve_continuous_are is a backward-stable Schur method,
 # so ||A'P + PA - PBR^-1B'P + Q|| is a few machine epsilons times the size of the terms

@@ -5,11 +5,12 @@ import casadi as ca
 import numpy as np
 import pytest
 import sympy as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from wmr_symbolic import derivation as D
-from wmr_symbolic.model import numeric
-from wmr_symbolic.params import PARAM_NAMES, WMRParams
+from wmr_symbolic.robot import derivation as D
+from wmr_symbolic.robot.model import numeric
+from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 # ------------------------------------------------------------------ sympy <-> CasADi agreement
 SYM_ARGS = list(D.PARAMS) + [D.e_p1, D.e_p2, D.x2_1, D.x2_2, D.omega, D.theta, *D.v,
@@ -165,7 +166,7 @@ def test_mass_matrix_spd_property(model, scales):
 
 # ------------------------------------------------------------------ bad input
 def test_numeric_rejects_bad_inputs(model, p_table1):
-    from wmr_symbolic.errors import ShapeError, WMRInputError
+    from wmr_symbolic.core.errors import ShapeError, WMRInputError
     with pytest.raises(ShapeError, match=r"kappa.x: expected shape \(4,\), found \(3,\)"):
         numeric(model.kappa, x=[0, 0, 0], p=p_table1)
     with pytest.raises(WMRInputError, match="missing"):

@@ -2,7 +2,7 @@
 
 import sympy as sp
 
-from wmr_symbolic import derivation as D
+from wmr_symbolic.robot import derivation as D
 
 
 def _zero(expr):
@@ -48,7 +48,7 @@ def test_energy_balance_no_slip(derivation):
 
 
 def test_newton_euler_agrees_with_lagrange(derivation):
-    from wmr_symbolic.newton_euler import torques
+    from wmr_symbolic.robot.newton_euler import torques
     tau_lag = (derivation.eom_residual + D.tau).subs(D.omega, derivation.omega_kin)
     assert _zero(tau_lag - torques())
 

@@ -1,4 +1,4 @@
-"""Tests of wmr_symbolic.nmpc: multiple-shooting OCP, horizon convergence and RHC."""
+"""Tests of wmr_symbolic.engines.nmpc: multiple-shooting OCP, horizon convergence and RHC."""
 
 import dataclasses
 
@@ -7,12 +7,24 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from wmr_symbolic.errors import (NumericalFailure, ParameterError, ShapeError, WMRInputError,
-                                 WMRTypeError)
-from wmr_symbolic.lqr import dynamics_function, linearize, lqr
-from wmr_symbolic.nmpc import (AVAILABLE_SOLVERS, MultipleShootingOCP, NMPCSettings,
-                               RecedingHorizonNMPC, benchmark_nmpc, converged_cost,
-                               example_lq_system, solve_open_loop)
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.lqr import dynamics_function, linearize, lqr
+from wmr_symbolic.engines.nmpc import (
+    AVAILABLE_SOLVERS,
+    MultipleShootingOCP,
+    NMPCSettings,
+    RecedingHorizonNMPC,
+    benchmark_nmpc,
+    converged_cost,
+    example_lq_system,
+    solve_open_loop,
+)
 
 Q4, R2 = np.eye(4), np.eye(2)
 X0 = np.array([1.0, -0.5, 0.5, 0.2])

@@ -10,9 +10,13 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from wmr_symbolic.adp import ControlAffineSystem
-from wmr_symbolic.errors import ParameterError, ShapeError, WMRInputError
-from wmr_symbolic.observer import DisturbanceObserver, UnmatchedDisturbanceError, linear_rho
+from wmr_symbolic.core.errors import ParameterError, ShapeError, WMRInputError
+from wmr_symbolic.engines.adp import ControlAffineSystem
+from wmr_symbolic.engines.observer import (
+    DisturbanceObserver,
+    UnmatchedDisturbanceError,
+    linear_rho,
+)
 
 LAM = 1.5
 K_OBS = np.array([[3.0, 1.0], [0.0, 1.5]])       # h g_d = K_OBS, eigenvalues 3 and 1.5 [1/s]

@@ -10,7 +10,7 @@ RUN_DEPENDENT = ("timing.json", "result.npz", "result.json")   # git-ignored, se
 
 @pytest.mark.slow
 def test_committed_simulation_reports_are_fresh(tmp_path):
-    from wmr_symbolic.simreport import write_simulation_reports
+    from wmr_symbolic.studies.simulate import write_simulation_reports
     write_simulation_reports(out_dir=tmp_path, quiet=True)
     produced = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")
                       if p.is_file() and p.name not in RUN_DEPENDENT)

@@ -1,4 +1,4 @@
-"""Tests of the generic sweep engine (wmr_symbolic.sweep) with the toy run function."""
+"""Tests of the generic sweep engine (wmr_symbolic.engines.sweep) with the toy run function."""
 
 from __future__ import annotations
 
@@ -7,12 +7,23 @@ import math
 from collections import Counter
 from pathlib import Path
 
+import cloudpickle
 import pytest
+import sweep_toy
+from sweep_toy import TOY_KEYS, inputs_digest, toy_run
 
-from wmr_symbolic._sweep_toy import TOY_KEYS, inputs_digest, toy_run
-from wmr_symbolic.errors import ConfigError
-from wmr_symbolic.sweep import (SweepSpec, benchmark_scaling, load_runs, run_sweep, summarize,
-                                write_report)
+# tests/ is not a package that Dask workers can import: ship the toy run function by value
+cloudpickle.register_pickle_by_value(sweep_toy)
+
+from wmr_symbolic.core.errors import ConfigError
+from wmr_symbolic.engines.sweep import (
+    SweepSpec,
+    benchmark_scaling,
+    load_runs,
+    run_sweep,
+    summarize,
+    write_report,
+)
 
 
 def make_spec(calls_dir="", *, batch_size=2, samples=3, seed=5, modes=("ok",)):

@@ -1,4 +1,4 @@
-"""Generated C code of the WMR controller (``wmr codegen``, :mod:`wmr_symbolic.wmr_codegen`).
+"""Generated C code of the WMR controller (``wmr codegen``, :mod:`wmr_symbolic.studies.c_export`).
 
 Strict C99 compile of every generated C file, sanitizer run, external == in-memory on 1000
 seeded random inputs to 1e-12, the pure-C closed loop == the Python fixed-step simulation to
@@ -15,8 +15,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from wmr_symbolic import codegen, wmr_codegen
 from wmr_symbolic.cli import main as cli_main
+from wmr_symbolic.engines import codegen
+from wmr_symbolic.studies import c_export as wmr_codegen
 
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
@@ -27,8 +28,8 @@ GENERATED_FILES = ("README.md", "wmr.c", "wmr.h", "wmr.json", "example/main.c",
 
 @pytest.fixture(scope="module")
 def loop():
-    from wmr_symbolic.closedloop import WMRClosedLoop
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN
     return WMRClosedLoop(BUILTIN["line_nominal"], jit=False)
 
 
@@ -257,7 +258,7 @@ def test_cli_bad_out_is_one_line_exit_2(tmp_path, capsys):
 
 
 def test_build_functions_rejects_a_jit_loop():
-    from wmr_symbolic.errors import WMRInputError
+    from wmr_symbolic.core.errors import WMRInputError
 
     class Fake:
         jit = True

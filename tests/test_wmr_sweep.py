@@ -1,4 +1,4 @@
-"""Tests of the WMR sweep (wmr_symbolic.wmr_sweep, ``wmr sweep``)."""
+"""Tests of the WMR sweep (wmr_symbolic.studies.robustness, ``wmr sweep``)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-import wmr_symbolic.wmr_sweep as ws
-from wmr_symbolic.errors import ConfigError, ParameterError
-from wmr_symbolic.scenarios import BUILTIN
-from wmr_symbolic.sweep import SweepSpec, run_sweep
+import wmr_symbolic.studies.robustness as ws
+from wmr_symbolic.core.errors import ConfigError, ParameterError
+from wmr_symbolic.engines.sweep import SweepSpec, run_sweep
+from wmr_symbolic.robot.scenarios import BUILTIN
 
 #: 4 short runs: 2 scenarios x 2 heading offsets (the last heading makes the loop fail).
 SMALL = {"sweep": {"name": "small", "seed": 3, "batch_size": 1},
@@ -69,7 +69,7 @@ def test_lqr_reference_matches_the_stated_linearisation():
     A, B, P = ws._care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)
     lam = cfg.params.lam
     assert np.allclose(A, np.block([[-lam * np.eye(2), np.eye(2)], [np.zeros((2, 4))]]))
-    from wmr_symbolic.model import build_model
+    from wmr_symbolic.robot.model import build_model
     Z0 = np.array(build_model().Z(np.zeros(4), cfg.params.vector()))
     assert np.allclose(B, np.vstack([np.zeros((2, 2)), Z0]))
     Q, R = cfg.controller.Q, cfg.controller.R

@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from wmr_symbolic.errors import NumericalFailure
+from wmr_symbolic.core.errors import NumericalFailure
 
 #: subcommand name -> module, in the order ``wmr --help`` lists them
 COMMANDS = ("derive", "simulate", "compare", "codegen", "sweep", "bench", "all")

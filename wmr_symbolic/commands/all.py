@@ -32,8 +32,8 @@ def _sub_args(command, argv, quiet):
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import probe_writable
-    from wmr_symbolic.simreport import write_simulation_reports
+    from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.studies.simulate import write_simulation_reports
     for d in ("derivations", args.reports, "generated"):
         probe_writable(d)
     for step, command, argv in STEPS:

@@ -13,8 +13,8 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import json_text, probe_writable, staged_output
-    from wmr_symbolic.bench import markdown, run_all
+    from wmr_symbolic.core.artifacts import json_text, probe_writable, staged_output
+    from wmr_symbolic.studies.bench import markdown, run_all
     probe_writable(args.out)
     res = run_all(quiet=args.quiet)
     with staged_output(args.out) as stage:

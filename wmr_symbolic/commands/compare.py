@@ -8,7 +8,7 @@ HELP = "compare ADP, frozen ADP, LQR and NMPC closed-loop costs with the optimal
 
 
 def add_arguments(parser):
-    from wmr_symbolic.compare import DEFAULT_SCENARIOS
+    from wmr_symbolic.studies.compare import DEFAULT_SCENARIOS
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", default=list(DEFAULT_SCENARIOS),
                         help=f"built-in scenarios (default: {' '.join(DEFAULT_SCENARIOS)})")
     parser.add_argument("--out", metavar="DIR", default="reports/compare",
@@ -16,12 +16,16 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import probe_writable
-    from wmr_symbolic.compare import (CompareSettings, _progress_steps, run_compare,
-                                      write_compare)
-    from wmr_symbolic.errors import ConfigError
-    from wmr_symbolic.progress import Progress
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.core.errors import ConfigError
+    from wmr_symbolic.core.progress import Progress
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.compare import (
+        CompareSettings,
+        _progress_steps,
+        run_compare,
+        write_compare,
+    )
     bad = [n for n in args.scenarios if n not in BUILTIN]
     if bad:
         raise ConfigError(f"--scenarios: expected names among {', '.join(BUILTIN)}, found "

@@ -15,13 +15,13 @@ def add_arguments(parser):
 
 
 def load_params(args):
-    from wmr_symbolic.params import WMRParams
+    from wmr_symbolic.robot.params import WMRParams
     return WMRParams.from_toml(args.params) if getattr(args, "params", None) else WMRParams()
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import probe_writable
-    from wmr_symbolic.derive import write_derivations
+    from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.studies.derive import write_derivations
     params = load_params(args)
     probe_writable(args.out)
     if not args.quiet:

@@ -8,7 +8,7 @@ HELP = "run one closed-loop scenario (ADP + observer) and write its figures and 
 
 
 def add_arguments(parser):
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.robot.scenarios import BUILTIN
     parser.add_argument("--scenario", metavar="NAME", help="built-in scenario: " + ", ".join(BUILTIN)
                         + " (default line_nominal; with --config: the base unless the file sets 'base')")
     parser.add_argument("--config", metavar="FILE", help="TOML scenario file (see "
@@ -20,9 +20,9 @@ def add_arguments(parser):
 
 
 def load_config(args):
-    from wmr_symbolic.errors import ConfigError
-    from wmr_symbolic.params import load_toml
-    from wmr_symbolic.scenarios import BUILTIN, scenario_from_mapping
+    from wmr_symbolic.core.errors import ConfigError
+    from wmr_symbolic.core.tomlio import load_toml
+    from wmr_symbolic.robot.scenarios import BUILTIN, scenario_from_mapping
     if args.config:
         data = load_toml(args.config, "config file")
         if args.scenario and "base" not in data:
@@ -35,9 +35,9 @@ def load_config(args):
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import probe_writable, staged_output
-    from wmr_symbolic.progress import Progress
-    from wmr_symbolic.simreport import run_config, write_scenario
+    from wmr_symbolic.core.artifacts import probe_writable, staged_output
+    from wmr_symbolic.core.progress import Progress
+    from wmr_symbolic.studies.simulate import run_config, write_scenario
     cfg = load_config(args)
     probe_writable(args.out)
     if not args.quiet:

@@ -1,7 +1,7 @@
 """``wmr sweep [--spec FILE] [--scheduler ADDRESS|local|serial] [--workers N] [--out DIR]``.
 
 Runs (or resumes) a robustness / tuning sweep of the WMR closed loop
-(:func:`wmr_symbolic.wmr_sweep.run_closed_loop`) on Dask and writes, into the output folder,
+(:func:`wmr_symbolic.studies.robustness.run_closed_loop`) on Dask and writes, into the output folder,
 ``runs.csv`` / ``runs.json`` (one row per run), ``sweep.md`` with PNG plots (success rate,
 distributions of convergence time and cost ratio, worst cases, success rate vs every swept
 parameter) and ``failure_regions.md`` / ``failure_map.png`` (parameter ranges of the failed
@@ -49,9 +49,13 @@ def load_spec(path):
     -------
     SweepSpec
     """
-    from wmr_symbolic.errors import ConfigError
-    from wmr_symbolic.sweep import SweepSpec
-    from wmr_symbolic.wmr_sweep import SWEEP_KEYS, default_spec_path, scenario_config
+    from wmr_symbolic.core.errors import ConfigError
+    from wmr_symbolic.engines.sweep import SweepSpec
+    from wmr_symbolic.studies.robustness import (
+        SWEEP_KEYS,
+        default_spec_path,
+        scenario_config,
+    )
     path = str(default_spec_path()) if path is None else path
     spec = SweepSpec.from_toml(path, allowed=SWEEP_KEYS)
     for item in spec.runs():
@@ -65,7 +69,7 @@ def load_spec(path):
 
 
 def _check_scheduler(scheduler, workers):
-    from wmr_symbolic.errors import ConfigError
+    from wmr_symbolic.core.errors import ConfigError
     if not scheduler:
         raise ConfigError("--scheduler: expected 'local', 'serial' or an address, found ''")
     if workers is not None:
@@ -77,10 +81,10 @@ def _check_scheduler(scheduler, workers):
 
 
 def run(args) -> int:
-    from wmr_symbolic.artifacts import probe_writable
-    from wmr_symbolic.errors import ConfigError
-    from wmr_symbolic.sweep import run_sweep, write_report
-    from wmr_symbolic.wmr_sweep import OUTPUT_KEYS, run_closed_loop
+    from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.core.errors import ConfigError
+    from wmr_symbolic.engines.sweep import run_sweep, write_report
+    from wmr_symbolic.studies.robustness import OUTPUT_KEYS, run_closed_loop
 
     spec = load_spec(args.spec)
     _check_scheduler(args.scheduler, args.workers)
@@ -156,8 +160,8 @@ def write_failure_regions(res, out_dir) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from wmr_symbolic.artifacts import commented_header, inputs_hash, staged_output
-    from wmr_symbolic.sweep import summarize
+    from wmr_symbolic.core.artifacts import commented_header, inputs_hash, staged_output
+    from wmr_symbolic.engines.sweep import summarize
 
     rows = list(res.rows)
     summ = summarize(res, metrics=[])

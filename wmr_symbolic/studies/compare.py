@@ -24,7 +24,7 @@ with ``omega = yaw_rate(xp(s))`` and ``xp(s)`` the exact inverse of
 *is* system (9) in plant coordinates: :func:`benchmark_model` checks numerically that ``xdot``
 equals the plant's ``error_rate`` with ``tau = u_r - Z^{-1} d_nominal``.  The reference enters
 through ``t`` (``ReferenceSpec.expression``), so it is exact inside each shooting interval
-(no zero-order hold of the reference).  The generic OCP of :mod:`wmr_symbolic.nmpc` needs an SPD
+(no zero-order hold of the reference).  The generic OCP of :mod:`wmr_symbolic.engines.nmpc` needs an SPD
 state weight, so ``theta`` and ``t`` get a weight ``eps`` (default 1e-9); the reported ``J*``
 is re-integrated with ``eps = 0`` from the optimal nodes and controls (``regularization`` in
 the JSON is the difference).
@@ -47,14 +47,24 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.basis import quadratic_basis
-from wmr_symbolic.checks import as_array, check_real
-from wmr_symbolic.errors import ConfigError, NumericalFailure, ParameterError, WMRTypeError
-from wmr_symbolic.lqr import dynamics_function, linearize, lqr
-from wmr_symbolic.model import build_model
-from wmr_symbolic.nmpc import (AVAILABLE_SOLVERS, MultipleShootingOCP, NMPCSettings,
-                               RecedingHorizonNMPC, rk4_quadrature)
-from wmr_symbolic.scenarios import BUILTIN, ScenarioConfig
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import (
+    ConfigError,
+    NumericalFailure,
+    ParameterError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.lqr import dynamics_function, linearize, lqr
+from wmr_symbolic.engines.nmpc import (
+    AVAILABLE_SOLVERS,
+    MultipleShootingOCP,
+    NMPCSettings,
+    RecedingHorizonNMPC,
+    rk4_quadrature,
+)
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
 
 __all__ = ["CompareSettings", "BenchmarkModel", "benchmark_model", "LQRDesign", "lqr_design",
            "OptimalCost", "optimal_cost", "RHCRun", "rhc_closed_loop", "closed_loop_cost",
@@ -343,7 +353,7 @@ class OptimalCost:
         IPOPT wall-clock time [s] (cold start, excluding the build).
     build_time : float
         NLP construction time [s].
-    result : wmr_symbolic.nmpc.OptimalControlResult
+    result : wmr_symbolic.engines.nmpc.OptimalControlResult
     """
 
     cost: float
@@ -520,7 +530,7 @@ def closed_loop_cost(*, cfg: ScenarioConfig, design: LQRDesign, policy=None, jit
         ``cost`` (running + terminal), ``running_cost``, ``terminal_cost``, ``status``,
         ``final_weights``, ``wall_time``, ``result`` (SimulationResult).
     """
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     loop = WMRClosedLoop(cfg, jit=jit, policy=policy)
     res = loop.simulate()
     xT = res.x[-1]
@@ -570,7 +580,7 @@ def _hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> ca.F
     ``u_d = -Z^{-1}(d_nominal + d_hat)`` is continuous (as in :class:`WMRClosedLoop` with
     ``compensate_nominal=True``); fixed-step RK4 with ``dt_sim``.
     """
-    from wmr_symbolic.closedloop import controller_parts
+    from wmr_symbolic.robot.closedloop import controller_parts
     m = build_model()
     adp, obs = controller_parts(cfg)
     p_true = ca.DM(cfg.plant_params.vector())
@@ -652,7 +662,7 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
             ctrl._raw = None
             z0 = ctrl.ocp.pack(_heading_guess(bm, cfg, s, N_, h), np.zeros((N_, 2)))
             res, raw = ctrl.ocp.solve(x0=s, z0=z0, raise_on_failure=False)
-            from wmr_symbolic.nmpc import StepRecord
+            from wmr_symbolic.engines.nmpc import StepRecord
             ctrl.history.append(StepRecord(status=res.status, success=res.success,
                                            iterations=res.iterations, solve_time=res.solve_time,
                                            cost=res.cost, warm_started=False))
@@ -738,7 +748,7 @@ def _stats(a):
 
 
 def _hjb_stats(cfg, design, W_learned, *, samples, seed):
-    from wmr_symbolic.closedloop import controller_parts
+    from wmr_symbolic.robot.closedloop import controller_parts
     adp, _ = controller_parts(_scored_config(cfg))
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-0.2, 0.5, samples), rng.uniform(-0.5, 0.5, samples),
@@ -826,7 +836,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                  "J_NMPC": rhc.cost if rhc is not None else None,
                  "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])}
         ratios = {k: (None if v is None else v / J) for k, v in costs.items() if k != "J_star"}
-        from wmr_symbolic.closedloop import controller_parts
+        from wmr_symbolic.robot.closedloop import controller_parts
         adp_parts, _ = controller_parts(_scored_config(cfg))
         entry = {"pose0": list(pose), "s0": [float(v) for v in s0], "costs": costs, "ratios": ratios,
                  "critic_value_learned": float(adp_parts.critic_value(s0[:4], W)),
@@ -863,7 +873,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     # value-function slices through the own x0 direction: x0 = a * e_i (theta = 0, t = 0)
     slices = {}
     if settings.slice_points and not disturbed:
-        from wmr_symbolic.closedloop import controller_parts
+        from wmr_symbolic.robot.closedloop import controller_parts
         adp_parts, _ = controller_parts(_scored_config(cfg))
         for idx, lo, hi in ((0, -0.2, 0.5), (1, -0.5, 0.5)):
             a = np.linspace(lo, hi, settings.slice_points)
@@ -911,9 +921,9 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     Parameters
     ----------
     scenarios : sequence of str
-        Names in :data:`wmr_symbolic.scenarios.BUILTIN`.
+        Names in :data:`wmr_symbolic.robot.scenarios.BUILTIN`.
     settings : CompareSettings, optional
-    progress : wmr_symbolic.progress.Progress, optional
+    progress : wmr_symbolic.core.progress.Progress, optional
 
     Returns
     -------
@@ -967,8 +977,14 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from wmr_symbolic.artifacts import (commented_header, inputs_hash, json_text, round_floats,
-                                        staged_output)
+
+    from wmr_symbolic.core.artifacts import (
+        commented_header,
+        inputs_hash,
+        json_text,
+        round_floats,
+        staged_output,
+    )
     digest = inputs_hash({"settings": report["settings"], "scenarios": list(report["scenarios"])})
     md = [commented_header(command, digest, "md"), "# Controller comparison on the benchmark problem\n",
           "All costs are `int_0^T (x'Qx + u_r'R u_r) dt + x(T)' P x(T)` over the scenario's "
@@ -976,7 +992,7 @@ def write_compare(*, out_dir, report: dict, arrays: dict, command: str) -> list[
           "LQR `P` as tail estimate; every closed loop runs with `compensate_nominal = true` (the "
           "ADP runs keep the scenario's other settings).  `J*` is the optimum of the same "
           "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting) for "
-          "system (9) closed by (theta, t) — see `wmr_symbolic.compare`.  On the nominal plant no "
+          "system (9) closed by (theta, t) — see `wmr_symbolic.studies.compare`.  On the nominal plant no "
           "closed loop can be below `J*` except by the discretisation gap (estimated below).  "
           "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz, zero-order hold over the "
           "plant (RK4 at the scenario dt) with the same observer.\n"]
@@ -1095,7 +1111,7 @@ def benchmark_problem_markdown(params, *, cfg: ScenarioConfig | None = None) -> 
 
     Parameters
     ----------
-    params : wmr_symbolic.params.WMRParams
+    params : wmr_symbolic.robot.params.WMRParams
         Nominal parameters (lambda, L).
     cfg : ScenarioConfig, optional
         Scenario for Q, R, the reference and the LQR numbers (default ``line_nominal`` with

@@ -1,14 +1,14 @@
 """Robustness and tuning sweeps of the WMR closed loop on Dask (issue 6).
 
-:func:`run_closed_loop` is the run function that :func:`wmr_symbolic.sweep.run_sweep` calls once
+:func:`run_closed_loop` is the run function that :func:`wmr_symbolic.engines.sweep.run_sweep` calls once
 per run (serially or on Dask workers): it maps the sweep keys of :data:`SWEEP_KEYS` onto a
-:class:`~wmr_symbolic.scenarios.ScenarioConfig`, simulates it with
-:class:`~wmr_symbolic.closedloop.WMRClosedLoop` and returns the status and scalar metrics of
+:class:`~wmr_symbolic.robot.scenarios.ScenarioConfig`, simulates it with
+:class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` and returns the status and scalar metrics of
 :data:`OUTPUT_KEYS`.  ``wmr sweep`` (:mod:`wmr_symbolic.commands.sweep`) runs a TOML sweep
 specification (default: ``wmr_symbolic/data/sweep_default.toml``) and writes the report.
 
 Sweep keys (every key optional; the default is the scenario's own value)
-    ``scenario``        built-in scenario name (:data:`~wmr_symbolic.scenarios.BUILTIN`),
+    ``scenario``        built-in scenario name (:data:`~wmr_symbolic.robot.scenarios.BUILTIN`),
                         default ``circle_disturbed``;
     ``slip_scale``      factor (>= 0) on the scenario's slip amplitudes (``slip_long``,
                         ``slip_lat``); nominal scenarios have none, so it has no effect there;
@@ -39,7 +39,7 @@ Status
 Reference cost ``j_lqr`` and ``cost_ratio_lqr``
     ``j_lqr = x0ᵀ P x0`` where ``P`` solves the CARE of the error model (9) linearised at x = 0,
     ω = 0 with the nominal parameters: ``A = [[-λI, I], [0, 0]]``, ``B = [0; Z(0)]`` (``Z`` from
-    :func:`~wmr_symbolic.model.build_model`; ``A`` and ``B`` are computed by CasADi AD of
+    :func:`~wmr_symbolic.robot.model.build_model`; ``A`` and ``B`` are computed by CasADi AD of
     ``f`` and ``g_u``), and ``x0`` the run's initial error state.  It is the *LQR-predicted
     optimal infinite-horizon cost of the linearised, disturbance-free problem*, not a
     simulation; ``cost_ratio_lqr = cost / j_lqr`` compares the ADP's accumulated finite-horizon
@@ -59,7 +59,7 @@ JIT or virtual machine
     well beyond 30 s, where the JIT pays.  :func:`bench_sweep` measures both.
 
 Caches
-    Per worker process: the symbolic model (:func:`~wmr_symbolic.model.build_model`, ~8 s
+    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`, ~8 s
     once), the closed loops of the last few configurations (:func:`closed_loop`, keyed by the
     frozen config and the JIT flag) and the LQR reference (:func:`lqr_reference`).  Runs
     share no other state.
@@ -75,8 +75,8 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from wmr_symbolic.checks import check_real
-from wmr_symbolic.errors import ConfigError, WMRTypeError
+from wmr_symbolic.core.checks import check_real
+from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "scenario_config", "closed_loop",
            "lqr_reference", "run_closed_loop", "bench_sweep", "default_spec_path"]
@@ -156,7 +156,7 @@ def scenario_config(inputs: dict):
     ConfigError, ParameterError, WMRTypeError
         Unknown key, unknown scenario or a bad value (the message names the key).
     """
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.robot.scenarios import BUILTIN
     if not isinstance(inputs, dict):
         raise WMRTypeError(f"inputs: expected a dict of sweep keys, found {type(inputs).__name__}")
     unknown = sorted(set(inputs) - set(SWEEP_KEYS))
@@ -212,7 +212,7 @@ def scenario_config(inputs: dict):
 # ====================================================================== per-process caches
 @lru_cache(maxsize=4)
 def closed_loop(cfg, jit: bool = False):
-    """The :class:`~wmr_symbolic.closedloop.WMRClosedLoop` of ``cfg`` (cached per process).
+    """The :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` of ``cfg`` (cached per process).
 
     Parameters
     ----------
@@ -225,7 +225,7 @@ def closed_loop(cfg, jit: bool = False):
     -------
     WMRClosedLoop
     """
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     return WMRClosedLoop(cfg, jit=jit)
 
 
@@ -233,8 +233,8 @@ def closed_loop(cfg, jit: bool = False):
 def _care(params_vector: tuple, Q_diag: tuple, R_diag: tuple) -> tuple:
     import casadi as ca
 
-    from wmr_symbolic.lqr import lqr
-    from wmr_symbolic.model import build_model
+    from wmr_symbolic.engines.lqr import lqr
+    from wmr_symbolic.robot.model import build_model
     m = build_model()
     p = ca.DM(list(params_vector))
     x = ca.SX.sym("x", 4)
@@ -338,7 +338,7 @@ def _bench_inputs(n_runs: int, t_final: float, jit: bool) -> list[dict]:
 def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> dict:
     """Sweep throughput on LocalClusters of 1 and 2 workers, and JIT vs VM per run.
 
-    Uses :func:`wmr_symbolic.sweep.benchmark_scaling` with ``n_runs`` distinct configurations
+    Uses :func:`wmr_symbolic.engines.sweep.benchmark_scaling` with ``n_runs`` distinct configurations
     (``circle_disturbed``, mass model error from 0.8 to 1.2, ``t_final`` seconds each, VM), after
     one warm-up run per worker (model build excluded).  Then times two distinct runs serially in
     this process with ``jit`` true and false.
@@ -359,7 +359,7 @@ def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> di
         ``n_runs``, ``n_failed``, ``n_cores``, ``t_final``, and ``per_run_s`` with the serial
         ``jit`` and ``vm`` seconds per run (build + simulate + metrics).
     """
-    from wmr_symbolic.sweep import benchmark_scaling
+    from wmr_symbolic.engines.sweep import benchmark_scaling
     if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
         raise ConfigError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
     t_final = check_real(t_final, "t_final", positive=True)

@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import sympy as sp
 
-from wmr_symbolic import derivation as D
-from wmr_symbolic.artifacts import commented_header, inputs_hash, json_text, staged_output
-from wmr_symbolic.params import PARAM_NAMES, WMRParams
+from wmr_symbolic.core.artifacts import (
+    commented_header,
+    inputs_hash,
+    json_text,
+    staged_output,
+)
+from wmr_symbolic.robot import derivation as D
+from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 COMMAND = "wmr derive"
 
@@ -105,9 +110,9 @@ def markdown(params: WMRParams, digest: str) -> str:
     w = o.append
     w(commented_header(COMMAND, digest, "md"))
     w("# Derivation of the WMR model (1)–(7)\n")
-    w("Everything below is computed by `wmr_symbolic.derivation` (sympy) from the kinetic energy "
+    w("Everything below is computed by `wmr_symbolic.robot.derivation` (sympy) from the kinetic energy "
       "and the slip kinematics; nothing is typed in from the paper. The same expressions are "
-      "converted to the CasADi functions of `wmr_symbolic.model`.\n")
+      "converted to the CasADi functions of `wmr_symbolic.robot.model`.\n")
     w("## Conventions\n")
     w("- Generalized coordinates q = (x_M, y_M, θ, φ_R, φ_L); v = (φ̇_R, φ̇_L). Heading "
       "e = (cos θ, sin θ), lateral n = (−sin θ, cos θ) to the robot's left.\n"
@@ -140,7 +145,7 @@ def markdown(params: WMRParams, digest: str) -> str:
       "M = [[I_w + r²(m b² + I)/(4b²), r²(m b² − I)/(4b²)], [·, ·]] with m = m_G + 2m_w, "
       "I = I_G + m_G a² + 2m_w b² + 2I_D; B is skew-symmetric, so with no slip and τ_d = 0 "
       "d/dt T − τᵀv reduces to 0; an independent Newton–Euler derivation "
-      "(`wmr_symbolic.newton_euler`) gives the same torques (difference reduces to 0).\n\n")
+      "(`wmr_symbolic.robot.newton_euler`) gives the same torques (difference reduces to 0).\n\n")
     w("## Error model (3)–(7)\n")
     w(f"$$e_p = H\\,(T - P) = {_tex(der.e_p_expr)}$$\n\n")
     w(f"$$\\dot e_p = \\kappa v + \\xi_1, \\qquad \\kappa = {_tex(der.kappa)}$$\n\n")
@@ -178,7 +183,7 @@ def _benchmark_problem(params: WMRParams) -> str:
                 "det κ = −r² e_p1/(2b) vanishes on the reference, so Z = κ M⁻¹ and the "
                 "linearization at x = 0 used by the LQR/NMPC references do not exist. See "
                 "wmr_model.md, 'Singularity of κ'.\n")
-    from wmr_symbolic.compare import benchmark_problem_markdown
+    from wmr_symbolic.studies.compare import benchmark_problem_markdown
     return benchmark_problem_markdown(params)
 
 

@@ -1,13 +1,13 @@
 """Plain numpy + scipy baseline of the WMR closed loop (speed reference for ``wmr bench``).
 
-The same closed loop as :class:`wmr_symbolic.closedloop.WMRClosedLoop` (plant with slip and
+The same closed loop as :class:`wmr_symbolic.robot.closedloop.WMRClosedLoop` (plant with slip and
 τ_d, online ADP (18)/(19), observer (22)/(21)), written the straightforward way: numeric model
 functions from :func:`sympy.lambdify` on the sympy source of truth
-(:func:`wmr_symbolic.derivation.derive`), the signals, the quadratic basis and the controller in
+(:func:`wmr_symbolic.robot.derivation.derive`), the signals, the quadratic basis and the controller in
 numpy, and the time loop in :func:`scipy.integrate.solve_ivp` (adaptive, one Python call of the
 right-hand side per stage).  No CasADi is used in :func:`simulate_baseline`.
 
-Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` as in :mod:`wmr_symbolic.closedloop`.
+Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` as in :mod:`wmr_symbolic.robot.closedloop`.
 
 What is evaluated where (``p_nom`` = ``config.params``, ``p_true`` = ``config.plant_params``):
 
@@ -21,7 +21,7 @@ What is evaluated where (``p_nom`` = ``config.params``, ``p_true`` = ``config.pl
 * controller model: f = (x2 − λ x1, E (x2 − λ x1)), g_u = (0, Z) with ``p_nom``.
 
 Only the default controller options are supported (no ``compensate_nominal``, probing,
-stabilizing switch or weight bound); others raise :class:`~wmr_symbolic.errors.ParameterError`.
+stabilizing switch or weight bound); others raise :class:`~wmr_symbolic.core.errors.ParameterError`.
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from wmr_symbolic import derivation as D
-from wmr_symbolic.checks import as_array, check_real
-from wmr_symbolic.errors import ParameterError, WMRTypeError
-from wmr_symbolic.scenarios import ScenarioConfig
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import ParameterError, WMRTypeError
+from wmr_symbolic.robot import derivation as D
+from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 __all__ = ["simulate_baseline", "bench_baseline", "numeric_model", "signals", "BaselineRHS"]
 
@@ -50,7 +50,7 @@ _IDX = {name: i for i, name in enumerate(("m_G", "m_w", "I_G", "I_w", "I_D", "a"
 
 @lru_cache(maxsize=1)
 def numeric_model() -> dict:
-    """Numeric (numpy) model functions, lambdified from :func:`wmr_symbolic.derivation.derive`.
+    """Numeric (numpy) model functions, lambdified from :func:`wmr_symbolic.robot.derivation.derive`.
 
     Returns
     -------
@@ -141,7 +141,7 @@ def signals(config: ScenarioConfig, t: float):
 
 
 def _quadratic_basis_jacobian(x: np.ndarray) -> np.ndarray:
-    """∂Φ/∂x (10×4) of the quadratic basis in :func:`wmr_symbolic.basis.quadratic_basis` order."""
+    """∂Φ/∂x (10×4) of the quadratic basis in :func:`wmr_symbolic.engines.basis.quadratic_basis` order."""
     out = np.zeros((10, 4))
     k = 0
     for i in range(4):
@@ -376,7 +376,7 @@ def bench_baseline(config: ScenarioConfig, *, method: str = "RK45", rtol: float 
         18 states) and ``max_abs_diff_blocks`` ({xp, W, eta, J}) at the common sample times;
         ``common_samples``.
     """
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     _check_supported(config)
     tb = time.perf_counter()
     loop = WMRClosedLoop(config, jit=True)

@@ -1,6 +1,6 @@
 """Generic linearisation and continuous-time LQR (not WMR-specific).
 
-Dynamics convention (shared with :mod:`wmr_symbolic.nmpc`)
+Dynamics convention (shared with :mod:`wmr_symbolic.engines.nmpc`)
 -----------------------------------------------------------
 A system ``xdot = F(x, u, w)`` is given as a :class:`casadi.Function` whose inputs are named
 ``"x"`` (n,), ``"u"`` (m,) and optionally ``"w"`` (nw,) -- an exogenous parameter vector
@@ -24,8 +24,13 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from wmr_symbolic.checks import as_array, check_spd
-from wmr_symbolic.errors import NumericalFailure, ShapeError, WMRInputError, WMRTypeError
+from wmr_symbolic.core.checks import as_array, check_spd
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
 
 __all__ = ["Dynamics", "dynamics_function", "check_dynamics", "linearize", "LQRResult", "lqr",
            "is_stabilizable", "is_detectable"]
@@ -137,7 +142,7 @@ def linearize(F, *, x_eq, u_eq, w=None, equilibrium_atol: float | None = 1e-8):
         Exogenous parameters (zeros if omitted; must be omitted or empty if ``F`` has no ``w``).
     equilibrium_atol : float or None
         If not None, require ``max |F(x_eq, u_eq, w)| <= equilibrium_atol`` (an equilibrium);
-        otherwise :class:`~wmr_symbolic.errors.WMRInputError` names the residual.  Pass ``None``
+        otherwise :class:`~wmr_symbolic.core.errors.WMRInputError` names the residual.  Pass ``None``
         to linearise about a non-equilibrium point (the affine term is then discarded).
 
     Returns

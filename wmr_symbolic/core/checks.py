@@ -11,7 +11,12 @@ from numbers import Real
 
 import numpy as np
 
-from wmr_symbolic.errors import ParameterError, ShapeError, WMRInputError, WMRTypeError
+from wmr_symbolic.core.errors import (
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
 
 
 def as_array(value, name: str, shape: tuple[int, ...] | None = None, *,
@@ -82,3 +87,28 @@ def check_real(value, name: str, *, positive: bool = False, nonnegative: bool = 
             raise ParameterError(f"{name}: expected an integer, found {value!r}")
         return int(x)
     return x
+
+
+def check_depends_only(expr, allowed, what: str, allowed_names: str) -> None:
+    """Check that a CasADi SX expression depends only on the given symbols.
+
+    Parameters
+    ----------
+    expr : casadi.SX
+        The expression.
+    allowed : list of casadi.SX
+        Purely symbolic SX vectors that ``expr`` may contain.
+    what, allowed_names : str
+        Names of the expression and of the allowed symbols, used in the message.
+
+    Raises
+    ------
+    WMRInputError
+        If ``expr`` contains a free symbol that is not in ``allowed``.
+    """
+    import casadi as ca
+    allowed_syms = [s for a in allowed for s in ca.symvar(a)]
+    for s in ca.symvar(expr):
+        if not any(ca.is_equal(s, a) for a in allowed_syms):
+            raise WMRInputError(f"{what}: expected to depend only on {allowed_names}, found free "
+                                f"symbol {s}")

@@ -9,7 +9,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.errors import ConfigError
+from wmr_symbolic.core.errors import ConfigError, NumericalFailure
 
 CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
@@ -25,7 +25,7 @@ METRIC_KEYS = {
     "peak_torque": "max |tau_i| over the run [N m]",
     "observer_error_rms": "RMS of |d_hat - d| over the run (d known in simulation)",
     "observer_error_rms_last_10s": "RMS of |d_hat - d| over the last 10 s",
-    "final_weights": "critic weights W at the end (quadratic basis, see wmr_symbolic.basis)",
+    "final_weights": "critic weights W at the end (quadratic basis, see wmr_symbolic.engines.basis)",
     "wall_time": "wall-clock time of the closed-loop integration [s]",
     "realtime_factor": "simulated seconds per wall-clock second",
     "method": "integrator: rk4 (fixed step) or cvodes",
@@ -94,7 +94,6 @@ class SimulationResult:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_run(cls, *, loop, Z, MON, wall_time, method):
-        from wmr_symbolic.closedloop import check_failures
         cfg = loop.config
         K_all = Z.shape[1]
         t = np.arange(K_all) * cfg.dt
@@ -221,7 +220,7 @@ class SimulationResult:
 
     def plot_weights(self):
         """Critic weights over time."""
-        from wmr_symbolic.basis import quadratic_basis
+        from wmr_symbolic.engines.basis import quadratic_basis
         labels = quadratic_basis(4).labels
         fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ")
         for i in range(self.W.shape[1]):
@@ -284,3 +283,42 @@ def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dic
         "method": method,
         "dt": dt,
     }
+
+
+def check_failures(*, t, Z, MON, config):
+    """Find the first failure in a simulated trajectory.
+
+    Returns
+    -------
+    (int, NumericalFailure or None)
+        The number of valid samples and the failure (cause ``non_finite_state``,
+        ``singular_kappa`` or ``torque_bound``) naming the time, state and cause.
+    """
+    K = Z.shape[1]
+    L = config.params.L
+    c = config.controller
+    finite = np.all(np.isfinite(Z), axis=0)
+    mon_finite = np.r_[np.all(np.isfinite(MON), axis=0), True]
+    e_p1 = np.r_[MON[4, :], np.nan]
+    tau = np.r_[np.abs(MON[0:2, :]).max(axis=0), 0.0] if MON.size else np.zeros(K)
+    events = []
+    bad = np.flatnonzero(~(finite & mon_finite))
+    if bad.size:
+        events.append((bad[0], "non_finite_state", "the closed-loop state or controller output "
+                       "turned non-finite"))
+    sing = np.flatnonzero(np.abs(e_p1[:K - 1] + L) < c.kappa_margin)
+    if sing.size:
+        events.append((sing[0], "singular_kappa", f"|e_p1 + L| < kappa_margin = {c.kappa_margin:g} m "
+                       f"(det kappa near 0; L = {L:g} m)"))
+    over = np.flatnonzero(tau[:K - 1] > c.torque_bound)
+    if over.size:
+        events.append((over[0], "torque_bound", f"|tau| = {tau[over[0]]:.4g} N m exceeds "
+                       f"torque_bound = {c.torque_bound:g} N m"))
+    if not events:
+        return K, None
+    k, cause, why = min(events, key=lambda e: e[0])
+    k_valid = max(int(k), 1)
+    state = Z[:5, max(k_valid - 1, 0)]
+    where = "plant" if cause == "non_finite_state" else "controller"
+    return k_valid, NumericalFailure(cause, why, time=float(t[k]), where=where,
+                                     state=state if np.all(np.isfinite(state)) else None)

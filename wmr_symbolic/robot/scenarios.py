@@ -29,9 +29,10 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.checks import as_array, check_real
-from wmr_symbolic.errors import ConfigError, ParameterError, WMRTypeError
-from wmr_symbolic.params import PARAM_NAMES, WMRParams, load_toml
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
+from wmr_symbolic.core.tomlio import load_toml
+from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 
 def _tuple(value, name, n):
@@ -161,7 +162,7 @@ class ControllerSettings:
         Beyond the paper: compensate d_nominal (the part of d known from the model) and let the
         observer estimate only the rest.  Default False (the paper's observer for all of d).
     stabilizing_switch, probe_amplitude, probe_frequencies, probe_t_end, weight_bound :
-        Options of :class:`wmr_symbolic.adp.ADPSettings` beyond the paper (off by default).
+        Options of :class:`wmr_symbolic.engines.adp.ADPSettings` beyond the paper (off by default).
     learning : bool
         False freezes the critic (Ẇ = 0): the policy (19) with fixed weights W0.
     torque_bound : float
@@ -226,7 +227,7 @@ class ControllerSettings:
         return np.diag(self.R_diag)
 
 
-#: Default initial critic weights (quadratic basis of x, see wmr_symbolic.basis): V0 = xᵀP0x with
+#: Default initial critic weights (quadratic basis of x, see wmr_symbolic.engines.basis): V0 = xᵀP0x with
 #: P0 = diag(1, 1, 1, 1), i.e. W0 = 1 on the squares, 0 on the cross terms.  A deliberately
 #: uninformed start (not the LQR solution) so that learning is visible.
 DEFAULT_W0 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0)

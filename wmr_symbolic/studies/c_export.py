@@ -2,7 +2,7 @@
 
 :func:`build_functions` assembles the CasADi functions that are exported to C (nominal
 parameters and controller settings of a scenario baked in as numbers, CasADi's virtual machine,
-``jit=False``), :func:`write_codegen` writes them with :func:`wmr_symbolic.codegen.generate_c`
+``jit=False``), :func:`write_codegen` writes them with :func:`wmr_symbolic.engines.codegen.generate_c`
 as **one** C99 file pair ``wmr.c`` / ``wmr.h`` plus the manifest ``wmr.json``, the C API
 description ``README.md`` and a pure-C closed-loop example ``example/main.c`` + ``Makefile``.
 :func:`verify_functions` compares the compiled code with the in-memory functions and
@@ -12,7 +12,7 @@ Exported functions (C name: inputs -> outputs, shapes in brackets)
 -----------------------------------------------------------------
 ``wmr_controller_step``
     ``(meas[8], ref[6], W[10], eta[2], t) -> (tau[2], W_dot[10], eta_dot[2], u_r[2],
-    d_hat[2], x[4])`` -- the whole controller of :class:`wmr_symbolic.closedloop.WMRClosedLoop`
+    d_hat[2], x[4])`` -- the whole controller of :class:`wmr_symbolic.robot.closedloop.WMRClosedLoop`
     (``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)``).
 ``wmr_policy``
     ``(x[4], W[10], omega) -> u_r[2]`` -- policy (19).
@@ -22,7 +22,7 @@ Exported functions (C name: inputs -> outputs, shapes in brackets)
     ``(x[4], tau[2], eta[2], omega) -> (d_hat[2], eta_dot[2])`` -- observer (22).
 ``wmr_plant_rhs``
     ``(xp[5], tau[2], tau_d[2], slip_rate[3], slip_acc[3], p[10]) -> xp_dot[5]`` -- the plant,
-    parameters as an input (``p`` last, :meth:`wmr_symbolic.params.WMRParams.vector`).
+    parameters as an input (``p`` last, :meth:`wmr_symbolic.robot.params.WMRParams.vector`).
 ``wmr_closed_loop_step``
     ``(z[18], t, dt, ref[6x3], slip_rate[3x3], slip_acc[3x3], tau_d[2x3]) -> (z_next[18],
     monitor[12])`` -- one classical RK4 step of plant + controller, ``z = (xp, W, eta, J)``
@@ -54,8 +54,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic import artifacts, codegen
-from wmr_symbolic.errors import NumericalFailure, WMRInputError, WMRTypeError
+from wmr_symbolic.core import artifacts
+from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
+from wmr_symbolic.engines import codegen
 
 __all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "NZ", "N_MONITOR",
            "INPUT_RANGES", "FUNCTION_OPTIONS", "build_functions", "codegen_inputs", "write_codegen",
@@ -124,7 +125,7 @@ FUNCTION_OPTIONS = {"cse": True}
 # ----------------------------------------------------------------------------------------------
 
 def _config(config):
-    from wmr_symbolic.scenarios import BUILTIN, ScenarioConfig
+    from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
     if config is None:
         return BUILTIN[DEFAULT_SCENARIO]
     if not isinstance(config, ScenarioConfig):
@@ -134,12 +135,12 @@ def _config(config):
 
 
 def _loop(config):
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     return WMRClosedLoop(_config(config), jit=False)
 
 
 def closed_loop_step_function(loop) -> ca.Function:
-    """``wmr_closed_loop_step`` of a :class:`~wmr_symbolic.closedloop.WMRClosedLoop`.
+    """``wmr_closed_loop_step`` of a :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop`.
 
     The right-hand side and the RK4 step are those of ``WMRClosedLoop._build`` with the signals
     ``(ref, slip_rate, slip_acc, tau_d)`` as inputs sampled at the stage times (see the module
@@ -147,7 +148,7 @@ def closed_loop_step_function(loop) -> ca.Function:
 
     Parameters
     ----------
-    loop : wmr_symbolic.closedloop.WMRClosedLoop
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
         Built with ``jit=False``.
 
     Returns
@@ -188,10 +189,10 @@ def build_functions(*, config=None, loop=None) -> dict:
 
     Parameters
     ----------
-    config : wmr_symbolic.scenarios.ScenarioConfig, optional
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
         Scenario whose nominal parameters and controller settings are baked in (default
         ``line_nominal``).  Ignored if ``loop`` is given.
-    loop : wmr_symbolic.closedloop.WMRClosedLoop, optional
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
         An existing closed loop built with ``jit=False`` (saves the ~10 s build).
 
     Returns
@@ -229,7 +230,7 @@ def codegen_inputs(config) -> dict:
 
     Parameters
     ----------
-    config : wmr_symbolic.scenarios.ScenarioConfig
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig
 
     Returns
     -------
@@ -264,7 +265,7 @@ def example_source(*, loop, digest: str, command: str = COMMAND) -> str:
 
     Parameters
     ----------
-    loop : wmr_symbolic.closedloop.WMRClosedLoop
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
         Scenario with a ``line`` reference and no disturbance.
     digest : str
         Inputs hash for the header.
@@ -420,7 +421,7 @@ def _readme(manifest: dict, cfg, command: str) -> str:
 # Generated C code of the WMR controller
 
 `wmr.c` / `wmr.h` are C99 code generated by CasADi {ca.__version__} from the symbolic model and
-the controller of scenario `{cfg.name}` (`wmr_symbolic.wmr_codegen`); `wmr.json` is the manifest
+the controller of scenario `{cfg.name}` (`wmr_symbolic.studies.c_export`); `wmr.json` is the manifest
 (every function with input/output names and shapes, work sizes, the parameters and options used,
 and the inputs hash).  Double precision (`casadi_real` = `double`, `casadi_int` =
 `long long int`), no dynamic allocation, no global mutable state.  Regenerate with
@@ -556,17 +557,17 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, command: str =
     """Write the generated C code, manifest, README and example into ``out_dir``.
 
     Files: ``wmr.c``, ``wmr.h``, ``wmr.json``, ``README.md``, ``example/main.c``,
-    ``example/Makefile``.  All or nothing (:func:`wmr_symbolic.artifacts.staged_output`), and
+    ``example/Makefile``.  All or nothing (:func:`wmr_symbolic.core.artifacts.staged_output`), and
     byte-identical when regenerated from the same inputs.
 
     Parameters
     ----------
     out_dir : path-like
         Output folder (default ``generated``).
-    config : wmr_symbolic.scenarios.ScenarioConfig, optional
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
         Scenario (default ``line_nominal``); the example needs a straight line without
         disturbance.  Ignored if ``loop`` is given.
-    loop : wmr_symbolic.closedloop.WMRClosedLoop, optional
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
         An existing closed loop built with ``jit=False``.
     command : str
         Command recorded in the headers.
@@ -630,7 +631,7 @@ def verify_functions(so_path, functions, *, n_samples: int = 1000, seed: int = 0
                      rtol: float = 1e-12, raise_on_failure: bool = True) -> dict:
     """Compare the compiled functions (``casadi.external``) with the in-memory ones.
 
-    Like :func:`wmr_symbolic.codegen.verify_external` (same error definition
+    Like :func:`wmr_symbolic.engines.codegen.verify_external` (same error definition
     ``|a - b| / max(1, |b|)``, I/O names and sparsity checked), but with the per-entry input
     ranges of :data:`INPUT_RANGES` (e.g. the plant parameters ±20 % around Table 1).
 
@@ -647,7 +648,7 @@ def verify_functions(so_path, functions, *, n_samples: int = 1000, seed: int = 0
     rtol : float
         Bound on the relative error.
     raise_on_failure : bool
-        Raise :class:`~wmr_symbolic.errors.NumericalFailure` if a function exceeds ``rtol``.
+        Raise :class:`~wmr_symbolic.core.errors.NumericalFailure` if a function exceeds ``rtol``.
 
     Returns
     -------
@@ -706,7 +707,7 @@ def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
 
     Raises
     ------
-    wmr_symbolic.codegen.CompileError
+    wmr_symbolic.engines.codegen.CompileError
         The compiler failed (its stderr is in the message).
     """
     gen = Path(generated_dir)
@@ -745,7 +746,7 @@ def run_example(exe, *, out_csv, timeout: float = 600.0) -> np.ndarray:
 # benchmark
 # ----------------------------------------------------------------------------------------------
 
-_BENCH_C = r"""/* Timing harness of wmr_controller_step (wmr_symbolic.wmr_codegen.bench_codegen). */
+_BENCH_C = r"""/* Timing harness of wmr_controller_step (wmr_symbolic.studies.c_export.bench_codegen). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
 #include <stdlib.h>
@@ -812,9 +813,9 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, confi
         Calls in the C timing loop (per repetition).
     n_python_calls : int
         Calls from Python.
-    config : wmr_symbolic.scenarios.ScenarioConfig, optional
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
         Scenario (default ``line_nominal``).
-    loop : wmr_symbolic.closedloop.WMRClosedLoop, optional
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
         An existing closed loop with ``jit=False`` (its build time is then not measured).
     compiler : str
         The C compiler.

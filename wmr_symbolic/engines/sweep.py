@@ -21,7 +21,7 @@ A sweep is described by a TOML specification::
 
 Keys are validated against an ``allowed`` mapping given by the caller (name -> type, or
 name -> (type, description)); unknown keys are rejected by name with
-:class:`~wmr_symbolic.errors.ConfigError`.  ``samples`` is a reserved name inside ``[random]``.
+:class:`~wmr_symbolic.core.errors.ConfigError`.  ``samples`` is a reserved name inside ``[random]``.
 
 Run order and identity
     Run ``index = g * samples + s`` for grid point ``g`` (``itertools.product`` order) and random
@@ -65,12 +65,18 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from wmr_symbolic.artifacts import (canonical_json, check_writable,
-                                    commented_header, header_text, inputs_hash, json_text,
-                                    staged_output)
-from wmr_symbolic.errors import ConfigError, NumericalFailure, WMRTypeError
-from wmr_symbolic.params import load_toml
-from wmr_symbolic.progress import Progress
+from wmr_symbolic.core.artifacts import (
+    canonical_json,
+    check_writable,
+    commented_header,
+    header_text,
+    inputs_hash,
+    json_text,
+    staged_output,
+)
+from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
+from wmr_symbolic.core.progress import Progress
+from wmr_symbolic.core.tomlio import load_toml
 
 __all__ = ["Distribution", "SweepSpec", "SweepResult", "run_sweep", "load_runs", "summarize",
            "write_report", "benchmark_scaling", "RESERVED_COLUMNS"]

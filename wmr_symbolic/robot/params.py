@@ -1,6 +1,6 @@
 """Physical and design parameters of the WMR (Table 1 of the paper plus λ and L).
 
-Numeric values live here, apart from the symbolic model (:mod:`wmr_symbolic.model`), which is
+Numeric values live here, apart from the symbolic model (:mod:`wmr_symbolic.robot.model`), which is
 built with symbolic parameters.  Every CasADi function of the model takes the parameter vector
 ``p = WMRParams.vector()`` as its last input, in the order of :data:`PARAM_NAMES`.
 """
@@ -8,13 +8,12 @@ built with symbolic parameters.  Every CasADi function of the model takes the pa
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
 
 import numpy as np
 
-from wmr_symbolic.errors import ConfigError, ParameterError, WMRTypeError
+from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
+from wmr_symbolic.core.tomlio import load_toml
 
 
 def _p(default, unit, meaning, rule="positive"):
@@ -125,19 +124,3 @@ class WMRParams:
 
 
 PARAM_NAMES: tuple[str, ...] = tuple(f.name for f in fields(WMRParams))
-
-
-def load_toml(path, what: str) -> dict:
-    """Read a TOML file; unreadable or malformed files raise :class:`ConfigError`."""
-    p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{what} {str(p)!r}: expected an existing file, found none") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{what} {str(p)!r}: expected a file, found a folder") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{what} {str(p)!r}: expected valid TOML, found error: {exc}") from None
-    except OSError as exc:
-        raise ConfigError(f"{what} {str(p)!r}: cannot be read ({exc.strerror})") from None

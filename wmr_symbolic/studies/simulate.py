@@ -12,10 +12,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from wmr_symbolic.artifacts import commented_header, inputs_hash, json_text
-from wmr_symbolic.artifacts import round_floats as _round
-from wmr_symbolic.results import METRIC_KEYS, SimulationResult
-from wmr_symbolic.scenarios import BUILTIN, ScenarioConfig
+from wmr_symbolic.core.artifacts import commented_header, inputs_hash, json_text
+from wmr_symbolic.core.artifacts import round_floats as _round
+from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult
+from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
 
 TIMING_KEYS = ("wall_time", "realtime_factor")
 FIGURES = ("trajectory", "position_errors", "velocity_errors", "weights", "disturbance", "torques")
@@ -49,7 +49,7 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
 
 
 def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None) -> SimulationResult:
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     return WMRClosedLoop(cfg, jit=jit).simulate(progress=progress)
 
 
@@ -86,7 +86,7 @@ def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=N
 
 def convergence_check(*, name: str = "circle_disturbed", t_final: float = 10.0) -> dict:
     """Fixed-step RK4 at 1 kHz against adaptive CVODES (rtol = atol = 1e-10) on [0, t_final]."""
-    from wmr_symbolic.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     cfg = replace(BUILTIN[name], t_final=t_final)
     loop = WMRClosedLoop(cfg, jit=True)
     r = loop.simulate()
@@ -148,8 +148,8 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
 
     Writes ``simulate/<scenario>/...``, ``metrics.json`` (all scenarios) and ``summary.md``.
     """
-    from wmr_symbolic.artifacts import staged_output
-    from wmr_symbolic.progress import Progress
+    from wmr_symbolic.core.artifacts import staged_output
+    from wmr_symbolic.core.progress import Progress
     bar = Progress(len(BUILTIN) + len(TUNING) + 1, "closed-loop runs", enabled=not quiet)
     with staged_output(out_dir) as stage:
         results = []

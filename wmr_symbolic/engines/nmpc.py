@@ -3,7 +3,7 @@
 Problem
 -------
 For dynamics ``xdot = F(x, u, w)`` (a :class:`casadi.Function` with inputs ``"x"``, ``"u"`` and
-optionally ``"w"``, see :mod:`wmr_symbolic.lqr`) and a horizon ``T`` split into ``N`` intervals
+optionally ``"w"``, see :mod:`wmr_symbolic.engines.lqr`) and a horizon ``T`` split into ``N`` intervals
 of length ``h = T / N``, the discrete optimal control problem is
 
     min_{x_0..x_N, u_0..u_{N-1}}   J = sum_k q_k(x_k, u_k, w_k) + x_N^T P x_N
@@ -32,10 +32,15 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.checks import as_array, check_real, check_spd
-from wmr_symbolic.errors import (NumericalFailure, ParameterError, ShapeError, WMRInputError,
-                                 WMRTypeError)
-from wmr_symbolic.lqr import Dynamics, check_dynamics, dynamics_function, lqr
+from wmr_symbolic.core.checks import as_array, check_real, check_spd
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.lqr import Dynamics, check_dynamics, dynamics_function, lqr
 
 __all__ = ["AVAILABLE_SOLVERS", "NMPCSettings", "OptimalControlResult", "MultipleShootingOCP",
            "solve_open_loop", "ConvergedCostResult", "converged_cost", "StepRecord",
@@ -482,7 +487,7 @@ def solve_open_loop(*, F, x0, Q, R, settings: NMPCSettings, P_terminal=None, w=N
     Parameters
     ----------
     F : casadi.Function
-        Dynamics ``(x, u[, w]) -> xdot`` (see :mod:`wmr_symbolic.lqr`).
+        Dynamics ``(x, u[, w]) -> xdot`` (see :mod:`wmr_symbolic.engines.lqr`).
     x0 : array_like, shape (n,)
         Initial state.
     Q : array_like, shape (n, n)

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from wmr_symbolic import derivation as D
+from wmr_symbolic.robot import derivation as D
 
 # ---------------------------------------------------------------------------------------------
 # sympy -> CasADi
@@ -121,7 +121,7 @@ class WMRModel:
         Derived expressions in those symbols.
     functions : dict of str -> casadi.Function
         Named functions, see the module docstring.
-    derivation : wmr_symbolic.derivation.Derivation
+    derivation : wmr_symbolic.robot.derivation.Derivation
         The sympy source of everything.
     """
 
@@ -251,10 +251,10 @@ def numeric(fn: ca.Function, **kwargs) -> np.ndarray:
     """Evaluate a model function by input name and return its (first) output as numpy.
 
     Example: ``numeric(model.kappa, x=[0, 0, 0, 0], p=WMRParams().vector())``.
-    Missing or unknown input names raise :class:`~wmr_symbolic.errors.WMRInputError`.
+    Missing or unknown input names raise :class:`~wmr_symbolic.core.errors.WMRInputError`.
     """
-    from wmr_symbolic.checks import as_array
-    from wmr_symbolic.errors import WMRInputError
+    from wmr_symbolic.core.checks import as_array
+    from wmr_symbolic.core.errors import WMRInputError
     names = fn.name_in()
     unknown = sorted(set(kwargs) - set(names))
     missing = [n for n in names if n not in kwargs]

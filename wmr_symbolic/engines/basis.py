@@ -27,8 +27,13 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.checks import as_array, check_real
-from wmr_symbolic.errors import ParameterError, ShapeError, WMRInputError, WMRTypeError
+from wmr_symbolic.core.checks import as_array, check_depends_only, check_real
+from wmr_symbolic.core.errors import (
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
 
 __all__ = ["CriticBasis", "quadratic_basis", "polynomial_basis", "monomial_label"]
 
@@ -82,7 +87,7 @@ class CriticBasis:
                              f"{self.x.shape}")
         if self.phi.size2() != 1 or self.phi.size1() < 1:
             raise ShapeError(f"basis phi: expected shape (N, 1), found {self.phi.shape}")
-        _check_depends_only(self.phi, [self.x], "basis phi", "x")
+        check_depends_only(self.phi, [self.x], "basis phi", "x")
         labels = tuple(str(s) for s in self.labels)
         if len(labels) != self.phi.size1():
             raise ShapeError(f"basis labels: expected {self.phi.size1()} labels, found {len(labels)}")
@@ -152,7 +157,7 @@ class CriticBasis:
         W : array_like, shape (N,)
             Critic weights.
         strict : bool
-            If true, raise :class:`~wmr_symbolic.errors.WMRInputError` when a weight of a
+            If true, raise :class:`~wmr_symbolic.core.errors.WMRInputError` when a weight of a
             non-quadratic monomial is non-zero (the value function is then not a quadratic form).
 
         Returns
@@ -222,12 +227,3 @@ def quadratic_basis(n: int, *, name: str = "x") -> CriticBasis:
     the weight convention (off-diagonal weights carry 2 P_ij).
     """
     return polynomial_basis(n, (2,), name=name)
-
-
-def _check_depends_only(expr: ca.SX, allowed: list[ca.SX], what: str, allowed_names: str) -> None:
-    """Raise if ``expr`` contains a symbol not in ``allowed`` (list of purely symbolic SX)."""
-    allowed_syms = [s for a in allowed for s in ca.symvar(a)]
-    for s in ca.symvar(expr):
-        if not any(ca.is_equal(s, a) for a in allowed_syms):
-            raise WMRInputError(f"{what}: expected to depend only on {allowed_names}, found free "
-                                f"symbol {s}")

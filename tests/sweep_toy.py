@@ -1,4 +1,4 @@
-"""A cheap toy run function for testing :mod:`wmr_symbolic.sweep` (importable by Dask workers).
+"""A cheap toy run function for testing :mod:`wmr_symbolic.engines.sweep` (importable by Dask workers).
 
 :func:`toy_run` computes closed-form "metrics" from ``x`` and ``y`` and can be told to fail in
 several ways.  If ``calls_dir`` is set, every completed call writes a marker file
@@ -15,7 +15,7 @@ import math
 import uuid
 from pathlib import Path
 
-from wmr_symbolic.errors import NumericalFailure
+from wmr_symbolic.core.errors import NumericalFailure
 
 #: Allowed sweep keys of the toy: name -> (type, description).
 TOY_KEYS = {

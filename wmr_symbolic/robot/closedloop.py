@@ -20,12 +20,12 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.adp import ADPSettings, ControlAffineSystem, OnlineADP
-from wmr_symbolic.basis import quadratic_basis
-from wmr_symbolic.errors import NumericalFailure
-from wmr_symbolic.model import build_model
-from wmr_symbolic.observer import DisturbanceObserver
-from wmr_symbolic.scenarios import ScenarioConfig
+from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.observer import DisturbanceObserver
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.results import SimulationResult
+from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
 MONITOR = ("tau", "u_r", "x", "d_hat", "det_kappa", "omega")
@@ -94,13 +94,13 @@ class WMRClosedLoop:
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None):
         if not isinstance(config, ScenarioConfig):
-            from wmr_symbolic.errors import WMRTypeError
+            from wmr_symbolic.core.errors import WMRTypeError
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
         self.config = config
         self.jit = bool(jit)
         if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
                                    or policy.size_out(0) != (2, 1)):
-            from wmr_symbolic.errors import WMRTypeError
+            from wmr_symbolic.core.errors import WMRTypeError
             raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
                                f"found {policy!r}")
         self.policy = policy
@@ -217,13 +217,12 @@ class WMRClosedLoop:
 
     # ------------------------------------------------------------------ simulation
     def simulate(self, *, progress=None):
-        """Run the fixed-step closed loop; returns a :class:`~wmr_symbolic.results.SimulationResult`.
+        """Run the fixed-step closed loop; returns a :class:`~wmr_symbolic.robot.results.SimulationResult`.
 
         The horizon is evaluated in chunks of at most 5000 steps (one compiled ``mapaccum`` per
         chunk length) so that a progress callback can be called; failure checks run on every
         sample afterwards.
         """
-        from wmr_symbolic.results import SimulationResult
         cfg = self.config
         steps, dt = cfg.steps, cfg.dt
         chunk = min(steps, 5000)
@@ -269,42 +268,3 @@ class WMRClosedLoop:
                               {"abstol": atol, "reltol": rtol, "max_num_steps": 10 ** 7})
         out = np.array(integ(x0=np.r_[self.z0(), 0.0])["xf"])[:NZ]
         return np.hstack([self.z0()[:, None], out])
-
-
-def check_failures(*, t, Z, MON, config: ScenarioConfig):
-    """Find the first failure in a simulated trajectory.
-
-    Returns
-    -------
-    (int, NumericalFailure or None)
-        The number of valid samples and the failure (cause ``non_finite_state``,
-        ``singular_kappa`` or ``torque_bound``) naming the time, state and cause.
-    """
-    K = Z.shape[1]
-    L = config.params.L
-    c = config.controller
-    finite = np.all(np.isfinite(Z), axis=0)
-    mon_finite = np.r_[np.all(np.isfinite(MON), axis=0), True]
-    e_p1 = np.r_[MON[4, :], np.nan]
-    tau = np.r_[np.abs(MON[0:2, :]).max(axis=0), 0.0] if MON.size else np.zeros(K)
-    events = []
-    bad = np.flatnonzero(~(finite & mon_finite))
-    if bad.size:
-        events.append((bad[0], "non_finite_state", "the closed-loop state or controller output "
-                       "turned non-finite"))
-    sing = np.flatnonzero(np.abs(e_p1[:K - 1] + L) < c.kappa_margin)
-    if sing.size:
-        events.append((sing[0], "singular_kappa", f"|e_p1 + L| < kappa_margin = {c.kappa_margin:g} m "
-                       f"(det kappa near 0; L = {L:g} m)"))
-    over = np.flatnonzero(tau[:K - 1] > c.torque_bound)
-    if over.size:
-        events.append((over[0], "torque_bound", f"|tau| = {tau[over[0]]:.4g} N m exceeds "
-                       f"torque_bound = {c.torque_bound:g} N m"))
-    if not events:
-        return K, None
-    k, cause, why = min(events, key=lambda e: e[0])
-    k_valid = max(int(k), 1)
-    state = Z[:5, max(k_valid - 1, 0)]
-    where = "plant" if cause == "non_finite_state" else "controller"
-    return k_valid, NumericalFailure(cause, why, time=float(t[k]), where=where,
-                                     state=state if np.all(np.isfinite(state)) else None)

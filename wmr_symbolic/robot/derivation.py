@@ -2,7 +2,7 @@
 
 Everything here is derived from the kinetic energy and the slip kinematics; no matrix of the
 paper is typed in.  :func:`derive` returns a :class:`Derivation`, a plain container of sympy
-symbols and expressions.  :mod:`wmr_symbolic.model` converts it to named CasADi functions.
+symbols and expressions.  :mod:`wmr_symbolic.robot.model` converts it to named CasADi functions.
 
 Conventions (also written to ``derivations/wmr_model.md``)
 ----------------------------------------------------------

@@ -18,7 +18,7 @@ from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
 from wmr_symbolic import __version__
-from wmr_symbolic.errors import WMRInputError
+from wmr_symbolic.core.errors import WMRInputError
 
 
 class OutputError(WMRInputError):

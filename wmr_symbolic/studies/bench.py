@@ -16,8 +16,8 @@ import numpy as np
 
 def bench_closed_loop(*, scenario: str = "circle_disturbed", repeats: int = 5) -> dict:
     """30 s of closed loop at 1 kHz: one folded mapaccum call, JIT and virtual machine."""
-    from wmr_symbolic.closedloop import WMRClosedLoop
-    from wmr_symbolic.scenarios import BUILTIN
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN
     cfg = BUILTIN[scenario]
     out = {"scenario": scenario, "simulated_seconds": cfg.t_final, "steps": cfg.steps}
     for label, jit in (("jit", True), ("vm", False)):
@@ -43,11 +43,11 @@ def bench_closed_loop(*, scenario: str = "circle_disturbed", repeats: int = 5) -
 def run_all(*, quiet: bool = False) -> dict:
     import sys
 
-    from wmr_symbolic.baseline import bench_baseline
-    from wmr_symbolic.compare import bench_compare
-    from wmr_symbolic.scenarios import BUILTIN
-    from wmr_symbolic.wmr_codegen import bench_codegen
-    from wmr_symbolic.wmr_sweep import bench_sweep
+    from wmr_symbolic.robot.baseline import bench_baseline
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.c_export import bench_codegen
+    from wmr_symbolic.studies.compare import bench_compare
+    from wmr_symbolic.studies.robustness import bench_sweep
 
     def say(msg):
         if not quiet:

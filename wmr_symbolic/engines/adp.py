@@ -4,7 +4,7 @@ The engine is not WMR specific: it works for any control-affine system
 
     ẋ = f(x, w) + g(x, w) u,        x ∈ Rⁿ, u ∈ Rᵐ, w ∈ Rᵏ (exogenous, measured; k may be 0)
 
-with the critic V̂(x) = Wᵀ Φ(x) of a :class:`~wmr_symbolic.basis.CriticBasis`.
+with the critic V̂(x) = Wᵀ Φ(x) of a :class:`~wmr_symbolic.engines.basis.CriticBasis`.
 
 Equations (Φ_x = ∂Φ/∂x, shape N×n, by CasADi AD):
 
@@ -34,10 +34,15 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.basis import CriticBasis, _check_depends_only
-from wmr_symbolic.checks import as_array, check_real, check_spd
-from wmr_symbolic.errors import (NumericalFailure, ParameterError, ShapeError, WMRInputError,
-                                 WMRTypeError)
+from wmr_symbolic.core.checks import as_array, check_depends_only, check_real, check_spd
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.basis import CriticBasis
 
 __all__ = ["ControlAffineSystem", "ADPSettings", "OnlineADP", "ADPSimulation",
            "GOLDEN_ANGLE"]
@@ -111,8 +116,8 @@ class ControlAffineSystem:
         for s in ca.symvar(w):
             if any(ca.is_equal(s, a) for a in xs):
                 raise WMRInputError(f"system w: expected symbols distinct from x, found {s} in both")
-        _check_depends_only(self.f, [self.x, w], "system f", "x and w")
-        _check_depends_only(self.g, [self.x, w], "system g", "x and w")
+        check_depends_only(self.f, [self.x, w], "system f", "x and w")
+        check_depends_only(self.g, [self.x, w], "system g", "x and w")
         if not isinstance(self.w_name, str) or not self.w_name.isidentifier() or self.w_name in (
                 "x", "W", "t", "u", "u_r", "eta", "d_hat", "dt"):
             raise ParameterError(f"system w_name: expected an identifier not already used as an "

@@ -28,10 +28,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.adp import ControlAffineSystem
-from wmr_symbolic.basis import _check_depends_only
-from wmr_symbolic.checks import as_array, check_real
-from wmr_symbolic.errors import ParameterError, ShapeError, WMRInputError, WMRTypeError
+from wmr_symbolic.core.checks import as_array, check_depends_only, check_real
+from wmr_symbolic.core.errors import (
+    ParameterError,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines.adp import ControlAffineSystem
 
 __all__ = ["DisturbanceObserver", "UnmatchedDisturbanceError", "linear_rho"]
 
@@ -115,7 +119,7 @@ class DisturbanceObserver:
             g_d = ca.SX(ca.DM(as_array(g_d, "g_d", (n, -1))))
         if g_d.size1() != n or g_d.size2() < 1:
             raise ShapeError(f"g_d: expected shape ({n}, l) with l >= 1, found {g_d.shape}")
-        _check_depends_only(g_d, [x, w], "g_d", "x and w")
+        check_depends_only(g_d, [x, w], "g_d", "x and w")
         l = g_d.size2()
         match_tol = check_real(match_tol, "match_tol", positive=True)
         check_points = check_real(check_points, "check_points", positive=True, integer=True)
@@ -141,7 +145,7 @@ class DisturbanceObserver:
                 raise WMRTypeError(f"rho: expected casadi.SX, found {type(rho).__name__}")
             if rho.shape != (l, 1):
                 raise ShapeError(f"rho: expected shape ({l}, 1), found {rho.shape}")
-            _check_depends_only(rho, [x], "rho", "x")
+            check_depends_only(rho, [x], "rho", "x")
         self.system, self.g_d, self.rho = system, g_d, rho
         self.n, self.m, self.l, self.k = n, m, l, system.k
         wn = system.w_name

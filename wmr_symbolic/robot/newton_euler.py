@@ -1,6 +1,6 @@
 """An independent Newton–Euler derivation of the same robot, used to check the Lagrange one.
 
-Nothing here reuses :mod:`wmr_symbolic.derivation`'s projection or its ω-convention: positions of
+Nothing here reuses :mod:`wmr_symbolic.robot.derivation`'s projection or its ω-convention: positions of
 the bodies are written as functions of time, differentiated by sympy, and the balance of linear
 momentum along the heading and of angular momentum about the vertical give the two equations
 for the wheel torques, after the ground forces are eliminated with the wheels' spin equations.
@@ -13,14 +13,14 @@ from functools import lru_cache
 
 import sympy as sp
 
-from wmr_symbolic import derivation as D
+from wmr_symbolic.robot import derivation as D
 
 
 @lru_cache(maxsize=1)
 def torques() -> sp.Matrix:
     """Wheel torques τ = (τ_R, τ_L) required for given v̇, slip accelerations and velocities.
 
-    Returns a 2×1 sympy matrix in the symbols of :mod:`wmr_symbolic.derivation` (v, v̇, slip
+    Returns a 2×1 sympy matrix in the symbols of :mod:`wmr_symbolic.robot.derivation` (v, v̇, slip
     rates/accelerations, τ_d, θ and the parameters), with θ̇ given by the kinematics (1).
     """
     t = sp.Symbol("t", real=True)
