@@ -1,4 +1,5 @@
-"""A cheap toy run function for testing :mod:`wmr_symbolic.engines.sweep` (importable by Dask workers).
+"""A cheap toy run function for testing the sweep engine :mod:`wmr_symbolic.engines.sweep` (importable
+by Dask workers).
 
 :func:`toy_run` computes closed-form "metrics" from ``x`` and ``y`` and can be told to fail in
 several ways.  If ``calls_dir`` is set, every completed call writes a marker file

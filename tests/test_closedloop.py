@@ -6,7 +6,6 @@ import subprocess
 import sys
 from dataclasses import replace
 
-import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg as sl

@@ -1,8 +1,9 @@
 """Generic code generation: toy SX functions and an MX mapaccum of an RK4 step.
 
-Checks the contract of :mod:`wmr_symbolic.engines.codegen`: strict C99 compile, external == in-memory on
-1000 seeded random inputs to 1e-12, exactly the documented prefixed symbols, byte-identical
-regeneration (also in a fresh process), no dynamic allocation, and a sanitizer build/run.
+Checks the contract of :mod:`wmr_symbolic.engines.codegen` and
+:mod:`wmr_symbolic.engines.cverify`: strict C99 compile, external == in-memory on 1000 seeded
+random inputs to 1e-12, exactly the documented prefixed symbols, byte-identical regeneration
+(also in a fresh process), no dynamic allocation, and a sanitizer build/run.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import casadi as ca
 import pytest
 
 from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
-from wmr_symbolic.engines import codegen
+from wmr_symbolic.engines import codegen, cverify
 from wmr_symbolic.engines.codegen import CodegenError, CompileError
 
 N_STEPS = 100
@@ -143,7 +144,7 @@ def test_regeneration_byte_identical(tmp_path, generated, funcs):
 
 
 def test_external_matches_in_memory(shared, funcs):
-    report = codegen.verify_external(shared, funcs, n_samples=1000, seed=0, rtol=1e-12,
+    report = cverify.verify_external(shared, funcs, n_samples=1000, seed=0, rtol=1e-12,
                                      ranges=RANGES)
     assert report["passed"]
     assert set(report["functions"]) == set(funcs)
@@ -197,7 +198,7 @@ def test_wrong_int_type_rejected_without_crash(tmp_path, funcs):
     cg.generate(str(tmp_path) + "/")
     so = codegen.compile_shared(tmp_path / "wmr_int.c", out_dir=tmp_path, flags=("-std=c99",))
     with pytest.raises(CodegenError, match="sizeof\\(casadi_int\\)"):
-        codegen.verify_external(so, {"wmr_poly": funcs["wmr_poly"]}, n_samples=2)
+        cverify.verify_external(so, {"wmr_poly": funcs["wmr_poly"]}, n_samples=2)
 
 
 def test_input_validation(tmp_path, funcs):
@@ -221,19 +222,19 @@ def test_mismatch_is_flagged(shared, funcs):
     wrong = ca.Function("wmr_poly", [x, p], [ca.sin(x) * p[0] + x ** 3 + 1e-9,
                                                ca.dot(x, x) + p[1]], ["x", "p"], ["y", "n"])
     with pytest.raises(NumericalFailure, match="codegen_mismatch"):
-        codegen.verify_external(shared, {"wmr_poly": wrong}, n_samples=10)
-    rep = codegen.verify_external(shared, {"wmr_poly": wrong}, n_samples=10,
+        cverify.verify_external(shared, {"wmr_poly": wrong}, n_samples=10)
+    rep = cverify.verify_external(shared, {"wmr_poly": wrong}, n_samples=10,
                                   raise_on_failure=False)
     assert not rep["passed"] and rep["functions"]["wmr_poly"]["max_rel_error"] > 1e-12
 
 
 def test_sanitizer_build_and_run(tmp_path, generated, funcs):
-    ok, reason = codegen.sanitizer_available()
+    ok, reason = cverify.sanitizer_available()
     if not ok:
         pytest.skip(f"sanitizer runtime unavailable: {reason}")
     out, _ = generated
     so = codegen.compile_shared(out / "wmr_toy.c", out_dir=tmp_path, sanitize=True)
     assert so.name == "wmr_toy_asan.so" and so.is_file()
-    rep = codegen.sanitizer_check(out / "wmr_toy.c", funcs, out_dir=tmp_path, n_samples=8,
+    rep = cverify.sanitizer_check(out / "wmr_toy.c", funcs, out_dir=tmp_path, n_samples=8,
                                   ranges=RANGES)
     assert rep["passed"], rep

@@ -1,4 +1,7 @@
-"""Tests of wmr_symbolic.studies.compare: the benchmark problem, J*, and the compare CLI."""
+"""Tests of the comparison: the benchmark problem, J*, the result object and the compare CLI.
+
+Modules: wmr_symbolic.studies.benchmark_problem, .compare, .compare_result, .compare_report.
+"""
 
 import subprocess
 import sys
@@ -6,8 +9,16 @@ import sys
 import numpy as np
 import pytest
 
+from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.engines.lqr import lqr
 from wmr_symbolic.engines.nmpc import NMPCSettings, example_lq_system, solve_open_loop
+from wmr_symbolic.studies.compare import (
+    COMPARE_KEYS,
+    CompareResult,
+    CompareSettings,
+    check_scenarios,
+    progress_steps,
+)
 
 
 def test_lq_nmpc_cost_equals_care_and_riccati_residual():
@@ -36,14 +47,12 @@ def test_cli_bad_scenario_exits_2_with_one_line():
 @pytest.mark.slow
 def test_wmr_no_closed_loop_below_j_star():
     from wmr_symbolic.robot.scenarios import BUILTIN
-    from wmr_symbolic.studies.compare import (
-        CompareSettings,
-        _scored_config,
+    from wmr_symbolic.studies.benchmark_problem import (
         benchmark_model,
-        closed_loop_cost,
         lqr_design,
         optimal_cost,
     )
+    from wmr_symbolic.studies.compare import _scored_config, closed_loop_cost
     cfg = BUILTIN["line_nominal"]
     st = CompareSettings()
     bm = benchmark_model(cfg)
@@ -63,3 +72,124 @@ def test_wmr_no_closed_loop_below_j_star():
               closed_loop_cost(cfg=_scored_config(cfg), design=design)):
         assert c["status"] == "ok"
         assert c["cost"] >= J - tol
+
+
+def test_scenario_names_and_progress_steps():
+    assert check_scenarios(scenarios=["line_nominal"]) == ("line_nominal",)
+    with pytest.raises(ConfigError, match=r"^--scenarios: expected names among .*found 'nope'$"):
+        check_scenarios(scenarios=["line_nominal", "nope"], name="--scenarios")
+    with pytest.raises(ConfigError, match="found none"):
+        check_scenarios(scenarios=[])
+    # nominal: 3 poses x 2 + RHC + HJB + 2 slices; disturbed: no slices
+    assert progress_steps(scenarios=["line_nominal"]) == 10
+    assert progress_steps(scenarios=["line_nominal", "circle_disturbed"],
+                          settings=CompareSettings()) == 18
+
+
+def _oc(cost, horizon, interval):
+    return {"cost": cost, "running_cost": cost, "terminal_cost": 1e-40, "regularization": 9e-6,
+            "horizon_s": horizon, "interval_s": interval, "status": "Solve_Succeeded",
+            "iterations": 4, "solve_time_s": 0.5, "build_time_s": 0.8}
+
+
+def _scenario_report(name, *, with_rhc):
+    """A scenario report with the keys and types of compare_scenario's (made-up numbers)."""
+    labels = ["x0^2", "x0*x1", "x0*x2", "x0*x3", "x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2"]
+    W = [1.0 + 0.1 * i for i in range(10)]
+    costs = {"J_star": 4.6, "J_ADP": 7.5, "J_ADP_frozen": None, "J_LQR": 4.64,
+             "J_NMPC": 5.08 if with_rhc else None, "J_LQR_quadratic": 4.84}
+    own = {"pose0": [-0.5, -0.5, 0.0], "s0": [0.2, 0.5, 0.7, 0.5, 0.0, 0.0], "costs": costs,
+           "ratios": {k: None if v is None else v / 4.6 for k, v in costs.items() if k != "J_star"},
+           "critic_value_learned": 1.25,
+           "statuses": {"ADP": "ok", "ADP_frozen": "torque_bound", "LQR": "ok",
+                        "NMPC": "ok" if with_rhc else None, "J_star": "Solve_Succeeded"},
+           "final_weights": W,
+           "J_star_check": {"J_star": _oc(4.6, 30.0, 0.1), "J_star_2T": _oc(4.6, 60.0, 0.1),
+                            "doubling_relative_change": 9e-14,
+                            "J_star_half_h": _oc(4.59, 30.0, 0.05), "discretization_gap": 0.0078,
+                            "J_star_extrapolated": 4.585}}
+    if with_rhc:
+        own["rhc"] = {"status": "ok", "failure": None, "solver": "ipopt", "horizon_s": 2.0,
+                      "sample_s": 0.1, "solve_time_median_s": 0.016, "solve_time_max_s": 0.049,
+                      "first_solve_time_s": 0.049, "iterations_mean": 1.58, "failed_solves": 0,
+                      "steps": 300}
+    stats = {"mean": 2.1, "median": 1.9, "p95": 5.1, "max": 8.0}
+    return {"scenario": name, "horizon_s": 30.0, "interval_s": 0.1, "disturbed": not with_rhc,
+            "lqr": {"omega_ref": 0.0, "K": [[1.0, 0.0, 2.0, 0.0], [0.0, 1.0, 0.0, 2.0]],
+                    "P": np.eye(4).tolist(), "weights": W, "riccati_residual": 1e-15,
+                    "riccati_residual_relative": 1e-16},
+            "initial_states": [own], "hjb_residual": {
+                "learned": {"absolute": stats, "relative": stats},
+                "lqr": {"absolute": stats, "relative": stats}},
+            "weights": {"labels": labels, "learned": W, "lqr": W},
+            "model_consistency_error": 1e-15, "notes": ["a note"]}
+
+
+@pytest.fixture
+def small_result():
+    rng = np.random.default_rng(0)
+    a = np.linspace(-0.2, 0.5, 3)
+    slices = {0: {"a": a, "J_star": np.array([1.0, np.nan, 2.0]), "ADP": a ** 2, "LQR": 2 * a ** 2},
+              1: {"a": a, "J_star": a ** 2, "ADP": a ** 2, "LQR": a ** 2}}
+    settings = CompareSettings()
+    report = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+              "scenarios": {"line_nominal": _scenario_report("line_nominal", with_rhc=True),
+                            "circle_disturbed": _scenario_report("circle_disturbed",
+                                                                 with_rhc=False)},
+              "keys": COMPARE_KEYS}
+    arrays = {"line_nominal": {"slices": slices, "hjb": {"learned": rng.normal(size=5),
+                                                         "lqr": rng.normal(size=5)}},
+              "circle_disturbed": {"slices": {}, "hjb": {"learned": rng.normal(size=4),
+                                                         "lqr": rng.normal(size=4)}}}
+    return CompareResult(report=report, arrays=arrays)
+
+
+def _assert_trees_equal(a, b):
+    assert list(a) == list(b)   # same keys, same types (int slice index), same order
+    for k in a:
+        if isinstance(a[k], dict):
+            _assert_trees_equal(a[k], b[k])
+        else:
+            assert a[k].dtype == b[k].dtype
+            np.testing.assert_array_equal(a[k], b[k])   # NaN == NaN here
+
+
+def test_compare_result_round_trip(small_result, tmp_path):
+    res = small_result
+    assert res.report["settings"]["extra_poses"] == [[0.4, -0.3, 0.3], [-0.3, 0.4, -0.4]]
+    npz, js = res.save(tmp_path / "cmp")
+    assert (npz.name, js.name) == ("cmp.npz", "cmp.json")
+    back = CompareResult.load(tmp_path / "cmp.json")
+    assert back.report == res.report
+    assert list(back.report["scenarios"]) == ["line_nominal", "circle_disturbed"]
+    _assert_trees_equal(back.arrays, res.arrays)
+    with np.load(npz, allow_pickle=False) as data:   # plain arrays, no pickle
+        assert "line_nominal/slices/0/J_star" in data.files
+
+
+def test_compare_result_rejects_bad_input(small_result, tmp_path):
+    with pytest.raises(WMRTypeError, match=r"report\['x'\]: expected a JSON value"):
+        CompareResult(report={"x": object()}, arrays={})
+    with pytest.raises(WMRTypeError, match="arrays"):
+        CompareResult(report={}, arrays={"s": {"hjb": ["a", "b"]}})
+    with pytest.raises(ParameterError, match="report: expected finite numbers"):
+        CompareResult(report={"x": float("nan")}, arrays={}).save(tmp_path / "nan")
+    with pytest.raises(ConfigError, match="expected file"):
+        CompareResult.load(tmp_path / "missing")
+
+
+def test_write_compare_from_loaded_result(small_result, tmp_path):
+    from wmr_symbolic.studies.compare_report import write_compare
+    small_result.save(tmp_path / "cmp")
+    back = CompareResult.load(tmp_path / "cmp")
+    files = write_compare(out_dir=tmp_path / "a", result=small_result, command="wmr compare")
+    assert write_compare(out_dir=tmp_path / "b", result=back, command="wmr compare") == files
+    assert files[:3] == ["compare.md", "compare.json", "timing.json"]
+    assert "line_nominal_value_slices.png" in files
+    assert "circle_disturbed_value_slices.png" not in files
+    for f in ("compare.md", "compare.json", "timing.json"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
+    md = (tmp_path / "a" / "compare.md").read_text()
+    assert "## circle_disturbed" in md and "| 7.5 (1.630) | — |" in md
+    with pytest.raises(WMRTypeError, match="result: expected CompareResult"):
+        write_compare(out_dir=tmp_path / "c", result=small_result.report, command="wmr compare")

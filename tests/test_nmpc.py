@@ -1,4 +1,4 @@
-"""Tests of wmr_symbolic.engines.nmpc: multiple-shooting OCP, horizon convergence and RHC."""
+"""Tests of wmr_symbolic.engines.nmpc (multiple-shooting OCP, horizon convergence) and .rhc."""
 
 import dataclasses
 
@@ -19,12 +19,11 @@ from wmr_symbolic.engines.nmpc import (
     AVAILABLE_SOLVERS,
     MultipleShootingOCP,
     NMPCSettings,
-    RecedingHorizonNMPC,
-    benchmark_nmpc,
     converged_cost,
     example_lq_system,
     solve_open_loop,
 )
+from wmr_symbolic.engines.rhc import RecedingHorizonNMPC, benchmark_nmpc
 
 Q4, R2 = np.eye(4), np.eye(2)
 X0 = np.array([1.0, -0.5, 0.5, 0.2])

@@ -1,4 +1,5 @@
-"""Tests of the generic sweep engine (wmr_symbolic.engines.sweep) with the toy run function."""
+"""Tests of the generic sweep engine (wmr_symbolic.engines.sweep, .sweep_spec, .sweep_report) with
+the toy run function."""
 
 from __future__ import annotations
 
@@ -16,14 +17,9 @@ from sweep_toy import TOY_KEYS, inputs_digest, toy_run
 cloudpickle.register_pickle_by_value(sweep_toy)
 
 from wmr_symbolic.core.errors import ConfigError
-from wmr_symbolic.engines.sweep import (
-    SweepSpec,
-    benchmark_scaling,
-    load_runs,
-    run_sweep,
-    summarize,
-    write_report,
-)
+from wmr_symbolic.engines.sweep import benchmark_scaling, load_runs, run_sweep
+from wmr_symbolic.engines.sweep_report import summarize, write_report
+from wmr_symbolic.engines.sweep_spec import SweepSpec
 
 
 def make_spec(calls_dir="", *, batch_size=2, samples=3, seed=5, modes=("ok",)):

@@ -1,4 +1,5 @@
-"""Generated C code of the WMR controller (``wmr codegen``, :mod:`wmr_symbolic.studies.c_export`).
+"""Generated C code of the WMR controller (``wmr codegen``: :mod:`wmr_symbolic.studies.c_export`
+and :mod:`wmr_symbolic.studies.c_folder`).
 
 Strict C99 compile of every generated C file, sanitizer run, external == in-memory on 1000
 seeded random inputs to 1e-12, the pure-C closed loop == the Python fixed-step simulation to
@@ -16,8 +17,8 @@ import numpy as np
 import pytest
 
 from wmr_symbolic.cli import main as cli_main
-from wmr_symbolic.engines import codegen
-from wmr_symbolic.studies import c_export as wmr_codegen
+from wmr_symbolic.engines import codegen, cverify
+from wmr_symbolic.studies import c_export, c_folder
 
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
@@ -35,7 +36,7 @@ def loop():
 
 @pytest.fixture(scope="module")
 def functions(loop):
-    return wmr_codegen.build_functions(loop=loop)
+    return c_export.build_functions(loop=loop)
 
 
 @pytest.fixture(scope="module")
@@ -70,14 +71,14 @@ def test_committed_generated_folder_is_current(regenerated, rel):
 
 
 def test_regeneration_in_process_is_byte_identical(tmp_path, loop, regenerated):
-    wmr_codegen.write_codegen(out_dir=tmp_path, loop=loop)
+    c_folder.write_codegen(out_dir=tmp_path, loop=loop)
     for rel in GENERATED_FILES:
         assert (tmp_path / rel).read_bytes() == (regenerated / rel).read_bytes(), rel
 
 
 def test_manifest_lists_functions_parameters_options_and_hash(regenerated, functions):
     m = json.loads((regenerated / "wmr.json").read_text())
-    assert list(m["functions"]) == sorted(wmr_codegen.FUNCTION_NAMES)
+    assert list(m["functions"]) == sorted(c_export.FUNCTION_NAMES)
     for name, f in functions.items():
         e = m["functions"][name]
         assert [i["name"] for i in e["inputs"]] == list(f.name_in())
@@ -130,25 +131,25 @@ def test_every_c_file_compiles_strict_c99(regenerated, tmp_path):
 
 
 def test_exported_symbols_are_exactly_the_documented_ones(shared_lib, regenerated):
-    documented = codegen.expected_symbols(wmr_codegen.FUNCTION_NAMES, prefix="wmr_")
+    documented = codegen.expected_symbols(c_export.FUNCTION_NAMES, prefix="wmr_")
     assert codegen.exported_symbols(shared_lib) == documented
     assert json.loads((regenerated / "wmr.json").read_text())["exported_symbols"] == documented
     readme = (regenerated / "README.md").read_text()
-    for name in wmr_codegen.FUNCTION_NAMES:
+    for name in c_export.FUNCTION_NAMES:
         assert f"`{name}`" in readme
     for sym in ("wmr_casadi_version", "wmr_casadi_int_size", "wmr_casadi_real_size"):
         assert sym in readme
 
 
 def test_sanitizers(regenerated, functions, tmp_path):
-    ok, why = codegen.sanitizer_available()
+    ok, why = cverify.sanitizer_available()
     if not ok:
         if os.environ.get("CI"):
             pytest.fail(f"CI: sanitizers unavailable: {why}")
         pytest.skip(f"sanitizers unavailable: {why}")
     ranges = {"meas": (-0.05, 0.05), "ref": (0.25, 0.35), "z": (-0.05, 0.05), "t": (0.0, 30.0),
               "dt": (0.0, 0.01), "x": (-0.2, 0.2), "wmr_plant_rhs.p": (0.2, 1.0)}
-    rep = codegen.sanitizer_check(regenerated / "wmr.c", functions, out_dir=tmp_path,
+    rep = cverify.sanitizer_check(regenerated / "wmr.c", functions, out_dir=tmp_path,
                                   n_samples=16, ranges=ranges)
     assert rep["passed"] and rep["max_rel_error"] <= 1e-12
 
@@ -158,10 +159,10 @@ def test_sanitizers(regenerated, functions, tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 def test_external_matches_in_memory_on_1000_random_inputs(shared_lib, functions):
-    rep = wmr_codegen.verify_functions(shared_lib, functions, n_samples=1000, seed=7,
-                                       rtol=1e-12)
+    rep = c_export.verify_functions(shared_lib, functions, n_samples=1000, seed=7,
+                                    rtol=1e-12)
     assert rep["passed"]
-    assert set(rep["functions"]) == set(wmr_codegen.FUNCTION_NAMES)
+    assert set(rep["functions"]) == set(c_export.FUNCTION_NAMES)
     for name, r in rep["functions"].items():
         assert r["max_rel_error"] <= 1e-12, name
         assert r["nonfinite_reference"] == 0, name
@@ -169,7 +170,7 @@ def test_external_matches_in_memory_on_1000_random_inputs(shared_lib, functions)
 
 def test_sampling_ranges_avoid_the_kappa_singularity(functions):
     f = functions["wmr_controller_step"]
-    args = wmr_codegen._sample(f, "wmr_controller_step", 1000, np.random.default_rng(7))
+    args = c_export._sample(f, "wmr_controller_step", 1000, np.random.default_rng(7))
     x = np.array(f.map(1000)(*args)[5])
     assert np.abs(x[0] + 0.3).min() > 0.05       # |e_p1 + L|, L = 0.3 m
 
@@ -208,8 +209,8 @@ def test_closed_loop_step_equals_python_step_with_signals_at_stage_times(loop, f
 
 
 def test_pure_c_closed_loop_matches_python_simulation(loop, regenerated, tmp_path):
-    exe = wmr_codegen.build_example(generated_dir=regenerated, out_dir=tmp_path)
-    C = wmr_codegen.run_example(exe, out_csv=tmp_path / "trajectory.csv")
+    exe = c_folder.build_example(generated_dir=regenerated, out_dir=tmp_path)
+    C = c_folder.run_example(exe, out_csv=tmp_path / "trajectory.csv")
     res = loop.simulate()
     assert res.status == "ok"
     assert C.shape == (loop.config.steps + 1, 1 + 18)
@@ -222,7 +223,7 @@ def test_pure_c_closed_loop_matches_python_simulation(loop, regenerated, tmp_pat
 
 def test_example_writes_csv_to_stdout(regenerated, tmp_path):
     import subprocess
-    exe = wmr_codegen.build_example(generated_dir=regenerated, out_dir=tmp_path)
+    exe = c_folder.build_example(generated_dir=regenerated, out_dir=tmp_path)
     r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0
     lines = r.stdout.splitlines()
@@ -264,11 +265,11 @@ def test_build_functions_rejects_a_jit_loop():
         jit = True
 
     with pytest.raises(WMRInputError):
-        wmr_codegen.build_functions(loop=Fake())
+        c_export.build_functions(loop=Fake())
 
 
 def test_bench_codegen_reports_all_times(loop):
-    r = wmr_codegen.bench_codegen(n_calls=20000, n_python_calls=200, loop=loop)
+    r = c_folder.bench_codegen(n_calls=20000, n_python_calls=200, loop=loop)
     for key in ("c_ns_per_call", "python_ns_per_call", "python_external_ns_per_call",
                 "codegen_s", "compile_s"):
         assert np.isfinite(r[key]) and r[key] > 0, key

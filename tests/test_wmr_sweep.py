@@ -1,4 +1,4 @@
-"""Tests of the WMR sweep (wmr_symbolic.studies.robustness, ``wmr sweep``)."""
+"""Tests of the WMR sweep (wmr_symbolic.studies.robustness and .robustness_report, ``wmr sweep``)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import pytest
 
 import wmr_symbolic.studies.robustness as ws
 from wmr_symbolic.core.errors import ConfigError, ParameterError
-from wmr_symbolic.engines.sweep import SweepSpec, run_sweep
+from wmr_symbolic.engines.sweep import run_sweep
+from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.robot.scenarios import BUILTIN
 
 #: 4 short runs: 2 scenarios x 2 heading offsets (the last heading makes the loop fail).
@@ -161,8 +162,7 @@ def test_cli_workers_without_local_cluster_is_rejected(tmp_path):
 
 
 def test_default_spec_is_small_and_valid():
-    from wmr_symbolic.commands.sweep import load_spec
-    spec = load_spec(None)
+    spec = ws.load_spec(None)
     assert 50 <= spec.n_runs <= 100
     assert {"scenario", "slip_scale", "mass_scale", "pose_theta0"} <= set(spec.swept_keys)
 

@@ -15,7 +15,7 @@ def add_arguments(parser):
 
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
-    from wmr_symbolic.studies.c_export import write_codegen
+    from wmr_symbolic.studies.c_folder import write_codegen
     probe_writable(args.out)
 
     def say(msg):

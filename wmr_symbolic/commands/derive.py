@@ -14,15 +14,10 @@ def add_arguments(parser):
                         "(default: derivations)")
 
 
-def load_params(args):
-    from wmr_symbolic.robot.params import WMRParams
-    return WMRParams.from_toml(args.params) if getattr(args, "params", None) else WMRParams()
-
-
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
-    from wmr_symbolic.studies.derive import write_derivations
-    params = load_params(args)
+    from wmr_symbolic.studies.derive import load_params, write_derivations
+    params = load_params(args.params)
     probe_writable(args.out)
     if not args.quiet:
         sys.stderr.write("wmr derive: deriving the model (sympy, ~10 s) ...\n")

@@ -8,37 +8,22 @@ HELP = "run one closed-loop scenario (ADP + observer) and write its figures and 
 
 
 def add_arguments(parser):
-    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.simulate import BUILTIN
     parser.add_argument("--scenario", metavar="NAME", help="built-in scenario: " + ", ".join(BUILTIN)
                         + " (default line_nominal; with --config: the base unless the file sets 'base')")
     parser.add_argument("--config", metavar="FILE", help="TOML scenario file (see "
-                        "wmr_symbolic/scenarios.py for the keys)")
+                        "wmr_symbolic/robot/scenarios.py for the keys)")
     parser.add_argument("--out", metavar="DIR", default="reports/simulate",
                         help="output folder; files go to DIR/<scenario name>/ (default reports/simulate)")
     parser.add_argument("--no-jit", action="store_true", help="use CasADi's virtual machine "
                         "instead of compiling the step with the C compiler")
 
 
-def load_config(args):
-    from wmr_symbolic.core.errors import ConfigError
-    from wmr_symbolic.core.tomlio import load_toml
-    from wmr_symbolic.robot.scenarios import BUILTIN, scenario_from_mapping
-    if args.config:
-        data = load_toml(args.config, "config file")
-        if args.scenario and "base" not in data:
-            data = {**data, "base": args.scenario}
-        return scenario_from_mapping(data, source=f"config file {args.config!r}")
-    name = args.scenario or "line_nominal"
-    if name not in BUILTIN:
-        raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
-    return BUILTIN[name]
-
-
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable, staged_output
     from wmr_symbolic.core.progress import Progress
-    from wmr_symbolic.studies.simulate import run_config, write_scenario
-    cfg = load_config(args)
+    from wmr_symbolic.studies.simulate import load_config, run_config, write_scenario
+    cfg = load_config(config=args.config, scenario=args.scenario)
     probe_writable(args.out)
     if not args.quiet:
         sys.stderr.write(f"wmr simulate: building {cfg.name} (model derivation ~10 s, JIT ~1 s)\n")

@@ -1,8 +1,8 @@
 """``wmr sweep [--spec FILE] [--scheduler ADDRESS|local|serial] [--workers N] [--out DIR]``.
 
 Runs (or resumes) a robustness / tuning sweep of the WMR closed loop
-(:func:`wmr_symbolic.studies.robustness.run_closed_loop`) on Dask and writes, into the output folder,
-``runs.csv`` / ``runs.json`` (one row per run), ``sweep.md`` with PNG plots (success rate,
+(:func:`wmr_symbolic.studies.robustness.write_sweep_reports`) on Dask and writes, into the output
+folder, ``runs.csv`` / ``runs.json`` (one row per run), ``sweep.md`` with PNG plots (success rate,
 distributions of convergence time and cost ratio, worst cases, success rate vs every swept
 parameter) and ``failure_regions.md`` / ``failure_map.png`` (parameter ranges of the failed
 runs, scatter plots of the most decisive parameter pairs).  Rerunning with the same ``--out``
@@ -11,17 +11,7 @@ skips finished runs.  A bad specification fails before anything is written.
 
 from __future__ import annotations
 
-import logging
-import math
-import shutil
-import sys
-from pathlib import Path
-
 HELP = "robustness/tuning sweep of the closed loop on Dask (default: the packaged small sweep)"
-
-#: Metrics described in the report (in this order); the worst cases are ranked by cost ratio.
-REPORT_METRICS = ("convergence_time", "cost_ratio_lqr", "cost", "final_error",
-                  "rms_error_after_convergence", "peak_torque", "observer_error_rms", "j_lqr")
 
 
 def add_arguments(parser):
@@ -37,221 +27,8 @@ def add_arguments(parser):
                         help="output folder (default reports/sweep); reusing it resumes")
 
 
-def load_spec(path):
-    """Read the spec and check every run's inputs build a scenario (ConfigError otherwise).
-
-    Parameters
-    ----------
-    path : str or os.PathLike or None
-        The TOML file; None for the packaged default.
-
-    Returns
-    -------
-    SweepSpec
-    """
-    from wmr_symbolic.core.errors import ConfigError
-    from wmr_symbolic.engines.sweep import SweepSpec
-    from wmr_symbolic.studies.robustness import (
-        SWEEP_KEYS,
-        default_spec_path,
-        scenario_config,
-    )
-    path = str(default_spec_path()) if path is None else path
-    spec = SweepSpec.from_toml(path, allowed=SWEEP_KEYS)
-    for item in spec.runs():
-        try:
-            scenario_config(item.inputs)
-        except (ValueError, TypeError) as exc:
-            raise ConfigError(f"sweep spec {str(path)!r}: run {item.index} "
-                              f"({', '.join(f'{k} = {v!r}' for k, v in item.inputs.items())}): "
-                              f"{exc}") from None
-    return spec
-
-
-def _check_scheduler(scheduler, workers):
-    from wmr_symbolic.core.errors import ConfigError
-    if not scheduler:
-        raise ConfigError("--scheduler: expected 'local', 'serial' or an address, found ''")
-    if workers is not None:
-        if workers < 1:
-            raise ConfigError(f"--workers: expected an integer >= 1, found {workers}")
-        if scheduler != "local":
-            raise ConfigError(f"--workers: only valid with --scheduler local, found --scheduler "
-                              f"{scheduler!r}")
-
-
 def run(args) -> int:
-    from wmr_symbolic.core.artifacts import probe_writable
-    from wmr_symbolic.core.errors import ConfigError
-    from wmr_symbolic.engines.sweep import run_sweep, write_report
-    from wmr_symbolic.studies.robustness import OUTPUT_KEYS, run_closed_loop
-
-    spec = load_spec(args.spec)
-    _check_scheduler(args.scheduler, args.workers)
-    probe_writable(args.out)
-    out = Path(args.out)
-    existed = out.exists()
-    if not args.quiet:
-        where = {"local": f"a local Dask cluster ({args.workers or 'one worker per core'})",
-                 "serial": "this process"}.get(args.scheduler, f"scheduler {args.scheduler}")
-        sys.stderr.write(f"wmr sweep: {spec.n_runs} runs of sweep {spec.name!r} on {where}\n")
-    # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
-    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
-    try:
-        res = run_sweep(spec, run_closed_loop, out_dir=out, scheduler=args.scheduler,
-                        n_workers=args.workers, progress=not args.quiet,
-                        output_descriptions=OUTPUT_KEYS, command="wmr sweep")
-    except ConfigError:
-        # e.g. an unreachable scheduler: remove the folder this call created if it holds no runs
-        if not existed and out.is_dir() and not list((out / "parts").glob("part-*.json")):
-            shutil.rmtree(out, ignore_errors=True)
-        raise
-    metrics = [m for m in REPORT_METRICS if m in res.output_keys]
-    files = write_report(res, out, metrics=metrics, worst_key="cost_ratio_lqr",
-                         title=f"Sweep {spec.name}: robustness of the ADP + observer closed loop",
-                         command="wmr sweep")
-    files += write_failure_regions(res, out)
-    c = res.counts
-    if not args.quiet:
-        rate = 100.0 * c["n_ok"] / c["n_runs"] if c["n_runs"] else math.nan
-        sys.stderr.write(f"wmr sweep: {c['n_ok']}/{c['n_runs']} runs ok ({rate:.1f} %), "
-                         f"{c['n_executed']} executed, {c['n_skipped']} resumed, "
-                         f"status {c['status']}; wrote {out}/sweep.md and {len(files)} files\n")
+    from wmr_symbolic.studies.robustness import write_sweep_reports
+    write_sweep_reports(out_dir=args.out, spec_path=args.spec, scheduler=args.scheduler,
+                        workers=args.workers, quiet=args.quiet)
     return 0
-
-
-# ====================================================================== failure regions
-_PRIORITY = ("pose_theta0", "pose_x0", "pose_y0", "slip_scale", "tau_d_scale", "observer_gain",
-             "torque_bound", "t_final")
-
-
-def _numeric_swept(rows, keys):
-    out = []
-    for k in keys:
-        vals = [r.get(k) for r in rows]
-        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals) \
-                and len(set(vals)) > 1:
-            out.append(k)
-    return out
-
-
-def write_failure_regions(res, out_dir) -> list:
-    """Write ``failure_regions.md`` and ``failure_map.png`` for a sweep result.
-
-    ``failure_regions.md`` ranks the swept parameters by the spread of the success rate over
-    their values (or bins) and gives, per failure status, the range of every swept parameter
-    among the runs with that status.  ``failure_map.png`` scatters the runs (ok / each failure
-    status) over the pairs of the three numeric parameters with the largest spread (ties: the
-    initial pose first, then disturbance size and observer gain, which single-factor runs showed
-    to decide failure).
-
-    Parameters
-    ----------
-    res : SweepResult
-    out_dir : str or os.PathLike
-
-    Returns
-    -------
-    list of pathlib.Path
-    """
-    import itertools
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from wmr_symbolic.core.artifacts import commented_header, inputs_hash, staged_output
-    from wmr_symbolic.engines.sweep import summarize
-
-    rows = list(res.rows)
-    summ = summarize(res, metrics=[])
-    spread = []
-    for key, groups in summ["by_parameter"].items():
-        rates = [g["success_rate"] for g in groups]
-        if rates:
-            worst = min(groups, key=lambda g: g["success_rate"])
-            spread.append((max(rates) - min(rates), key, worst))
-    # ties (common: random keys share their samples) go to the keys that single-factor runs
-    # showed to decide failure (initial pose, then disturbance size), then by name
-    spread.sort(key=lambda t: (-round(t[0], 9), _PRIORITY.index(t[1]) if t[1] in _PRIORITY
-                               else len(_PRIORITY), t[1]))
-    digest = inputs_hash({"rows": rows, "report": "failure_regions"})
-    lines = [commented_header("wmr sweep", digest, "md"), "# Failure regions", "",
-             "Status `ok` = finished without numerical failure and |e_p| < 0.02 m from the "
-             "convergence time to the end; `not_converged` = finished, not settled; other "
-             "statuses are failure causes of the closed loop.", "",
-             "## Swept parameters by influence on success", "",
-             "| parameter | success-rate spread | worst value/bin | its success rate |",
-             "|---|---|---|---|"]
-    lines += [f"| {k} | {100 * s:.1f} % | {w['label']} | {100 * w['success_rate']:.1f} % |"
-              for s, k, w in spread]
-    failed_status = sorted({r["status"] for r in rows if r["status"] != "ok"})
-    swept = list(res.swept_keys)
-    lines += ["", "## Parameter ranges per status", ""]
-    if not failed_status:
-        lines.append("No failed run.")
-    for st in ["ok"] + failed_status:
-        sel = [r for r in rows if r["status"] == st]
-        if not sel:
-            continue
-        lines += [f"### `{st}`: {len(sel)} runs", "", "| parameter | range or values |",
-                  "|---|---|"]
-        for k in swept:
-            vals = [r.get(k) for r in sel]
-            if all(isinstance(v, float) for v in vals) and len(set(vals)) > 3:
-                lines.append(f"| {k} | [{min(vals):.4g}, {max(vals):.4g}] |")
-            else:
-                uniq = sorted({v for v in vals}, key=lambda v: (type(v).__name__, v))
-                shown = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in uniq)
-                lines.append(f"| {k} | {shown} |")
-        lines.append("")
-    has_samples = bool(rows) and rows[0].get("sample") is not None
-    n_samples = len({r.get("sample") for r in rows})
-    rnd_keys = [k for k in swept if has_samples
-                and len({(r["sample"], r.get(k)) for r in rows}) == n_samples]
-    if rnd_keys:
-        # every random sample is crossed with every grid point: per sample, how often it fails
-        lines += ["## Per random sample (crossed with every grid point)", "",
-                  "A sample that fails at every grid point fails because of its own values, "
-                  "not because of the grid parameters.", "",
-                  "| sample | " + " | ".join(rnd_keys) + " | runs | ok | statuses |",
-                  "|" + "---|" * (len(rnd_keys) + 4)]
-        for s_idx in sorted({r["sample"] for r in rows}):
-            sel = [r for r in rows if r["sample"] == s_idx]
-            counts = {}
-            for r in sel:
-                counts[r["status"]] = counts.get(r["status"], 0) + 1
-            vals = " | ".join(f"{sel[0][k]:.4g}" if isinstance(sel[0][k], float) else str(sel[0][k])
-                              for k in rnd_keys)
-            lines.append(f"| {s_idx} | {vals} | {len(sel)} | {counts.get('ok', 0)} | "
-                         + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) + " |")
-        lines.append("")
-    numeric = _numeric_swept(rows, [k for _, k, _ in spread])[:3]
-    pairs = list(itertools.combinations(numeric, 2)) or ([(numeric[0], None)] if numeric else [])
-    written = ["failure_regions.md"]
-    with staged_output(out_dir) as stage:
-        if pairs:
-            fig, axs = plt.subplots(1, len(pairs), figsize=(4.6 * len(pairs), 4.2), squeeze=False)
-            statuses = ["ok"] + failed_status
-            markers = dict(zip(statuses, ["o", "x", "s", "^", "v", "D", "P"] * 2))
-            colors = dict(zip(statuses, ["tab:green", "tab:red", "tab:orange", "tab:purple",
-                                         "tab:brown", "tab:pink", "tab:gray"] * 2))
-            for ax, (kx, ky) in zip(axs[0], pairs):
-                for st in statuses:
-                    sel = [r for r in rows if r["status"] == st]
-                    xs = [r[kx] for r in sel]
-                    ys = [r[ky] for r in sel] if ky else [0.0] * len(sel)
-                    ax.scatter(xs, ys, marker=markers[st], color=colors[st], s=28, alpha=0.7,
-                               label=f"{st} ({len(sel)})")
-                ax.set_xlabel(kx)
-                ax.set_ylabel(ky or "")
-                ax.grid(alpha=0.3)
-            axs[0][0].legend(fontsize=7, loc="best")
-            fig.suptitle("runs by status over the most decisive parameters")
-            fig.tight_layout()
-            fig.savefig(stage.path("failure_map.png"), dpi=100, metadata={"Software": None})
-            plt.close(fig)
-            written.append("failure_map.png")
-            lines += ["## Failure map", "", "![failure map](failure_map.png)", ""]
-        stage.write_text("failure_regions.md", "\n".join(lines) + "\n")
-    return [Path(out_dir) / f for f in written]

@@ -18,7 +18,7 @@ from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
 from wmr_symbolic import __version__
-from wmr_symbolic.core.errors import WMRInputError
+from wmr_symbolic.core.errors import ConfigError, WMRInputError
 
 
 class OutputError(WMRInputError):
@@ -182,3 +182,41 @@ def staged_output(out_dir):
             os.replace(tmp / rel, dest)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def result_files(path) -> tuple[Path, Path]:
+    """The ``<path>.npz`` (arrays) and ``<path>.json`` (everything else) of a saved result.
+
+    A suffix of ``path`` is replaced, so ``"run"``, ``"run.npz"`` and ``"run.json"`` name the
+    same pair.  Used by the ``save``/``load`` methods of the result objects.
+    """
+    path = Path(path)
+    return path.with_suffix(".npz"), path.with_suffix(".json")
+
+
+def read_result_files(path) -> tuple[dict, Path, Path]:
+    """Check that a saved result exists and read its JSON part.
+
+    Returns
+    -------
+    meta : dict
+        The parsed JSON file.
+    npz, js : pathlib.Path
+        The NPZ file (for ``numpy.load``) and the JSON file (for messages).
+
+    Raises
+    ------
+    ConfigError
+        If either file is missing or the JSON file is not a JSON object.
+    """
+    npz, js = result_files(path)
+    for p in (npz, js):
+        if not p.is_file():
+            raise ConfigError(f"result {str(path)!r}: expected file {str(p)!r}, found none")
+    try:
+        meta = json.loads(js.read_text())
+    except ValueError as exc:
+        raise ConfigError(f"{str(js)!r}: expected JSON, found {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ConfigError(f"{str(js)!r}: expected a JSON object, found {type(meta).__name__}")
+    return meta, npz, js

@@ -2,7 +2,9 @@
 
 Online ADP (:mod:`.adp`, critic bases in :mod:`.basis`), the disturbance observer
 (:mod:`.observer`), LQR (:mod:`.lqr`), multiple-shooting optimal control and receding-horizon
-NMPC (:mod:`.nmpc`), C code generation and its verification (:mod:`.codegen`) and the resumable
-Dask sweep (:mod:`.sweep`).  They take CasADi expressions or functions and run callables; they
+NMPC (:mod:`.nmpc`), C code generation and compilation (:mod:`.codegen`) and its
+verification (:mod:`.cverify`) and the resumable
+Dask sweep (specification in :mod:`.sweep_spec`, execution in :mod:`.sweep`, summary and
+report in :mod:`.sweep_report`).  They take CasADi expressions or functions and run callables; they
 import only :mod:`wmr_symbolic.core`.
 """

@@ -9,7 +9,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.errors import ConfigError, NumericalFailure
+from wmr_symbolic.core.artifacts import read_result_files, result_files
+from wmr_symbolic.core.errors import NumericalFailure
 
 CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
@@ -122,8 +123,7 @@ class SimulationResult:
     # ------------------------------------------------------------------ save / load
     def save(self, path) -> tuple[Path, Path]:
         """Write ``<path>.npz`` (arrays) and ``<path>.json`` (name, status, metrics, config)."""
-        path = Path(path)
-        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
+        npz, js = result_files(path)
         np.savez(npz, **{k: getattr(self, k) for k in self.ARRAYS})
         js.write_text(json.dumps({"name": self.name, "status": self.status, "metrics": self.metrics,
                                   "config": self.config, "arrays": list(self.ARRAYS)},
@@ -133,12 +133,7 @@ class SimulationResult:
     @classmethod
     def load(cls, path) -> "SimulationResult":
         """Load a result written by :meth:`save` (``path`` with or without suffix)."""
-        path = Path(path)
-        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
-        for p in (npz, js):
-            if not p.is_file():
-                raise ConfigError(f"result {str(path)!r}: expected file {str(p)!r}, found none")
-        meta = json.loads(js.read_text())
+        meta, npz, _ = read_result_files(path)
         with np.load(npz) as data:
             arrays = {k: data[k] for k in cls.ARRAYS}
         return cls(name=meta["name"], status=meta["status"], metrics=meta["metrics"],

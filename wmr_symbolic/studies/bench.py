@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import platform
 import time
-from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -40,13 +39,82 @@ def bench_closed_loop(*, scenario: str = "circle_disturbed", repeats: int = 5) -
     return out
 
 
+def bench_compare(*, scenario: str = "line_nominal", steps: int = 20) -> dict:
+    """Timings for ``wmr bench``: long-horizon ``J*`` and warm-started RHC steps.
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in scenario.
+    steps : int
+        RHC steps timed per solver (on the prediction model itself).
+
+    Returns
+    -------
+    dict
+        ``J_star_horizon_s``, ``J_star_intervals``, ``J_star_build_time_s``,
+        ``J_star_solve_time_s`` (target <= 1 s), ``J_star``, and per solver
+        ``rhc_<solver>_step_time_median_s`` (target <= 20 ms for ipopt), ``..._max_s``,
+        ``..._iterations_mean``, ``..._build_time_s`` or ``rhc_<solver>_error``.
+    """
+    from wmr_symbolic.core.errors import ConfigError, NumericalFailure
+    from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS, NMPCSettings
+    from wmr_symbolic.engines.rhc import RecedingHorizonNMPC
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.benchmark_problem import (
+        CompareSettings,
+        OptimalCostSolver,
+        benchmark_model,
+        lqr_design,
+    )
+    if scenario not in BUILTIN:
+        raise ConfigError(f"scenario: expected one of {', '.join(BUILTIN)}, found {scenario!r}")
+    cfg = BUILTIN[scenario]
+    st = CompareSettings()
+    bm = benchmark_model(cfg, eps=st.eps)
+    design = lqr_design(cfg)
+    s0 = np.array(bm.state_from_plant(np.r_[cfg.pose0, cfg.wheel_speeds0], 0.0)).ravel()
+    sol = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=cfg.t_final,
+                            interval=st.interval, substeps=st.substeps, tol=st.tol)
+    oc = sol.solve(s0)
+    out = {"J_star_horizon_s": cfg.t_final, "J_star_intervals": sol.settings.intervals,
+           "J_star_build_time_s": sol.build_time, "J_star_solve_time_s": oc.solve_time,
+           "J_star": oc.cost, "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval}
+    P_aug = np.zeros((6, 6))
+    P_aug[:4, :4] = design.P
+    N = int(round(st.rhc_horizon / st.interval))
+    for solver in AVAILABLE_SOLVERS:
+        key = f"rhc_{solver}"
+        try:
+            t0 = time.perf_counter()
+            ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+                                       settings=NMPCSettings(horizon=N * st.interval, intervals=N,
+                                                             substeps=st.substeps, solver=solver,
+                                                             tol=st.tol, sqp_convexify=(
+                                                                 "regularize" if solver == "sqpmethod"
+                                                                 else None)))
+            out[f"{key}_build_time_s"] = time.perf_counter() - t0
+            s = s0.copy()
+            for _ in range(steps):
+                u = ctrl.step(x=s)
+                s = np.array(ctrl.ocp.interval(s, u, np.zeros(0))[0]).ravel()
+        except (NumericalFailure, RuntimeError, ValueError) as exc:
+            out[f"{key}_error"] = " ".join(str(exc).split())
+            continue
+        times = np.array([h.solve_time for h in ctrl.history])
+        out[f"{key}_first_s"] = float(times[0])
+        out[f"{key}_step_time_median_s"] = float(np.median(times[1:]))
+        out[f"{key}_step_time_max_s"] = float(times[1:].max())
+        out[f"{key}_iterations_mean"] = float(np.mean([h.iterations for h in ctrl.history[1:]]))
+    return out
+
+
 def run_all(*, quiet: bool = False) -> dict:
     import sys
 
     from wmr_symbolic.robot.baseline import bench_baseline
     from wmr_symbolic.robot.scenarios import BUILTIN
-    from wmr_symbolic.studies.c_export import bench_codegen
-    from wmr_symbolic.studies.compare import bench_compare
+    from wmr_symbolic.studies.c_folder import bench_codegen
     from wmr_symbolic.studies.robustness import bench_sweep
 
     def say(msg):

@@ -183,8 +183,24 @@ def _benchmark_problem(params: WMRParams) -> str:
                 "det κ = −r² e_p1/(2b) vanishes on the reference, so Z = κ M⁻¹ and the "
                 "linearization at x = 0 used by the LQR/NMPC references do not exist. See "
                 "wmr_model.md, 'Singularity of κ'.\n")
-    from wmr_symbolic.studies.compare import benchmark_problem_markdown
+    from wmr_symbolic.studies.compare_report import benchmark_problem_markdown
     return benchmark_problem_markdown(params)
+
+
+def load_params(path=None) -> WMRParams:
+    """The robot parameters: Table 1 defaults, or a TOML file of ``WMRParams`` fields.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        TOML file with top-level keys named as the fields of ``WMRParams`` (all optional).
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, malformed or has an unknown key.
+    """
+    return WMRParams.from_toml(path) if path else WMRParams()
 
 
 def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:

@@ -4,8 +4,10 @@
 per run (serially or on Dask workers): it maps the sweep keys of :data:`SWEEP_KEYS` onto a
 :class:`~wmr_symbolic.robot.scenarios.ScenarioConfig`, simulates it with
 :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` and returns the status and scalar metrics of
-:data:`OUTPUT_KEYS`.  ``wmr sweep`` (:mod:`wmr_symbolic.commands.sweep`) runs a TOML sweep
-specification (default: ``wmr_symbolic/data/sweep_default.toml``) and writes the report.
+:data:`OUTPUT_KEYS`.  :func:`write_sweep_reports` (what ``wmr sweep`` does) reads and checks a
+TOML sweep specification (:func:`load_spec`, default: ``wmr_symbolic/data/sweep_default.toml``),
+runs it and writes the sweep report (:func:`wmr_symbolic.engines.sweep_report.write_report`) and
+the failure regions (:mod:`wmr_symbolic.studies.robustness_report`).
 
 Sweep keys (every key optional; the default is the scenario's own value)
     ``scenario``        built-in scenario name (:data:`~wmr_symbolic.robot.scenarios.BUILTIN`),
@@ -67,19 +69,29 @@ Caches
 
 from __future__ import annotations
 
+import logging
 import math
+import shutil
+import sys
 import time
 from dataclasses import replace
 from functools import lru_cache
 from numbers import Integral, Real
+from pathlib import Path
 
 import numpy as np
 
+from wmr_symbolic.core.artifacts import probe_writable
 from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
+from wmr_symbolic.engines.sweep import benchmark_scaling, run_sweep
+from wmr_symbolic.engines.sweep_report import write_report
+from wmr_symbolic.engines.sweep_spec import SweepSpec
+from wmr_symbolic.studies.robustness_report import write_failure_regions
 
-__all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "scenario_config", "closed_loop",
-           "lqr_reference", "run_closed_loop", "bench_sweep", "default_spec_path"]
+__all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "scenario_config",
+           "closed_loop", "lqr_reference", "run_closed_loop", "bench_sweep", "default_spec_path",
+           "load_spec", "write_sweep_reports"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
@@ -121,6 +133,10 @@ OUTPUT_KEYS: dict = {
              "(nominal parameters, no disturbance; not a simulation)",
     "cost_ratio_lqr": "cost / j_lqr (empty if j_lqr = 0)",
 }
+
+#: Metrics described in the sweep report (in this order); the worst cases are ranked by cost ratio.
+REPORT_METRICS = ("convergence_time", "cost_ratio_lqr", "cost", "final_error",
+                  "rms_error_after_convergence", "peak_torque", "observer_error_rms", "j_lqr")
 
 _SCALE_KEYS = ("slip_scale", "tau_d_scale")
 _POSITIVE_KEYS = ("mass_scale", "inertia_scale", "q_scale", "r_scale", "lam", "alpha1",
@@ -359,7 +375,6 @@ def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> di
         ``n_runs``, ``n_failed``, ``n_cores``, ``t_final``, and ``per_run_s`` with the serial
         ``jit`` and ``vm`` seconds per run (build + simulate + metrics).
     """
-    from wmr_symbolic.engines.sweep import benchmark_scaling
     if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
         raise ConfigError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
     t_final = check_real(t_final, "t_final", positive=True)
@@ -376,3 +391,118 @@ def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> di
         per_run[label] = (time.perf_counter() - t0) / len(items)
     out["per_run_s"] = per_run
     return out
+
+
+# ====================================================================== the sweep study
+def load_spec(path=None) -> SweepSpec:
+    """Read the spec and check every run's inputs build a scenario (ConfigError otherwise).
+
+    Parameters
+    ----------
+    path : str or os.PathLike or None
+        The TOML file; None for the packaged default (:func:`default_spec_path`).
+
+    Returns
+    -------
+    SweepSpec
+
+    Raises
+    ------
+    ConfigError
+        Unreadable or malformed spec, unknown key, or a run whose inputs do not build a scenario
+        (the message names the run and its inputs).
+    """
+    path = str(default_spec_path()) if path is None else path
+    spec = SweepSpec.from_toml(path, allowed=SWEEP_KEYS)
+    for item in spec.runs():
+        try:
+            scenario_config(item.inputs)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"sweep spec {str(path)!r}: run {item.index} "
+                              f"({', '.join(f'{k} = {v!r}' for k, v in item.inputs.items())}): "
+                              f"{exc}") from None
+    return spec
+
+
+def _check_scheduler(scheduler, workers):
+    """Check the ``--scheduler`` / ``--workers`` pair of ``wmr sweep`` (ConfigError otherwise)."""
+    if not scheduler:
+        raise ConfigError("--scheduler: expected 'local', 'serial' or an address, found ''")
+    if workers is not None:
+        if workers < 1:
+            raise ConfigError(f"--workers: expected an integer >= 1, found {workers}")
+        if scheduler != "local":
+            raise ConfigError(f"--workers: only valid with --scheduler local, found --scheduler "
+                              f"{scheduler!r}")
+
+
+def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
+                        workers: int | None = None, quiet: bool = False):
+    """Run (or resume) a WMR sweep and write its tables and reports into ``out_dir``; ``wmr sweep``.
+
+    Checks everything before writing: the spec (:func:`load_spec`), the scheduler / worker
+    pair and that ``out_dir`` is writable.  Then runs :func:`run_closed_loop` over the spec with
+    :func:`~wmr_symbolic.engines.sweep.run_sweep` (``runs.csv``, ``runs.json``, ``parts/``;
+    reusing ``out_dir`` skips finished runs) and writes ``sweep.md`` with its PNG plots
+    (metrics :data:`REPORT_METRICS`, worst cases by ``cost_ratio_lqr``) and
+    ``failure_regions.md`` / ``failure_map.png``
+    (:func:`~wmr_symbolic.studies.robustness_report.write_failure_regions`).  Progress and a
+    final summary line go to stderr unless ``quiet``.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Output folder.
+    spec_path : str or os.PathLike, optional
+        TOML sweep specification (default: the packaged one).
+    scheduler : str
+        ``"local"`` (start a LocalCluster), ``"serial"`` (this process) or the address of a
+        running Dask scheduler, e.g. ``"tcp://host:8786"``.
+    workers : int, optional
+        Workers of the LocalCluster (default: number of cores); only with ``"local"``.
+    quiet : bool
+        No progress output on stderr.
+
+    Returns
+    -------
+    SweepResult
+        The merged table.
+
+    Raises
+    ------
+    ConfigError
+        Bad spec, bad scheduler / worker pair or an unreachable scheduler (then the output
+        folder is removed again if this call created it and it holds no finished runs).
+    """
+    spec = load_spec(spec_path)
+    _check_scheduler(scheduler, workers)
+    probe_writable(out_dir)
+    out = Path(out_dir)
+    existed = out.exists()
+    if not quiet:
+        where = {"local": f"a local Dask cluster ({workers or 'one worker per core'})",
+                 "serial": "this process"}.get(scheduler, f"scheduler {scheduler}")
+        sys.stderr.write(f"wmr sweep: {spec.n_runs} runs of sweep {spec.name!r} on {where}\n")
+    # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
+    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
+    try:
+        res = run_sweep(spec, run_closed_loop, out_dir=out, scheduler=scheduler,
+                        n_workers=workers, progress=not quiet,
+                        output_descriptions=OUTPUT_KEYS, command="wmr sweep")
+    except ConfigError:
+        # e.g. an unreachable scheduler: remove the folder this call created if it holds no runs
+        if not existed and out.is_dir() and not list((out / "parts").glob("part-*.json")):
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    metrics = [m for m in REPORT_METRICS if m in res.output_keys]
+    files = write_report(res, out, metrics=metrics, worst_key="cost_ratio_lqr",
+                         title=f"Sweep {spec.name}: robustness of the ADP + observer closed loop",
+                         command="wmr sweep")
+    files += write_failure_regions(res, out)
+    c = res.counts
+    if not quiet:
+        rate = 100.0 * c["n_ok"] / c["n_runs"] if c["n_runs"] else math.nan
+        sys.stderr.write(f"wmr sweep: {c['n_ok']}/{c['n_runs']} runs ok ({rate:.1f} %), "
+                         f"{c['n_executed']} executed, {c['n_skipped']} resumed, "
+                         f"status {c['status']}; wrote {out}/sweep.md and {len(files)} files\n")
+    return res

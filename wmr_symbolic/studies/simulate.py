@@ -14,8 +14,10 @@ import numpy as np
 
 from wmr_symbolic.core.artifacts import commented_header, inputs_hash, json_text
 from wmr_symbolic.core.artifacts import round_floats as _round
+from wmr_symbolic.core.errors import ConfigError
+from wmr_symbolic.core.tomlio import load_toml
 from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult
-from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
+from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, scenario_from_mapping
 
 TIMING_KEYS = ("wall_time", "realtime_factor")
 FIGURES = ("trajectory", "position_errors", "velocity_errors", "weights", "disturbance", "torques")
@@ -46,6 +48,33 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
     if save_result:
         result.save(stage.path(f"{prefix}result.npz"))
         stage.path(f"{prefix}result.json")
+
+
+def load_config(*, config=None, scenario=None) -> ScenarioConfig:
+    """The scenario of a ``wmr simulate`` run: a built-in one, or a TOML file based on one.
+
+    Parameters
+    ----------
+    config : str or os.PathLike, optional
+        TOML scenario file (keys in :mod:`wmr_symbolic.robot.scenarios`); its ``base`` key, or
+        else ``scenario``, names the built-in scenario it starts from.
+    scenario : str, optional
+        Built-in scenario name (default ``line_nominal``).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown scenario name or a bad file.
+    """
+    if config:
+        data = load_toml(config, "config file")
+        if scenario and "base" not in data:
+            data = {**data, "base": scenario}
+        return scenario_from_mapping(data, source=f"config file {config!r}")
+    name = scenario or "line_nominal"
+    if name not in BUILTIN:
+        raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
+    return BUILTIN[name]
 
 
 def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None) -> SimulationResult:

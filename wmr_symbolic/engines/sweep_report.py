@@ -1,0 +1,348 @@
+"""Summaries and reports of a sweep's result table.
+
+:func:`summarize` computes the numbers: counts, success rates (overall, per value or bin of every
+swept parameter) and metric statistics over the successful runs.  :func:`write_report` writes
+``sweep.md`` and PNG plots from them.  Both take a
+:class:`~wmr_symbolic.engines.sweep.SweepResult` (from :func:`~wmr_symbolic.engines.sweep.run_sweep`
+or :func:`~wmr_symbolic.engines.sweep.load_runs`) or a plain list of row dicts.  Missing or
+non-finite values are dropped and counted; they never reach a report.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from numbers import Integral, Real
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from wmr_symbolic.core.artifacts import (
+    canonical_json,
+    commented_header,
+    inputs_hash,
+    staged_output,
+)
+from wmr_symbolic.core.errors import WMRTypeError
+from wmr_symbolic.engines.sweep import SweepResult
+from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS
+
+__all__ = ["summarize", "write_report"]
+
+
+# ====================================================================== summaries and reports
+def _as_rows(table) -> tuple[list[dict], tuple, tuple]:
+    """(rows, swept_keys, output_keys) of a SweepResult or a sequence of dicts."""
+    if isinstance(table, SweepResult):
+        return list(table.rows), table.swept_keys, table.output_keys
+    if isinstance(table, (list, tuple)) and all(isinstance(r, Mapping) for r in table):
+        rows = [dict(r) for r in table]
+        keys = sorted({k for r in rows for k in r} - set(RESERVED_COLUMNS))
+        return rows, (), tuple(keys)
+    raise WMRTypeError(f"table: expected a SweepResult or a list of dicts, found {type(table).__name__}")
+
+
+def _finite(values) -> tuple[np.ndarray, int, int]:
+    """(finite float array, n_missing, n_non_finite) of numeric-or-None values."""
+    arr, missing, nonfin = [], 0, 0
+    for v in values:
+        if v is None or isinstance(v, (bool, str)):
+            missing += 1
+        elif isinstance(v, Real):
+            if math.isfinite(v):
+                arr.append(float(v))
+            else:
+                nonfin += 1
+        else:
+            missing += 1
+    return np.array(arr, dtype=float), missing, nonfin
+
+
+def _metric_values(rows, key):
+    """(finite values, n_missing, n_non_finite, rows kept) of one metric column.
+
+    A value written empty because it was non-finite (listed in the row's ``non_finite`` column)
+    counts as non-finite, not as missing.
+    """
+    vals, kept, missing, nonfin = [], [], 0, 0
+    for r in rows:
+        v = r.get(key)
+        if isinstance(v, Real) and not isinstance(v, bool):
+            if math.isfinite(v):
+                vals.append(float(v))
+                kept.append(r)
+            else:
+                nonfin += 1
+        elif v is None and key in str(r.get("non_finite") or "").split(";"):
+            nonfin += 1
+        else:
+            missing += 1
+    return np.array(vals, dtype=float), missing, nonfin, kept
+
+
+def _is_numeric_column(rows, key) -> bool:
+    vals = [r.get(key) for r in rows if r.get(key) is not None]
+    return bool(vals) and all(isinstance(v, Real) and not isinstance(v, bool) for v in vals)
+
+
+def _groups(rows, key, ok, max_levels=12, n_bins=8) -> list[dict]:
+    """Success rate per value (few distinct values) or per equal-width bin of ``key``."""
+    vals = [r.get(key) for r in rows]
+    distinct = {canonical_json(v): v for v in vals if v is not None}
+    numeric = _is_numeric_column(rows, key)
+    out = []
+    if len(distinct) <= max_levels or not numeric:
+        order = sorted(distinct.values(), key=lambda v: (type(v).__name__, v))
+        for level in order:
+            sel = [i for i, v in enumerate(vals) if v is not None and canonical_json(v) == canonical_json(level)]
+            n_ok = sum(ok[i] for i in sel)
+            out.append({"label": _fmt(level), "value": level, "n": len(sel), "n_ok": n_ok,
+                        "success_rate": n_ok / len(sel)})
+        return out
+    x, _, _ = _finite(vals)
+    lo, hi = float(x.min()), float(x.max())
+    edges = np.linspace(lo, hi, n_bins + 1)
+    for b in range(n_bins):
+        a, c = edges[b], edges[b + 1]
+        sel = [i for i, v in enumerate(vals) if isinstance(v, Real) and math.isfinite(v)
+               and (a <= v < c or (b == n_bins - 1 and v == c))]
+        if not sel:
+            continue
+        n_ok = sum(ok[i] for i in sel)
+        out.append({"label": f"[{_fmt(a)}, {_fmt(c)}{']' if b == n_bins - 1 else ')'}",
+                    "low": float(a), "high": float(c), "n": len(sel), "n_ok": n_ok,
+                    "success_rate": n_ok / len(sel)})
+    return out
+
+
+def summarize(table, *, success_key: str = "status", metrics: Sequence[str] | None = None,
+              swept_keys: Sequence[str] | None = None) -> dict:
+    """Counts, success rates and metric statistics of a sweep table.
+
+    Parameters
+    ----------
+    table : SweepResult or list of dict
+        The rows.
+    success_key : str
+        Column whose value ``"ok"`` (or ``True``) marks a successful run.
+    metrics : sequence of str, optional
+        Numeric columns to describe (default: all numeric output columns).
+    swept_keys : sequence of str, optional
+        Parameters for the success-rate breakdown (default: the table's swept keys).
+
+    Returns
+    -------
+    dict
+        ``n_runs``, ``n_ok``, ``n_failed``, ``success_rate`` (None for an empty table),
+        ``status_counts``, ``metrics`` (per column over successful runs: ``n``, ``n_missing``,
+        ``n_non_finite``, and ``min``/``max``/``mean``/``median``/``p90`` when ``n > 0``) and
+        ``by_parameter`` (per swept key: list of groups with ``label``, ``n``, ``n_ok``,
+        ``success_rate``).  Every number is finite.
+    """
+    rows, default_swept, default_out = _as_rows(table)
+    ok = [r.get(success_key) in ("ok", True) for r in rows]
+    metrics = list(metrics) if metrics is not None else [
+        k for k in default_out if _is_numeric_column(rows, k)]
+    swept = list(swept_keys) if swept_keys is not None else list(default_swept)
+    status: dict[str, int] = {}
+    for r in rows:
+        s = str(r.get(success_key))
+        status[s] = status.get(s, 0) + 1
+    ok_rows = [r for r, good in zip(rows, ok) if good]
+    stats = {}
+    for m in metrics:
+        x, missing, nonfin, _ = _metric_values(ok_rows, m)
+        st = {"n": int(x.size), "n_missing": missing, "n_non_finite": nonfin}
+        if x.size:
+            st.update(min=float(x.min()), max=float(x.max()), mean=float(x.mean()),
+                      median=float(np.median(x)), p90=float(np.percentile(x, 90)))
+        stats[m] = st
+    n_ok = sum(ok)
+    return {"n_runs": len(rows), "n_ok": n_ok, "n_failed": len(rows) - n_ok,
+            "success_rate": (n_ok / len(rows)) if rows else None,
+            "status_counts": dict(sorted(status.items())), "metrics": stats,
+            "by_parameter": {k: _groups(rows, k, ok) for k in swept}}
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, Real):
+        x = float(v)
+        if not math.isfinite(x):
+            return "–"
+        return str(int(v)) if isinstance(v, Integral) else f"{x:.6g}"
+    return str(v)
+
+
+def _md_cell(v) -> str:
+    return _fmt(v).replace("|", "\\|").replace("\n", " ")
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
+                 worst_key: str | None = None, higher_is_worse: bool = True, worst_n: int = 10,
+                 success_key: str = "status", title: str | None = None,
+                 command: str = "wmr sweep report") -> list[Path]:
+    """Write ``sweep.md`` and PNG plots of a sweep table.
+
+    Plots: ``status.png`` (run count per status and success rate), ``hist_<metric>.png`` for
+    every metric with finite values, ``success_vs_<param>.png`` (success rate vs each swept
+    parameter: per value, or per bin for continuous parameters).  ``sweep.md`` lists the counts,
+    metric statistics, the worst cases by ``worst_key`` and the first failed runs.  Missing or
+    non-finite metric values are dropped and their number is stated.
+
+    Parameters
+    ----------
+    table : SweepResult or list of dict
+        The rows.
+    out_dir : str or os.PathLike
+        Output folder (may be the sweep folder).  Files appear only if all were produced.
+    metrics : sequence of str, optional
+        Numeric columns to plot (default: all numeric output columns).
+    worst_key : str, optional
+        Metric ranking the worst cases (default: the first metric).
+    higher_is_worse : bool
+        Ranking direction of ``worst_key``.
+    worst_n : int
+        Number of worst cases and failed runs listed.
+    success_key : str
+        Column marking success (value ``"ok"``).
+    title : str, optional
+        Report title.
+    command : str
+        Command named in the header.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows, swept, _ = _as_rows(table)
+    summ = summarize(table, success_key=success_key, metrics=metrics)
+    metric_names = list(summ["metrics"])
+    if worst_key is None and metric_names:
+        worst_key = metric_names[0]
+    digest = inputs_hash({"rows": rows, "options": {
+        "metrics": metric_names, "worst_key": worst_key, "higher_is_worse": higher_is_worse,
+        "worst_n": worst_n, "success_key": success_key, "title": title}})
+    png_meta = {"Software": None}
+    lines = [commented_header(command, digest, "md"), f"# {title or 'Sweep report'}", ""]
+    rate = summ["success_rate"]
+    lines += [f"- runs: {summ['n_runs']}", f"- successful (`{success_key}` = ok): {summ['n_ok']}",
+              f"- failed: {summ['n_failed']}",
+              f"- success rate: {'–' if rate is None else f'{100 * rate:.1f} %'}", "",
+              "| status | runs |", "|---|---|"]
+    lines += [f"| {_md_cell(s)} | {n} |" for s, n in summ["status_counts"].items()]
+    lines.append("")
+    written: list[str] = []
+    with staged_output(out_dir) as stage:
+        # ---- status / success rate
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        names = list(summ["status_counts"]) or ["(no runs)"]
+        counts = list(summ["status_counts"].values()) or [0]
+        ax.bar(range(len(names)), counts,
+               color=["tab:green" if n == "ok" else "tab:red" for n in names])
+        ax.set_xticks(range(len(names)), names, rotation=20)
+        ax.set_ylabel("runs")
+        ax.set_title("runs per status, success rate "
+                     + ("–" if rate is None else f"{100 * rate:.1f} %"))
+        fig.tight_layout()
+        fig.savefig(stage.path("status.png"), dpi=100, metadata=png_meta)
+        plt.close(fig)
+        written.append("status.png")
+        lines += ["![runs per status](status.png)", "", "## Metrics (successful runs)", ""]
+        if metric_names:
+            lines += ["| metric | n | dropped (missing) | dropped (non-finite) | min | median | "
+                      "mean | p90 | max |", "|---|---|---|---|---|---|---|---|---|"]
+        else:
+            lines.append("No numeric metric columns.")
+        ok_rows = [r for r in rows if r.get(success_key) in ("ok", True)]
+        for m in metric_names:
+            st = summ["metrics"][m]
+            lines.append(f"| {m} | {st['n']} | {st['n_missing']} | {st['n_non_finite']} | "
+                         + " | ".join(_fmt(st.get(k)) for k in ("min", "median", "mean", "p90", "max"))
+                         + " |")
+        lines.append("")
+        for m in metric_names:
+            st = summ["metrics"][m]
+            x, missing, nonfin, _ = _metric_values(ok_rows, m)
+            if not x.size:
+                lines.append(f"- `{m}`: no finite value among successful runs, no histogram.")
+                continue
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            ax.hist(x, bins=min(30, max(5, int(np.sqrt(x.size)))), color="tab:blue")
+            ax.set_xlabel(m)
+            ax.set_ylabel("runs")
+            ax.set_title(f"{m}: {x.size} successful runs"
+                         + (f" ({missing + nonfin} dropped: missing/non-finite)" if missing + nonfin else ""))
+            fig.tight_layout()
+            fname = f"hist_{_safe(m)}.png"
+            fig.savefig(stage.path(fname), dpi=100, metadata=png_meta)
+            plt.close(fig)
+            written.append(fname)
+            lines.append(f"![{m}]({fname})")
+            lines.append(f"<br>`{m}`: {x.size} values plotted, {missing} missing and {nonfin} "
+                         f"non-finite dropped.")
+            lines.append("")
+        # ---- success rate vs parameters
+        if summ["by_parameter"]:
+            lines += ["", "## Success rate vs swept parameters", ""]
+        for key, groups in summ["by_parameter"].items():
+            if not groups:
+                lines.append(f"- `{key}`: no values.")
+                continue
+            fig, ax = plt.subplots(figsize=(6, 3.5))
+            ax.bar(range(len(groups)), [100 * g["success_rate"] for g in groups], color="tab:green")
+            ax.set_xticks(range(len(groups)), [g["label"] for g in groups], rotation=30, ha="right")
+            ax.set_ylim(0, 105)
+            ax.set_xlabel(key)
+            ax.set_ylabel("success rate [%]")
+            ax.set_title(f"success rate vs {key}")
+            fig.tight_layout()
+            fname = f"success_vs_{_safe(key)}.png"
+            fig.savefig(stage.path(fname), dpi=100, metadata=png_meta)
+            plt.close(fig)
+            written.append(fname)
+            lines += [f"![success vs {key}]({fname})", "", f"| {key} | runs | ok | success rate |",
+                      "|---|---|---|---|"]
+            lines += [f"| {_md_cell(g['label'])} | {g['n']} | {g['n_ok']} | "
+                      f"{100 * g['success_rate']:.1f} % |" for g in groups]
+            lines.append("")
+        # ---- worst cases and failures
+        show = ["run_index", "run_id", *swept]
+        if worst_key is not None:
+            ranked = [(v, r) for r in ok_rows for v in [r.get(worst_key)]
+                      if isinstance(v, Real) and not isinstance(v, bool) and math.isfinite(v)]
+            ranked.sort(key=lambda t: (-t[0] if higher_is_worse else t[0], t[1].get("run_index", 0)))
+            lines += ["", f"## Worst {min(worst_n, len(ranked))} successful runs by `{worst_key}` "
+                      f"({'highest' if higher_is_worse else 'lowest'} first)", ""]
+            if ranked:
+                lines += ["| " + " | ".join(show + [worst_key]) + " |",
+                          "|" + "---|" * (len(show) + 1)]
+                lines += ["| " + " | ".join(_md_cell(r.get(c)) for c in show) + f" | {_fmt(v)} |"
+                          for v, r in ranked[:worst_n]]
+            else:
+                lines.append("No successful run with a finite value.")
+        failed = [r for r in rows if r.get(success_key) not in ("ok", True)]
+        lines += ["", f"## Failed runs (first {min(worst_n, len(failed))} of {len(failed)})", ""]
+        if failed:
+            lines += ["| " + " | ".join(show + ["status", "error"]) + " |",
+                      "|" + "---|" * (len(show) + 2)]
+            lines += ["| " + " | ".join(_md_cell(r.get(c)) for c in show + [success_key, "error"]) + " |"
+                      for r in failed[:worst_n]]
+        else:
+            lines.append("None.")
+        written.insert(0, "sweep.md")
+        stage.write_text("sweep.md", "\n".join(lines) + "\n")
+    return [Path(out_dir) / f for f in written]

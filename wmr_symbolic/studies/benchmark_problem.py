@@ -1,0 +1,486 @@
+"""The benchmark problem (9)-(10) and its references: the LQR design and the optimal cost J*.
+
+This module *computes* the references of issue 4; the closed loops and the comparison are in
+:mod:`wmr_symbolic.studies.compare`, the Markdown/JSON/plots in
+:mod:`wmr_symbolic.studies.compare_report`.
+
+The benchmark problem
+---------------------
+Minimise (10) ``J = int_0^T x^T Q x + u_r^T R u_r dt + x(T)^T P x(T)`` for system (9),
+``xdot = f(x, omega) + g_u(x) u_r``: the *nominal* plant (no slip, ``tau_d = 0``, nominal
+parameters) whose known disturbance part ``d_nominal`` is compensated exactly,
+``tau = u_r - Z^{-1} d_nominal(xp, ref)``.  ``Q``, ``R``, ``lambda`` and the initial states are
+those of the ADP runs; ``T`` is the scenario's ``t_final``; ``P`` is the LQR Riccati solution of
+(9) linearised at ``x = 0`` (``omega = omega_ref``), so the tail cost beyond ``T`` is estimated
+the same way for every controller.
+
+Prediction model (closing system (9))
+-------------------------------------
+The error state ``x`` alone is not a closed system: ``f`` depends on the yaw rate ``omega``,
+which depends on the wheel speeds, and those follow from ``x`` only together with the heading
+``theta`` and the reference at time ``t``.  We therefore use the augmented state
+
+    s = (x (4), theta, t),   sdot = (f(x, omega) + g_u(x) u_r,  omega,  1),
+
+with ``omega = yaw_rate(xp(s))`` and ``xp(s)`` the exact inverse of
+``(xp, t) -> (error_state(xp, ref(t)), theta, t)`` (``e_p`` is affine in the position and
+``x2`` affine in the wheel speeds, so the inverse is two 2x2 linear solves, by CasADi AD).  This
+*is* system (9) in plant coordinates: :func:`benchmark_model` checks numerically that ``xdot``
+equals the plant's ``error_rate`` with ``tau = u_r - Z^{-1} d_nominal``.  The reference enters
+through ``t`` (``ReferenceSpec.expression``), so it is exact inside each shooting interval
+(no zero-order hold of the reference).  The generic OCP of :mod:`wmr_symbolic.engines.nmpc` needs an SPD
+state weight, so ``theta`` and ``t`` get a weight ``eps`` (default 1e-9); the reported ``J*``
+is re-integrated with ``eps = 0`` from the optimal nodes and controls (``regularization`` in
+the JSON is the difference).
+
+The optimal cost
+----------------
+``J*`` (:func:`optimal_cost`, :class:`OptimalCostSolver`) is the optimum of (10) over
+piecewise-constant ``u_r`` (intervals ``h``), solved by IPOPT with multiple shooting; the
+doubling check ``J*(2T)`` and the discretisation gap ``J*(h) - J*(h/2)`` bound its errors.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import NumericalFailure, ParameterError, WMRTypeError
+from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.lqr import dynamics_function, linearize, lqr
+from wmr_symbolic.engines.nmpc import (
+    AVAILABLE_SOLVERS,
+    MultipleShootingOCP,
+    NMPCSettings,
+    rk4_quadrature,
+)
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.scenarios import ScenarioConfig
+
+__all__ = ["CompareSettings", "EXTRA_POSES", "BenchmarkModel", "benchmark_model",
+           "reference_yaw_rate", "LQRDesign", "lqr_design", "OptimalCost", "OptimalCostSolver",
+           "optimal_cost"]
+
+#: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad].
+EXTRA_POSES = ((0.4, -0.3, 0.3), (-0.3, 0.4, -0.4))
+
+
+@dataclass(frozen=True, kw_only=True)
+class CompareSettings:
+    """Settings of the comparison (validated at construction).
+
+    Attributes
+    ----------
+    interval : float
+        Shooting interval ``h`` of ``J*`` and of the RHC (its sampling period) [s].
+    substeps : int
+        RK4 steps per interval in the prediction model.
+    rhc_horizon : float
+        Receding-horizon prediction horizon [s] (LQR terminal cost).
+    solver : str
+        NLP solver of the RHC (``J*`` always uses IPOPT).
+    tol : float
+        NLP tolerance.
+    eps : float
+        Weight of ``theta`` and ``t`` in the OCP state weight (see module docstring).
+    extra_poses : tuple of (float, float, float)
+        Initial poses besides the scenario's own.
+    hjb_samples : int
+        Number of sampled states for the HJB residual statistics.
+    slice_points : int
+        Points per value-function slice (0 disables the slices).
+    gap_check : bool
+        Estimate the discretisation gap by a solve at ``h/2`` (scenario's own x0 only).
+    seed : int
+        Seed of the HJB sample set.
+    """
+
+    interval: float = 0.1
+    substeps: int = 2
+    rhc_horizon: float = 2.0
+    solver: str = "ipopt"
+    tol: float = 1e-8
+    eps: float = 1e-9
+    extra_poses: tuple = EXTRA_POSES
+    hjb_samples: int = 400
+    slice_points: int = 7
+    gap_check: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        for nm in ("interval", "rhc_horizon", "tol", "eps"):
+            object.__setattr__(self, nm, check_real(getattr(self, nm), nm, positive=True))
+        for nm in ("substeps", "hjb_samples"):
+            object.__setattr__(self, nm, int(check_real(getattr(self, nm), nm, positive=True,
+                                                        integer=True)))
+        object.__setattr__(self, "slice_points", int(check_real(self.slice_points, "slice_points",
+                                                                nonnegative=True, integer=True)))
+        object.__setattr__(self, "seed", int(check_real(self.seed, "seed", nonnegative=True,
+                                                        integer=True)))
+        if self.solver not in AVAILABLE_SOLVERS:
+            raise ParameterError(f"solver: expected one of {AVAILABLE_SOLVERS}, found {self.solver!r}")
+        poses = []
+        for i, pose in enumerate(self.extra_poses):
+            poses.append(tuple(float(v) for v in as_array(pose, f"extra_poses[{i}]", (3,))))
+        object.__setattr__(self, "extra_poses", tuple(poses))
+        if not isinstance(self.gap_check, bool):
+            raise WMRTypeError(f"gap_check: expected a bool, found {self.gap_check!r}")
+        n = self.rhc_horizon / self.interval
+        if abs(n - round(n)) > 1e-9 * n:
+            raise ParameterError(f"rhc_horizon: expected an integer multiple of interval = "
+                                 f"{self.interval:g} s, found {self.rhc_horizon:g} s")
+
+
+# ---------------------------------------------------------------------------------------------
+# the prediction model
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BenchmarkModel:
+    """System (9) of one scenario closed by ``(theta, t)`` (see the module docstring).
+
+    Attributes
+    ----------
+    F : casadi.Function
+        ``(x, u) -> xdot`` with ``x`` = ``s`` = (x (4), theta, t) (6,), ``u`` = ``u_r`` (2,).
+    state_from_plant : casadi.Function
+        ``(xp, t) -> s``.
+    plant_from_state : casadi.Function
+        ``(s) -> xp``.
+    omega_of_state : casadi.Function
+        ``(s) -> omega``.
+    Q_aug : numpy.ndarray, shape (6, 6)
+        ``diag(Q, eps, eps)``.
+    consistency_error : float
+        Max |xdot(9) - error_rate(xp, u_r - Z^-1 d_nominal)| at random test points.
+    """
+
+    F: ca.Function
+    state_from_plant: ca.Function
+    plant_from_state: ca.Function
+    omega_of_state: ca.Function
+    Q_aug: np.ndarray
+    consistency_error: float
+
+
+def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel:
+    """Build the closed prediction model of system (9) for scenario ``cfg``.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        Scenario (reference, nominal parameters, Q).
+    eps : float
+        Weight of ``theta`` and ``t`` in ``Q_aug``.
+
+    Returns
+    -------
+    BenchmarkModel
+    """
+    if not isinstance(cfg, ScenarioConfig):
+        raise WMRTypeError(f"cfg: expected ScenarioConfig, found {type(cfg).__name__}")
+    eps = check_real(eps, "eps", positive=True)
+    m = build_model()
+    p = ca.DM(cfg.params.vector())
+    z3 = ca.DM.zeros(3)
+    s = ca.SX.sym("s", 6)
+    t = s[5]
+    theta = s[4]
+    ref = cfg.reference.expression(t)
+    # e_p is affine in (x_M, y_M), x2 affine in (phi_R', phi_L'): invert both exactly
+    pos, vel = ca.SX.sym("pos", 2), ca.SX.sym("vel", 2)
+    xp_sym = ca.vertcat(pos, theta, vel)
+    e_fun = m.error(xp_sym, ref, p)
+    A_pos = ca.jacobian(e_fun, pos)
+    e0 = ca.substitute(e_fun, pos, ca.DM.zeros(2))
+    pos_s = ca.solve(A_pos, s[0:2] - e0)
+    xs_fun = m.error_state(ca.vertcat(pos_s, theta, vel), ref, z3, p)
+    x2 = xs_fun[2:4]
+    J_vel = ca.jacobian(x2, vel)
+    x20 = ca.substitute(x2, vel, ca.DM.zeros(2))
+    vel_s = ca.solve(J_vel, s[2:4] - x20)
+    xp_s = ca.vertcat(pos_s, theta, vel_s)
+    omega = m.yaw_rate(xp_s, z3, p)
+    u = ca.SX.sym("u", 2)
+    x = s[0:4]
+    xdot = m.f(x, omega, p) + ca.mtimes(m.g_u(x, p), u)
+    F = dynamics_function(x=s, u=u, xdot=ca.vertcat(xdot, omega, 1), name="system9_closed")
+    plant_from_state = ca.Function("plant_from_state", [s], [xp_s], ["s"], ["xp"])
+    omega_of_state = ca.Function("omega_of_state", [s], [omega], ["s"], ["omega"])
+    xp, tt = ca.SX.sym("xp", 5), ca.SX.sym("t")
+    ref_t = cfg.reference.expression(tt)
+    state_from_plant = ca.Function("state_from_plant", [xp, tt],
+                                   [ca.vertcat(m.error_state(xp, ref_t, z3, p), xp[2], tt)],
+                                   ["xp", "t"], ["s"])
+    # consistency with the plant's error dynamics under exact nominal compensation
+    rng = np.random.default_rng(1)
+    err = 0.0
+    for _ in range(5):
+        xp0 = np.r_[rng.uniform(-0.5, 0.5, 2), rng.uniform(-1, 1), rng.uniform(-2, 2, 2)]
+        t0 = float(rng.uniform(0, 10))
+        ur = rng.uniform(-1, 1, 2)
+        s0 = np.array(state_from_plant(xp0, t0)).ravel()
+        r0 = np.array(ca.Function("r", [tt], [ref_t])(t0)).ravel()
+        xv = s0[0:4]
+        tau = ur - np.linalg.solve(np.array(m.Z(xv, p)), np.array(m.d_nominal(xp0, r0, p)).ravel())
+        xd_plant = np.array(m.error_rate(xp0, tau, r0, z3, z3, ca.DM.zeros(2), p)).ravel()
+        xd_model = np.array(F(s0, ur)).ravel()
+        err = max(err, float(np.abs(xd_plant - xd_model[0:4]).max()),
+                  float(np.abs(np.array(plant_from_state(s0)).ravel() - xp0).max()))
+    if not err < 1e-8:
+        raise NumericalFailure("model_inconsistent", f"closed system (9) differs from the plant's "
+                               f"error dynamics by {err:.3g}", where="compare.benchmark_model")
+    Q_aug = np.diag(np.r_[cfg.controller.Q_diag, eps, eps])
+    return BenchmarkModel(F=F, state_from_plant=state_from_plant, plant_from_state=plant_from_state,
+                          omega_of_state=omega_of_state, Q_aug=Q_aug, consistency_error=err)
+
+
+# ---------------------------------------------------------------------------------------------
+# LQR
+# ---------------------------------------------------------------------------------------------
+def reference_yaw_rate(cfg: ScenarioConfig) -> float:
+    """Yaw rate of the reference at t = 0 [rad/s]: 0 on a line, v/R on a circle.
+
+    ``switch`` scenarios start on the line, so they get 0 (the LQR of the first phase).
+    """
+    ref = cfg.reference
+    return ref.speed / ref.radius if ref.kind == "circle" else 0.0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class LQRDesign:
+    """LQR of system (9) linearised at ``x = 0``, ``omega = omega_ref``.
+
+    Attributes
+    ----------
+    omega_ref : float
+        Yaw rate of the linearisation [rad/s].
+    A, B : numpy.ndarray
+        Jacobians (4x4, 4x2) of ``f(x, omega_ref) + g_u(x) u_r`` at ``(0, 0)``.
+    K, P : numpy.ndarray
+        Gain (2x4) and CARE solution (4x4).
+    weights : numpy.ndarray, shape (10,)
+        Quadratic-basis weights with ``W^T Phi(x) = x^T P x``.
+    riccati_residual, riccati_residual_relative : float
+    policy : casadi.Function
+        ``(x) -> u_r = -K x``.
+    """
+
+    omega_ref: float
+    A: np.ndarray
+    B: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    weights: np.ndarray
+    riccati_residual: float
+    riccati_residual_relative: float
+    policy: ca.Function
+
+
+def lqr_design(cfg: ScenarioConfig) -> LQRDesign:
+    """LQR of the benchmark problem of scenario ``cfg`` (A, B by CasADi AD).
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+
+    Returns
+    -------
+    LQRDesign
+    """
+    m = build_model()
+    p = ca.DM(cfg.params.vector())
+    om = reference_yaw_rate(cfg)
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
+    F = dynamics_function(x=x, u=u, xdot=m.f(x, om, p) + ca.mtimes(m.g_u(x, p), u), name="sys9")
+    A, B = linearize(F, x_eq=np.zeros(4), u_eq=np.zeros(2))
+    res = lqr(A, B, cfg.controller.Q, cfg.controller.R)
+    K = np.array(res.K)
+    xs = ca.SX.sym("x", 4)
+    policy = ca.Function("lqr_policy", [xs], [-ca.mtimes(ca.DM(K), xs)], ["x"], ["u_r"])
+    return LQRDesign(omega_ref=om, A=A, B=B, K=K, P=np.array(res.P),
+                     weights=quadratic_basis(4).weights_from_matrix(res.P),
+                     riccati_residual=res.riccati_residual,
+                     riccati_residual_relative=res.riccati_residual_relative, policy=policy)
+
+
+# ---------------------------------------------------------------------------------------------
+# J*
+# ---------------------------------------------------------------------------------------------
+def _exact_cost_fn(F: ca.Function, Q, R, dt, substeps) -> ca.Function:
+    """``(s, u) -> q``: RK4 running cost of one interval with weight Q on x only (no eps)."""
+    s, u = ca.SX.sym("s", 6), ca.SX.sym("u", 2)
+    Qd, Rd = ca.DM(Q), ca.DM(R)
+
+    def rhs(ss):
+        return F(ss, u), ca.bilin(Qd, ss[0:4], ss[0:4]) + ca.bilin(Rd, u, u)
+
+    _, q = rk4_quadrature(rhs, s, dt=dt, substeps=substeps)
+    return ca.Function("exact_cost", [s, u], [q], ["s", "u"], ["q"])
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class OptimalCost:
+    """``J*`` of the benchmark problem from one initial state.
+
+    Attributes
+    ----------
+    cost : float
+        ``J*`` over ``[0, T]`` + LQR terminal cost, ``eps`` part removed.
+    running_cost, terminal_cost : float
+    regularization : float
+        ``eps`` part of the NLP objective that was removed.
+    horizon : float
+        ``T`` [s].
+    interval : float
+        ``h`` [s].
+    status : str
+    iterations : int
+    solve_time : float
+        IPOPT wall-clock time [s] (cold start, excluding the build).
+    build_time : float
+        NLP construction time [s].
+    result : wmr_symbolic.engines.nmpc.OptimalControlResult
+    """
+
+    cost: float
+    running_cost: float
+    terminal_cost: float
+    regularization: float
+    horizon: float
+    interval: float
+    status: str
+    iterations: int
+    solve_time: float
+    build_time: float
+    result: object = field(repr=False)
+
+
+class OptimalCostSolver:
+    """A ``J*`` NLP built once for a horizon and interval, solved for many initial states.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        Scenario (``R``, reference for the initial guess).
+    bm : BenchmarkModel
+    design : LQRDesign
+        Terminal weight ``diag(P, 0, 0)``.
+    horizon, interval : float
+        ``T`` and ``h`` [s].
+    substeps : int
+    tol : float
+    solver : str
+    """
+
+    def __init__(self, *, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
+                 horizon: float, interval: float, substeps: int = 2, tol: float = 1e-8,
+                 solver: str = "ipopt"):
+        self.cfg = cfg
+        N = int(round(horizon / interval))
+        self.settings = NMPCSettings(horizon=N * interval, intervals=N, substeps=substeps,
+                                     solver=solver, tol=tol, max_iter=500, expand=False)
+        P_aug = np.zeros((6, 6))
+        P_aug[:4, :4] = design.P
+        self.P_aug = P_aug
+        self.R = cfg.controller.R
+        self.bm = bm
+        t0 = time.perf_counter()
+        self.ocp = MultipleShootingOCP(F=bm.F, Q=bm.Q_aug, R=self.R, settings=self.settings,
+                                       P_terminal=P_aug)
+        self.build_time = time.perf_counter() - t0
+        self._q = _exact_cost_fn(bm.F, bm.Q_aug[:4, :4], self.R, self.settings.dt,
+                                 substeps).map(N)
+
+    def exact_parts(self, res) -> tuple[float, float]:
+        """Running cost with ``eps = 0`` and terminal cost of an OCP solution."""
+        q = np.array(self._q(res.x[:-1].T, res.u.T)).ravel()
+        xN = res.x[-1, :4]
+        return float(q.sum()), float(xN @ self.P_aug[:4, :4] @ xN)
+
+    def solve(self, s0, *, z0=None) -> OptimalCost:
+        """Solve from ``s0`` (6,); raises ``NumericalFailure`` if IPOPT fails."""
+        s0 = as_array(s0, "s0", (6,))
+        if z0 is None:
+            N = self.settings.intervals
+            z0 = self.ocp.pack(_heading_guess(self.bm, self.cfg, s0, N, self.settings.dt),
+                               np.zeros((N, 2)))
+        res, _ = self.ocp.solve(x0=s0, z0=z0, raise_on_failure=True)
+        run, term = self.exact_parts(res)
+        return OptimalCost(cost=run + term, running_cost=run, terminal_cost=term,
+                           regularization=res.cost - run - term, horizon=self.settings.horizon,
+                           interval=self.settings.dt, status=res.status, iterations=res.iterations,
+                           solve_time=res.solve_time, build_time=self.build_time, result=res)
+
+
+def _heading_guess(bm: BenchmarkModel, cfg: ScenarioConfig, s0, N, h):
+    """Initial guess: x decaying to 0, theta following the reference heading, t on the grid."""
+    tt = s0[5] + np.arange(N + 1) * h
+    v, R, psi = cfg.reference.speed, cfg.reference.radius, cfg.reference.heading
+    if cfg.reference.kind == "circle":
+        head = psi + v / R * (tt - s0[5])
+    elif cfg.reference.kind == "switch":
+        head = psi + np.where(tt < cfg.reference.switch_time, 0.0,
+                              v / R * (tt - cfg.reference.switch_time))
+    else:
+        head = np.full(N + 1, psi)
+    # unwrap the start heading to the reference branch nearest s0's theta, decay to the reference
+    decay = np.exp(-2.0 * (tt - s0[5]))
+    theta = head + (s0[4] - head[0]) * decay
+    X = np.hstack([np.exp(-(tt - s0[5]))[:, None] * s0[:4], theta[:, None], tt[:, None]])
+    return X
+
+
+def optimal_cost(*, cfg: ScenarioConfig, s0, settings: CompareSettings | None = None,
+                 horizon: float | None = None, bm: BenchmarkModel | None = None,
+                 design: LQRDesign | None = None, check_doubling: bool = True,
+                 solver_cache: dict | None = None) -> dict:
+    """``J*`` from ``s0`` with the doubling check (and, if asked, the discretisation gap).
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+    s0 : array_like, shape (6,)
+        Initial augmented state (x, theta, t).
+    settings : CompareSettings, optional
+    horizon : float, optional
+        ``T`` [s] (default ``cfg.t_final``).
+    bm, design : optional
+        Prebuilt model and LQR design.
+    check_doubling : bool
+        Also solve with ``2T`` and report the relative change.
+    solver_cache : dict, optional
+        ``(T, h) -> OptimalCostSolver`` reused between calls.
+
+    Returns
+    -------
+    dict
+        ``J_star`` (OptimalCost), ``J_star_2T`` (OptimalCost or None),
+        ``doubling_relative_change`` (float or None), ``J_star_half_h`` (OptimalCost or None).
+    """
+    settings = settings or CompareSettings()
+    bm = bm or benchmark_model(cfg, eps=settings.eps)
+    design = design or lqr_design(cfg)
+    T = cfg.t_final if horizon is None else check_real(horizon, "horizon", positive=True)
+    cache = {} if solver_cache is None else solver_cache
+    s0 = as_array(s0, "s0", (6,))
+
+    def solve(TT, h):
+        key = (round(TT, 9), round(h, 9))
+        if key not in cache:
+            cache[key] = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=TT,
+                                           interval=h, substeps=settings.substeps, tol=settings.tol)
+        return cache[key].solve(s0)
+
+    out = {"J_star": solve(T, settings.interval), "J_star_2T": None,
+           "doubling_relative_change": None, "J_star_half_h": None}
+    if check_doubling:
+        j2 = solve(2 * T, settings.interval)
+        out["J_star_2T"] = j2
+        out["doubling_relative_change"] = abs(j2.cost - out["J_star"].cost) / abs(j2.cost)
+    if settings.gap_check:
+        out["J_star_half_h"] = solve(T, settings.interval / 2)
+    return out

@@ -1,0 +1,265 @@
+"""What ``wmr compare`` and ``wmr derive`` write about the comparison: Markdown, JSON and plots.
+
+Nothing here solves anything: :func:`write_compare` turns the
+:class:`~wmr_symbolic.studies.compare_result.CompareResult` of
+:func:`wmr_symbolic.studies.compare.run_compare` into ``compare.md``, ``compare.json`` (the
+deterministic part), ``timing.json`` (the wall-clock timings, see :func:`split_timing`) and the
+per-scenario plots; :func:`benchmark_problem_markdown` describes the benchmark problem of
+:mod:`wmr_symbolic.studies.benchmark_problem` for ``derivations/benchmark_problem.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from wmr_symbolic.core.errors import WMRTypeError
+from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
+from wmr_symbolic.studies.benchmark_problem import lqr_design
+from wmr_symbolic.studies.compare_result import CompareResult
+
+__all__ = ["write_compare", "split_timing", "benchmark_problem_markdown"]
+
+#: Controllers of the bar plot, in this order.
+_PLOT_KEYS = ("J_ADP", "J_ADP_frozen", "J_LQR", "J_NMPC")
+
+
+def _fmt(v, spec=".4g"):
+    return "—" if v is None else format(v, spec)
+
+
+# ---------------------------------------------------------------------------------------------
+# Markdown
+# ---------------------------------------------------------------------------------------------
+def _intro_markdown(header: str) -> list[str]:
+    """The header comment, the title and the paragraph that defines every cost."""
+    return [header, "# Controller comparison on the benchmark problem\n",
+            "All costs are `int_0^T (x'Qx + u_r'R u_r) dt + x(T)' P x(T)` over the scenario's "
+            "`T = t_final`, with the scenario's Q, R, lambda, the same initial plant state and the "
+            "LQR `P` as tail estimate; every closed loop runs with `compensate_nominal = true` (the "
+            "ADP runs keep the scenario's other settings).  `J*` is the optimum of the same "
+            "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting) for "
+            "system (9) closed by (theta, t) — see `wmr_symbolic.studies.compare`.  On the nominal plant no "
+            "closed loop can be below `J*` except by the discretisation gap (estimated below).  "
+            "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz, zero-order hold over the "
+            "plant (RK4 at the scenario dt) with the same observer.\n"]
+
+
+def _scenario_markdown(name: str, rep: dict) -> list[str]:
+    """Markdown lines of one scenario report (the image line excepted)."""
+    md = [f"\n## {name}\n",
+          f"T = {rep['horizon_s']:g} s, h = {rep['interval_s']:g} s, "
+          f"omega_ref = {rep['lqr']['omega_ref']:.4g} rad/s; Riccati residual "
+          f"(relative) {rep['lqr']['riccati_residual_relative']:.2e}.\n",
+          "| pose0 | J* | J_ADP | J_ADP-frozen | J_LQR | J_NMPC | x0'Px0 | W'Phi(x0) |",
+          "|---|---|---|---|---|---|---|---|"]
+    for e in rep["initial_states"]:
+        c, r = e["costs"], e["ratios"]
+
+        def cell(k, c=c, r=r):
+            return f"{_fmt(c[k])} ({_fmt(r[k], '.3f')})" if c[k] is not None else "—"
+
+        md.append(f"| {tuple(round(v, 2) for v in e['pose0'])} | {c['J_star']:.4g} | "
+                  f"{cell('J_ADP')} | {cell('J_ADP_frozen')} | {cell('J_LQR')} | "
+                  f"{cell('J_NMPC')} | {cell('J_LQR_quadratic')} | "
+                  f"{e['critic_value_learned']:.4g} |")
+    own = rep["initial_states"][0]
+    chk = own["J_star_check"]
+    md.append(f"\nJ* check (own x0): J*(T) = {chk['J_star']['cost']:.6g} "
+              f"({chk['J_star']['iterations']} iterations); "
+              f"J*(2T) = {_fmt(chk['J_star_2T'] and chk['J_star_2T']['cost'], '.6g')}, relative "
+              f"change {_fmt(chk['doubling_relative_change'], '.2e')}; J*(h/2) = "
+              f"{_fmt(chk['J_star_half_h'] and chk['J_star_half_h']['cost'], '.6g')}, "
+              f"discretisation gap J*(h) - J*(h/2) = {_fmt(chk['discretization_gap'], '.3e')}, "
+              f"extrapolated J*(h -> 0) = {_fmt(chk['J_star_extrapolated'], '.6g')}.\n")
+    if "rhc" in own:
+        rh = own["rhc"]
+        md.append(f"RHC ({rh['solver']}, horizon {rh['horizon_s']:g} s, sample "
+                  f"{rh['sample_s']:g} s): status {rh['status']}, {rh['steps']} solves, "
+                  f"{rh['failed_solves']} failed, mean iterations "
+                  f"{rh['iterations_mean']:.2f} (solve times: timing.json, `wmr bench`).\n")
+    h = rep["hjb_residual"]
+    md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): learned "
+              f"median {h['learned']['relative']['median']:.3g}, p95 "
+              f"{h['learned']['relative']['p95']:.3g}; LQR weights median "
+              f"{h['lqr']['relative']['median']:.3g}, p95 {h['lqr']['relative']['p95']:.3g}.\n")
+    md.append("| weight | " + " | ".join(rep["weights"]["labels"]) + " |")
+    md.append("|---|" + "---|" * len(rep["weights"]["labels"]))
+    md.append("| learned | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["learned"]) + " |")
+    md.append("| LQR | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["lqr"]) + " |")
+    for n in rep["notes"]:
+        md.append(f"\n- {n}")
+    return md
+
+
+# ---------------------------------------------------------------------------------------------
+# plots
+# ---------------------------------------------------------------------------------------------
+def _pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _plot_costs(plt, path, *, name: str, own: dict) -> None:
+    """Bar plot of cost / J* of each controller from the scenario's own initial state."""
+    fig, ax = plt.subplots(figsize=(6, 3))
+    keys = list(_PLOT_KEYS)
+    vals = [own["ratios"][k] if own["ratios"][k] is not None else 0.0 for k in keys]
+    ax.bar(keys, vals)
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_ylabel("cost / J*")
+    ax.set_title(f"{name}: own x0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_value_slices(plt, path, *, slices: dict) -> None:
+    """J*, the ADP critic and x'Px along each slice ``x[i] = a`` (one panel per slice)."""
+    fig, axs = plt.subplots(1, len(slices), figsize=(9, 3))
+    for axx, (idx, d) in zip(np.atleast_1d(axs), slices.items()):
+        axx.plot(d["a"], d["J_star"], "o-", label="J* (NMPC)")
+        axx.plot(d["a"], d["ADP"], "s--", label="ADP critic")
+        axx.plot(d["a"], d["LQR"], ":", label="x'Px (LQR)")
+        axx.set_xlabel(f"x[{idx}] (other x = 0, theta = heading, t = 0)")
+        axx.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_hjb_residual(plt, path, *, hjb: dict) -> None:
+    """Histograms of the relative HJB residuals (clipped to [-5, 5]) per weight set."""
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for lab, r in hjb.items():
+        ax.hist(np.clip(r, -5, 5), bins=40, alpha=0.6, label=lab)
+    ax.set_xlabel("HJB residual / (x'Qx + u'Ru), clipped to [-5, 5]")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# the files
+# ---------------------------------------------------------------------------------------------
+def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
+    """Write ``compare.md``, ``compare.json``, ``timing.json`` and the plots (all-or-nothing).
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Output folder (replaced only if everything was written).
+    result : CompareResult
+        From :func:`wmr_symbolic.studies.compare.run_compare` (or :meth:`CompareResult.load`).
+    command : str
+        Command line for the header.
+
+    Returns
+    -------
+    list of str
+        Files written (relative to ``out_dir``): the three text files, then per scenario
+        ``<name>_costs.png``, ``<name>_value_slices.png`` (nominal plant with slices only) and
+        ``<name>_hjb_residual.png``.
+    """
+    if not isinstance(result, CompareResult):
+        raise WMRTypeError(f"result: expected CompareResult, found {type(result).__name__}")
+    from wmr_symbolic.core.artifacts import (
+        commented_header,
+        inputs_hash,
+        json_text,
+        round_floats,
+        staged_output,
+    )
+    plt = _pyplot()
+    report, arrays = result.report, result.arrays
+    digest = inputs_hash({"settings": report["settings"], "scenarios": list(report["scenarios"])})
+    md = _intro_markdown(commented_header(command, digest, "md"))
+    files = []
+    with staged_output(out_dir) as st:
+        for name, rep in report["scenarios"].items():
+            md += _scenario_markdown(name, rep)
+            _plot_costs(plt, st.path(f"{name}_costs.png"), name=name,
+                        own=rep["initial_states"][0])
+            files.append(f"{name}_costs.png")
+            if arrays[name]["slices"]:
+                _plot_value_slices(plt, st.path(f"{name}_value_slices.png"),
+                                   slices=arrays[name]["slices"])
+                files.append(f"{name}_value_slices.png")
+            _plot_hjb_residual(plt, st.path(f"{name}_hjb_residual.png"), hjb=arrays[name]["hjb"])
+            files.append(f"{name}_hjb_residual.png")
+            md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
+        st.write_text("compare.md", "\n".join(md) + "\n")
+        clean, timing = split_timing(report)
+        st.write_text("compare.json", json_text(round_floats(clean)))
+        st.write_text("timing.json", json_text(timing))   # run-dependent, not committed
+    return ["compare.md", "compare.json", "timing.json"] + files
+
+
+def _is_timing_key(key: str) -> bool:
+    return "time" in key and key.endswith("_s")
+
+
+def split_timing(obj):
+    """Split a report into its deterministic part and its wall-clock timings (``*time*_s`` keys)."""
+    if isinstance(obj, dict):
+        clean, timing = {}, {}
+        for k, v in obj.items():
+            if _is_timing_key(str(k)):
+                timing[k] = v
+                continue
+            c, t = split_timing(v)
+            clean[k] = c
+            if t not in (None, {}, []):
+                timing[k] = t
+        return clean, timing
+    if isinstance(obj, list):
+        pairs = [split_timing(v) for v in obj]
+        ts = [t for _, t in pairs]
+        return [c for c, _ in pairs], (ts if any(t not in (None, {}, []) for t in ts) else None)
+    return obj, None
+
+
+# ---------------------------------------------------------------------------------------------
+# derivations/benchmark_problem.md
+# ---------------------------------------------------------------------------------------------
+def benchmark_problem_markdown(params, *, cfg: ScenarioConfig | None = None) -> str:
+    """Markdown description of the benchmark problem (for ``derivations/benchmark_problem.md``).
+
+    Parameters
+    ----------
+    params : wmr_symbolic.robot.params.WMRParams
+        Nominal parameters (lambda, L).
+    cfg : ScenarioConfig, optional
+        Scenario for Q, R, the reference and the LQR numbers (default ``line_nominal`` with
+        ``params``).
+
+    Returns
+    -------
+    str
+        Markdown without the artifacts header (the caller adds it).
+    """
+    cfg = replace(cfg or BUILTIN["line_nominal"], params=params)
+    lines = ["# The benchmark problem", "",
+             "Minimise (10) `J = int_0^T x'Qx + u_r'R u_r dt + x(T)'P x(T)` for system (9), "
+             "`xdot = f(x, omega) + g_u(x) u_r`: the nominal plant (no slip, tau_d = 0) with the "
+             "model-known disturbance part compensated exactly, `tau = u_r - Z(x)^-1 d_nominal(xp, ref)`.",
+             "", "Closed prediction model: `s = (x, theta, t)`, "
+             "`sdot = (f(x, omega) + g_u(x) u_r, omega, 1)`, `omega = yaw_rate(xp(s))` with `xp(s)` "
+             "the exact inverse of `(xp, t) -> (error_state(xp, ref(t)), theta, t)` (two 2x2 linear "
+             "solves).  The error state alone is not closed because f depends on omega and omega "
+             "on the wheel speeds, which follow from x only with theta and ref(t).", "",
+             f"lambda = {params.lam:g} 1/s, L = {params.L:g} m, Q = diag{cfg.controller.Q_diag}, "
+             f"R = diag{cfg.controller.R_diag}.", ""]
+    for name in ("line_nominal", "circle_nominal"):
+        c = replace(BUILTIN[name], params=params)
+        d = lqr_design(c)
+        lines += [f"## LQR at x = 0, omega_ref = {d.omega_ref:.4g} rad/s ({name})", "",
+                  "K = " + np.array2string(d.K, precision=4, suppress_small=True).replace("\n", " "),
+                  "", "P = " + np.array2string(d.P, precision=4, suppress_small=True).replace("\n", " "),
+                  "", f"Riccati residual (relative) = {d.riccati_residual_relative:.2e}", ""]
+    return "\n".join(lines) + "\n"
