@@ -115,7 +115,7 @@ def test_no_dynamic_allocation_and_stateless(regenerated):
 # ---------------------------------------------------------------------------------------------
 
 def _cc(args, cwd):
-    r = codegen._run(["cc", *args], what="test compile")
+    r = codegen.run_tool(["cc", *args], what="test compile")
     assert r.returncode == 0, r.stderr
 
 

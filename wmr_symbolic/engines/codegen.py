@@ -127,7 +127,7 @@ CASADI_REAL = "double"
 #: Integer type of the generated code (the one the Python build of CasADi uses, 8 bytes).
 CASADI_INT = "long long int"
 
-_SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all",
+SANITIZE_FLAGS = ("-fsanitize=address,undefined", "-fno-sanitize-recover=all",
                    "-fno-omit-frame-pointer", "-g")
 _HIDE_FLAGS = ("-fvisibility=hidden", "-DGCC_HASCLASSVISIBILITY")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -207,8 +207,21 @@ def _casadi_prefix(prefix: str) -> str:
     return prefix[:-1] if prefix.endswith("_") and len(prefix) > 1 else prefix
 
 
-def _normalize_functions(functions, *, prefix: str | None) -> dict:
-    """``{c_name: Function}`` from a dict or a sequence, with names and I/O names checked."""
+def normalize_functions(functions, *, prefix: str | None) -> dict:
+    """``{c_name: Function}`` from a dict or a sequence, with names and I/O names checked.
+
+    Parameters
+    ----------
+    functions : mapping of str to casadi.Function, or sequence of casadi.Function
+        A sequence is keyed by ``Function.name()``.
+    prefix : str or None
+        Required start of every C name (``None``: no requirement).
+
+    Raises
+    ------
+    WMRTypeError, WMRInputError
+        For something that is not a ``casadi.Function``, or a bad or duplicate name.
+    """
     ca = _casadi()
     if isinstance(functions, Mapping):
         items = list(functions.items())
@@ -306,7 +319,30 @@ def expected_symbols(function_names, *, prefix: str = "wmr_") -> list[str]:
     return sorted(names)
 
 
-def _run(cmd, *, what: str, timeout: float = 600.0, env=None) -> subprocess.CompletedProcess:
+def run_tool(cmd, *, what: str, timeout: float = 600.0, env=None) -> subprocess.CompletedProcess:
+    """Run a compiler or binary tool and capture its output; failures raise :class:`CompileError`.
+
+    Parameters
+    ----------
+    cmd : sequence
+        The command and its arguments (converted to str).
+    what : str
+        What is being done, for the messages (``"compiling wmr.c"``).
+    timeout : float
+        Seconds before the tool is stopped.
+    env : dict, optional
+        Environment of the process.
+
+    Returns
+    -------
+    subprocess.CompletedProcess
+        With text ``stdout``/``stderr``; the caller checks ``returncode``.
+
+    Raises
+    ------
+    CompileError
+        If the program is not on ``PATH`` or times out.
+    """
     try:
         r = subprocess.run([str(c) for c in cmd], capture_output=True, text=True,
                            timeout=timeout, env=env)
@@ -379,7 +415,7 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         raise WMRInputError(f"basename: expected a C identifier, found {basename!r}")
     if not isinstance(command, str) or not command:
         raise WMRTypeError(f"command: expected a non-empty str, found {command!r}")
-    funcs = _normalize_functions(functions, prefix=prefix)
+    funcs = normalize_functions(functions, prefix=prefix)
 
     options = {"casadi_real": CASADI_REAL, "casadi_int": CASADI_INT, "with_header": True,
                "with_mem": False, "main": False, "mex": False, "verbose": True,
@@ -512,10 +548,10 @@ def compile_shared(c_file, *, out_dir, flags=DEFAULT_FLAGS, sanitize: bool = Fal
     fd, tmp_name = tempfile.mkstemp(prefix=".wmr-build-", suffix=".so", dir=out)
     os.close(fd)
     cmd = [compiler, *flags, *([optimize] if optimize else []), "-fPIC", "-shared",
-           *(_HIDE_FLAGS if hide_internal else ()), *(_SANITIZE_FLAGS if sanitize else ()),
+           *(_HIDE_FLAGS if hide_internal else ()), *(SANITIZE_FLAGS if sanitize else ()),
            "-o", tmp_name, str(c_path), *(str(s) for s in extra_sources), "-lm"]
     try:
-        r = _run(cmd, what=f"compiling {c_path.name}", timeout=timeout)
+        r = run_tool(cmd, what=f"compiling {c_path.name}", timeout=timeout)
         if r.returncode != 0:
             raise CompileError(f"compiling {c_path.name}: expected exit status 0, found "
                                f"{r.returncode}", command=cmd, returncode=r.returncode,
@@ -553,7 +589,7 @@ def exported_symbols(path, *, kinds: str = "T") -> list[str]:
     if not p.is_file():
         raise WMRInputError(f"path: expected an existing object or library, found {str(p)!r}")
     cmd = ["nm", "-g", "--defined-only", "-P", str(p)]
-    r = _run(cmd, what=f"listing the symbols of {p.name}", timeout=120)
+    r = run_tool(cmd, what=f"listing the symbols of {p.name}", timeout=120)
     if r.returncode != 0 and "no symbols" not in r.stderr:
         raise CompileError(f"nm {p.name}: expected exit status 0, found {r.returncode}",
                            command=cmd, returncode=r.returncode, stderr=r.stderr)

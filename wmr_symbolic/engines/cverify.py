@@ -23,16 +23,15 @@ import numpy as np
 from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
 from wmr_symbolic.engines.codegen import (
-    _SANITIZE_FLAGS,
     CASADI_INT,
     CASADI_REAL,
     DEFAULT_FLAGS,
+    SANITIZE_FLAGS,
     CodegenError,
     CompileError,
-    _casadi,
-    _normalize_functions,
-    _run,
     exported_symbols,
+    normalize_functions,
+    run_tool,
 )
 
 __all__ = ["compare_external", "verify_external", "sanitizer_available", "sanitizer_check"]
@@ -150,7 +149,7 @@ def compare_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0
     wmr_symbolic.engines.codegen.CodegenError
         As in :func:`verify_external`.
     """
-    ca = _casadi()
+    import casadi as ca
     so = _check_so_and_samples(so_path, n_samples)
     if sampler is None:
         def sampler(f, name, n, rng):
@@ -160,7 +159,7 @@ def compare_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0
                            f"{type(sampler).__name__}")
     elif ranges is not None:
         raise WMRInputError(f"ranges: expected None when a sampler is given, found {ranges!r}")
-    funcs = _normalize_functions(functions, prefix=None)
+    funcs = normalize_functions(functions, prefix=None)
     _check_type_sizes(so, prefix)
     rng = np.random.default_rng(seed)
     errors = {}
@@ -288,7 +287,7 @@ def sanitizer_available(*, compiler: str = "cc") -> tuple[bool, str]:
         src.write_text("int main(void) { return 0; }\n")
         exe = Path(tmp, "probe")
         try:
-            r = _run([compiler, *_SANITIZE_FLAGS, "-o", exe, src], what="sanitizer probe",
+            r = run_tool([compiler, *SANITIZE_FLAGS, "-o", exe, src], what="sanitizer probe",
                      timeout=120)
         except CompileError as exc:
             return False, str(exc)
@@ -393,13 +392,13 @@ def sanitizer_check(c_file, functions, *, out_dir, n_samples: int = 16, seed: in
     wmr_symbolic.core.errors.NumericalFailure
         The outputs differ from the in-memory functions by more than ``rtol``.
     """
-    ca = _casadi()
+    import casadi as ca
     c_path = Path(c_file)
     h_path = c_path.with_suffix(".h")
     if not c_path.is_file() or not h_path.is_file():
         raise WMRInputError(f"c_file: expected a C file with its header next to it, found "
                             f"{str(c_path)!r} (header exists: {h_path.is_file()})")
-    funcs = _normalize_functions(functions, prefix=None)
+    funcs = normalize_functions(functions, prefix=None)
     out = artifacts.check_writable(out_dir)
     rng = np.random.default_rng(seed)
     data, refs = {}, {}
@@ -424,9 +423,9 @@ def sanitizer_check(c_file, functions, *, out_dir, n_samples: int = 16, seed: in
     driver = out / (c_path.stem + "_asan_driver.c")
     driver.write_text(_driver_source(h_path.name, funcs, data), encoding="utf-8")
     exe = out / (c_path.stem + "_asan_driver")
-    cmd = [compiler, *flags, "-O1", *_SANITIZE_FLAGS, "-I", str(h_path.parent), "-o", exe,
+    cmd = [compiler, *flags, "-O1", *SANITIZE_FLAGS, "-I", str(h_path.parent), "-o", exe,
            driver, c_path, "-lm"]
-    r = _run(cmd, what="compiling the sanitizer driver", timeout=timeout)
+    r = run_tool(cmd, what="compiling the sanitizer driver", timeout=timeout)
     if r.returncode != 0:
         raise CompileError(f"compiling {driver.name}: expected exit status 0, found "
                            f"{r.returncode}", command=cmd, returncode=r.returncode,

@@ -406,7 +406,7 @@ class OptimalCostSolver:
         s0 = as_array(s0, "s0", (6,))
         if z0 is None:
             N = self.settings.intervals
-            z0 = self.ocp.pack(_heading_guess(self.bm, self.cfg, s0, N, self.settings.dt),
+            z0 = self.ocp.pack(heading_guess(self.bm, self.cfg, s0, N, self.settings.dt),
                                np.zeros((N, 2)))
         res, _ = self.ocp.solve(x0=s0, z0=z0, raise_on_failure=True)
         run, term = self.exact_parts(res)
@@ -416,7 +416,7 @@ class OptimalCostSolver:
                            solve_time=res.solve_time, build_time=self.build_time, result=res)
 
 
-def _heading_guess(bm: BenchmarkModel, cfg: ScenarioConfig, s0, N, h):
+def heading_guess(bm: BenchmarkModel, cfg: ScenarioConfig, s0, N, h):
     """Initial guess: x decaying to 0, theta following the reference heading, t on the grid."""
     tt = s0[5] + np.arange(N + 1) * h
     v, R, psi = cfg.reference.speed, cfg.reference.radius, cfg.reference.heading

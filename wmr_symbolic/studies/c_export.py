@@ -128,7 +128,8 @@ def _config(config):
     return config
 
 
-def _loop(config):
+def export_loop(config):
+    """The closed loop whose controller is exported: ``config`` (default ``line_nominal``), no JIT."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     return WMRClosedLoop(_config(config), jit=False)
 
@@ -195,7 +196,7 @@ def build_functions(*, config=None, loop=None) -> dict:
         ``{name: Function}`` for :data:`FUNCTION_NAMES` (SX functions, no JIT).
     """
     if loop is None:
-        loop = _loop(config)
+        loop = export_loop(config)
     elif getattr(loop, "jit", False):
         raise WMRInputError("loop: expected a WMRClosedLoop built with jit=False, found jit=True")
     adp, obs, m = loop.adp, loop.observer, loop.model

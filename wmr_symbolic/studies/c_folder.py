@@ -29,9 +29,9 @@ from wmr_symbolic.studies.c_export import (
     NZ,
     PREFIX,
     SIGNAL_STAGES,
-    _loop,
     build_functions,
     codegen_inputs,
+    export_loop,
 )
 
 __all__ = ["write_codegen", "example_source", "build_example", "run_example", "bench_codegen"]
@@ -370,7 +370,7 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, command: str =
     say = progress or (lambda msg: None)
     if loop is None:
         say("building the closed loop (model derivation, ~10 s) ...")
-        loop = _loop(config)
+        loop = export_loop(config)
     cfg = loop.config
     funcs = build_functions(loop=loop)
     inputs = codegen_inputs(cfg)
@@ -422,7 +422,7 @@ def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
     exe = out / "wmr_example"
     cmd = [compiler, *flags, optimize, "-I", str(gen), "-o", str(exe), str(main_c), str(wmr_c),
            "-lm"]
-    r = codegen._run(cmd, what="compiling the C example", timeout=timeout)
+    r = codegen.run_tool(cmd, what="compiling the C example", timeout=timeout)
     if r.returncode != 0:
         raise codegen.CompileError(f"compiling example/main.c: expected exit status 0, found "
                                    f"{r.returncode}", command=cmd, returncode=r.returncode,
@@ -539,7 +539,7 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, confi
     build_s = None
     if loop is None:
         t0 = time.perf_counter()
-        loop = _loop(config)
+        loop = export_loop(config)
         build_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory(prefix="wmr-bench-codegen-") as tmp:
         gen = Path(tmp, "generated")
@@ -555,7 +555,7 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, confi
         exe = Path(tmp, "bench")
         cmd = [compiler, *codegen.DEFAULT_FLAGS, "-O2", "-I", str(gen), "-o", str(exe),
                str(harness), str(gen / (BASENAME + ".c")), "-lm"]
-        r = codegen._run(cmd, what="compiling the timing harness")
+        r = codegen.run_tool(cmd, what="compiling the timing harness")
         if r.returncode != 0:
             raise codegen.CompileError("compiling the timing harness: expected exit status 0, "
                                        f"found {r.returncode}", command=cmd,

@@ -35,8 +35,8 @@ from wmr_symbolic.studies.benchmark_problem import (
     CompareSettings,
     LQRDesign,
     OptimalCost,
-    _heading_guess,
     benchmark_model,
+    heading_guess,
     lqr_design,
     optimal_cost,
 )
@@ -220,7 +220,7 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
         if k == 0:
             N_ = ctrl.settings.intervals
             ctrl._raw = None
-            z0 = ctrl.ocp.pack(_heading_guess(bm, cfg, s, N_, h), np.zeros((N_, 2)))
+            z0 = ctrl.ocp.pack(heading_guess(bm, cfg, s, N_, h), np.zeros((N_, 2)))
             res, raw = ctrl.ocp.solve(x0=s, z0=z0, raise_on_failure=False)
             ctrl.history.append(StepRecord(status=res.status, success=res.success,
                                            iterations=res.iterations, solve_time=res.solve_time,

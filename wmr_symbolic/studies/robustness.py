@@ -395,16 +395,19 @@ def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> di
 
 # ====================================================================== the sweep study
 def load_spec(path=None) -> SweepSpec:
-    """Read the spec and check every run's inputs build a scenario (ConfigError otherwise).
+    """Read a WMR sweep spec and check, before anything runs, that every run builds a scenario.
 
     Parameters
     ----------
     path : str or os.PathLike or None
-        The TOML file; None for the packaged default (:func:`default_spec_path`).
+        The TOML file with the keys :data:`SWEEP_KEYS`; None for the packaged default
+        (:func:`default_spec_path`).
 
     Returns
     -------
     SweepSpec
+        As read by :meth:`SweepSpec.from_toml`, each run's inputs checked by
+        :func:`scenario_config`.
 
     Raises
     ------
