@@ -283,6 +283,17 @@ def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dic
 def check_failures(*, t, Z, MON, config):
     """Find the first failure in a simulated trajectory.
 
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (K,)
+        Sample times [s].
+    Z : numpy.ndarray, shape (18, K)
+        Closed-loop states ``z = (xp, W, eta, J)``, one column per sample.
+    MON : numpy.ndarray, shape (12, K - 1) or (12, K)
+        Controller monitor ``(tau, u_r, x, d_hat, det_kappa, omega)`` per step.
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig
+        The scenario (``params.L``, ``controller.kappa_margin`` and ``controller.torque_bound``).
+
     Returns
     -------
     (int, NumericalFailure or None)
