@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 import uuid
 from pathlib import Path
 
@@ -23,7 +24,7 @@ TOY_KEYS = {
     "x": (float, "first toy coordinate"),
     "y": (float, "second toy coordinate"),
     "n": (int, "toy integer level"),
-    "mode": (str, "behaviour: ok, raise, numerical, status, nonfinite, bad_output"),
+    "mode": (str, "behaviour: ok, raise, numerical, status, nonfinite, bad_output, slow"),
     "flag": (bool, "toy boolean"),
     "calls_dir": (str, "folder receiving one marker file per completed call ('' = none)"),
 }
@@ -58,6 +59,8 @@ def toy_run(inputs: dict) -> dict:
             raise KeyboardInterrupt("toy interruption")
     if mode == "raise" or (mode == "raise_pos" and x > 0):
         raise ValueError(f"toy failure at x = {x}")
+    if mode == "slow":
+        time.sleep(0.15)
     if mode == "numerical":
         raise NumericalFailure("non_finite_state", "toy divergence", time=1.5, where="toy")
     out = {"cost": x * x + y, "t_conv": abs(x) + 1.0 + n, "label": f"p{n}"}
@@ -71,3 +74,8 @@ def toy_run(inputs: dict) -> dict:
     if calls_dir:
         (Path(calls_dir) / f"{inputs_digest(inputs)}.{uuid.uuid4().hex}.call").touch()
     return out
+
+
+def toy_run_batch(inputs_list: list) -> list:
+    """Vectorized toy: :func:`toy_run` of every inputs dict, in one call (raises if any does)."""
+    return [toy_run(inputs) for inputs in inputs_list]

@@ -20,8 +20,6 @@ Choices for the convergence test (documented here because they are not the paper
   non-stabilizing start the gradient flow can reach a non-stabilizing CARE solution.
 """
 
-import time
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -132,9 +130,11 @@ def test_online_weights_converge_to_riccati(alpha2, switch):
     assert np.linalg.eigvalsh(A_cl + A_cl.T).max() < 0      # the switch stays off near W*
     adp = make_adp(alpha1=20.0, alpha2=alpha2, stabilizing_switch=switch, **PROBE)
     W_star = adp.basis.weights_from_matrix(P)
-    t0 = time.perf_counter()
     sim = adp.simulate(x0=[1.0, 0.0], W0=np.zeros(3), t_final=30.0, dt=0.02)
-    assert time.perf_counter() - t0 < 5.0
+    # the time loop is folded inside CasADi (mapaccum), not unrolled: the horizon function's
+    # graph does not grow with the number of steps (unrolled, 1500 steps would be ~150 times
+    # the 10-step graph).  Speed itself is measured by the benchmarks, never asserted in a test.
+    assert adp.horizon_function(1500).n_nodes() < 2 * adp.horizon_function(10).n_nodes()
     assert sim.ok and sim.failure is None
     assert sim.x.shape == (1501, 2) and sim.W.shape == (1501, 3) and sim.u.shape == (1501, 1)
     rel = np.abs(sim.W[-1] - W_star) / np.abs(W_star)

@@ -3,7 +3,9 @@
 Checks the contract of :mod:`wmr_symbolic.engines.codegen` and
 :mod:`wmr_symbolic.engines.cverify`: strict C99 compile, external == in-memory on 1000 seeded
 random inputs to 1e-12, exactly the documented prefixed symbols, byte-identical regeneration
-(also in a fresh process), no dynamic allocation, and a sanitizer build/run.
+(also in a fresh process), no dynamic allocation, and a sanitizer build/run; the graph rewrite
+:func:`~wmr_symbolic.engines.codegen.fewer_operations` (fewer instructions, same values to
+rounding, deterministic).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import subprocess
 import sys
 
 import casadi as ca
+import numpy as np
 import pytest
 
 from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
@@ -238,3 +241,118 @@ def test_sanitizer_build_and_run(tmp_path, generated, funcs):
     rep = cverify.sanitizer_check(out / "wmr_toy.c", funcs, out_dir=tmp_path, n_samples=8,
                                   ranges=RANGES)
     assert rep["passed"], rep
+
+
+# ---------------------------------------------------------------------------------------------
+# fewer operations
+# ---------------------------------------------------------------------------------------------
+
+def _ops(f):
+    return [f.instruction_id(k) for k in range(f.n_instructions())]
+
+
+def _max_rel(f, g, n=500, seed=0, lo=-2.0, hi=2.0):
+    rng = np.random.default_rng(seed)
+    args = [rng.uniform(lo, hi, size=(f.size1_in(i), f.size2_in(i) * n)) for i in range(f.n_in())]
+    a, b = f.map(n)(*args), g.map(n)(*args)
+    a, b = ([a], [b]) if f.n_out() == 1 else (a, b)
+    return max(float((np.abs(np.array(x) - np.array(y)) / np.maximum(1, np.abs(np.array(y))))
+                     .max()) for x, y in zip(b, a))
+
+
+def test_fewer_operations_collects_linear_combinations():
+    x, y, d = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("d")
+    s = 0.15 * x + 0.50625 * x + 0.03375 * x - 0.55 + 0.25 * y - 0.75 * y
+    f = ca.Function("wmr_lin", [x, y, d], [s, x / d + y / d, ca.sin(x) / d], ["x", "y", "d"],
+                    ["s", "q", "r"], {"cse": True})
+    g = codegen.fewer_operations(f)
+    assert list(g.name_in()) == ["x", "y", "d"] and list(g.name_out()) == ["s", "q", "r"]
+    assert g.n_instructions() < f.n_instructions()
+    # s = 0.69 x - 0.5 y - 0.55: two products and two sums (was 5 products, 5 sums)
+    assert _ops(g).count(ca.OP_MUL) <= 2 + 2          # + two multiplications by 1/d
+    assert _ops(f).count(ca.OP_MUL) >= 5
+    # three divisions by d become one reciprocal
+    assert _ops(g).count(ca.OP_DIV) == 1 and _ops(f).count(ca.OP_DIV) == 3
+    # rounding only: reordered sums, x/d -> x*(1/d) (a few ulps)
+    assert 0 < _max_rel(f, g, lo=0.5, hi=2.0) <= 1e-14
+
+
+def test_fewer_operations_shares_factors_and_sub_sums():
+    x = ca.SX.sym("x", 6)
+    a, b, c, e = (ca.SX.sym(n) for n in "abce")
+    r = 1 / (ca.sumsqr(x) + 1)
+    # twelve outputs -0.25 x_i r e (shared: r e) and x_i a b - x_i c e (shared: a b - c e)
+    outs = [(-0.25 * x[i]) * r * e for i in range(6)] + [x[i] * a * b - x[i] * c * e
+                                                        for i in range(6)]
+    f = ca.Function("wmr_share", [x, a, b, c, e], [ca.vertcat(*outs)], ["x", "a", "b", "c", "e"],
+                    ["y"], {"cse": True})
+    g = codegen.fewer_operations(f)
+    # one product per output (12), the shared -0.25 * (e / den) (1) and q = a b - c e (2)
+    assert _ops(g).count(ca.OP_MUL) <= 12 + 1 + 2
+    assert _ops(f).count(ca.OP_MUL) > 30
+    assert g.n_instructions() < f.n_instructions()
+    assert _max_rel(f, g) <= 1e-14                      # rounding of reordered products
+
+
+def test_fewer_operations_keeps_values_io_and_is_deterministic(funcs):
+    for name in ("wmr_poly", "wmr_lin", "wmr_sparse"):
+        f = funcs[name]
+        g = codegen.fewer_operations(f)
+        assert g.name() == name and list(g.name_in()) == list(f.name_in())
+        assert list(g.name_out()) == list(f.name_out())
+        assert all(g.sparsity_out(j) == f.sparsity_out(j) for j in range(f.n_out()))
+        assert g.n_instructions() <= ca.Function("c", f.sx_in(), f.call(f.sx_in()),
+                                                 {"cse": True}).n_instructions()
+        assert _max_rel(f, g) <= 1e-14, name          # rounding (sums reordered)
+        again = codegen.fewer_operations(f)
+        assert _ops(again) == _ops(g)
+        assert [float(again.instruction_constant(k)) if again.instruction_id(k) == ca.OP_CONST
+                else 0.0 for k in range(again.n_instructions())] == [
+            float(g.instruction_constant(k)) if g.instruction_id(k) == ca.OP_CONST else 0.0
+            for k in range(g.n_instructions())]
+    assert codegen.fewer_operations(funcs["wmr_poly"], name="wmr_other").name() == "wmr_other"
+
+
+def test_fewer_operations_rejects_other_functions(funcs):
+    with pytest.raises(WMRInputError, match="SX function"):
+        codegen.fewer_operations(funcs["wmr_sim"])                   # an MX function
+    x, p = ca.SX.sym("x"), ca.SX.sym("p")
+    free = ca.Function("wmr_free", [x], [x * p], ["x"], ["y"], {"allow_free": True})
+    with pytest.raises(WMRInputError, match="free"):
+        codegen.fewer_operations(free)
+    with pytest.raises(WMRTypeError):
+        codegen.fewer_operations("f")
+    with pytest.raises(WMRInputError, match="name"):
+        codegen.fewer_operations(funcs["wmr_poly"], name="1x")
+
+
+def test_count_c_statements_and_casadi_options(tmp_path, funcs, generated):
+    out, _ = generated
+    text = (out / "wmr_toy.c").read_text()
+    for name in ("wmr_poly", "wmr_lin", "wmr_sparse"):
+        f = funcs[name]
+        n_out = sum(f.nnz_out(j) for j in range(f.n_out()))
+        assert codegen.count_c_statements(text, name) == f.n_instructions() - n_out
+    with pytest.raises(WMRInputError, match="function"):
+        codegen.count_c_statements(text, "wmr_nothing")
+    m = codegen.generate_c({"wmr_poly": funcs["wmr_poly"]}, out_dir=tmp_path / "s",
+                           casadi_options={"avoid_stack": True})
+    body = (tmp_path / "s" / "wmr_controller.c").read_text()
+    assert m["options"]["avoid_stack"] is True and "w[0]=" in body
+    assert codegen.count_c_statements(body, "wmr_poly") == codegen.count_c_statements(
+        text, "wmr_poly")
+    with pytest.raises(WMRInputError, match="casadi_options"):
+        codegen.generate_c(funcs, out_dir=tmp_path / "b", casadi_options={"casadi_int": "int"})
+    assert not (tmp_path / "b").exists()
+
+
+def test_build_and_run_program(tmp_path):
+    src = tmp_path / "echo.c"
+    src.write_text("#include <stdio.h>\nint main(void) { double x; if (scanf(\"%lf\", &x) != 1)"
+                   " return 3; printf(\"%.17g\\n\", 2 * x); return 0; }\n")
+    exe = cverify.build_program([src], out_dir=tmp_path / "b", name="echo")
+    assert float(cverify.run_program(exe, stdin="1.5\n")) == 3.0
+    with pytest.raises(CompileError, match="exit status 3"):
+        cverify.run_program(exe, stdin="")
+    with pytest.raises(WMRInputError, match="sources"):
+        cverify.build_program([tmp_path / "missing.c"], out_dir=tmp_path, name="x")

@@ -5,6 +5,7 @@ Modules: wmr_symbolic.studies.benchmark_problem, .compare, .compare_result, .com
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -80,10 +81,10 @@ def test_scenario_names_and_progress_steps():
         check_scenarios(scenarios=["line_nominal", "nope"], name="--scenarios")
     with pytest.raises(ConfigError, match="found none"):
         check_scenarios(scenarios=[])
-    # nominal: 3 poses x 2 + RHC + HJB + 2 slices; disturbed: no slices
-    assert progress_steps(scenarios=["line_nominal"]) == 10
+    # nominal: 3 poses x 2 + RHC + HJB + 2 slices + horizon study; disturbed: no slices
+    assert progress_steps(scenarios=["line_nominal"]) == 11
     assert progress_steps(scenarios=["line_nominal", "circle_disturbed"],
-                          settings=CompareSettings()) == 18
+                          settings=CompareSettings()) == 19
 
 
 def _oc(cost, horizon, interval):
@@ -96,14 +97,16 @@ def _scenario_report(name, *, with_rhc):
     """A scenario report with the keys and types of compare_scenario's (made-up numbers)."""
     labels = ["x0^2", "x0*x1", "x0*x2", "x0*x3", "x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2"]
     W = [1.0 + 0.1 * i for i in range(10)]
-    costs = {"J_star": 4.6, "J_ADP": 7.5, "J_ADP_frozen": None, "J_LQR": 4.64,
-             "J_NMPC": 5.08 if with_rhc else None, "J_LQR_quadratic": 4.84}
+    costs = {"J_star": 4.6, "J_ADP": 7.5, "J_ADP_frozen": None, "J_ADP_learned": 4.7,
+             "J_ADP_learned_frozen": 4.66, "J_LQR": 4.64,
+             "J_NMPC": 4.6 if with_rhc else None, "J_LQR_quadratic": 4.84}
     own = {"pose0": [-0.5, -0.5, 0.0], "s0": [0.2, 0.5, 0.7, 0.5, 0.0, 0.0], "costs": costs,
            "ratios": {k: None if v is None else v / 4.6 for k, v in costs.items() if k != "J_star"},
-           "critic_value_learned": 1.25,
-           "statuses": {"ADP": "ok", "ADP_frozen": "torque_bound", "LQR": "ok",
+           "critic_value": {"paper": 1.25, "learned": 4.8},
+           "statuses": {"ADP": "ok", "ADP_frozen": "torque_bound", "ADP_learned": "ok",
+                        "ADP_learned_frozen": "ok", "LQR": "ok",
                         "NMPC": "ok" if with_rhc else None, "J_star": "Solve_Succeeded"},
-           "final_weights": W,
+           "final_weights": {"paper": W, "learned": W},
            "J_star_check": {"J_star": _oc(4.6, 30.0, 0.1), "J_star_2T": _oc(4.6, 60.0, 0.1),
                             "doubling_relative_change": 9e-14,
                             "J_star_half_h": _oc(4.59, 30.0, 0.05), "discretization_gap": 0.0078,
@@ -119,9 +122,11 @@ def _scenario_report(name, *, with_rhc):
                     "P": np.eye(4).tolist(), "weights": W, "riccati_residual": 1e-15,
                     "riccati_residual_relative": 1e-16},
             "initial_states": [own], "hjb_residual": {
+                "paper": {"absolute": stats, "relative": stats},
                 "learned": {"absolute": stats, "relative": stats},
                 "lqr": {"absolute": stats, "relative": stats}},
-            "weights": {"labels": labels, "learned": W, "lqr": W},
+            "weights": {"labels": labels, "paper": W, "learned": W, "lqr": W},
+            "presets": {"paper": "the paper's law", "learned": "extrapolation"},
             "model_consistency_error": 1e-15, "notes": ["a note"]}
 
 
@@ -129,17 +134,21 @@ def _scenario_report(name, *, with_rhc):
 def small_result():
     rng = np.random.default_rng(0)
     a = np.linspace(-0.2, 0.5, 3)
-    slices = {0: {"a": a, "J_star": np.array([1.0, np.nan, 2.0]), "ADP": a ** 2, "LQR": 2 * a ** 2},
-              1: {"a": a, "J_star": a ** 2, "ADP": a ** 2, "LQR": a ** 2}}
+    slices = {0: {"a": a, "J_star": np.array([1.0, np.nan, 2.0]), "ADP paper": a ** 2,
+                  "ADP learned": 1.5 * a ** 2, "LQR": 2 * a ** 2},
+              1: {"a": a, "J_star": a ** 2, "ADP paper": a ** 2, "ADP learned": a ** 2,
+                  "LQR": a ** 2}}
     settings = CompareSettings()
     report = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
               "scenarios": {"line_nominal": _scenario_report("line_nominal", with_rhc=True),
                             "circle_disturbed": _scenario_report("circle_disturbed",
                                                                  with_rhc=False)},
               "keys": COMPARE_KEYS}
-    arrays = {"line_nominal": {"slices": slices, "hjb": {"learned": rng.normal(size=5),
+    arrays = {"line_nominal": {"slices": slices, "hjb": {"paper": rng.normal(size=5),
+                                                         "learned": rng.normal(size=5),
                                                          "lqr": rng.normal(size=5)}},
-              "circle_disturbed": {"slices": {}, "hjb": {"learned": rng.normal(size=4),
+              "circle_disturbed": {"slices": {}, "hjb": {"paper": rng.normal(size=4),
+                                                         "learned": rng.normal(size=4),
                                                          "lqr": rng.normal(size=4)}}}
     return CompareResult(report=report, arrays=arrays)
 
@@ -193,3 +202,25 @@ def test_write_compare_from_loaded_result(small_result, tmp_path):
     assert "## circle_disturbed" in md and "| 7.5 (1.630) | — |" in md
     with pytest.raises(WMRTypeError, match="result: expected CompareResult"):
         write_compare(out_dir=tmp_path / "c", result=small_result.report, command="wmr compare")
+
+
+def test_closed_loop_cost_scores_the_run_as_simulate_does():
+    """The lightweight scoring of compare equals SimulationResult's, for a run that finishes
+    and one that stops (torque bound), bit for bit (same samples, same failure check)."""
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.benchmark_problem import lqr_design
+    from wmr_symbolic.studies.compare import _scored_config, closed_loop_cost
+    cfg = _scored_config(replace(BUILTIN["line_disturbed"], t_final=5.0))
+    design = lqr_design(cfg)
+    loop = WMRClosedLoop(cfg)
+    statuses = []
+    for pose in (cfg.pose0, (0.4, -0.3, 0.3)):
+        one = loop.with_initial_state(pose0=pose)
+        a, r = closed_loop_cost(loop=one, design=design), one.simulate()
+        xT = r.x[-1]
+        assert a["status"] == r.status and a["failure"] == r.metrics["failure"]
+        assert a["cost"] == float(r.metrics["cost"]) + float(xT @ design.P @ xT)
+        assert a["final_weights"] == [float(w) for w in r.W[-1]]
+        statuses.append(a["status"])
+    assert statuses == ["ok", "torque_bound"]

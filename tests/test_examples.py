@@ -28,7 +28,7 @@ def number_after(label: str, text: str) -> float:
 
 def test_every_example_is_tested():
     tested = {"derive_model.py", "simulate_scenario.py", "adp_other_system.py",
-              "compare_adp_lqr.py", "call_generated_c.py"}
+              "compare_adp_lqr.py", "call_generated_c.py", "adp_exact_value.py"}
     assert {p.name for p in EXAMPLES.glob("*.py")} == tested
 
 
@@ -59,6 +59,19 @@ def test_adp_on_another_system_reaches_the_known_value_function():
     out = run_example("adp_other_system.py")
     assert number_after("relative weight error:", out) < 1e-3
     assert number_after("max |HJB residual| at W*:", out) < 1e-12
+
+
+def test_adp_exact_value_learned_only_with_extrapolation():
+    out = run_example("adp_exact_value.py")
+    paper, learned = out.split("== ")[1:3]
+    # the target: within 0.1 % of the exact weights within 10 s of simulated time; the
+    # paper's law on the same run must stay far from it (else the comparison shows nothing)
+    assert number_after("relative weight error at 10 s:", learned) < 1e-3
+    assert number_after("stays within 0.1 % from t =", learned) <= 10.0
+    assert number_after("relative weight error at 10 s:", paper) > 1e-2
+    assert "stays within 0.1 % from t = never" in paper
+    # the rank condition over the extrapolation states holds all along the run
+    assert number_after("smallest over the run:", learned) > 0.0
 
 
 def test_compare_adp_with_lqr():

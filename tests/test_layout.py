@@ -155,7 +155,7 @@ def test_no_import_cycles(graph):
 def test_commands_call_studies(graph):
     # every subcommand module reaches the work through a study, not through robot or engines
     cmds = [m for m in graph if m.startswith("wmr_symbolic.commands.")]
-    assert len(cmds) == 7
+    assert len(cmds) == 8
     for m in cmds:
         assert any(d.startswith("wmr_symbolic.studies.") for d in graph[m]), m
 

@@ -283,3 +283,95 @@ def test_benchmark_smoke():
     for key in ("long_horizon_solve_time_s", "rhc_ipopt_step_time_mean_s",
                 "rhc_sqpmethod_step_time_mean_s", "lqr_cost", "long_horizon_cost"):
         assert key in out and np.isfinite(out[key])
+
+
+# ------------------------------------------------------------- strict bounds, compiled NLP
+
+
+def _braking_problem(strict):
+    """Double integrator at 1 m moving at -2.8 m/s towards a bound x >= 0, |u| <= 4.
+
+    Without the bound the optimum dips to x = -4.6e-3, so the bound is active.
+    """
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    F = dynamics_function(x=x, u=u, xdot=ca.vertcat(x[1], u))
+    s = NMPCSettings(horizon=3.0, intervals=15, substeps=1, x_lb=(0.0, -np.inf), u_lb=(-4.0,),
+                     u_ub=(4.0,), strict_bounds=strict)
+    return solve_open_loop(F=F, x0=[1.0, -2.8], Q=np.eye(2), R=0.01 * np.eye(1), settings=s)
+
+
+def test_strict_bounds_keep_the_iterates_inside():
+    strict = _braking_problem(True)
+    default = _braking_problem(False)
+    assert strict.success and default.success
+    # strict: never below the bound, and the bound is reached (IPOPT tol 1e-9)
+    assert strict.x[1:, 0].min() >= 0.0
+    assert strict.x[1:, 0].min() <= 1e-8
+    # IPOPT's default relaxes the bound by 1e-8: its solution lies (slightly) outside
+    assert -1e-8 <= default.x[1:, 0].min() < 0.0
+    assert strict.cost == pytest.approx(default.cost, rel=1e-8)
+
+
+def test_strict_bounds_project_the_initial_guess():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    F = dynamics_function(x=x, u=u, xdot=ca.vertcat(x[1], u))
+    s = NMPCSettings(horizon=1.0, intervals=5, x_lb=(0.0, -np.inf), strict_bounds=True,
+                     max_iter=1)
+    ocp = MultipleShootingOCP(F=F, Q=np.eye(2), R=np.eye(1), settings=s)
+    z0 = ocp.pack(np.tile([-1.0, 0.0], (6, 1)), np.zeros((5, 1)))  # every node violates x >= 0
+    res, _ = ocp.solve(x0=[0.5, 0.0], z0=z0, raise_on_failure=False)
+    assert res.x[1:, 0].min() >= 0.0  # one iteration from the projected guess stays inside
+
+
+def test_compiled_nlp_gives_the_same_solution(lq):
+    F, res = lq
+    s = NMPCSettings(horizon=2.0, intervals=4, substeps=1, expand=False)
+    ref = solve_open_loop(F=F, x0=X0, Q=Q4, R=R2, P_terminal=res.P, settings=s)
+    for kw in (dict(jit=True), dict(jit=True, solver="sqpmethod")):
+        sol = solve_open_loop(F=F, x0=X0, Q=Q4, R=R2, P_terminal=res.P,
+                              settings=dataclasses.replace(s, **kw))
+        # compiled C against the virtual machine: same iterates up to rounding
+        assert sol.success and sol.cost == pytest.approx(ref.cost, rel=1e-9)
+        np.testing.assert_allclose(sol.u, ref.u, atol=1e-7)
+
+
+def test_compiled_nlp_needs_a_compiler(lq, monkeypatch):
+    from wmr_symbolic.engines.codegen import CompileError
+    F, res = lq
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(CompileError, match="expected the program 'cc' on PATH"):
+        MultipleShootingOCP(F=F, Q=Q4, R=R2, settings=NMPCSettings(horizon=1.0, intervals=5,
+                                                                    jit=True))
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(jit=True, solver="fatrop"), "jit: expected solver 'ipopt' or 'sqpmethod'"),
+    (dict(strict_bounds=True, solver="fatrop"), "strict_bounds: expected solver 'ipopt'"),
+    (dict(jit="yes"), "jit: expected a bool"),
+    (dict(strict_bounds=1), "strict_bounds: expected a bool"),
+])
+def test_jit_and_strict_bounds_validation(kw, msg):
+    if kw.get("solver", "ipopt") not in AVAILABLE_SOLVERS:
+        pytest.skip("solver not in this CasADi build")
+    with pytest.raises((ParameterError, WMRTypeError), match=msg):
+        NMPCSettings(horizon=1.0, intervals=5, **kw)
+
+
+def test_rhc_initialize_warm_starts_the_next_solve():
+    F = unicycle_error_model()
+    s = NMPCSettings(horizon=4.0, intervals=20, substeps=2)
+    kw = dict(F=F, Q=np.eye(3), R=0.1 * np.eye(2), settings=s)
+    x0, w = [0.5, -0.8, 1.0], [1.0, 0.2]
+    opt = solve_open_loop(x0=x0, w=w, **kw)
+    ctrl = RecedingHorizonNMPC(**kw)
+    ctrl.step(x=x0, w=w)
+    cold = ctrl.history[-1]
+    ctrl.reset()
+    ctrl.initialize(x=opt.x, u=opt.u)
+    u = ctrl.step(x=x0, w=w)
+    warm = ctrl.history[-1]
+    assert warm.warm_started and not cold.warm_started
+    assert warm.iterations < cold.iterations  # the optimum as the guess: fewer iterations
+    np.testing.assert_allclose(u, opt.u[0], atol=1e-6)
+    with pytest.raises(ShapeError, match=r"initial x guess: expected shape \(21, 3\)"):
+        ctrl.initialize(x=opt.x[:-1], u=opt.u)

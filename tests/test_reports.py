@@ -5,7 +5,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN_DEPENDENT = ("timing.json", "result.npz", "result.json")   # git-ignored, see .gitignore
+RUN_DEPENDENT = ("timing.json", "result.npz", "result.json",
+                 "excitation.npz")   # git-ignored, see .gitignore
 
 
 @pytest.mark.slow
@@ -51,9 +52,13 @@ def _stale_files(produced_root, committed_root):
 
 
 @pytest.mark.slow
-def test_committed_compare_report_is_fresh(tmp_path):
+def test_committed_compare_report_is_fresh(tmp_path, capfd):
     from wmr_symbolic.cli import main
     assert main(["compare", "--quiet", "--out", str(tmp_path)]) == 0
+    # no solver step evaluates the model at kappa's singularity (a state bound of every OCP):
+    # CasADi printed "NaN detected" warnings here before (issue 10); nothing else is printed
+    err = capfd.readouterr().err
+    assert "CasADi" not in err and "NaN" not in err, err[-2000:]
     stale = _stale_files(tmp_path, ROOT / "reports" / "compare")
     assert not stale, f"reports/compare is stale, rerun `wmr compare --out reports/compare`: {stale}"
 

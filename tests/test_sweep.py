@@ -5,20 +5,28 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections import Counter
 from pathlib import Path
 
 import cloudpickle
+import numpy as np
 import pytest
 import sweep_toy
-from sweep_toy import TOY_KEYS, inputs_digest, toy_run
+from sweep_toy import TOY_KEYS, inputs_digest, toy_run, toy_run_batch
 
 # tests/ is not a package that Dask workers can import: ship the toy run function by value
 cloudpickle.register_pickle_by_value(sweep_toy)
 
-from wmr_symbolic.core.errors import ConfigError
+from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.engines.sweep import benchmark_scaling, load_runs, run_sweep
-from wmr_symbolic.engines.sweep_report import summarize, write_report
+from wmr_symbolic.engines.sweep_report import (
+    binned_success,
+    rank_sensitivity,
+    summarize,
+    wilson_interval,
+    write_report,
+)
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 
 
@@ -292,3 +300,170 @@ def test_benchmark_scaling_smoke():
     assert out["workers"] == [1, 2] and out["n_runs"] == 8 and out["n_failed"] == [0, 0]
     assert all(math.isfinite(r) and r > 0 for r in out["runs_per_s"])
     assert out["efficiency"][0] == 1.0 and len(out["efficiency"]) == 2
+
+
+# ------------------------------------------------------------------ sampling designs (issue 12)
+def _design_spec(sampling="sobol", per_point=True, seed=5, samples=4):
+    data = {"sweep": {"name": "qmc", "seed": seed, "sampling": sampling, "per_point": per_point},
+            "grid": {"x": [-1.0, 0.5, 2.0]},
+            "random": {"samples": samples, "y": {"dist": "uniform", "low": 2.0, "high": 3.0},
+                       "n": {"dist": "choice", "values": [1, 2, 3]}}}
+    return SweepSpec.from_mapping(data, allowed=TOY_KEYS)
+
+
+@pytest.mark.parametrize("sampling", ["random", "sobol", "halton", "lhs"])
+def test_per_point_samples_are_distinct_seeded_and_in_range(sampling):
+    spec = _design_spec(sampling)
+    runs = spec.runs()
+    assert spec.n_runs == 12 and spec.n_points == 12
+    ys = [r.inputs["y"] for r in runs]
+    assert len(set(ys)) == 12 and all(2.0 <= y < 3.0 for y in ys)     # no reuse across points
+    assert [r.sample for r in runs] == list(range(12))
+    assert {r.inputs["n"] for r in runs} <= {1, 2, 3}
+    assert [r.inputs for r in _design_spec(sampling).runs()] == [r.inputs for r in runs]
+    assert [r.inputs for r in _design_spec(sampling, seed=6).runs()] != [r.inputs for r in runs]
+    crossed = _design_spec(sampling, per_point=False)
+    assert len({r.inputs["y"] for r in crossed.runs()}) == 4          # the old, crossed design
+    assert spec.to_dict()["sweep"].get("per_point") is True
+
+
+def test_sobol_design_is_low_discrepancy():
+    """The scrambled Sobol points fill [0, 1)^2 more evenly than pseudo-random ones (centred L2
+    discrepancy of 256 points: Sobol about 10x lower; the factor 2 leaves margin both ways)."""
+    from scipy.stats import qmc
+    data = {"sweep": {"name": "d", "seed": 1, "sampling": "sobol"},
+            "random": {"samples": 256, "x": {"dist": "uniform", "low": 0.0, "high": 1.0},
+                       "y": {"dist": "uniform", "low": 0.0, "high": 1.0}}}
+    pts = lambda spec: np.array([[r.inputs["x"], r.inputs["y"]] for r in spec.runs()])
+    sob = SweepSpec.from_mapping(data, allowed=TOY_KEYS)
+    rnd = SweepSpec.from_mapping({**data, "sweep": {"name": "d", "seed": 1}}, allowed=TOY_KEYS)
+    assert 2 * qmc.discrepancy(pts(sob)) < qmc.discrepancy(pts(rnd))
+
+
+def test_bad_sampling_is_a_config_error():
+    with pytest.raises(ConfigError, match="sampling: expected one of 'random', 'sobol'"):
+        _design_spec("grid")
+    with pytest.raises(ConfigError, match="per_point: expected true or false"):
+        _design_spec(per_point="yes")
+    with pytest.raises(ConfigError, match="sample: expected an integer >= 0 below 12"):
+        _design_spec().random_sample(12)
+
+
+# ------------------------------------------------------------------ vectorized run functions
+def test_vectorized_run_fn_gives_the_same_rows_and_isolates_failures(tmp_path):
+    modes = ("ok", "raise", "nonfinite", "status")
+    ref = run_sweep(make_spec(modes=modes, batch_size=4), toy_run, out_dir=tmp_path / "a",
+                    scheduler="serial", progress=False)
+    vec = run_sweep(make_spec(modes=modes, batch_size=4), toy_run_batch, out_dir=tmp_path / "b",
+                    scheduler="serial", progress=False, vectorized=True)
+    # a batch holding a 'raise' run is retried run by run: only that run is an error row
+    assert vec.rows == ref.rows
+    assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
+    with pytest.raises(WMRTypeError, match="vectorized"):
+        run_sweep(make_spec(), toy_run_batch, out_dir=tmp_path / "c", scheduler="serial",
+                  vectorized="yes")
+
+
+def test_vectorized_serial_and_dask_identical(tmp_path, cluster_address):
+    spec = make_spec(batch_size=4, modes=("ok", "raise"))
+    ser = run_sweep(spec, toy_run_batch, out_dir=tmp_path / "s", scheduler="serial",
+                    progress=False, vectorized=True)
+    par = run_sweep(spec, toy_run_batch, out_dir=tmp_path / "d", scheduler=cluster_address,
+                    progress=False, vectorized=True)
+    assert par.rows == ser.rows
+    assert (tmp_path / "s" / "runs.csv").read_bytes() == (tmp_path / "d" / "runs.csv").read_bytes()
+
+
+_KILL_SCRIPT = """
+import sys, cloudpickle, sweep_toy
+from sweep_toy import TOY_KEYS, toy_run_batch
+from wmr_symbolic.engines.sweep import run_sweep
+from wmr_symbolic.engines.sweep_spec import SweepSpec
+data = {"sweep": {"name": "kill", "batch_size": 2},
+        "grid": {"x": [float(i) for i in range(12)], "mode": ["slow"]},
+        "fixed": {"calls_dir": sys.argv[2]}}
+spec = SweepSpec.from_mapping(data, allowed=TOY_KEYS)
+run_sweep(spec, toy_run_batch, out_dir=sys.argv[1], scheduler="serial", progress=False,
+          vectorized=True)
+"""
+
+
+def test_resume_after_kill_of_a_vectorized_sweep(tmp_path):
+    """SIGKILL (no cleanup at all) in the middle of a sweep: the rerun keeps every finished batch,
+    runs each remaining run once, and writes the same table as an uninterrupted sweep."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    cdir, out = tmp_path / "calls", tmp_path / "out"
+    cdir.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)
+           + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    cmd = [sys.executable, "-c", _KILL_SCRIPT, str(out), str(cdir)]
+    proc = subprocess.Popen(cmd, env=env)
+    deadline = time.monotonic() + 60
+    while len(list((out / "parts").glob("part-*.json"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    kept = len(list((out / "parts").glob("part-*.json")))
+    assert 2 <= kept < 6 and not (out / "runs.csv").exists()
+    subprocess.run(cmd, env=env, check=True, timeout=120)
+    res = load_runs(out)
+    assert [r["x"] for r in res.rows] == [float(i) for i in range(12)]
+    assert all(r["status"] == "ok" for r in res.rows)
+    done_before = 2 * kept
+    count = calls(cdir)
+    # every run ran; only the batch running at the kill can have run twice (its marker files
+    # were written but its part was not): at most one batch of 2 runs repeated
+    assert len(count) == 12 and sum(count.values()) <= 12 + 2 and done_before <= 12
+    ref_out = tmp_path / "ref"
+    subprocess.run([sys.executable, "-c", _KILL_SCRIPT, str(ref_out), str(tmp_path)], env=env,
+                   check=True, timeout=120)
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")}
+                          for r in rows]
+    assert strip(res.rows) == strip(load_runs(ref_out).rows)
+
+
+# ------------------------------------------------------------------ statistics, DataFrame
+def test_wilson_interval_known_values():
+    z = 1.959963984540054
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(z * z / (10 + z * z), rel=1e-12)
+    lo, hi = wilson_interval(10, 10)
+    assert hi == 1.0 and lo == pytest.approx(10 / (10 + z * z), rel=1e-12)
+    lo, hi = wilson_interval(50, 100)
+    assert (lo + hi) / 2 == pytest.approx(0.5) and lo == pytest.approx(0.40383, abs=1e-5)
+    with pytest.raises(WMRTypeError, match="k: expected an integer in"):
+        wilson_interval(11, 10)
+
+
+def test_rank_sensitivity_and_binned_success():
+    rows = [{"a": float(i), "b": float((7 * i) % 11), "m": float(i) ** 3,
+             "status": "ok" if i < 15 else "bad"} for i in range(20)]
+    s = rank_sensitivity(rows, ["a", "b"], ["m"])
+    assert s["m"]["a"] == (pytest.approx(1.0), 20) and abs(s["m"]["b"][0]) < 0.5
+    bins = binned_success(rows, "a", n_bins=4)
+    assert [b["n"] for b in bins] == [5, 5, 5, 5] and [b["n_ok"] for b in bins] == [5, 5, 5, 0]
+    assert bins[3]["ci"][0] == 0.0
+
+
+def test_dataframe_needs_pandas(tmp_path, monkeypatch):
+    res = run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", progress=False)
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    with pytest.raises(ImportError, match="optional extra"):
+        res.to_dataframe()
+
+
+def test_dataframe_and_parquet(tmp_path):
+    pd = pytest.importorskip("pandas")
+    res = run_sweep(make_spec(modes=("ok", "nonfinite")), toy_run, out_dir=tmp_path,
+                    scheduler="serial", progress=False)
+    df = res.to_dataframe()
+    assert list(df.columns) == list(res.columns) and len(df) == len(res.rows)
+    assert df["cost"].isna().sum() == sum(r["cost"] is None for r in res.rows)
+    assert str(df["n"].dtype) == "Int64" and str(df["flag"].dtype) == "boolean"
+    if (tmp_path / "runs.parquet").exists():
+        back = pd.read_parquet(tmp_path / "runs.parquet")
+        assert list(back.columns) == list(res.columns) and len(back) == len(res.rows)

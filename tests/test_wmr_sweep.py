@@ -49,7 +49,7 @@ def test_scenario_config_maps_every_key():
     assert (c.alpha1, c.alpha2, c.observer_gain, c.torque_bound) == (0.5, 0.02, 10.0, 50.0)
     assert c.Q_diag == tuple(2 * v for v in base.controller.Q_diag)
     assert c.R_diag == tuple(3 * v for v in base.controller.R_diag)
-    assert ws.scenario_config({}) == (BUILTIN[ws.DEFAULT_SCENARIO], False)
+    assert ws.scenario_config({}) == (BUILTIN[ws.DEFAULT_SCENARIO], True)
 
 
 @pytest.mark.parametrize("inputs, message", [
@@ -95,15 +95,62 @@ def test_run_closed_loop_ok_and_failure_rows():
 
 
 # ------------------------------------------------------------------ serial vs Dask, resume
-def test_small_sweep_serial_and_dask_identical(tmp_path):
+@pytest.fixture(scope="module")
+def cluster_address():
+    """A running multi-process Dask cluster, as a user's existing deployment would be."""
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster:
+        yield cluster.scheduler_address
+
+
+def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address):
+    """`wmr sweep --scheduler tcp://...` against a running multi-process cluster: the same
+    bytes as the serial run (the batched loop is deterministic and a run's row does not depend
+    on its batch or worker)."""
+    spec = tmp_path / "small.toml"
+    spec.write_text('[sweep]\nname = "small"\nbatch_size = 2\n[grid]\n'
+                    'scenario = ["circle_disturbed", "circle_nominal"]\n'
+                    'pose_theta0 = [0.0, 3.0]\ncontroller = ["paper", "lqr"]\n'
+                    '[fixed]\nt_final = 5.0\n')
+    ser = ws.write_sweep_reports(out_dir=tmp_path / "s", spec_path=spec, scheduler="serial",
+                                 quiet=True)
+    par = ws.write_sweep_reports(out_dir=tmp_path / "d", spec_path=spec,
+                                 scheduler=cluster_address, quiet=True)
+    assert len(ser.rows) == 8 and ser.rows == par.rows
+    for name in ("runs.csv", "runs.json", "sweep.md", "failure_regions.md"):
+        assert (tmp_path / "s" / name).read_bytes() == (tmp_path / "d" / name).read_bytes(), name
+    status = {(r["scenario"], r["pose_theta0"], r["controller"]): r["status"] for r in ser.rows}
+    assert status[("circle_nominal", 3.0, "lqr")] not in ("ok", "not_converged")
+    assert status[("circle_disturbed", 0.0, "paper")] in ("ok", "not_converged")
+
+
+def test_rerun_by_run_id_reproduces_the_row(tmp_path):
     spec = small_spec()
-    ser = run_sweep(spec, ws.run_closed_loop, out_dir=tmp_path / "s", scheduler="serial",
-                    progress=False)
-    par = run_sweep(spec, ws.run_closed_loop, out_dir=tmp_path / "d", scheduler="local",
-                    n_workers=2, progress=False)
-    assert len(ser.rows) == 4 and strip(ser.rows) == strip(par.rows)
-    status = [r["status"] for r in ser.rows]
-    assert status[0] in ("ok", "not_converged") and status[1] not in ("ok", "not_converged")
+    res = run_sweep(spec, ws.run_closed_loop_batch, out_dir=tmp_path, scheduler="serial",
+                    progress=False, vectorized=True)
+    row = next(r for r in res.rows if r["status"] not in ("ok", "not_converged"))
+    inputs, sim = ws.rerun(tmp_path, row["run_id"])
+    assert inputs["pose_theta0"] == row["pose_theta0"] and sim.status == row["sim_status"]
+    assert sim.metrics["t_end"] == pytest.approx(row["t_end"], abs=1e-9)
+    with pytest.raises(ConfigError, match="run_id"):
+        ws.rerun(tmp_path, "not-an-id")
+
+
+def test_controller_and_relative_pose_keys():
+    cfg, _ = ws.scenario_config({"scenario": "circle_nominal", "controller": "lqr",
+                                 "heading_error0": 0.5, "lateral_offset0": -0.4})
+    assert cfg.controller.learning is False                 # LQR: the critic is frozen
+    L = cfg.params.L
+    th = 0.5
+    # tracked point P = M + L (cos th, sin th) sits 0.4 m right of the reference start (0, 0)
+    assert cfg.pose0[2] == pytest.approx(th)
+    assert cfg.pose0[0] + L * np.cos(th) == pytest.approx(0.0, abs=1e-12)
+    assert cfg.pose0[1] + L * np.sin(th) == pytest.approx(-0.4)
+    cfg2, _ = ws.scenario_config({"slip_frequency": 2.0, "tau_d_frequency": 3.0})
+    assert (cfg2.disturbance.slip_frequency, cfg2.disturbance.tau_d_frequency) == (2.0, 3.0)
+    with pytest.raises(ConfigError, match="controller: expected one of paper, learned, lqr"):
+        ws.scenario_config({"controller": "pid"})
 
 
 def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path, monkeypatch):
@@ -165,6 +212,10 @@ def test_default_spec_is_small_and_valid():
     spec = ws.load_spec(None)
     assert 50 <= spec.n_runs <= 100
     assert {"scenario", "slip_scale", "mass_scale", "pose_theta0"} <= set(spec.swept_keys)
+    # issue 12: no sample is reused across grid points (96 distinct poses and alpha1 values)
+    runs = spec.runs()
+    assert spec.per_point and spec.sampling == "sobol"
+    assert len({(r.inputs["pose_theta0"], r.inputs["alpha1"]) for r in runs}) == spec.n_runs
 
 
 def test_cli_serial_small_sweep_writes_report(tmp_path):

@@ -14,7 +14,7 @@ import sys
 from wmr_symbolic.core.errors import NumericalFailure
 
 #: subcommand name -> module, in the order ``wmr --help`` lists them
-COMMANDS = ("derive", "simulate", "compare", "codegen", "sweep", "bench", "all")
+COMMANDS = ("derive", "simulate", "compare", "codegen", "sweep", "roa", "bench", "all")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,4 +1,5 @@
-"""``wmr all``: the main job — derivations, every scenario, comparison, C code, default sweep."""
+"""``wmr all``: the main job — derivations, every scenario, comparison, C code, default sweep,
+region-of-attraction maps and the Monte Carlo study."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ import argparse
 import importlib
 import sys
 
-HELP = "run everything: derive, simulate all scenarios, compare, codegen, default sweep"
+HELP = ("run everything: derive, simulate all scenarios, compare, codegen, default sweep, "
+        "region-of-attraction maps and Monte Carlo study")
 
 #: (step, subcommand, arguments): each step is the named subcommand with these arguments
 STEPS = (
@@ -15,6 +17,7 @@ STEPS = (
     ("compare", "compare", ["--out", "reports/compare"]),
     ("codegen", "codegen", ["--out", "generated"]),
     ("sweep", "sweep", ["--out", "reports/sweep"]),
+    ("roa", "roa", ["--out", "reports/roa"]),
 )
 
 

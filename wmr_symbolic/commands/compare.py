@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 HELP = "compare ADP, frozen ADP, LQR and NMPC closed-loop costs with the optimal cost J*"
@@ -13,10 +14,14 @@ def add_arguments(parser):
                         help=f"built-in scenarios (default: {' '.join(DEFAULT_SCENARIOS)})")
     parser.add_argument("--out", metavar="DIR", default="reports/compare",
                         help="output folder (default: reports/compare)")
+    parser.add_argument("--workers", type=int, metavar="N", default=None,
+                        help="worker processes (default: the number of CPUs; the result does "
+                             "not depend on it)")
 
 
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.core.errors import ParameterError
     from wmr_symbolic.core.progress import Progress
     from wmr_symbolic.studies.compare import (
         CompareSettings,
@@ -30,7 +35,10 @@ def run(args) -> int:
     settings = CompareSettings()
     prog = Progress(progress_steps(scenarios=names, settings=settings), "wmr compare",
                     enabled=not args.quiet)
-    result = run_compare(scenarios=names, settings=settings, progress=prog)
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers < 1:
+        raise ParameterError(f"--workers: expected an integer >= 1, found {workers}")
+    result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers)
     # the header names the command and what determines the content, not where it was written
     cmd = "wmr compare --scenarios " + " ".join(args.scenarios)
     files = write_compare(out_dir=args.out, result=result, command=cmd)

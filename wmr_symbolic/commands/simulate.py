@@ -8,11 +8,15 @@ HELP = "run one closed-loop scenario (ADP + observer) and write its figures and 
 
 
 def add_arguments(parser):
-    from wmr_symbolic.studies.simulate import BUILTIN
+    from wmr_symbolic.studies.simulate import BUILTIN, PRESETS
     parser.add_argument("--scenario", metavar="NAME", help="built-in scenario: " + ", ".join(BUILTIN)
                         + " (default line_nominal; with --config: the base unless the file sets 'base')")
     parser.add_argument("--config", metavar="FILE", help="TOML scenario file (see "
                         "wmr_symbolic/robot/scenarios.py for the keys)")
+    parser.add_argument("--preset", metavar="NAME", default=None,
+                        help="controller preset: " + "; ".join(f"{k}: {v[0]}" for k, v in
+                                                           PRESETS.items())
+                        + " (default: the config file's 'preset', else paper)")
     parser.add_argument("--out", metavar="DIR", default="reports/simulate",
                         help="output folder; files go to DIR/<scenario name>/ (default reports/simulate)")
     parser.add_argument("--no-jit", action="store_true", help="use CasADi's virtual machine "
@@ -23,7 +27,7 @@ def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable, staged_output
     from wmr_symbolic.core.progress import Progress
     from wmr_symbolic.studies.simulate import load_config, run_config, write_scenario
-    cfg = load_config(config=args.config, scenario=args.scenario)
+    cfg = load_config(config=args.config, scenario=args.scenario, preset=args.preset)
     probe_writable(args.out)
     if not args.quiet:
         sys.stderr.write(f"wmr simulate: building {cfg.name} (model derivation ~10 s, JIT ~1 s)\n")
@@ -31,7 +35,7 @@ def run(args) -> int:
     result = run_config(cfg, jit=not args.no_jit,
                         progress=lambda done, total: bar.update(done - bar.count))
     with staged_output(args.out) as stage:
-        write_scenario(stage, result, prefix=f"{cfg.name}/", command="wmr simulate")
+        write_scenario(stage, result, prefix=f"{cfg.name}/", command="wmr simulate", cfg=cfg)
     m = result.metrics
     if not args.quiet:
         sys.stderr.write(f"wmr simulate: {cfg.name}: status {m['status']}, convergence time "

@@ -6,7 +6,9 @@ folder, ``runs.csv`` / ``runs.json`` (one row per run), ``sweep.md`` with PNG pl
 distributions of convergence time and cost ratio, worst cases, success rate vs every swept
 parameter) and ``failure_regions.md`` / ``failure_map.png`` (parameter ranges of the failed
 runs, scatter plots of the most decisive parameter pairs).  Rerunning with the same ``--out``
-skips finished runs.  A bad specification fails before anything is written.
+skips finished runs.  A bad specification fails before anything is written.  ``--scheduler
+tcp://host:port`` sends the batches to an existing Dask cluster (workers need wmr_symbolic and a C
+compiler); the tables do not depend on where they were computed.
 """
 
 from __future__ import annotations

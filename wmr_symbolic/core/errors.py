@@ -50,6 +50,7 @@ class NumericalFailure(RuntimeError):
     def __init__(self, cause: str, message: str, *, time: float | None = None,
                  where: str | None = None, state=None):
         self.cause = cause
+        self._message = message
         self.time = time
         self.where = where
         self.state = None if state is None else [float(s) for s in state]
@@ -59,3 +60,11 @@ class NumericalFailure(RuntimeError):
         if time is not None:
             parts.append(f"at t = {time:.6g} s")
         super().__init__(f"{cause}: " + ", ".join(parts))
+
+    def __reduce__(self):
+        # keep cause, time, where and state across processes (parallel runs re-raise it)
+        return (_rebuild_failure, (self.cause, self._message, self.time, self.where, self.state))
+
+
+def _rebuild_failure(cause, message, time, where, state):
+    return NumericalFailure(cause, message, time=time, where=where, state=state)

@@ -6,7 +6,9 @@ The shared object of :func:`wmr_symbolic.engines.codegen.compile_shared` is load
 tolerance); the library's ``casadi_int``/``casadi_real`` sizes are checked through :mod:`ctypes`
 before it is loaded.  :func:`sanitizer_check` runs the generated code under AddressSanitizer and
 UndefinedBehaviorSanitizer from a small C driver that allocates exactly the documented work
-arrays (:func:`sanitizer_available` says whether that is possible here).  Like
+arrays (:func:`sanitizer_available` says whether that is possible here); :func:`build_program`
+and :func:`run_program` build and run any other C driver the same way, with or without the
+sanitizers.  Like
 :mod:`wmr_symbolic.engines.codegen` it knows nothing about the wheeled mobile robot.
 """
 
@@ -34,7 +36,8 @@ from wmr_symbolic.engines.codegen import (
     run_tool,
 )
 
-__all__ = ["compare_external", "verify_external", "sanitizer_available", "sanitizer_check"]
+__all__ = ["compare_external", "verify_external", "sanitizer_available", "sanitizer_check",
+           "build_program", "run_program"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -305,6 +308,113 @@ def sanitizer_available(*, compiler: str = "cc") -> tuple[bool, str]:
     return True, ""
 
 
+def build_program(sources, *, out_dir, name: str, include_dirs=(), sanitize: bool = False,
+                  flags=DEFAULT_FLAGS, optimize: str = "-O2", compiler: str = "cc",
+                  timeout: float = 600.0) -> Path:
+    """Compile C sources into an executable ``<out_dir>/<name>``.
+
+    Runs ``cc <flags> <optimize> [-fsanitize=address,undefined -fno-sanitize-recover=all
+    -fno-omit-frame-pointer -g] -I<dir>... -o <out_dir>/<name> <sources> -lm``.
+
+    Parameters
+    ----------
+    sources : sequence of path-like
+        C files (a driver with ``main`` and the generated code).
+    out_dir : path-like
+        Folder of the executable (created if needed).
+    name : str
+        File name of the executable.
+    include_dirs : sequence of path-like
+        ``-I`` folders.
+    sanitize : bool
+        Build with AddressSanitizer and UBSan (see :func:`sanitizer_available`).
+    flags : sequence of str
+        Warning/standard flags; the default treats every warning as an error.
+    optimize : str
+        Optimisation flag.
+    compiler : str
+        The C compiler command.
+    timeout : float
+        Seconds allowed for the compiler.
+
+    Returns
+    -------
+    pathlib.Path
+        The executable.
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CompileError
+        The compiler failed (its stderr is in the message).
+    """
+    srcs = [Path(x) for x in sources]
+    missing = [str(x) for x in srcs if not x.is_file()]
+    if not srcs or missing:
+        raise WMRInputError(f"sources: expected existing C files, found {missing or 'none'}")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise WMRInputError(f"name: expected a file name, found {name!r}")
+    exe = artifacts.check_writable(out_dir) / name
+    cmd = [compiler, *flags, *([optimize] if optimize else []),
+           *(SANITIZE_FLAGS if sanitize else ()),
+           *(f"-I{d}" for d in include_dirs), "-o", exe, *srcs, "-lm"]
+    r = run_tool(cmd, what=f"compiling {name}", timeout=timeout)
+    if r.returncode != 0:
+        raise CompileError(f"compiling {name}: expected exit status 0, found {r.returncode}",
+                           command=cmd, returncode=r.returncode, stderr=r.stderr)
+    return exe
+
+
+def run_program(exe, *, stdin: str = "", args=(), sanitized: bool = False,
+                timeout: float = 600.0) -> str:
+    """Run an executable from :func:`build_program` and return its standard output.
+
+    Parameters
+    ----------
+    exe : path-like
+        The executable.
+    stdin : str
+        Text fed to its standard input.
+    args : sequence
+        Command-line arguments.
+    sanitized : bool
+        It was built with ``sanitize=True``: run it with the sanitizer options of
+        :func:`sanitizer_check` and treat any sanitizer report on stderr as a failure.
+    timeout : float
+        Seconds allowed.
+
+    Returns
+    -------
+    str
+        The standard output.
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CompileError
+        Non-zero exit status, a sanitizer report or a time-out (stderr in the message).
+    """
+    env = None
+    if sanitized:
+        env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0",
+                   UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    cmd = [str(exe), *(str(a) for a in args)]
+    try:
+        run = subprocess.run(cmd, input=stdin, capture_output=True, text=True,
+                             timeout=timeout, env=env)
+    except subprocess.TimeoutExpired as exc:
+        raise CompileError(f"running {Path(exe).name}: timed out after {timeout:g} s",
+                           command=cmd) from exc
+    except OSError as exc:
+        raise CompileError(f"running {Path(exe).name}: expected an executable, found error "
+                           f"{exc}", command=cmd) from exc
+    report = sanitized and ("runtime error" in run.stderr or "Sanitizer" in run.stderr)
+    if run.returncode != 0 or report:
+        what = " under the sanitizers" if sanitized else ""
+        raise CompileError(f"running {Path(exe).name}{what}: expected exit status 0 and no "
+                           f"report, found exit status {run.returncode}", command=cmd,
+                           returncode=run.returncode, stderr=run.stderr)
+    return run.stdout
+
+
 def _c_double(x: float) -> str:
     return repr(float(x)) if np.isfinite(x) else "0.0"
 
@@ -422,26 +532,11 @@ def sanitizer_check(c_file, functions, *, out_dir, n_samples: int = 16, seed: in
         data[name], refs[name] = per_sample, per_ref
     driver = out / (c_path.stem + "_asan_driver.c")
     driver.write_text(_driver_source(h_path.name, funcs, data), encoding="utf-8")
-    exe = out / (c_path.stem + "_asan_driver")
-    cmd = [compiler, *flags, "-O1", *SANITIZE_FLAGS, "-I", str(h_path.parent), "-o", exe,
-           driver, c_path, "-lm"]
-    r = run_tool(cmd, what="compiling the sanitizer driver", timeout=timeout)
-    if r.returncode != 0:
-        raise CompileError(f"compiling {driver.name}: expected exit status 0, found "
-                           f"{r.returncode}", command=cmd, returncode=r.returncode,
-                           stderr=r.stderr)
-    env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0",
-               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
-    try:
-        run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired as exc:
-        raise CompileError(f"running {exe.name}: timed out after {timeout:g} s",
-                           command=[exe]) from exc
-    if run.returncode != 0 or "runtime error" in run.stderr:
-        raise CompileError(f"running {exe.name} under the sanitizers: expected exit status 0 "
-                           f"and no report, found exit status {run.returncode}", command=[exe],
-                           returncode=run.returncode, stderr=run.stderr)
-    values = np.array([float(v) for v in run.stdout.split()], dtype=float)
+    exe = build_program([driver, c_path], out_dir=out, name=c_path.stem + "_asan_driver",
+                        include_dirs=[h_path.parent], sanitize=True, flags=flags,
+                        optimize="-O1", compiler=compiler, timeout=timeout)
+    stdout = run_program(exe, sanitized=True, timeout=timeout)
+    values = np.array([float(v) for v in stdout.split()], dtype=float)
     report = {"executable": str(exe), "functions": {}}
     pos = 0
     for name in funcs:

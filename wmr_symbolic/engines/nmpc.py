@@ -25,11 +25,58 @@ the CARE solution as ``P``, ``J*`` is an upper bound of ``x0^T P x0`` that tends
 Solvers: ``"ipopt"`` (default), ``"sqpmethod"`` with the ``"qrqp"`` QP solver and, if this
 CasADi build has it (:data:`AVAILABLE_SOLVERS`), ``"fatrop"`` with automatic structure detection.
 Solver printing is suppressed unless ``verbose=True``.
+
+Compiling the NLP
+-----------------
+``NMPCSettings(jit=True)`` compiles the NLP functions the solver evaluates (objective,
+constraints, gradient, constraint Jacobian, Hessian of the Lagrangian) to C with the system
+compiler and loads them from the library (:func:`compiled_library`); a missing or failing
+compiler raises :class:`wmr_symbolic.engines.codegen.CompileError`, never a silent fallback to
+the virtual machine.  (CasADi's own ``nlpsol`` option ``jit`` is not used: in CasADi 3.8.2 it
+writes the generated C into the working directory, leaves it there and warns at exit.)
+
+Measured (:data:`JIT_MEASUREMENT`) on a 6-state, 2-control nonlinear toy with 2 RK4 substeps
+(the size of the project's ``J*`` problem at ``N = 300``, and of its receding horizon at
+``N = 20``), IPOPT, cold start, 2 cores, gcc:
+
+=====================  ===================  ===================
+setting                N = 300 build/solve  N = 20 build/solve
+=====================  ===================  ===================
+expand=False           0.22 s / 101 ms      0.02 s / 7.7 ms
+expand=True (default)  2.2 s / 89 ms        0.14 s / 8.3 ms
+expand=True, jit       > 600 s (stopped)    44 s / 3.4 ms
+expand=False, jit      69 s / 27 ms         3.9 s / 3.0 ms
+=====================  ===================  ===================
+
+The expanded SX graph is straight-line code without shared subexpressions and compiles very
+slowly; the MX graph calls the interval Function and its derivatives, so its C is small and
+also the fastest.  With ``-O1`` instead of ``-O2`` the ``N = 300`` build takes about half as
+long for the same solve time.  Compiling pays only after hundreds of solves of the same NLP (``J*`` is
+solved a few times per scenario: it does not pay there), so the defaults stay
+``expand=True``, ``jit=False``; use ``jit=True`` with ``expand=False``.
+
+Strict bounds
+-------------
+IPOPT keeps its iterates strictly inside the *variable* bounds, but of bounds relaxed by
+``bound_relax_factor`` (default ``1e-8`` relative), so a trial point can lie slightly outside
+``x_lb``/``x_ub``.  ``NMPCSettings(strict_bounds=True)`` sets ``bound_relax_factor = 0`` and
+``honor_original_bounds = yes``, and projects the initial guess onto the bounds before the
+solve, so that no point at which IPOPT evaluates the model violates ``x_lb``/``x_ub`` at the
+nodes ``x_1..x_N`` (``x_0`` is the measured state, fixed by a linear equality that every
+IPOPT iterate satisfies because the initial guess does).  Use it to keep the model away from
+a singularity that a state bound excludes.  The RK4 *stage* states inside an interval are not
+bounded: with a margin in the bound and a short interval they stay inside in practice, but the
+bound does not guarantee it.  ``sqpmethod`` keeps bounds by construction (its QP bounds the
+step); ``fatrop`` is rejected with ``strict_bounds``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass, replace
 
@@ -47,12 +94,113 @@ from wmr_symbolic.core.errors import (
 from wmr_symbolic.engines.lqr import Dynamics, check_dynamics, dynamics_function
 
 __all__ = ["AVAILABLE_SOLVERS", "NMPCSettings", "OptimalControlResult", "MultipleShootingOCP",
-           "rk4_quadrature", "solve_open_loop", "ConvergedCostResult", "converged_cost",
-           "example_lq_system"]
+           "StepRecord", "rk4_quadrature", "solve_open_loop", "ConvergedCostResult",
+           "converged_cost", "example_lq_system", "compiled_library", "compile_function",
+           "JIT_MEASUREMENT"]
 
 AVAILABLE_SOLVERS: tuple[str, ...] = tuple(
     s for s in ("ipopt", "sqpmethod", "fatrop") if ca.has_nlpsol(s))
 """NLP solvers usable as ``NMPCSettings.solver`` in this CasADi build."""
+
+#: Build and solve times [s] of :class:`MultipleShootingOCP` with IPOPT on a 6-state, 2-control
+#: nonlinear toy (intervals of 0.1 s, 2 RK4 substeps), cold start, 2 cores, CasADi 3.8.2,
+#: gcc -O2; build includes compiling, solve is the median of 3 solves (5 IPOPT iterations).
+#: ``None``: the compilation was stopped after 600 s.  See the module docstring.
+JIT_MEASUREMENT: dict = {
+    300: {"expand=False": {"build_s": 0.22, "solve_s": 0.101},
+          "expand=True": {"build_s": 2.2, "solve_s": 0.089},
+          "expand=True, jit": None,
+          "expand=False, jit": {"build_s": 68.8, "solve_s": 0.027}},
+    20: {"expand=False": {"build_s": 0.019, "solve_s": 0.0077},
+         "expand=True": {"build_s": 0.135, "solve_s": 0.0083},
+         "expand=True, jit": {"build_s": 43.8, "solve_s": 0.0034},
+         "expand=False, jit": {"build_s": 3.9, "solve_s": 0.0030}},
+}
+
+
+def _run_compiler(cmd, *, what: str, timeout: float):
+    """Run the compiler (:func:`wmr_symbolic.engines.codegen.run_tool`: its own process group,
+    so that a timeout also stops ``cc1``); a nonzero exit is a ``CompileError``."""
+    from wmr_symbolic.engines.codegen import CompileError, run_tool
+    r = run_tool(cmd, what=what, timeout=timeout)
+    if r.returncode != 0:
+        raise CompileError(f"{what}: the C compiler returned {r.returncode}", command=cmd,
+                           returncode=r.returncode, stderr=r.stderr)
+
+
+@contextlib.contextmanager
+def compiled_library(functions, *, name: str, compiler: str = "cc", flags=("-O2",),
+                     timeout: float = 600.0):
+    """Generate C for CasADi Functions and compile it into a shared library (context manager).
+
+    The C file and the library are written to a private temporary folder that is removed when
+    the ``with`` block ends (load the library inside it: a loaded library stays usable after its
+    file is removed).  Nothing is written to the working directory.  This is used instead of
+    CasADi's ``jit`` option, which in CasADi 3.8.2 leaves the generated C of an ``nlpsol`` in
+    the working directory and warns when it fails to remove it.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+        Functions to generate (their names become the exported symbols).
+    name : str
+        Stem of the C file and of the library (a C identifier).
+    compiler : str
+        The C compiler command.
+    flags : sequence of str
+        Compiler flags besides ``-fPIC -shared``.
+    timeout : float
+        Seconds before the compiler (with its subprocesses) is stopped.
+
+    Yields
+    ------
+    str
+        Path of the shared library.
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CompileError
+        The compiler is missing or failed (its stderr is in the message); there is no fallback.
+    """
+    folder = tempfile.mkdtemp(prefix=f"{name}_")
+    try:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        c_file = gen.generate(folder + os.sep)
+        lib = os.path.join(folder, f"{name}.so")
+        _run_compiler([compiler, *flags, "-fPIC", "-shared", c_file, "-o", lib, "-lm"],
+                      what=f"compiling {name}.c", timeout=timeout)
+        yield lib
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def compile_function(f: ca.Function, *, name: str | None = None,
+                     flags=("-O2",)) -> ca.Function:
+    """Compile one CasADi Function to C and return the loaded compiled Function.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The Function; the compiled one has the same name, I/O names and sparsity.
+    name : str, optional
+        Stem of the library (default ``f.name()``).
+    flags : sequence of str
+        Compiler flags (default ``-O2``).
+
+    Returns
+    -------
+    casadi.Function
+        ``casadi.external`` of the compiled code.
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CompileError
+        No working C compiler.
+    """
+    with compiled_library([f], name=name or f.name(), flags=flags) as lib:
+        return ca.external(f.name(), lib)
 
 
 def _bounds_tuple(value, name):
@@ -65,6 +213,26 @@ def _bounds_tuple(value, name):
     if np.any(np.isnan(arr)):
         raise ParameterError(f"{name}: expected numbers or +-inf, found NaN")
     return tuple(float(v) for v in arr)
+
+
+def _validate_bounds(obj) -> None:
+    """Normalise and check ``u_lb, u_ub, x_lb, x_ub`` of a frozen settings object in place."""
+    for nm in ("u_lb", "u_ub", "x_lb", "x_ub"):
+        object.__setattr__(obj, nm, _bounds_tuple(getattr(obj, nm), nm))
+    for lo, hi in (("u_lb", "u_ub"), ("x_lb", "x_ub")):
+        a, b = getattr(obj, lo), getattr(obj, hi)
+        if a is not None and b is not None:
+            if len(a) != len(b):
+                raise ShapeError(f"{lo}, {hi}: expected equal lengths, found {len(a)} and {len(b)}")
+            if any(x > y for x, y in zip(a, b)):
+                raise ParameterError(f"{lo}, {hi}: expected {lo} <= {hi}, found {a} and {b}")
+
+
+def _check_bound_lengths(settings, n: int, m: int) -> None:
+    for nm, length in (("u_lb", m), ("u_ub", m), ("x_lb", n), ("x_ub", n)):
+        val = getattr(settings, nm)
+        if val is not None and len(val) != length:
+            raise ShapeError(f"settings.{nm}: expected length {length}, found {len(val)}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,6 +269,18 @@ class NMPCSettings:
         Build the NLP as one SX graph (default; fastest solves, best for receding horizon).
         False keeps an MX graph of interval-Function calls: ~4x faster to build for long
         horizons (e.g. N = 400), ~2x slower per solve.  MX-only dynamics fall back to MX.
+    jit : bool
+        Compile the NLP functions to C (objective, constraints, their derivatives, the
+        Hessian of the Lagrangian; ``cc -O2``) and let the solver load them from the library
+        (:func:`compiled_library`); default False.  Use it with ``expand=False``: 2.5-4x
+        faster solves for seconds to a minute of compilation (expanded graphs compile for
+        minutes; see :data:`JIT_MEASUREMENT`).  ``ipopt`` and ``sqpmethod`` only.  A missing
+        compiler raises :class:`wmr_symbolic.engines.codegen.CompileError`.
+    strict_bounds : bool
+        Never evaluate the model outside ``x_lb``/``x_ub`` at the nodes (IPOPT
+        ``bound_relax_factor = 0``, ``honor_original_bounds = yes``; the initial guess is
+        projected onto the bounds).  Not available with ``fatrop``.  Default False (IPOPT's
+        default relaxation of 1e-8).
     verbose : bool
         Let the solver print.
     """
@@ -118,6 +298,8 @@ class NMPCSettings:
     sqp_convexify: str | None = None
     warm_start_duals: bool = True
     expand: bool = True
+    jit: bool = False
+    strict_bounds: bool = False
     verbose: bool = False
 
     def __post_init__(self):
@@ -129,21 +311,19 @@ class NMPCSettings:
         check_real(self.tol, "tol", positive=True)
         if not isinstance(self.solver, str) or self.solver not in AVAILABLE_SOLVERS:
             raise ParameterError(f"solver: expected one of {AVAILABLE_SOLVERS}, found {self.solver!r}")
-        for nm in ("u_lb", "u_ub", "x_lb", "x_ub"):
-            object.__setattr__(self, nm, _bounds_tuple(getattr(self, nm), nm))
-        for lo, hi in (("u_lb", "u_ub"), ("x_lb", "x_ub")):
-            a, b = getattr(self, lo), getattr(self, hi)
-            if a is not None and b is not None:
-                if len(a) != len(b):
-                    raise ShapeError(f"{lo}, {hi}: expected equal lengths, found {len(a)} and {len(b)}")
-                if any(x > y for x, y in zip(a, b)):
-                    raise ParameterError(f"{lo}, {hi}: expected {lo} <= {hi}, found {a} and {b}")
+        _validate_bounds(self)
         if self.sqp_convexify not in (None, "regularize", "eigen-reflect", "eigen-clip"):
             raise ParameterError("sqp_convexify: expected None, 'regularize', 'eigen-reflect' or "
                                  f"'eigen-clip', found {self.sqp_convexify!r}")
-        for nm in ("warm_start_duals", "expand", "verbose"):
+        for nm in ("warm_start_duals", "expand", "jit", "strict_bounds", "verbose"):
             if not isinstance(getattr(self, nm), bool):
                 raise WMRTypeError(f"{nm}: expected a bool, found {getattr(self, nm)!r}")
+        if self.jit and self.solver == "fatrop":
+            raise ParameterError("jit: expected solver 'ipopt' or 'sqpmethod' (fatrop detects its "
+                                 "structure from the symbolic NLP), found solver 'fatrop'")
+        if self.strict_bounds and self.solver == "fatrop":
+            raise ParameterError("strict_bounds: expected solver 'ipopt' or 'sqpmethod' (fatrop "
+                                 "relaxes bounds), found solver 'fatrop'")
 
     @property
     def dt(self) -> float:
@@ -200,6 +380,44 @@ class OptimalControlResult:
     solve_time: float
     solver: str
     max_gap: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepRecord:
+    """Solver record of one controller step (receding horizon or real-time iteration).
+
+    Shared by :class:`wmr_symbolic.engines.rhc.RecedingHorizonNMPC` and
+    :class:`wmr_symbolic.engines.rti.RealTimeNMPC` (also importable from
+    :mod:`wmr_symbolic.engines.rhc`).
+
+    Attributes
+    ----------
+    status : str
+        Solver status (IPOPT's ``return_status``; for the RTI ``"qp_solved"`` or the QP
+        solver's failure).
+    success : bool
+    iterations : int
+        NLP solver iterations (receding horizon) or SQP iterations, i.e. QPs solved (RTI).
+    solve_time : float or None
+        Wall-clock time of the step's solver work [s]: the NLP solver call, or for the RTI the
+        preparation (linearisation) plus the feedback (QP) of the sample (None if the solver
+        raised).
+    cost : float or None
+        Predicted ``J`` from the current state (None if the solver raised); for the RTI the
+        Gauss-Newton model of ``J`` at the new iterate (exact for linear dynamics).
+    warm_started : bool
+    prepare_time, feedback_time : float or None
+        RTI only: the two parts of ``solve_time`` [s] (None for the receding horizon).
+    """
+
+    status: str
+    success: bool
+    iterations: int
+    solve_time: float | None
+    cost: float | None
+    warm_started: bool
+    prepare_time: float | None = None
+    feedback_time: float | None = None
 
 
 def _as_weights(Q, R, P_terminal, nx, nu):
@@ -320,10 +538,7 @@ class MultipleShootingOCP:
         self.settings = settings
         n, m = self.dyn.nx, self.dyn.nu
         self.Q, self.R, self.P = _as_weights(Q, R, P_terminal, n, m)
-        for nm, length in (("u_lb", m), ("u_ub", m), ("x_lb", n), ("x_ub", n)):
-            val = getattr(settings, nm)
-            if val is not None and len(val) != length:
-                raise ShapeError(f"settings.{nm}: expected length {length}, found {len(val)}")
+        _check_bound_lengths(settings, n, m)
         self.interval = _interval_function(self.dyn, self.Q, self.R, settings.dt, settings.substeps)
         self._build()
 
@@ -349,13 +564,15 @@ class MultipleShootingOCP:
         self._cost_parts = ca.Function("cost_parts", [z, p], [J, Jt], ["z", "p"], ["running", "terminal"])
         opts = self._solver_options()
         if s.expand and sym is ca.MX:
-            try:
+            try:  # MX dynamics: expand to SX if possible, else keep the MX graph
                 self.solver = ca.nlpsol("ocp", s.solver, nlp, dict(opts, expand=True))
                 self._cost_parts = self._cost_parts.expand()
             except RuntimeError:
                 self.solver = ca.nlpsol("ocp", s.solver, nlp, opts)
         else:
             self.solver = ca.nlpsol("ocp", s.solver, nlp, opts)
+        if s.jit:
+            self.solver = self._compiled_solver(opts)
         inf = np.inf
         lbx, ubx = np.full(self.nz, -inf), np.full(self.nz, inf)
         for k in range(N + 1):
@@ -372,6 +589,14 @@ class MultipleShootingOCP:
                     ubx[i + n:i + n + m] = s.u_ub
         self._lbx, self._ubx = lbx, ubx
 
+    def _compiled_solver(self, opts) -> ca.Function:
+        """The same solver with the NLP functions (f, g, gradients, Jacobian, Hessian of the
+        Lagrangian) generated as C, compiled (-O2) and loaded from the library."""
+        funcs = [self.solver.oracle()] + [self.solver.get_function(nm)
+                                          for nm in self.solver.get_function()]
+        with compiled_library(funcs, name="wmr_nmpc_nlp") as lib:
+            return ca.nlpsol("ocp", self.settings.solver, lib, opts)
+
     def _solver_options(self) -> dict:
         s = self.settings
         opts: dict = {"print_time": s.verbose, "error_on_fail": False}
@@ -379,6 +604,8 @@ class MultipleShootingOCP:
             opts["ipopt"] = {"print_level": 5 if s.verbose else 0, "sb": "yes",
                              "max_iter": s.max_iter, "tol": s.tol,
                              "constr_viol_tol": s.tol, "acceptable_iter": 0}
+            if s.strict_bounds:
+                opts["ipopt"].update({"bound_relax_factor": 0.0, "honor_original_bounds": "yes"})
             if self._warm_start and s.warm_start_duals:
                 opts["ipopt"].update({"warm_start_init_point": "yes",
                                       "warm_start_bound_push": 1e-6,
@@ -446,6 +673,8 @@ class MultipleShootingOCP:
             z0 = self.pack(np.tile(x0, (N + 1, 1)), np.zeros((N, m)))
         else:
             z0 = as_array(z0, "z0", (self.nz,))
+        if s.strict_bounds:  # the solver never evaluates the model outside the bounds
+            z0 = np.clip(z0, self._lbx, self._ubx)
         args = {"x0": z0, "p": p, "lbx": self._lbx, "ubx": self._ubx, "lbg": 0.0, "ubg": 0.0}
         if lam_g0 is not None:
             args["lam_g0"] = as_array(lam_g0, "lam_g0", (self.ng,))

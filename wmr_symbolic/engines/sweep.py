@@ -15,7 +15,10 @@ Execution
 
 Result table
     :class:`SweepResult` holds the merged rows that :func:`run_sweep` saves as ``runs.csv`` and
-    ``runs.json``; :func:`load_runs` reads them back with the column types restored.
+    ``runs.json``; :func:`load_runs` reads them back with the column types restored.  With the
+    optional extras, :meth:`SweepResult.to_dataframe` / :func:`load_dataframe` give a pandas
+    DataFrame, and ``runs.parquet`` (the same table, typed) is written too when pyarrow is
+    installed.  CSV stays the reference format.
 
 Throughput
     :func:`benchmark_scaling` times the same runs on LocalClusters of different sizes.
@@ -31,6 +34,7 @@ import math
 import os
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from numbers import Integral, Real
 from pathlib import Path
@@ -49,7 +53,8 @@ from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
 from wmr_symbolic.core.progress import Progress
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS, RunItem, SweepSpec
 
-__all__ = ["SweepResult", "run_sweep", "load_runs", "benchmark_scaling"]
+__all__ = ["SweepResult", "run_sweep", "shared_scheduler", "load_runs", "load_dataframe",
+           "benchmark_scaling"]
 
 
 # ====================================================================== running one batch
@@ -72,16 +77,28 @@ def _short(exc: BaseException, limit: int = 500) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+def _blank_row(item: RunItem) -> dict:
+    return {"run_index": item.index, "run_id": item.run_id, "sample": item.sample,
+            "status": "ok", "error": None, "non_finite": None}
+
+
+def _exception_row(item: RunItem, exc: Exception) -> dict:
+    status = "numerical_failure" if isinstance(exc, NumericalFailure) else "error"
+    return {**_blank_row(item), "status": status, "error": _short(exc)}
+
+
 def _run_one(run_fn, item: RunItem) -> dict:
     """Run one item; every :class:`Exception` becomes a row (other BaseExceptions propagate)."""
-    row = {"run_index": item.index, "run_id": item.run_id, "sample": item.sample,
-           "status": "ok", "error": None, "non_finite": None}
     try:
         result = run_fn(dict(item.inputs))
-    except NumericalFailure as exc:
-        return {**row, "status": "numerical_failure", "error": _short(exc)}
     except Exception as exc:  # noqa: BLE001 - a failing run is a result, not a crash
-        return {**row, "status": "error", "error": _short(exc)}
+        return _exception_row(item, exc)
+    return _result_row(item, result)
+
+
+def _result_row(item: RunItem, result) -> dict:
+    """The row of one run from what the run function returned for it."""
+    row = _blank_row(item)
     if not isinstance(result, Mapping):
         return {**row, "status": "error",
                 "error": f"run_fn returned {type(result).__name__}; expected a dict"}
@@ -106,14 +123,43 @@ def _run_one(run_fn, item: RunItem) -> dict:
     return {**row, **outputs}
 
 
-def _run_batch(run_fn, items: list) -> list[dict]:
+def _run_vectorized(run_fn, items: list) -> list[dict]:
+    """Run a batch with a vectorized run function: one call ``run_fn([inputs, ...])``.
+
+    If the call raises or returns something other than one dict per run, every run of the batch
+    is retried alone (``run_fn([inputs])``), so a bad run becomes its own error row.
+    """
+    try:
+        results = run_fn([dict(it.inputs) for it in items])
+        if not isinstance(results, (list, tuple)) or len(results) != len(items):
+            raise TypeError(f"run_fn returned {type(results).__name__}"
+                            + (f" of length {len(results)}" if isinstance(results, (list, tuple))
+                               else "") + f"; expected a list of {len(items)} dicts")
+    except Exception:  # noqa: BLE001 - isolate the failing run(s)
+        if len(items) == 1:
+            try:
+                results = run_fn([dict(items[0].inputs)])
+                if not isinstance(results, (list, tuple)) or len(results) != 1:
+                    raise TypeError(f"run_fn returned {type(results).__name__}; expected a list "
+                                    f"of 1 dict")
+            except Exception as exc:  # noqa: BLE001
+                return [_exception_row(items[0], exc)]
+            return [_result_row(items[0], results[0])]
+        return [row for it in items for row in _run_vectorized(run_fn, [it])]
+    return [_result_row(it, r) for it, r in zip(items, results)]
+
+
+def _run_batch(run_fn, items: list, vectorized: bool = False) -> list[dict]:
     """Dask task: run a batch of items (a top-level function, picklable)."""
+    if vectorized:
+        return _run_vectorized(run_fn, items)
     return [_run_one(run_fn, item) for item in items]
 
 
-def _warmup(run_fn, inputs) -> bool:
+def _warmup(run_fn, inputs, vectorized: bool = False) -> bool:
     """Run one run on a worker so imports and caches are warm before timing (result ignored)."""
-    _run_one(run_fn, RunItem(index=0, run_id="warmup", sample=None, inputs=dict(inputs)))
+    _run_batch(run_fn, [RunItem(index=0, run_id="warmup", sample=None, inputs=dict(inputs))],
+               vectorized)
     return True
 
 
@@ -205,6 +251,32 @@ class SweepResult:
         """Values of one column (``None`` where missing)."""
         return [r.get(name) for r in self.rows]
 
+    def to_dataframe(self):
+        """The table as a ``pandas.DataFrame`` (pandas is an optional dependency).
+
+        Column order as :attr:`columns`; numbers are ``float64`` (missing: NaN), integer and
+        boolean columns use pandas' nullable ``Int64`` / ``boolean``, the rest ``string``.
+
+        Raises
+        ------
+        ImportError
+            pandas is not installed (the message names the extra to install).
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("to_dataframe: pandas is not installed; install the optional "
+                              "extra: pip install 'wmr_symbolic[analysis]'") from None
+        data = {}
+        for c in self.columns:
+            vals = self.column(c)
+            kind = _kind(vals)
+            dtype = {"float": "float64", "int": "Int64", "bool": "boolean"}.get(kind, "string")
+            if kind == "float":
+                vals = [math.nan if v is None else float(v) for v in vals]
+            data[c] = pd.Series(vals, dtype=dtype)
+        return pd.DataFrame(data, columns=list(self.columns))
+
 
 def _kind(values) -> str:
     vals = [v for v in values if v is not None]
@@ -288,12 +360,47 @@ def _merge(spec: SweepSpec, items, done: dict, crashed: dict, *, out: Path, run_
     meta = {"header": header_text(command, digest), "command": command, "inputs_sha256": digest,
             "run_fn": run_fn_name, "spec": spec.to_dict(), "key_order": list(spec.input_keys),
             "columns": col_meta, "counts": persistent}
+    table = _arrow_table(rows, columns, kinds)
     with staged_output(out) as stage:
         stage.write_text("runs.csv", _csv_text(rows, columns))
         stage.write_text("runs.json", json_text(meta))
+        if table is not None:   # optional: only where pyarrow is installed
+            import pyarrow.parquet as pq
+            pq.write_table(table, str(stage.path("runs.parquet")))
     return SweepResult(rows=tuple(rows), columns=columns, swept_keys=spec.swept_keys,
                        input_keys=spec.input_keys, output_keys=output_keys, counts=counts,
                        out_dir=out)
+
+
+def _arrow_table(rows, columns, kinds):
+    """``runs.csv`` as a pyarrow Table (column types from ``kinds``), or None without pyarrow."""
+    try:
+        import pyarrow as pa
+    except ImportError:
+        return None
+    types = {"float": pa.float64(), "int": pa.int64(), "bool": pa.bool_(), "str": pa.string()}
+    arrays = {}
+    for c in columns:
+        vals = [r.get(c) for r in rows]
+        if kinds[c] == "float":
+            vals = [None if v is None else float(v) for v in vals]
+        elif kinds[c] == "str":
+            vals = [None if v is None else str(v) for v in vals]
+        arrays[c] = pa.array(vals, type=types[kinds[c]])
+    return pa.table(arrays)
+
+
+def load_dataframe(out_dir):
+    """``runs.csv`` of a finished sweep as a ``pandas.DataFrame`` (:meth:`SweepResult.to_dataframe`).
+
+    Raises
+    ------
+    ImportError
+        pandas is not installed.
+    ConfigError
+        The folder holds no finished sweep.
+    """
+    return load_runs(out_dir).to_dataframe()
 
 
 def load_runs(out_dir) -> SweepResult:
@@ -350,10 +457,36 @@ def _make_client(scheduler, n_workers):
                           f"{scheduler!r} ({exc})") from None
 
 
+@contextmanager
+def shared_scheduler(scheduler="local", n_workers: int | None = None):
+    """A scheduler for several :func:`run_sweep` calls: one LocalCluster for all of them.
+
+    ``"local"`` (or None) starts a LocalCluster (processes, one thread per worker) and yields
+    its address, so that the workers and their per-process caches (compiled loops) are shared
+    by the sweeps run inside the ``with`` block; ``"serial"`` and addresses are passed through.
+
+    Yields
+    ------
+    str
+        ``"serial"`` or a scheduler address.
+    """
+    if scheduler not in (None, "local"):
+        if n_workers is not None:
+            raise ConfigError(f"n_workers: only valid with a LocalCluster (scheduler None or "
+                              f"'local'), found scheduler {scheduler!r}")
+        yield scheduler
+        return
+    from distributed import LocalCluster
+    n = n_workers if n_workers is not None else (os.cpu_count() or 1)
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster:
+        yield cluster.scheduler_address
+
+
 def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, scheduler=None,
               n_workers: int | None = None, progress: bool = True,
               output_descriptions: Mapping[str, str] | None = None,
-              command: str = "wmr sweep") -> SweepResult:
+              command: str = "wmr sweep", vectorized: bool = False) -> SweepResult:
     """Run (or resume) a sweep and merge its results into ``runs.csv`` and ``runs.json``.
 
     Parameters
@@ -378,6 +511,10 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         Meaning of output columns, written to ``runs.json``.
     command : str
         Command named in the metadata header.
+    vectorized : bool
+        ``run_fn`` takes a list of input dicts (one batch of ``spec.batch_size`` runs) and
+        returns a list with one output dict per run, e.g. to simulate a batch in one compiled
+        call.  A batch whose call raises is retried run by run, so failures stay per run.
 
     Returns
     -------
@@ -390,8 +527,8 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
     ConfigError
         Bad arguments, an unreachable scheduler, or an output folder holding another run_fn.
     KeyboardInterrupt
-        Propagated after the finished batches (in serial mode also the finished runs of the
-        current batch) have been saved.
+        Propagated after the finished batches (in serial mode without ``vectorized`` also the
+        finished runs of the current batch) have been saved.
     """
     if not isinstance(spec, SweepSpec):
         raise WMRTypeError(f"spec: expected a SweepSpec, found {type(spec).__name__}")
@@ -428,10 +565,16 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
             _write_part(parts_dir, rows)
             done.update((r["run_id"], r) for r in rows)
 
+    if not isinstance(vectorized, bool):
+        raise WMRTypeError(f"vectorized: expected true or false, found {vectorized!r}")
     if pending and scheduler == "serial":
         for batch in batches:
             rows = []
             try:
+                if vectorized:
+                    rows = _run_vectorized(run_fn, batch)
+                    bar.update(len(batch))
+                    continue
                 for item in batch:
                     rows.append(_run_one(run_fn, item))
                     bar.update(1)
@@ -442,7 +585,8 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         client, cluster = _make_client(scheduler, n_workers)
         futures, finished = [], set()
         try:
-            futures = [client.submit(_run_batch, run_fn, b, pure=False) for b in batches]
+            futures = [client.submit(_run_batch, run_fn, b, vectorized, pure=False)
+                       for b in batches]
             batch_of = {f.key: b for f, b in zip(futures, batches)}
             for fut in as_completed(futures):
                 batch = batch_of[fut.key]
@@ -472,7 +616,8 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
 
 # ====================================================================== scaling benchmark
 def benchmark_scaling(run_fn: Callable[[dict], dict], inputs_list: Sequence[dict], *,
-                      workers: Sequence[int] = (1, 2), batch_size: int = 1) -> dict:
+                      workers: Sequence[int] = (1, 2), batch_size: int = 1,
+                      vectorized: bool = False) -> dict:
     """Measure sweep throughput on LocalClusters of different sizes.
 
     For each worker count a LocalCluster (processes, one thread per worker) is started, every
@@ -489,6 +634,8 @@ def benchmark_scaling(run_fn: Callable[[dict], dict], inputs_list: Sequence[dict
         Worker counts to measure.
     batch_size : int
         Runs per task.
+    vectorized : bool
+        ``run_fn`` takes a batch (see :func:`run_sweep`).
 
     Returns
     -------
@@ -513,10 +660,11 @@ def benchmark_scaling(run_fn: Callable[[dict], dict], inputs_list: Sequence[dict
         with LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
                           dashboard_address=":0") as cluster, Client(cluster) as client:
             client.wait_for_workers(w)
-            client.run(_warmup, run_fn, inputs_list[0])
+            client.run(_warmup, run_fn, inputs_list[0], vectorized)
             t0 = time.perf_counter()
-            futs = client.map(_run_batch, [run_fn] * len(_batches(items, batch_size)),
-                              _batches(items, batch_size), pure=False)
+            bs = _batches(items, batch_size)
+            futs = client.map(_run_batch, [run_fn] * len(bs), bs, [vectorized] * len(bs),
+                              pure=False)
             rows = [r for batch in client.gather(futs) for r in batch]
             dt = time.perf_counter() - t0
         rates.append(len(items) / dt if dt > 0 else float(len(items)))

@@ -28,7 +28,99 @@ from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.engines.sweep import SweepResult
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS
 
-__all__ = ["summarize", "write_report"]
+__all__ = ["summarize", "write_report", "wilson_interval", "rank_sensitivity", "binned_success"]
+
+#: Two-sided 95 % standard normal quantile (Wilson intervals).
+Z95 = 1.959963984540054
+
+
+# ====================================================================== statistics
+def wilson_interval(k: int, n: int, *, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``.
+
+    Parameters
+    ----------
+    k : int
+        Successes, ``0 <= k <= n``.
+    n : int
+        Trials, ``n >= 1``.
+    z : float
+        Standard normal quantile (default: 95 % two-sided).
+
+    Returns
+    -------
+    (low, high) : tuple of float
+        Bounds in [0, 1].  Unlike the normal approximation it stays inside [0, 1] and is
+        not degenerate at ``k = 0`` or ``k = n``.
+    """
+    if isinstance(n, bool) or not isinstance(n, Integral) or n < 1:
+        raise WMRTypeError(f"n: expected an integer >= 1, found {n!r}")
+    if isinstance(k, bool) or not isinstance(k, Integral) or not 0 <= k <= n:
+        raise WMRTypeError(f"k: expected an integer in [0, n = {n}], found {k!r}")
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    low = 0.0 if k == 0 else max(0.0, centre - half)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return low, high
+
+
+def rank_sensitivity(rows, inputs: Sequence[str], metrics: Sequence[str]) -> dict:
+    """Spearman rank correlation of every metric with every input.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Table rows; a pair (input, metric) uses the rows where both are finite numbers.
+    inputs, metrics : sequence of str
+        Column names.
+
+    Returns
+    -------
+    dict
+        ``{metric: {input: (rho, n)}}``; ``rho`` is None when fewer than 3 rows qualify or a
+        column is constant.
+    """
+    from scipy.stats import spearmanr
+    out = {}
+    for m in metrics:
+        out[m] = {}
+        for k in inputs:
+            pairs = [(r.get(k), r.get(m)) for r in rows]
+            pairs = [(float(a), float(b)) for a, b in pairs
+                     if isinstance(a, Real) and isinstance(b, Real)
+                     and math.isfinite(a) and math.isfinite(b)]
+            rho = None
+            if len(pairs) >= 3:
+                a, b = np.array(pairs).T
+                if np.ptp(a) > 0 and np.ptp(b) > 0:
+                    rho = float(spearmanr(a, b).statistic)
+            out[m][k] = (rho, len(pairs))
+    return out
+
+
+def binned_success(rows, key: str, *, n_bins: int = 4, success_key: str = "status") -> list[dict]:
+    """Success rate with a Wilson interval per quantile bin of a numeric input.
+
+    Returns
+    -------
+    list of dict
+        ``low``, ``high`` (bin edges), ``n``, ``n_ok``, ``rate``, ``ci`` per bin.
+    """
+    vals = np.array([float(r[key]) for r in rows])
+    ok = np.array([r.get(success_key) == "ok" for r in rows])
+    edges = np.quantile(vals, np.linspace(0, 1, n_bins + 1))
+    out = []
+    for b in range(n_bins):
+        sel = (vals >= edges[b]) & ((vals < edges[b + 1]) if b < n_bins - 1 else
+                                    (vals <= edges[b + 1]))
+        n = int(sel.sum())
+        if n:
+            k = int(ok[sel].sum())
+            out.append({"low": float(edges[b]), "high": float(edges[b + 1]), "n": n, "n_ok": k,
+                        "rate": k / n, "ci": wilson_interval(k, n)})
+    return out
 
 
 # ====================================================================== summaries and reports

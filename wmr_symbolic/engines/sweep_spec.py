@@ -6,6 +6,8 @@ A sweep is described by a TOML specification::
     name = "robustness"        # required, used in labels and metadata
     seed = 7                   # optional (default 0), seeds the [random] samples
     batch_size = 4             # optional (default 1), runs per Dask task and per part file
+    sampling = "sobol"         # optional: "random" (default), "sobol", "halton" or "lhs"
+    per_point = true           # optional (default false): new samples at every grid point
 
     [grid]                     # cartesian product, first key slowest, last key fastest
     L = [0.0, 0.3]
@@ -26,11 +28,22 @@ and the names of :data:`RESERVED_COLUMNS` are reserved for the columns the engin
 
 Run order and identity
     Run ``index = g * samples + s`` for grid point ``g`` (``itertools.product`` order) and random
-    sample ``s``.  The value of random key ``k`` in sample ``s`` is drawn from its own stream
-    ``SeedSequence(seed, spawn_key=(s, crc32(k)))``, so it depends only on ``(seed, s, k)`` and
-    the key's distribution: not on batching, worker count, ``samples`` or the other keys.  Every
-    run has a ``run_id``: the first 16 hex digits of the SHA-256 of its canonical inputs (plus a
-    repeat counter when two runs have identical inputs).  Resume is by ``run_id``.
+    sample ``s``.  By default the same ``samples`` draws are crossed with every grid point;
+    with ``per_point = true`` grid point ``g`` gets its own draws, points
+    ``j = g * samples + s`` of one design of ``n_grid * samples`` points (so no two runs share a
+    draw; the ``sample`` column is then ``j``).
+
+    ``sampling = "random"``: the value of random key ``k`` at point ``j`` is drawn from its own
+    stream ``SeedSequence(seed, spawn_key=(j, crc32(k)))``, so it depends only on
+    ``(seed, j, k)`` and the key's distribution: not on batching, worker count, ``samples`` or
+    the other keys.  ``"sobol"`` (scrambled), ``"halton"`` (scrambled) and ``"lhs"`` (Latin
+    hypercube) use :mod:`scipy.stats.qmc`, seeded with ``seed``: one low-discrepancy design over
+    all random keys (one dimension per key, in spec order; a ``choice`` key takes value
+    ``floor(u * len(values))``), so a point depends on the seed, the random keys and the number
+    of points.  Sobol designs are balanced for a power-of-2 number of points.
+
+    Every run has a ``run_id``: the first 16 hex digits of the SHA-256 of its canonical inputs
+    (plus a repeat counter when two runs have identical inputs).  Resume is by ``run_id``.
 
 Here live :class:`SweepSpec` (parsing and validation, :meth:`SweepSpec.runs`),
 :class:`Distribution` and :class:`RunItem`.  Running a spec is :mod:`.sweep`
@@ -53,20 +66,23 @@ from wmr_symbolic.core.artifacts import canonical_json
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
 
-__all__ = ["Distribution", "RunItem", "SweepSpec", "RESERVED_COLUMNS"]
+__all__ = ["Distribution", "RunItem", "SweepSpec", "RESERVED_COLUMNS", "SAMPLINGS"]
 
 #: Columns the engine adds to every row (in this order), with their meaning (documented in
 #: ``runs.json``); they cannot be input keys or output columns.
 RESERVED_COLUMNS: dict[str, str] = {
     "run_index": "position of the run in the sweep (grid point * samples + random sample)",
     "run_id": "16 hex digits of the SHA-256 of the run's canonical inputs (identity for resume)",
-    "sample": "index of the random sample (empty when the spec has no [random] table)",
+    "sample": "index of the random sample; with per_point, of the point (grid point * samples + "
+              "sample); empty when the spec has no [random] table",
     "status": "'ok', the status returned by run_fn, 'error' (run_fn raised), "
               "'numerical_failure' (run_fn raised NumericalFailure) or 'crashed' (the task died)",
     "error": "error message for a run whose status is not 'ok' (empty otherwise)",
     "non_finite": "';'-separated output columns whose value was NaN/inf and was written empty",
 }
 _DISTS = ("uniform", "choice")
+#: Sampling designs of the [random] keys (``[sweep] sampling``).
+SAMPLINGS = ("random", "sobol", "halton", "lhs")
 _TYPES = {float: "float", int: "int", bool: "bool", str: "str"}
 
 
@@ -108,6 +124,12 @@ class Distribution:
             return float(rng.uniform(self.low, self.high))
         return self.values[int(rng.integers(len(self.values)))]
 
+    def from_unit(self, u: float):
+        """The value at quantile ``u`` in [0, 1) (for low-discrepancy designs)."""
+        if self.kind == "uniform":
+            return float(self.low + u * (self.high - self.low))
+        return self.values[min(int(u * len(self.values)), len(self.values) - 1)]
+
     def as_dict(self) -> dict:
         if self.kind == "uniform":
             return {"dist": "uniform", "low": self.low, "high": self.high}
@@ -145,6 +167,10 @@ class SweepSpec:
         Random keys and their distributions, in spec order.
     samples : int
         Number of random samples (1 when there is no ``[random]`` table).
+    sampling : str
+        Design of the random samples, one of :data:`SAMPLINGS`.
+    per_point : bool
+        Draw new samples for every grid point instead of crossing one set with the grid.
     fixed : tuple of (str, value)
         Constant inputs.
     key_info : tuple of (str, str, str)
@@ -157,6 +183,8 @@ class SweepSpec:
     grid: tuple = ()
     random: tuple = ()
     samples: int = 1
+    sampling: str = "random"
+    per_point: bool = False
     fixed: tuple = ()
     key_info: tuple = ()
 
@@ -167,6 +195,11 @@ class SweepSpec:
                                   ("samples", self.samples, 1)):
             if isinstance(value, bool) or not isinstance(value, Integral) or value < low:
                 raise ConfigError(f"{label}: expected an integer >= {low}, found {value!r}")
+        if self.sampling not in SAMPLINGS:
+            raise ConfigError(f"[sweep] sampling: expected one of {', '.join(map(repr, SAMPLINGS))}, "
+                              f"found {self.sampling!r}")
+        if not isinstance(self.per_point, bool):
+            raise ConfigError(f"[sweep] per_point: expected true or false, found {self.per_point!r}")
         if not self.grid and not self.random:
             raise ConfigError(f"sweep {self.name!r}: expected at least one [grid] or [random] key, "
                               f"found none (nothing to sweep)")
@@ -232,10 +265,11 @@ class SweepSpec:
             raise ConfigError(f"{source}: unknown section(s) {', '.join(map(repr, unknown))}; "
                               f"expected some of 'sweep', 'grid', 'random', 'fixed'")
         sweep = _table(data, "sweep", source)
-        bad = sorted(set(sweep) - {"name", "seed", "batch_size"})
+        bad = sorted(set(sweep) - {"name", "seed", "batch_size", "sampling", "per_point"})
         if bad:
             raise ConfigError(f"{source}: [sweep] unknown key(s) {', '.join(map(repr, bad))}; "
-                              f"expected some of 'name', 'seed', 'batch_size'")
+                              f"expected some of 'name', 'seed', 'batch_size', 'sampling', "
+                              f"'per_point'")
         if "name" not in sweep:
             raise ConfigError(f"{source}: [sweep] name: expected a string, found no name")
 
@@ -280,7 +314,8 @@ class SweepSpec:
 
         used = [k for k, _ in grid] + [k for k, _ in random] + [k for k, _ in fixed]
         key_info = tuple((k, _TYPES[types[k][0]], types[k][1]) for k in used)
-        kwargs = {k: sweep[k] for k in ("seed", "batch_size") if k in sweep}
+        kwargs = {k: sweep[k] for k in ("seed", "batch_size", "sampling", "per_point")
+                  if k in sweep}
         try:
             return cls(name=sweep["name"], grid=tuple(grid), random=tuple(random),
                        samples=1 if samples is None else samples, fixed=tuple(fixed),
@@ -300,13 +335,22 @@ class SweepSpec:
         return self.swept_keys + tuple(k for k, _ in self.fixed)
 
     @property
+    def n_grid(self) -> int:
+        """Number of grid points (1 without a ``[grid]`` table)."""
+        return math.prod(len(v) for _, v in self.grid)
+
+    @property
     def n_runs(self) -> int:
         """Number of runs (grid points x samples)."""
-        return math.prod(len(v) for _, v in self.grid) * self.samples
+        return self.n_grid * self.samples
 
     def to_dict(self) -> dict:
         """The specification as JSON-compatible nested dicts (the TOML layout)."""
         out = {"sweep": {"name": self.name, "seed": self.seed, "batch_size": self.batch_size}}
+        if self.sampling != "random":
+            out["sweep"]["sampling"] = self.sampling
+        if self.per_point:
+            out["sweep"]["per_point"] = True
         if self.grid:
             out["grid"] = {k: list(v) for k, v in self.grid}
         if self.random:
@@ -315,27 +359,67 @@ class SweepSpec:
             out["fixed"] = dict(self.fixed)
         return out
 
+    @property
+    def n_points(self) -> int:
+        """Number of distinct random points: ``samples``, or ``n_grid * samples`` per point."""
+        return self.samples * (self.n_grid if self.per_point else 1)
+
     def random_sample(self, s: int) -> dict:
-        """Values of the random keys in sample ``s`` (depends only on seed, s and each key)."""
+        """Values of the random keys at point ``s`` (``sampling = "random"``: depends only on
+        seed, s and each key; otherwise point ``s`` of the seeded design of :attr:`n_points`)."""
+        if isinstance(s, bool) or not isinstance(s, Integral) or s < 0 or (
+                self.sampling != "random" and s >= self.n_points):
+            limit = "" if self.sampling == "random" else f" below {self.n_points}"
+            raise ConfigError(f"sample: expected an integer >= 0{limit}, found {s!r}")
+        if self.sampling != "random":
+            return self._design()[int(s)]
         out = {}
         for key, dist in self.random:
             seq = np.random.SeedSequence(self.seed, spawn_key=(int(s), zlib.crc32(key.encode())))
             out[key] = dist.draw(np.random.default_rng(seq))
         return out
 
+    def _design(self) -> list[dict]:
+        """All points of the low-discrepancy design (scipy.stats.qmc), cached on the spec."""
+        cached = self.__dict__.get("_design_cache")
+        if cached is not None:
+            return cached
+        import warnings
+
+        from scipy.stats import qmc
+        d, n = len(self.random), self.n_points
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed))
+        if self.sampling == "sobol":
+            engine = qmc.Sobol(d, scramble=True, seed=rng)
+        elif self.sampling == "halton":
+            engine = qmc.Halton(d, scramble=True, seed=rng)
+        else:
+            engine = qmc.LatinHypercube(d, seed=rng)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)   # Sobol balance warning (n not 2^m)
+            u = engine.random(n)
+        pts = [{key: dist.from_unit(float(u[j, i])) for i, (key, dist) in enumerate(self.random)}
+               for j in range(n)]
+        object.__setattr__(self, "_design_cache", pts)
+        return pts
+
     def runs(self) -> list[RunItem]:
         """All runs in index order, each with its ``run_id`` and inputs."""
         grid_keys = [k for k, _ in self.grid]
-        samples = [self.random_sample(s) for s in range(self.samples)] if self.random else [{}]
+        if self.random and not self.per_point:
+            shared = [self.random_sample(s) for s in range(self.samples)]
         fixed = dict(self.fixed)
         seen: dict[str, int] = {}
         items = []
-        for point in itertools.product(*(v for _, v in self.grid)):
-            for s, rnd in enumerate(samples):
+        for g, point in enumerate(itertools.product(*(v for _, v in self.grid))):
+            for s in range(self.samples):
+                j = g * self.samples + s if self.per_point else s
+                rnd = ({} if not self.random else
+                       self.random_sample(j) if self.per_point else shared[s])
                 inputs = {**dict(zip(grid_keys, point)), **rnd, **fixed}
                 run_id = _run_id(inputs, seen)
                 items.append(RunItem(index=len(items), run_id=run_id,
-                                     sample=s if self.random else None, inputs=inputs))
+                                     sample=j if self.random else None, inputs=inputs))
         return items
 
 

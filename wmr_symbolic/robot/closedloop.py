@@ -13,51 +13,22 @@ horizon (:meth:`WMRClosedLoop.simulate`); an adaptive CVODES mode
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
-from wmr_symbolic.engines.basis import quadratic_basis
-from wmr_symbolic.engines.observer import DisturbanceObserver
+from wmr_symbolic.core.checks import as_array
+from wmr_symbolic.robot.control import control_interface, controller_parts
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.results import SimulationResult
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
 MONITOR = ("tau", "u_r", "x", "d_hat", "det_kappa", "omega")
-
-
-def controller_parts(cfg: ScenarioConfig):
-    """ADP engine and observer of the nominal model for ``cfg`` (built from CasADi symbols)."""
-    model = build_model()
-    p_nom = ca.DM(cfg.params.vector())
-    x = ca.SX.sym("x", 4)
-    omega = ca.SX.sym("omega")
-    f = model.f(x, omega, p_nom)
-    g_u = model.g_u(x, p_nom)
-    system = ControlAffineSystem(x=x, f=f, g=g_u, w=omega, w_name="omega")
-    c = cfg.controller
-    settings = ADPSettings(Q=c.Q, R=c.R, alpha1=c.alpha1, alpha2=c.alpha2,
-                           probe_amplitude=c.probe_amplitude, probe_frequencies=c.probe_frequencies,
-                           probe_t_end=c.probe_t_end, stabilizing_switch=c.stabilizing_switch,
-                           weight_bound=c.weight_bound)
-    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=settings)
-    g_d = np.vstack([np.zeros((2, 2)), np.eye(2)])
-    if c.compensate_nominal:
-        # observer model ẋ = f + g_d d_nominal + g_u u + g_d d_rest: d_nominal enters as a
-        # measured signal, the observer estimates d_rest only
-        w_obs = ca.SX.sym("w_obs", 3)
-        f_obs = ca.substitute(f, omega, w_obs[0]) + ca.mtimes(ca.DM(g_d), w_obs[1:3])
-        g_obs = g_u
-        obs_system = ControlAffineSystem(x=x, f=f_obs, g=g_obs, w=w_obs, w_name="w_obs")
-    else:
-        obs_system = system
-    observer = DisturbanceObserver(system=obs_system, g_d=g_d, gain=c.observer_gain)
-    return adp, observer
 
 
 @dataclass(frozen=True)
@@ -80,8 +51,8 @@ class WMRClosedLoop:
         or NMPC law); the critic is then frozen.
     jit : bool
         Compile the RK4 step to native code with CasADi's JIT (the system C compiler ``cc`` via
-        CasADi's "shell" compiler, ``-O1``; about 0.5 s once, then ~10x faster than CasADi's
-        virtual machine).  ``False`` uses the virtual machine.  A missing compiler is an error,
+        CasADi's "shell" compiler, ``-O1``, or ``-O0`` for large steps, see
+        :attr:`LARGE_STEP`; about 0.5 s once, then ~10x faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A missing compiler is an error,
         not a silent fallback.
     """
 
@@ -91,6 +62,20 @@ class WMRClosedLoop:
     JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_name": "wmr_jit_closed_loop",
                    "jit_temp_suffix": True,
                    "jit_options": {"flags": ["-O1"], "verbose": False}}
+
+    #: Above this many SX instructions the step is compiled with ``-O0`` instead of ``-O1``:
+    #: gcc's optimiser costs far more than it saves on the large steps of the ``learned``
+    #: preset (24 extrapolation points, 36,691 instructions: -O1 builds in 14 s and runs 30 s of
+    #: closed loop in 1.4 s, -O0 builds in 2.3 s and runs it in 2.0 s); the paper's step
+    #: (~2,000 instructions) keeps -O1.
+    LARGE_STEP = 10_000
+
+    @classmethod
+    def jit_options(cls, n_instructions: int) -> dict:
+        """:attr:`JIT_OPTIONS` with the optimisation level for a step of this size."""
+        level = "-O0" if n_instructions > cls.LARGE_STEP else "-O1"
+        return {**cls.JIT_OPTIONS, "jit_options": {**cls.JIT_OPTIONS["jit_options"],
+                                                   "flags": [level]}}
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None):
         if not isinstance(config, ScenarioConfig):
@@ -106,6 +91,8 @@ class WMRClosedLoop:
         self.policy = policy
         self.model = build_model()
         self.adp, self.observer = controller_parts(config)
+        #: measurement and compensation, shared with every other closed loop of the toolkit
+        self.interface = control_interface(config, self.observer)
         self.fns = self._build()
 
     # ------------------------------------------------------------------ construction
@@ -115,29 +102,17 @@ class WMRClosedLoop:
         ``controller(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)`` with
         ``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)`` (pose, pose rate, wheel speeds).
         """
-        cfg, m = self.config, self.model
-        p_nom = ca.DM(cfg.params.vector())
+        cfg = self.config
         meas = ca.SX.sym("meas", 8)
         ref = ca.SX.sym("ref", 6)
         W = ca.SX.sym("W", 10)
         eta = ca.SX.sym("eta", 2)
         t = ca.SX.sym("t")
-        x = m.error_state_from_pose(meas[0:3], meas[3:6], ref, p_nom)
-        omega = meas[5]
+        x, omega, u_d, d_hat, w_obs = self.interface(meas, ref, eta)
         if self.policy is None:
             u_r = self.adp.policy(x, W, omega)
         else:
             u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
-        w_obs = omega
-        d_hat = self.observer.d_hat(x, eta)
-        d_comp = d_hat
-        if cfg.controller.compensate_nominal:
-            # u_d = −Z⁻¹(d_nominal + d̂): the known part from the model, the rest observed
-            xp_meas = ca.vertcat(meas[0:3], meas[6:8])
-            d_nom = m.d_nominal(xp_meas, ref, p_nom)
-            w_obs = ca.vertcat(omega, d_nom)
-            d_comp = d_hat + d_nom
-        u_d = self.observer.compensation(x, d_comp, w_obs)
         tau = u_r + u_d + self.adp.probe(t)
         learning = cfg.controller.learning and self.policy is None
         W_dot = self.adp.weight_rate(x, W, omega) if learning else ca.SX.zeros(10)
@@ -195,8 +170,39 @@ class WMRClosedLoop:
         k4, _ = rhs(z + dt * k3, t + dt)
         z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
-                           ["z_next", "monitor"], self.JIT_OPTIONS if self.jit else {})
+                           ["z_next", "monitor"])
+        if self.jit:
+            step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
+                               ["z_next", "monitor"], self.jit_options(step.n_instructions()))
         return StepFunctions(rhs=rhs, step=step, signals=signals)
+
+    def with_initial_state(self, *, pose0=None, W0=None) -> "WMRClosedLoop":
+        """The same compiled loop from another initial pose and/or critic weights.
+
+        The initial state is an input of the compiled step, so nothing is rebuilt or
+        recompiled: the returned loop shares :attr:`fns` and differs only in ``config.pose0``
+        and ``config.W0`` (which its results record).
+
+        Parameters
+        ----------
+        pose0 : array_like, shape (3,), optional
+            Initial pose (x_M, y_M, θ) [m, m, rad].
+        W0 : array_like, shape (10,), optional
+            Initial critic weights.
+
+        Returns
+        -------
+        WMRClosedLoop
+        """
+        changes = {}
+        if pose0 is not None:
+            changes["pose0"] = tuple(float(v) for v in as_array(pose0, "pose0", (3,)))
+        if W0 is not None:
+            changes["W0"] = tuple(float(v) for v in as_array(W0, "W0", (10,)))
+        other = copy.copy(self)
+        other.__dict__.pop("horizon", None)
+        other.config = replace(self.config, **changes)
+        return other
 
     def z0(self) -> np.ndarray:
         """Initial simulation state (pose, wheel speeds, W0, η0 so that d̂(0) = d_hat0, J = 0)."""
@@ -222,6 +228,19 @@ class WMRClosedLoop:
         The horizon is evaluated in chunks of at most 5000 steps (one compiled ``mapaccum`` per
         chunk length) so that a progress callback can be called; failure checks run on every
         sample afterwards.
+        """
+        Z, MON, wall = self.trajectory(progress=progress)
+        return SimulationResult.from_run(loop=self, Z=Z, MON=MON, wall_time=wall, method="rk4")
+
+    def trajectory(self, *, progress=None) -> tuple[np.ndarray, np.ndarray, float]:
+        """The raw fixed-step run of :meth:`simulate`, without its result object.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray, float)
+            ``Z`` (NZ, K) simulation states from t = 0 (it ends early at the first non-finite
+            chunk; :func:`~wmr_symbolic.robot.results.check_failures` finds the failure),
+            ``MON`` (12, K - 1) monitor per step and the wall-clock time [s].
         """
         cfg = self.config
         steps, dt = cfg.steps, cfg.dt
@@ -249,7 +268,7 @@ class WMRClosedLoop:
         wall = time.perf_counter() - t0
         Z = np.hstack([z_init[:, None]] + zs)
         MON = np.hstack(mons)
-        return SimulationResult.from_run(loop=self, Z=Z, MON=MON, wall_time=wall, method="rk4")
+        return Z, MON, wall
 
     def simulate_cvodes(self, *, t_final=None, rtol=1e-9, atol=1e-9, samples=None):
         """Adaptive-step reference solution (CVODES) sampled on the fixed-step grid.

@@ -7,6 +7,7 @@ and overrides any key.  Unknown keys are rejected by name.
 TOML layout (every key optional except where noted)::
 
     base = "circle_disturbed"        # built-in scenario to start from (default: line_nominal)
+    preset = "paper" | "learned"     # controller preset (PRESETS), applied before the overrides
     name = "my_run"
     t_final = 30.0                   # [s]
     dt = 0.001                       # [s] fixed step (1 kHz)
@@ -16,6 +17,9 @@ TOML layout (every key optional except where noted)::
     [controller]  Q_diag = [4 values], R_diag = [2 values], alpha1, alpha2, observer_gain,
                   compensate_nominal, stabilizing_switch, probe_amplitude, probe_frequencies,
                   probe_t_end, weight_bound, torque_bound, kappa_margin
+    [controller.extrapolation]  Bellman-error extrapolation (ExtrapolationSettings keys:
+                  region, radius, n_points, seed, symmetric, points, offsets, gain, rate,
+                  normalization, regularization, trajectory_term); absent = the paper's (18)
     [disturbance] tau_d = [amp_R, amp_L], tau_d_frequency, slip_long = [amp_R, amp_L],
                   slip_lat, slip_frequency, onset
     [params]      robot parameters of the controller's nominal model (WMRParams keys)
@@ -32,6 +36,7 @@ import numpy as np
 from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
+from wmr_symbolic.engines.adp import ExtrapolationSettings
 from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 
@@ -144,6 +149,22 @@ class DisturbanceSpec:
         return slip_rate, slip_acc, tau_d
 
 
+def extrapolation_from_mapping(table, *, where: str) -> ExtrapolationSettings:
+    """``ExtrapolationSettings`` from a TOML table; unknown keys are rejected by name."""
+    _check_keys(table, {f.name for f in fields(ExtrapolationSettings)}, where)
+    try:
+        return ExtrapolationSettings(**table)
+    except (ParameterError, WMRTypeError) as exc:
+        raise type(exc)(f"{where}: {exc}") from None
+
+
+def _extrapolation_dict(e: ExtrapolationSettings | None):
+    if e is None:
+        return None
+    d = {f.name: getattr(e, f.name) for f in fields(e)}
+    return {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+
+
 @dataclass(frozen=True, kw_only=True)
 class ControllerSettings:
     """ADP + observer settings of the WMR closed loop.
@@ -165,6 +186,11 @@ class ControllerSettings:
         Options of :class:`wmr_symbolic.engines.adp.ADPSettings` beyond the paper (off by default).
     learning : bool
         False freezes the critic (Ẇ = 0): the policy (19) with fixed weights W0.
+    extrapolation : wmr_symbolic.engines.adp.ExtrapolationSettings or None
+        Beyond the paper: model-based Bellman-error extrapolation with a Gauss–Newton gain
+        (issue 9; see :mod:`wmr_symbolic.engines.adp`).  None (default) is the paper's (18)
+        alone.  In TOML a ``[controller.extrapolation]`` table with the keys of
+        ``ExtrapolationSettings`` (points and offsets as arrays of rows).
     torque_bound : float
         A run stops with status ``torque_bound`` when |τ_i| exceeds this [N m].
     kappa_margin : float
@@ -184,6 +210,7 @@ class ControllerSettings:
     probe_t_end: float = 0.0
     weight_bound: float | None = None
     learning: bool = True
+    extrapolation: ExtrapolationSettings | None = None
     torque_bound: float = 100.0
     kappa_margin: float = 0.01
 
@@ -217,6 +244,19 @@ class ControllerSettings:
                            check_real(self.torque_bound, "controller.torque_bound", positive=True))
         object.__setattr__(self, "kappa_margin",
                            check_real(self.kappa_margin, "controller.kappa_margin", positive=True))
+        if self.extrapolation is not None:
+            e = self.extrapolation
+            if isinstance(e, dict):
+                e = extrapolation_from_mapping(e, where="controller.extrapolation")
+            if not isinstance(e, ExtrapolationSettings):
+                raise WMRTypeError("controller.extrapolation: expected ExtrapolationSettings, a "
+                                   f"table or None, found {type(e).__name__}")
+            for nm in ("centre", "points", "offsets"):
+                a = getattr(e, nm)
+                if a is not None and np.shape(a)[-1] != 4:
+                    raise ParameterError(f"controller.extrapolation.{nm}: expected rows of 4 "
+                                         f"error-state values, found shape {np.shape(a)}")
+            object.__setattr__(self, "extrapolation", e)
 
     @property
     def Q(self) -> np.ndarray:
@@ -249,10 +289,13 @@ class ScenarioConfig:
     disturbance: DisturbanceSpec = field(default_factory=DisturbanceSpec)
     params: WMRParams = field(default_factory=WMRParams)
     plant_scale: tuple = ()   # ((name, factor), ...)
+    preset: str = "paper"
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"name: expected a non-empty string, found {self.name!r}")
+        if self.preset not in PRESETS:
+            raise ConfigError(f"preset: expected one of {', '.join(PRESETS)}, found {self.preset!r}")
         object.__setattr__(self, "t_final", check_real(self.t_final, "t_final", positive=True))
         object.__setattr__(self, "dt", check_real(self.dt, "dt", positive=True))
         steps = round(self.t_final / self.dt)
@@ -281,9 +324,52 @@ class ScenarioConfig:
         return self.params.replace(**{k: getattr(self.params, k) * v for k, v in self.plant_scale})
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        d = asdict(replace(self, controller=replace(self.controller, extrapolation=None)))
+        d["controller"]["extrapolation"] = _extrapolation_dict(self.controller.extrapolation)
         d["plant_scale"] = dict(self.plant_scale)
         return d
+
+
+#: Extrapolation of the ``learned`` preset, chosen on the nominal scenarios (compare study,
+#: ``reports/compare/compare.md``): 24 points in mirror pairs in a box of radius 0.02 about
+#: x = 0 and a Gauss–Newton rate of 10 1/s.
+#:
+#: * radius 0.02: the fitted quadratic critic is then the LQR value function to within ~2 %
+#:   (the fit is over the box; 0.1 gives 6 %, the unit box 19 %), which is what the target
+#:   "frozen learned policy <= 1.02 J*" needs;
+#: * 24 points = 12 mirror pairs for 10 weights: the rank condition with a margin (12 points,
+#:   6 pairs, left the information matrix singular and the run at 1.5 J*); more points only
+#:   cost compile time (the step grows linearly with them);
+#: * rate 10 1/s: the weights are within 5 % of LQR's after ~0.3 s, before most of the
+#:   transient cost accrues (rate 2: 1.07 J* with learning on, rate 5: 1.03, rate 10: 1.02);
+#:   α dt = 0.01 at the 1 kHz RK4 step.
+LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0,
+                                              symmetric=True, gain="gauss_newton", rate=10.0)
+
+#: Controller presets: name -> (description, controller changes).  ``paper`` is the paper's law
+#: (18) with its gains, as every built-in scenario; ``learned`` adds Bellman-error
+#: extrapolation with a least-squares gain (issue 9), everything else unchanged.
+PRESETS = {
+    "paper": ("the paper's update law (18) and gains", {"extrapolation": None}),
+    "learned": ("law (18) + model-based Bellman-error extrapolation, Gauss-Newton gain "
+                "(24 points, box radius 0.02, rate 10 1/s)",
+                {"extrapolation": LEARNED_EXTRAPOLATION}),
+}
+
+
+def with_preset(cfg: ScenarioConfig, preset: str) -> ScenarioConfig:
+    """``cfg`` with the controller preset ``preset`` (see :data:`PRESETS`).
+
+    The ``learned`` variant of a scenario is named ``<name>_learned``, so that its reports do
+    not overwrite the paper's.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
+    name = cfg.name.removesuffix("_learned")
+    if preset != "paper":
+        name = f"{name}_{preset}"
+    return replace(cfg, name=name, preset=preset,
+                   controller=replace(cfg.controller, **PRESETS[preset][1]))
 
 
 def _disturbed() -> DisturbanceSpec:
@@ -307,8 +393,8 @@ def _builtin():
 #: Built-in scenarios: {line, circle, switch} × {nominal, disturbed}.
 BUILTIN: dict[str, ScenarioConfig] = _builtin()
 
-_TOP_KEYS = {"base", "name", "t_final", "dt", "reference", "initial", "controller", "disturbance",
-             "params", "plant_scale"}
+_TOP_KEYS = {"base", "preset", "name", "t_final", "dt", "reference", "initial", "controller",
+             "disturbance", "params", "plant_scale"}
 _INITIAL_KEYS = {"pose": "pose0", "wheel_speeds": "wheel_speeds0", "weights": "W0",
                  "d_hat": "d_hat0"}
 
@@ -329,6 +415,8 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
     if base_name not in BUILTIN:
         raise ConfigError(f"{source}: base: expected one of {', '.join(BUILTIN)}, found {base_name!r}")
     cfg = BUILTIN[base_name]
+    if "preset" in data:
+        cfg = with_preset(cfg, data["preset"])
     changes = {}
     for key in ("name", "t_final", "dt"):
         if key in data:
@@ -338,8 +426,12 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
     for key, cls in sub.items():
         if key in data:
             _check_keys(data[key], {f.name for f in fields(cls)}, f"{source}: [{key}]")
+            table = dict(data[key])
+            if key == "controller" and isinstance(table.get("extrapolation"), dict):
+                table["extrapolation"] = extrapolation_from_mapping(
+                    table["extrapolation"], where=f"{source}: [controller.extrapolation]")
             try:
-                changes[key] = replace(getattr(cfg, key), **data[key])
+                changes[key] = replace(getattr(cfg, key), **table)
             except TypeError as exc:
                 raise ConfigError(f"{source}: [{key}]: {exc}") from None
     if "initial" in data:
@@ -352,7 +444,7 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
         _check_keys(data["plant_scale"], set(PARAM_NAMES), f"{source}: [plant_scale]")
         changes["plant_scale"] = tuple(data["plant_scale"].items())
     if "name" not in changes:
-        changes["name"] = cfg.name if not (set(data) - {"base"}) else f"{cfg.name}_custom"
+        changes["name"] = cfg.name if not (set(data) - {"base", "preset"}) else f"{cfg.name}_custom"
     return replace(cfg, **changes)
 
 

@@ -39,34 +39,46 @@ def bench_closed_loop(*, scenario: str = "circle_disturbed", repeats: int = 5) -
     return out
 
 
-def bench_compare(*, scenario: str = "line_nominal", steps: int = 20) -> dict:
-    """Timings for ``wmr bench``: long-horizon ``J*`` and warm-started RHC steps.
+def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
+    """NMPC step times on the WMR benchmark problem, every mode in one run, and ``J*``.
+
+    Each receding-horizon mode runs ``steps`` samples of the closed loop on the prediction
+    model from the scenario's own initial state (same horizon and interval as ``wmr compare``):
+    the real-time iteration (:class:`~wmr_symbolic.engines.rti.RealTimeNMPC`, HPIPM) with a
+    compiled linearisation and in CasADi's virtual machine, and the converged NLP of every
+    sample with each solver of :data:`~wmr_symbolic.engines.nmpc.AVAILABLE_SOLVERS` (IPOPT
+    first).  Ratios are IPOPT's median step over the mode's, measured in this run.
 
     Parameters
     ----------
     scenario : str
         Built-in scenario.
     steps : int
-        RHC steps timed per solver (on the prediction model itself).
+        RHC samples timed per mode (the first, cold one is reported apart).
 
     Returns
     -------
     dict
-        ``J_star_horizon_s``, ``J_star_intervals``, ``J_star_build_time_s``,
-        ``J_star_solve_time_s`` (target <= 1 s), ``J_star``, and per solver
-        ``rhc_<solver>_step_time_median_s`` (target <= 20 ms for ipopt), ``..._max_s``,
-        ``..._iterations_mean``, ``..._build_time_s`` or ``rhc_<solver>_error``.
+        ``J_star_*`` (long horizon, IPOPT, warm started from the LQR closed loop) and per mode
+        ``rhc_<mode>``: ``step_median_s``, ``step_p95_s``, ``first_s``, ``iterations_mean``,
+        ``build_s``, ``closed_loop_cost`` (on the prediction model), ``speedup_vs_ipopt``
+        (or ``error``).
     """
+    from dataclasses import replace
+
     from wmr_symbolic.core.errors import ConfigError, NumericalFailure
-    from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS, NMPCSettings
-    from wmr_symbolic.engines.rhc import RecedingHorizonNMPC
+    from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS
     from wmr_symbolic.robot.scenarios import BUILTIN
     from wmr_symbolic.studies.benchmark_problem import (
         CompareSettings,
         OptimalCostSolver,
         benchmark_model,
         lqr_design,
+        lqr_guess,
+        lqr_rollout_function,
+        singularity_bound,
     )
+    from wmr_symbolic.studies.compare import rhc_controller
     if scenario not in BUILTIN:
         raise ConfigError(f"scenario: expected one of {', '.join(BUILTIN)}, found {scenario!r}")
     cfg = BUILTIN[scenario]
@@ -79,34 +91,47 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 20) -> dict:
     oc = sol.solve(s0)
     out = {"J_star_horizon_s": cfg.t_final, "J_star_intervals": sol.settings.intervals,
            "J_star_build_time_s": sol.build_time, "J_star_solve_time_s": oc.solve_time,
-           "J_star": oc.cost, "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval}
-    P_aug = np.zeros((6, 6))
-    P_aug[:4, :4] = design.P
+           "J_star_iterations": oc.iterations, "J_star": oc.cost,
+           "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval, "rhc_steps": steps}
     N = int(round(st.rhc_horizon / st.interval))
-    for solver in AVAILABLE_SOLVERS:
-        key = f"rhc_{solver}"
+    rollout = lqr_rollout_function(bm, design, N=N, h=st.interval, substeps=st.substeps)
+    modes = [(f"exact_{solver}", replace(st, rhc_mode="exact", solver=solver), True)
+             for solver in AVAILABLE_SOLVERS]
+    modes += [("rti_compiled", replace(st, rhc_mode="rti"), True),
+              ("rti_vm", replace(st, rhc_mode="rti"), False)]
+    for label, mst, compiled in modes:
+        key = f"rhc_{label}"
         try:
             t0 = time.perf_counter()
-            ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
-                                       settings=NMPCSettings(horizon=N * st.interval, intervals=N,
-                                                             substeps=st.substeps, solver=solver,
-                                                             tol=st.tol, sqp_convexify=(
-                                                                 "regularize" if solver == "sqpmethod"
-                                                                 else None)))
-            out[f"{key}_build_time_s"] = time.perf_counter() - t0
-            s = s0.copy()
+            ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=mst, compile=compiled)
+            build = time.perf_counter() - t0
+            X, U = lqr_guess(rollout, s0, h=st.interval, lower=singularity_bound(cfg)[0])
+            ctrl.initialize(x=X, u=U)
+            s, J = s0.copy(), 0.0
             for _ in range(steps):
                 u = ctrl.step(x=s)
-                s = np.array(ctrl.ocp.interval(s, u, np.zeros(0))[0]).ravel()
+                xf, q = ctrl_interval(ctrl)(s, u, np.zeros(0))
+                s, J = np.array(xf).ravel(), J + float(q)
         except (NumericalFailure, RuntimeError, ValueError) as exc:
-            out[f"{key}_error"] = " ".join(str(exc).split())
+            out[key] = {"error": " ".join(str(exc).split())}
             continue
         times = np.array([h.solve_time for h in ctrl.history])
-        out[f"{key}_first_s"] = float(times[0])
-        out[f"{key}_step_time_median_s"] = float(np.median(times[1:]))
-        out[f"{key}_step_time_max_s"] = float(times[1:].max())
-        out[f"{key}_iterations_mean"] = float(np.mean([h.iterations for h in ctrl.history[1:]]))
+        out[key] = {"build_s": build, "first_s": float(times[0]),
+                    "step_median_s": float(np.median(times[1:])),
+                    "step_p95_s": float(np.percentile(times[1:], 95)),
+                    "iterations_mean": float(np.mean([h.iterations for h in ctrl.history[1:]])),
+                    "closed_loop_cost": J,
+                    "failed_steps": int(sum(not h.success for h in ctrl.history))}
+    ref = out.get("rhc_exact_ipopt", {}).get("step_median_s")
+    for key, v in out.items():
+        if key.startswith("rhc_") and isinstance(v, dict) and "step_median_s" in v and ref:
+            v["speedup_vs_ipopt"] = ref / v["step_median_s"]
     return out
+
+
+def ctrl_interval(ctrl):
+    """The interval function ``(x, u, w) -> (x_next, q)`` of an RHC controller."""
+    return ctrl.ocp.interval if hasattr(ctrl, "ocp") else ctrl.interval
 
 
 def run_all(*, quiet: bool = False) -> dict:
@@ -114,7 +139,8 @@ def run_all(*, quiet: bool = False) -> dict:
 
     from wmr_symbolic.robot.baseline import bench_baseline
     from wmr_symbolic.robot.scenarios import BUILTIN
-    from wmr_symbolic.studies.c_folder import bench_codegen
+    from wmr_symbolic.studies.c_folder import bench_codegen, bench_codegen_options
+    from wmr_symbolic.studies.roa import bench_roa
     from wmr_symbolic.studies.robustness import bench_sweep
 
     def say(msg):
@@ -127,12 +153,16 @@ def run_all(*, quiet: bool = False) -> dict:
     res["closed_loop"] = bench_closed_loop()
     say("closed loop baseline (numpy + scipy solve_ivp)")
     res["baseline"] = bench_baseline(BUILTIN["circle_disturbed"])
-    say("NMPC")
+    say("NMPC (every mode, same problem, same run)")
     res["nmpc"] = bench_compare()
     say("C code")
     res["codegen"] = bench_codegen()
-    say("sweep scaling")
+    say("C code options")
+    res["codegen_options"] = bench_codegen_options()
+    say("sweep: batched runs per core and scaling")
     res["sweep"] = bench_sweep()
+    say("region-of-attraction maps + Monte Carlo (wmr roa)")
+    res["roa"] = bench_roa()
     return res
 
 

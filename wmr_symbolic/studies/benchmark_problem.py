@@ -42,6 +42,7 @@ doubling check ``J*(2T)`` and the discretisation gap ``J*(h) - J*(h/2)`` bound i
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 
@@ -63,7 +64,7 @@ from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 __all__ = ["CompareSettings", "EXTRA_POSES", "BenchmarkModel", "benchmark_model",
            "reference_yaw_rate", "LQRDesign", "lqr_design", "OptimalCost", "OptimalCostSolver",
-           "optimal_cost"]
+           "optimal_cost", "singularity_bound", "heading_guess", "problem_key", "lqr_rollout_function", "lqr_guess"]
 
 #: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad].
 EXTRA_POSES = ((0.4, -0.3, 0.3), (-0.3, 0.4, -0.4))
@@ -81,8 +82,12 @@ class CompareSettings:
         RK4 steps per interval in the prediction model.
     rhc_horizon : float
         Receding-horizon prediction horizon [s] (LQR terminal cost).
+    rhc_mode : str
+        Receding-horizon NMPC of the comparison: ``"rti"`` (default: the real-time iteration,
+        one Gauss-Newton QP per sample, :mod:`wmr_symbolic.engines.rti`) or ``"exact"`` (the
+        NLP of every sample solved to convergence by ``solver``).
     solver : str
-        NLP solver of the RHC (``J*`` always uses IPOPT).
+        NLP solver of the ``"exact"`` RHC (``J*`` always uses IPOPT).
     tol : float
         NLP tolerance.
     eps : float
@@ -97,11 +102,19 @@ class CompareSettings:
         Estimate the discretisation gap by a solve at ``h/2`` (scenario's own x0 only).
     seed : int
         Seed of the HJB sample set.
+    study_scenario : str or None
+        Scenario whose report gets the horizon and sample-time study of the NMPC
+        (:func:`wmr_symbolic.studies.compare.horizon_study`); None: no study.
+    study_horizons, study_samples : tuple of float
+        Horizons H and sample times h of the study [s] (pairs with H a multiple of h).
+    study_t_final : float
+        Closed-loop horizon of the study runs [s].
     """
 
     interval: float = 0.1
     substeps: int = 2
     rhc_horizon: float = 2.0
+    rhc_mode: str = "rti"
     solver: str = "ipopt"
     tol: float = 1e-8
     eps: float = 1e-9
@@ -110,6 +123,10 @@ class CompareSettings:
     slice_points: int = 7
     gap_check: bool = True
     seed: int = 0
+    study_scenario: str | None = "line_nominal"
+    study_horizons: tuple = (0.4, 1.0, 2.0, 4.0)
+    study_samples: tuple = (0.05, 0.1, 0.2)
+    study_t_final: float = 10.0
 
     def __post_init__(self):
         for nm in ("interval", "rhc_horizon", "tol", "eps"):
@@ -121,6 +138,16 @@ class CompareSettings:
                                                                 nonnegative=True, integer=True)))
         object.__setattr__(self, "seed", int(check_real(self.seed, "seed", nonnegative=True,
                                                         integer=True)))
+        for nm in ("study_horizons", "study_samples"):
+            vals = tuple(check_real(v, nm, positive=True) for v in getattr(self, nm))
+            object.__setattr__(self, nm, vals)
+        object.__setattr__(self, "study_t_final",
+                           check_real(self.study_t_final, "study_t_final", positive=True))
+        if self.study_scenario is not None and not isinstance(self.study_scenario, str):
+            raise WMRTypeError(f"study_scenario: expected a scenario name or None, found "
+                               f"{self.study_scenario!r}")
+        if self.rhc_mode not in ("rti", "exact"):
+            raise ParameterError(f"rhc_mode: expected 'rti' or 'exact', found {self.rhc_mode!r}")
         if self.solver not in AVAILABLE_SOLVERS:
             raise ParameterError(f"solver: expected one of {AVAILABLE_SOLVERS}, found {self.solver!r}")
         poses = []
@@ -382,7 +409,8 @@ class OptimalCostSolver:
         self.cfg = cfg
         N = int(round(horizon / interval))
         self.settings = NMPCSettings(horizon=N * interval, intervals=N, substeps=substeps,
-                                     solver=solver, tol=tol, max_iter=500, expand=False)
+                                     solver=solver, tol=tol, max_iter=500, expand=False,
+                                     x_lb=singularity_bound(cfg))
         P_aug = np.zeros((6, 6))
         P_aug[:4, :4] = design.P
         self.P_aug = P_aug
@@ -394,6 +422,9 @@ class OptimalCostSolver:
         self.build_time = time.perf_counter() - t0
         self._q = _exact_cost_fn(bm.F, bm.Q_aug[:4, :4], self.R, self.settings.dt,
                                  substeps).map(N)
+        self._memo: dict = {}
+        self._rollout = lqr_rollout_function(bm, design, N=N, h=self.settings.dt,
+                                             substeps=substeps)
 
     def exact_parts(self, res) -> tuple[float, float]:
         """Running cost with ``eps = 0`` and terminal cost of an OCP solution."""
@@ -402,18 +433,121 @@ class OptimalCostSolver:
         return float(q.sum()), float(xN @ self.P_aug[:4, :4] @ xN)
 
     def solve(self, s0, *, z0=None) -> OptimalCost:
-        """Solve from ``s0`` (6,); raises ``NumericalFailure`` if IPOPT fails."""
+        """Solve from ``s0`` (6,); raises ``NumericalFailure`` if IPOPT fails.
+
+        Solutions from the default initial guess are remembered per ``s0``: the same problem
+        from the same state (e.g. a nominal and a disturbed scenario, which share the
+        benchmark problem) is solved once.
+        """
         s0 = as_array(s0, "s0", (6,))
+        key = tuple(float(v) for v in s0)
+        if z0 is None and key in self._memo:
+            return self._memo[key]
+        out = self._solve(s0, z0=z0)
         if z0 is None:
-            N = self.settings.intervals
-            z0 = self.ocp.pack(heading_guess(self.bm, self.cfg, s0, N, self.settings.dt),
-                               np.zeros((N, 2)))
+            self._memo[key] = out
+        return out
+
+    def _solve(self, s0, *, z0=None) -> OptimalCost:
+        if z0 is None:  # warm start from the LQR closed loop on the prediction model
+            z0 = self.ocp.pack(*lqr_guess(self._rollout, s0, h=self.settings.dt,
+                                          lower=singularity_bound(self.cfg)[0]))
         res, _ = self.ocp.solve(x0=s0, z0=z0, raise_on_failure=True)
         run, term = self.exact_parts(res)
         return OptimalCost(cost=run + term, running_cost=run, terminal_cost=term,
                            regularization=res.cost - run - term, horizon=self.settings.horizon,
                            interval=self.settings.dt, status=res.status, iterations=res.iterations,
                            solve_time=res.solve_time, build_time=self.build_time, result=res)
+
+
+def singularity_bound(cfg: ScenarioConfig) -> tuple:
+    """Lower bounds on ``s = (x, theta, t)`` that keep the OCP away from κ's singular set.
+
+    ``det κ = -r² (e_p1 + L) / (2b)`` vanishes on ``e_p1 + L = 0``, where the model (``κ⁻¹``,
+    ``Z⁻¹``) is undefined.  The OCP and the receding horizon therefore bound the state
+    component ``e_p1 = s[0]`` from below by ``kappa_margin - L`` (the margin at which a closed
+    loop stops with ``singular_kappa``), on every node after the first; the solver keeps its
+    iterates inside variable bounds, so no node is evaluated at the singularity.
+
+    Returns
+    -------
+    tuple of float, length 6
+        ``(kappa_margin - L, -inf, -inf, -inf, -inf, -inf)``.
+    """
+    lo = cfg.controller.kappa_margin - cfg.params.L
+    return (lo,) + (-np.inf,) * 5
+
+
+def lqr_rollout_function(bm: BenchmarkModel, design: LQRDesign, *, N: int, h: float,
+                         substeps: int = 2) -> ca.Function:
+    """``lqr_rollout(s0) -> (s (6 x N), u (2 x N))``: the LQR closed loop on the prediction model.
+
+    ``u_k = -K x_k`` held over each interval of length ``h``, ``s`` integrated by RK4 with
+    ``substeps`` steps per interval (the OCP's own discretisation), folded with ``mapaccum``.
+    """
+    s = ca.SX.sym("s", 6)
+    u = -ca.mtimes(ca.DM(design.K), s[0:4])
+    dt = h / substeps
+    x = s
+    for _ in range(substeps):
+        k1 = bm.F(x, u)
+        k2 = bm.F(x + dt / 2 * k1, u)
+        k3 = bm.F(x + dt / 2 * k2, u)
+        k4 = bm.F(x + dt * k3, u)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("lqr_interval", [s], [x, u], ["s"], ["s_next", "u"])
+    return step.mapaccum("lqr_rollout", int(N), [0], [0])
+
+
+def lqr_guess(rollout: ca.Function, s0, *, h: float, lower: float | None = None):
+    """Initial guess of the OCP from the LQR closed loop (:func:`lqr_rollout_function`).
+
+    Parameters
+    ----------
+    rollout : casadi.Function
+        From :func:`lqr_rollout_function` (N intervals of ``h``).
+    s0 : array_like, shape (6,)
+        Initial augmented state (x, theta, t).
+    h : float
+        Interval length [s].
+    lower : float, optional
+        Lower bound of ``e_p1`` (:func:`singularity_bound`): where the LQR closed loop would
+        cross it (or become non-finite) the guess holds the last state before it, with zero
+        control, so that the solver starts where the model is defined.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        Node states (N + 1, 6) and controls (N, 2).
+    """
+    s0 = as_array(s0, "s0", (6,))
+    X, U = rollout(s0)
+    X = np.hstack([s0[:, None], np.array(X)]).T
+    U = np.array(U).T
+    N = U.shape[0]
+    bad = ~np.all(np.isfinite(X), axis=1)
+    if lower is not None:
+        bad |= X[:, 0] < lower
+    if bad.any():
+        k = max(int(np.argmax(bad)), 1)
+        X[k:] = X[k - 1]
+        X[k:, 5] = s0[5] + np.arange(k, N + 1) * h
+        U[k - 1:] = 0.0
+    return X, U
+
+
+def problem_key(cfg: ScenarioConfig) -> str:
+    """What the benchmark problem of ``cfg`` depends on, as a canonical JSON string.
+
+    Two scenarios with the same key (e.g. ``line_nominal`` and ``line_disturbed``: the
+    disturbance acts on the closed loops, not on system (9)) have the same prediction model,
+    LQR design and ``J*`` for the same initial state.
+    """
+    d = cfg.to_dict()
+    c = d["controller"]
+    return json.dumps({"t_final": d["t_final"], "reference": d["reference"], "params": d["params"],
+                       "Q_diag": c["Q_diag"], "R_diag": c["R_diag"],
+                       "kappa_margin": c["kappa_margin"]}, sort_keys=True)
 
 
 def heading_guess(bm: BenchmarkModel, cfg: ScenarioConfig, s0, N, h):

@@ -28,6 +28,33 @@ Exported functions (C name: inputs -> outputs, shapes in brackets)
     monitor[12])`` -- one classical RK4 step of plant + controller, ``z = (xp, W, eta, J)``
     and ``monitor = (tau, u_r, x, d_hat, det_kappa, omega)`` at the step start, exactly the
     formulation of ``WMRClosedLoop.fns.step``.
+``wmr_controller_update``
+    ``(meas[8], ref[6], W[10], eta[2], t, dt, tau_bound) -> (tau[2], W_next[10], eta_next[2],
+    tau_raw[2], det_kappa)`` -- one controller sample without checks
+    (:func:`controller_update_function`): the torque of ``wmr_controller_step`` saturated to
+    ``±tau_bound``, the controller state
+    advanced by one explicit Euler step of length ``dt`` with the observer fed the *applied*
+    (saturated) torque, the unsaturated torque and det κ.  The guarded C entry point
+    ``wmr_controller_guarded`` (``wmr_guard.c``, :mod:`wmr_symbolic.studies.c_folder`) wraps it.
+
+Controller variants
+-------------------
+``build_functions(variants={"learned": cfg})`` also exports the controller of a second
+configuration, with a fixed symbol prefix per variant (:data:`VARIANT_PREFIXES`:
+``wmr_learned_``): ``wmr_learned_controller_step`` and ``wmr_learned_controller_update`` (and the
+guarded ``wmr_learned_controller_guarded``), same signatures, the variant's own nominal
+parameters and controller settings baked in.  The primary configuration is the ``paper`` one
+(prefix ``wmr_``).
+
+Fewer operations
+----------------
+The controller functions (:data:`REWRITTEN`, the hot path of an embedded controller) are
+rewritten with :func:`wmr_symbolic.engines.codegen.fewer_operations` before generation (596 ->
+372 instructions for ``wmr_controller_step`` of ``line_nominal``, 86 -> about 52 ns per call in
+C); their values equal the simulator's controller to rounding (a few 1e-13 relative on the
+sampling ranges below, the size of the rounding error of the simulator's graph itself against a
+40-digit evaluation; see ``tests/test_wmr_codegen.py``).  The other functions are the
+simulator's functions as they are (bitwise equal in memory).
 
 Signals of the closed-loop step
 -------------------------------
@@ -46,15 +73,25 @@ rounding (holding the signals over a step would be a first-order hold error of o
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
-from wmr_symbolic.engines import cverify
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import (
+    NumericalFailure,
+    ShapeError,
+    WMRInputError,
+    WMRTypeError,
+)
+from wmr_symbolic.engines import codegen, cverify
 
 __all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "NZ", "N_MONITOR",
-           "INPUT_RANGES", "FUNCTION_OPTIONS", "build_functions", "codegen_inputs",
-           "verify_functions"]
+           "INPUT_RANGES", "FUNCTION_OPTIONS", "VARIANT_PREFIXES", "VARIANT_FUNCTIONS",
+           "REWRITTEN", "GUARD_STATUS", "GuardSettings", "guard_settings", "function_names",
+           "variant_loops", "default_variants", "controller_update_function", "guarded_reference",
+           "build_functions", "codegen_inputs", "verify_functions"]
 
 #: Base name of the generated files (``wmr.c``, ``wmr.h``, ``wmr.json``).
 BASENAME = "wmr"
@@ -62,9 +99,35 @@ BASENAME = "wmr"
 PREFIX = "wmr_"
 #: Command recorded in the generated headers.
 COMMAND = "wmr codegen"
-#: The exported functions, in file order.
+#: The exported functions of the primary (``paper``) configuration, in file order.
 FUNCTION_NAMES = ("wmr_controller_step", "wmr_policy", "wmr_critic_value", "wmr_observer",
-                  "wmr_plant_rhs", "wmr_closed_loop_step")
+                  "wmr_plant_rhs", "wmr_closed_loop_step", "wmr_controller_update")
+#: Fixed symbol prefix of each controller configuration: ``paper`` is the primary one (all
+#: functions), the others export :data:`VARIANT_FUNCTIONS` only.
+VARIANT_PREFIXES = {"paper": "wmr_", "learned": "wmr_learned_"}
+#: What a further variant exports (after its prefix), in file order.
+VARIANT_FUNCTIONS = ("controller_step", "controller_update")
+#: Functions (after the prefix) rewritten with
+#: :func:`wmr_symbolic.engines.codegen.fewer_operations`.
+REWRITTEN = ("controller_step", "controller_update")
+#: Status codes of the guarded entry point ``<prefix>controller_guarded`` (C macro, value,
+#: meaning).  Codes >= 2 reject the sample: the torque is the safe torque 0 and the controller
+#: state (W, eta) is left unchanged.
+GUARD_STATUS = (
+    ("WMR_GUARD_OK", 0, "torque applied as computed; W, eta advanced by dt"),
+    ("WMR_GUARD_SATURATED", 1, "torque clipped to +-torque_bound (an entry exceeded it); W, eta "
+                               "advanced by dt with the observer fed the clipped torque"),
+    ("WMR_GUARD_NONFINITE_INPUT", 2, "NaN or +-Inf in meas, ref, W, eta, t or dt; tau = 0, state "
+                                     "unchanged"),
+    ("WMR_GUARD_SINGULAR_KAPPA", 3, "abs(det kappa) < det_kappa_margin (e_p1 + L near 0); "
+                                    "tau = 0, state unchanged"),
+    ("WMR_GUARD_NONFINITE_OUTPUT", 4, "the computed torque or next state is not finite; tau = 0, "
+                                      "state unchanged"),
+    ("WMR_GUARD_BAD_ARGUMENT", 5, "a null pointer or dt < 0; tau = 0 (if tau is not null), state "
+                                  "unchanged"),
+    ("WMR_GUARD_EVAL_FAILED", 6, "the generated function returned an error (does not happen for "
+                                 "the stateless code generated here); tau = 0, state unchanged"),
+)
 #: Columns of the signal inputs of ``wmr_closed_loop_step``: signals at t, t + dt/2, t + dt.
 SIGNAL_STAGES = 3
 #: Size of the closed-loop state z = (xp 5, W 10, eta 2, J 1).
@@ -77,7 +140,8 @@ DEFAULT_SCENARIO = "line_nominal"
 _P_NOM = np.array([30.0, 1.0, 15.625, 0.1, 0.0025, 0.3, 0.75, 0.15, 1.0, 0.3])
 
 #: Per-entry sampling ranges ``(low, high)`` of the verification inputs (one pair per row of the
-#: input, or one pair for all rows).  They cover the robot near its reference, where the
+#: input, or one pair for all rows); a variant's functions use the ranges of the ``wmr_`` function
+#: of the same name.  They cover the robot near its reference, where the
 #: controller operates: pose within ±0.05 m of the origin and heading within ±0.5 rad, the
 #: reference point about L = 0.3 m ahead (0.3 ± 0.05 m, ±0.05 m), so that |e_p1 + L| >= ~0.1 m
 #: keeps det κ ∝ e_p1 + L away from its singularity (uniform samples over all poses hit
@@ -89,6 +153,12 @@ INPUT_RANGES = {
                  (-10.0, 10.0), (-10.0, 10.0)],
         "ref": [(0.25, 0.35), (-0.05, 0.05), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0)],
         "W": [(-2.0, 2.0)], "eta": [(-5.0, 5.0)], "t": [(0.0, 30.0)]},
+    "wmr_controller_update": {
+        "meas": [(-0.05, 0.05), (-0.05, 0.05), (-0.5, 0.5), (-1.0, 1.0), (-1.0, 1.0), (-2.0, 2.0),
+                 (-10.0, 10.0), (-10.0, 10.0)],
+        "ref": [(0.25, 0.35), (-0.05, 0.05), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0)],
+        "W": [(-2.0, 2.0)], "eta": [(-5.0, 5.0)], "t": [(0.0, 30.0)], "dt": [(0.0, 0.01)],
+        "tau_bound": [(1.0, 200.0)]},
     "wmr_policy": {"x": [(-0.2, 0.2), (-0.2, 0.2), (-2.0, 2.0), (-2.0, 2.0)],
                    "W": [(-2.0, 2.0)], "omega": [(-2.0, 2.0)]},
     "wmr_critic_value": {"x": [(-2.0, 2.0)], "W": [(-2.0, 2.0)]},
@@ -126,6 +196,17 @@ def _config(config):
         raise WMRTypeError(f"config: expected a ScenarioConfig or None, found "
                            f"{type(config).__name__}")
     return config
+
+
+def default_variants(config=None) -> dict:
+    """The variants ``wmr codegen`` exports besides the ``paper`` controller.
+
+    Every controller preset of :data:`wmr_symbolic.robot.scenarios.PRESETS` other than
+    ``paper`` applied to ``config`` (default ``line_nominal``): ``{"learned": cfg_learned}``.
+    """
+    from wmr_symbolic.robot.scenarios import PRESETS, with_preset
+    cfg = with_preset(_config(config), "paper")
+    return {name: with_preset(cfg, name) for name in PRESETS if name != "paper"}
 
 
 def export_loop(config):
@@ -179,7 +260,207 @@ def _rename(name, f):
     return ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out(), dict(FUNCTION_OPTIONS))
 
 
-def build_functions(*, config=None, loop=None) -> dict:
+@dataclass(frozen=True, kw_only=True)
+class GuardSettings:
+    """The constants of a guarded entry point, generated into ``wmr_guard.h``.
+
+    Parameters
+    ----------
+    tau_bound : float
+        Saturation bound of each wheel torque [N m] (``controller.torque_bound``).
+    kappa_margin : float
+        Margin on ``|e_p1 + L|`` [m] (``controller.kappa_margin``).
+    det_kappa_margin : float
+        Margin on ``|det κ|`` [m²/rad²; κ maps wheel speeds to error rates] below which a
+        sample is rejected: ``r² · kappa_margin / (2 b)`` with the nominal ``r``, ``b``, since
+        ``det κ = −r² (e_p1 + L) / (2 b)``.
+    """
+
+    tau_bound: float
+    kappa_margin: float
+    det_kappa_margin: float
+
+    def __post_init__(self):
+        for name in ("tau_bound", "kappa_margin", "det_kappa_margin"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, positive=True))
+
+
+def guard_settings(config) -> GuardSettings:
+    """:class:`GuardSettings` of a scenario: its torque bound and κ margin, nothing else.
+
+    Parameters
+    ----------
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig
+
+    Returns
+    -------
+    GuardSettings
+    """
+    cfg = _config(config)
+    c, p = cfg.controller, cfg.params
+    return GuardSettings(tau_bound=c.torque_bound, kappa_margin=c.kappa_margin,
+                         det_kappa_margin=p.r ** 2 * c.kappa_margin / (2.0 * p.b))
+
+
+def function_names(variants=()) -> tuple:
+    """C names of the exported functions in file order: :data:`FUNCTION_NAMES`, then those of
+    each variant (``<prefix>`` + :data:`VARIANT_FUNCTIONS`) in the order given.
+
+    Parameters
+    ----------
+    variants : iterable of str
+        Variant names (keys of :data:`VARIANT_PREFIXES` other than ``"paper"``).
+    """
+    out = list(FUNCTION_NAMES)
+    for name in variants:
+        out += [_variant_prefix(name) + f for f in VARIANT_FUNCTIONS]
+    return tuple(out)
+
+
+def _variant_prefix(name) -> str:
+    if not isinstance(name, str) or name not in VARIANT_PREFIXES or name == "paper":
+        extra = sorted(set(VARIANT_PREFIXES) - {"paper"})
+        raise WMRInputError(f"variants: expected names from {extra} (fixed symbol prefixes; "
+                            f"'paper' is the primary config), found {name!r}")
+    return VARIANT_PREFIXES[name]
+
+
+def _canonical(fname: str) -> str:
+    """The ``wmr_`` name of a variant's function (``wmr_learned_controller_step`` ->
+    ``wmr_controller_step``), for its sampling ranges."""
+    for vname, prefix in VARIANT_PREFIXES.items():
+        if vname != "paper" and fname.startswith(prefix):
+            return PREFIX + fname[len(prefix):]
+    return fname
+
+
+def controller_update_function(loop, *, name: str = "wmr_controller_update") -> ca.Function:
+    """One controller sample with saturation and an Euler state update (no checks).
+
+    Built from the loop's controller ``(meas, ref, <states>, t) -> (tau, <state>_dot, ..., x)``
+    (states: the inputs ``s`` with an output ``s_dot``, ``W`` and ``eta`` for the paper's
+    controller):
+
+    * ``tau = min(max(tau_raw, −tau_bound), tau_bound)`` per entry, ``tau_raw`` the controller's
+      torque;
+    * ``s_next = s + dt · s_dot`` for every state; for the observer state the rate is that of
+      the **applied** torque, ``eta_dot + (∂eta_dot/∂tau) (tau − tau_raw)`` (the observer rate is
+      affine in the torque with a slope that depends on ``x`` only, checked here; the critic
+      rate ``W_dot`` takes the policy's ``u_r``, not the applied torque, so it stays as it is);
+    * ``det_kappa`` of the error state ``x`` with the nominal parameters.
+
+    Parameters
+    ----------
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
+        Built with ``jit=False``.
+    name : str
+        Function name (the C name).
+
+    Returns
+    -------
+    casadi.Function
+        ``(meas, ref, <states>, t, dt, tau_bound) -> (tau, <state>_next ..., tau_raw,
+        det_kappa)`` (SX).
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CodegenError
+        The controller does not have the expected inputs/outputs, or its observer rate is not
+        affine in the torque with a slope that depends on the error state only.
+    """
+    ctrl, obs = loop.controller, loop.observer
+    names_in, names_out = list(ctrl.name_in()), list(ctrl.name_out())
+    missing = [n for n in ("meas", "ref", "t") if n not in names_in] + [
+        n for n in ("tau", "x") if n not in names_out]
+    if missing:
+        raise codegen.CodegenError(f"{name}: expected controller inputs meas, ref, t and outputs "
+                                   f"tau, x, found inputs {names_in} and outputs {names_out}")
+    states = [n for n in names_in if n + "_dot" in names_out]
+    syms = {n: ca.SX.sym(n, ctrl.sparsity_in(i)) for i, n in enumerate(names_in)}
+    dt, bound = ca.SX.sym("dt"), ca.SX.sym("tau_bound")
+    res = dict(zip(names_out, ctrl.call([syms[n] for n in names_in])))
+    tau_raw = res["tau"]
+    tau = ca.fmin(ca.fmax(tau_raw, -bound), bound)
+    xs = ca.SX.sym("x", obs.eta_rate.sparsity_in(0))
+    ts = ca.SX.sym("tau", obs.eta_rate.sparsity_in(1))
+    es = ca.SX.sym("eta", obs.eta_rate.sparsity_in(2))
+    ws = ca.SX.sym("w", obs.eta_rate.sparsity_in(3))
+    slope = ca.jacobian(obs.eta_rate(xs, ts, es, ws), ts)
+    if ca.depends_on(slope, ca.vertcat(ts, es, ws)):
+        raise codegen.CodegenError(f"{name}: expected the observer rate to be affine in the "
+                                   f"torque with a slope depending on x only, found a slope "
+                                   f"depending on tau, eta or w")
+    slope_x = ca.Function("slope", [xs], [slope])(res["x"])
+    outs, out_names = [tau], ["tau"]
+    for n in states:
+        rate = res[n + "_dot"]
+        if n == "eta":
+            rate = rate + ca.mtimes(slope_x, tau - tau_raw)
+        outs.append(syms[n] + dt * rate)
+        out_names.append(n + "_next")
+    p_nom = ca.DM(loop.config.params.vector())
+    outs += [tau_raw, loop.model.det_kappa(res["x"], p_nom)]
+    out_names += ["tau_raw", "det_kappa"]
+    return ca.Function(name, [syms[n] for n in names_in] + [dt, bound], outs,
+                       names_in + ["dt", "tau_bound"], out_names, dict(FUNCTION_OPTIONS))
+
+
+def _variant_loop(name, value):
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import ScenarioConfig
+    if isinstance(value, ScenarioConfig):
+        return WMRClosedLoop(value, jit=False)
+    if isinstance(value, WMRClosedLoop):
+        if value.jit:
+            raise WMRInputError(f"variants[{name!r}]: expected a WMRClosedLoop built with "
+                                f"jit=False, found jit=True")
+        return value
+    raise WMRTypeError(f"variants[{name!r}]: expected a ScenarioConfig or WMRClosedLoop, found "
+                       f"{type(value).__name__}")
+
+
+def _variant_configs(variants) -> dict:
+    """``{name: ScenarioConfig}`` of the variants (names and types checked, nothing built)."""
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import ScenarioConfig
+    if variants is None:
+        return {}
+    if not isinstance(variants, dict):
+        raise WMRTypeError(f"variants: expected a dict {{name: ScenarioConfig}} or None, found "
+                           f"{type(variants).__name__}")
+    out = {}
+    for name, value in variants.items():
+        _variant_prefix(name)
+        if isinstance(value, WMRClosedLoop):
+            value = value.config
+        if not isinstance(value, ScenarioConfig):
+            raise WMRTypeError(f"variants[{name!r}]: expected a ScenarioConfig or WMRClosedLoop, "
+                               f"found {type(value).__name__}")
+        out[name] = value
+    return out
+
+
+def variant_loops(variants) -> dict:
+    """``{name: WMRClosedLoop}`` (``jit=False``) of the variants, names checked, order kept.
+
+    Parameters
+    ----------
+    variants : mapping of str to ScenarioConfig or WMRClosedLoop, or None
+    """
+    _variant_configs(variants)                  # all names and types before building any
+    return {name: _variant_loop(name, value) for name, value in (variants or {}).items()}
+
+
+def _controller_functions(loop, prefix: str, rewrite: bool) -> dict:
+    step = _rename(prefix + "controller_step", loop.controller)
+    update = controller_update_function(loop, name=prefix + "controller_update")
+    out = {prefix + "controller_step": step, prefix + "controller_update": update}
+    if rewrite:
+        out = {k: codegen.fewer_operations(f) for k, f in out.items()}
+    return out
+
+
+def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = True) -> dict:
     """The CasADi functions exported to C, keyed by C name, in file order.
 
     Parameters
@@ -189,16 +470,27 @@ def build_functions(*, config=None, loop=None) -> dict:
         ``line_nominal``).  Ignored if ``loop`` is given.
     loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
         An existing closed loop built with ``jit=False`` (saves the ~10 s build).
+    variants : dict of str to ScenarioConfig or WMRClosedLoop, optional
+        Further controller configurations, e.g. ``{"learned": cfg}``; names from
+        :data:`VARIANT_PREFIXES`.  Each adds ``<prefix>controller_step`` and
+        ``<prefix>controller_update``.
+    rewrite : bool
+        Rewrite the :data:`REWRITTEN` functions with
+        :func:`wmr_symbolic.engines.codegen.fewer_operations` (default; ``False`` exports the
+        simulator's graph as it is, for comparison).
 
     Returns
     -------
     dict of str to casadi.Function
-        ``{name: Function}`` for :data:`FUNCTION_NAMES` (SX functions, no JIT).
+        ``{name: Function}`` for :func:`function_names` (SX functions, no JIT).
     """
     if loop is None:
         loop = export_loop(config)
     elif getattr(loop, "jit", False):
         raise WMRInputError("loop: expected a WMRClosedLoop built with jit=False, found jit=True")
+    if not isinstance(rewrite, bool):
+        raise WMRTypeError(f"rewrite: expected True or False, found {rewrite!r}")
+    loops = variant_loops(variants)
     adp, obs, m = loop.adp, loop.observer, loop.model
     wn = obs.eta_rate.name_in()[3]
     xs = ca.SX.sym("x", 4)
@@ -210,22 +502,28 @@ def build_functions(*, config=None, loop=None) -> dict:
                            [d_hat, obs.eta_rate(xs, tau, eta, w)],
                            ["x", "tau", "eta", wn], ["d_hat", "eta_dot"], dict(FUNCTION_OPTIONS))
     out = {
-        "wmr_controller_step": _rename("wmr_controller_step", loop.controller),
         "wmr_policy": _rename("wmr_policy", adp.policy),
         "wmr_critic_value": _rename("wmr_critic_value", adp.critic_value),
         "wmr_observer": observer,
         "wmr_plant_rhs": _rename("wmr_plant_rhs", m.plant_rhs),
         "wmr_closed_loop_step": closed_loop_step_function(loop),
+        **_controller_functions(loop, PREFIX, rewrite),
     }
-    return {k: out[k] for k in FUNCTION_NAMES}
+    for name, vloop in loops.items():
+        out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite))
+    return {k: out[k] for k in function_names(loops)}
 
 
-def codegen_inputs(config) -> dict:
+def codegen_inputs(config, *, variants=None, rewrite: bool = True) -> dict:
     """What the generated code is built from (recorded in the manifest and hashed).
 
     Parameters
     ----------
     config : wmr_symbolic.robot.scenarios.ScenarioConfig
+    variants : dict of str to ScenarioConfig or WMRClosedLoop, optional
+        As in :func:`build_functions`.
+    rewrite : bool
+        As in :func:`build_functions`.
 
     Returns
     -------
@@ -233,17 +531,109 @@ def codegen_inputs(config) -> dict:
         ``scenario`` (name), ``nominal_params``, ``plant_params`` (dicts of numbers),
         ``controller`` (settings), ``signal_stages``, and the initial state / step of the
         scenario used by the example (``pose0``, ``wheel_speeds0``, ``W0``, ``d_hat0``, ``dt``,
-        ``t_final``, ``reference``).
+        ``t_final``, ``reference``), ``guard`` (:class:`GuardSettings` as a dict),
+        ``rewritten`` (functions rewritten with ``fewer_operations``) and, with variants,
+        ``variants`` (per variant: ``prefix``, ``scenario``, ``nominal_params``, ``controller``,
+        ``guard``).
     """
     cfg = _config(config)
     d = cfg.to_dict()
-    return {"scenario": cfg.name, "nominal_params": cfg.params.as_dict(),
-            "plant_params": cfg.plant_params.as_dict(), "controller": d["controller"],
-            "reference": d["reference"], "disturbance": d["disturbance"],
-            "pose0": list(cfg.pose0), "wheel_speeds0": list(cfg.wheel_speeds0),
-            "W0": list(cfg.W0), "d_hat0": list(cfg.d_hat0), "dt": cfg.dt,
-            "t_final": cfg.t_final, "signal_stages": ["t", "t + dt/2", "t + dt"],
-            "jit": False, "function_options": dict(FUNCTION_OPTIONS)}
+    configs = _variant_configs(variants)
+    prefixes = [PREFIX] + [VARIANT_PREFIXES[n] for n in configs]
+    out = {"scenario": cfg.name, "nominal_params": cfg.params.as_dict(),
+           "plant_params": cfg.plant_params.as_dict(), "controller": d["controller"],
+           "reference": d["reference"], "disturbance": d["disturbance"],
+           "pose0": list(cfg.pose0), "wheel_speeds0": list(cfg.wheel_speeds0),
+           "W0": list(cfg.W0), "d_hat0": list(cfg.d_hat0), "dt": cfg.dt,
+           "t_final": cfg.t_final, "signal_stages": ["t", "t + dt/2", "t + dt"],
+           "jit": False, "function_options": dict(FUNCTION_OPTIONS),
+           "guard": vars(guard_settings(cfg)).copy(),
+           "rewritten": [p + f for p in prefixes for f in REWRITTEN] if rewrite else []}
+    if configs:
+        out["variants"] = {
+            name: {"prefix": VARIANT_PREFIXES[name], "scenario": vc.name,
+                   "nominal_params": vc.params.as_dict(), "controller": vc.to_dict()["controller"],
+                   "guard": vars(guard_settings(vc)).copy()}
+            for name, vc in configs.items()}
+    return out
+
+
+def guarded_reference(update, *, inputs, dt, settings) -> dict:
+    """Python reference of the guarded C entry point ``<prefix>controller_guarded``.
+
+    The same checks in the same order as the C code (``wmr_guard.c``), with the in-memory
+    ``<prefix>controller_update`` function for the numbers:
+
+    1. a non-finite entry in any input or in ``dt`` -> ``WMR_GUARD_NONFINITE_INPUT``;
+    2. ``dt < 0`` -> ``WMR_GUARD_BAD_ARGUMENT``;
+    3. evaluate ``update``; ``det_kappa`` not finite -> ``WMR_GUARD_NONFINITE_OUTPUT``;
+       ``|det_kappa| < settings.det_kappa_margin`` -> ``WMR_GUARD_SINGULAR_KAPPA``; the torque
+       or a next state not finite -> ``WMR_GUARD_NONFINITE_OUTPUT``;
+    4. ``|tau_raw_i| > settings.tau_bound`` for some ``i`` -> ``WMR_GUARD_SATURATED``, else
+       ``WMR_GUARD_OK``.
+
+    (The C code first returns ``WMR_GUARD_BAD_ARGUMENT`` for a null pointer, which has no
+    counterpart here.)  A rejected sample (status >= 2) gives ``tau = 0`` and the states
+    unchanged.
+
+    Parameters
+    ----------
+    update : casadi.Function
+        ``<prefix>controller_update`` of :func:`build_functions`.
+    inputs : mapping of str to array_like
+        The controller inputs by name (``meas``, ``ref``, ``W``, ``eta``, ``t``); non-finite
+        entries are allowed (that is what the guard is for).
+    dt : float
+        Step length [s].
+    settings : GuardSettings
+
+    Returns
+    -------
+    dict
+        ``status`` (int), ``name`` (its macro), ``tau`` (2,) [N m] and ``states`` (``{name:
+        array}``, the values after the sample).
+    """
+    if not isinstance(settings, GuardSettings):
+        raise WMRTypeError(f"settings: expected GuardSettings, found {type(settings).__name__}")
+    names = list(update.name_in())[:-2]
+    missing = sorted(set(names) - set(inputs))
+    if missing:
+        raise WMRInputError(f"inputs: expected values for {names}, found none for {missing}")
+    args = []
+    for i, n in enumerate(names):
+        a = as_array(inputs[n], f"inputs[{n!r}]", finite=False).reshape(-1)
+        if a.size != update.nnz_in(i):
+            raise ShapeError(f"inputs[{n!r}]: expected {update.nnz_in(i)} entries, found "
+                             f"{a.size}")
+        args.append(a)
+    dt = float(dt)
+    states = [n[:-5] for n in update.name_out() if n.endswith("_next")]
+    before = {n: args[names.index(n)].copy() for n in states}
+    code = {c[0]: c[1] for c in GUARD_STATUS}
+
+    def result(status, tau=None, after=None):
+        name = next(c[0] for c in GUARD_STATUS if c[1] == status)
+        return {"status": status, "name": name,
+                "tau": np.zeros(2) if tau is None else tau, "states": after or before}
+
+    finite = all(np.all(np.isfinite(a)) for a in args) and np.isfinite(dt)
+    if not finite:
+        return result(code["WMR_GUARD_NONFINITE_INPUT"])
+    if dt < 0:
+        return result(code["WMR_GUARD_BAD_ARGUMENT"])
+    out = dict(zip(update.name_out(), update.call(args + [dt, settings.tau_bound])))
+    out = {k: np.array(v, dtype=float).ravel() for k, v in out.items()}
+    det = float(out["det_kappa"][0])
+    values = [out["tau"], out["tau_raw"]] + [out[n + "_next"] for n in states]
+    if not np.isfinite(det):
+        return result(code["WMR_GUARD_NONFINITE_OUTPUT"])
+    if abs(det) < settings.det_kappa_margin:
+        return result(code["WMR_GUARD_SINGULAR_KAPPA"])
+    if not all(np.all(np.isfinite(v)) for v in values):
+        return result(code["WMR_GUARD_NONFINITE_OUTPUT"])
+    saturated = bool(np.any(np.abs(out["tau_raw"]) > settings.tau_bound))
+    return result(code["WMR_GUARD_SATURATED" if saturated else "WMR_GUARD_OK"], out["tau"],
+                  {n: out[n + "_next"] for n in states})
 
 
 # ----------------------------------------------------------------------------------------------
@@ -252,7 +642,7 @@ def codegen_inputs(config) -> dict:
 
 def _sample(f, fname: str, n: int, rng) -> list[np.ndarray]:
     """Inputs of ``f`` for ``n`` samples side by side, per-row ranges of :data:`INPUT_RANGES`."""
-    spec = INPUT_RANGES.get(fname, {})
+    spec = INPUT_RANGES.get(fname, INPUT_RANGES.get(_canonical(fname), {}))
     out = []
     for i in range(f.n_in()):
         r, c = f.size_in(i)

@@ -24,25 +24,38 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.errors import ConfigError, NumericalFailure, ParameterError
+from wmr_symbolic.core.checks import check_real
+from wmr_symbolic.core.errors import (
+    ConfigError,
+    NumericalFailure,
+    ParameterError,
+    WMRTypeError,
+)
 from wmr_symbolic.engines.basis import quadratic_basis
 from wmr_symbolic.engines.nmpc import NMPCSettings
-from wmr_symbolic.engines.rhc import RecedingHorizonNMPC, StepRecord
+from wmr_symbolic.engines.rhc import RecedingHorizonNMPC
+from wmr_symbolic.engines.rti import RealTimeNMPC, RTISettings
+from wmr_symbolic.robot.control import control_interface, controller_parts
 from wmr_symbolic.robot.model import build_model
-from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
+from wmr_symbolic.robot.results import check_failures
+from wmr_symbolic.robot.scenarios import BUILTIN, PRESETS, ScenarioConfig, with_preset
 from wmr_symbolic.studies.benchmark_problem import (
     BenchmarkModel,
     CompareSettings,
     LQRDesign,
     OptimalCost,
     benchmark_model,
-    heading_guess,
     lqr_design,
+    lqr_guess,
+    lqr_rollout_function,
     optimal_cost,
+    problem_key,
+    singularity_bound,
 )
 from wmr_symbolic.studies.compare_result import CompareResult
 
-__all__ = ["CompareSettings", "DEFAULT_SCENARIOS", "RHCRun", "rhc_closed_loop", "closed_loop_cost",
+__all__ = ["CompareSettings", "DEFAULT_SCENARIOS", "RHCRun", "hold_function", "rhc_closed_loop",
+           "closed_loop_cost",
            "COMPARE_KEYS", "compare_scenario", "check_scenarios", "progress_steps",
            "CompareResult", "run_compare"]
 
@@ -50,6 +63,9 @@ __all__ = ["CompareSettings", "DEFAULT_SCENARIOS", "RHCRun", "rhc_closed_loop", 
 #: run with slip and τ_d (same observer for every controller) while J* is the optimum of the
 #: nominal benchmark problem, so their ratios are not bounded below by 1.
 DEFAULT_SCENARIOS = tuple(BUILTIN)
+
+#: Suffix of each preset's keys in the report (``J_ADP`` = paper, ``J_ADP_learned`` = learned).
+PRESET_TAGS = tuple("" if p == "paper" else f"_{p}" for p in PRESETS)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -67,34 +83,48 @@ def _scored_config(cfg: ScenarioConfig, *, pose0=None, W0=None, learning=None) -
     return replace(cfg, **ch)
 
 
-def closed_loop_cost(*, cfg: ScenarioConfig, design: LQRDesign, policy=None, jit: bool = True) -> dict:
+def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, policy=None,
+                     jit: bool = True, loop=None) -> dict:
     """Run ``WMRClosedLoop`` (compensate_nominal=True) and score it.
 
     Parameters
     ----------
-    cfg : ScenarioConfig
-        Already prepared (pose0, W0, learning).
+    cfg : ScenarioConfig, optional
+        Already prepared (pose0, W0, learning); not needed when ``loop`` is given.
     design : LQRDesign
         Terminal weight ``P``.
     policy : casadi.Function, optional
         Replaces the critic (e.g. ``design.policy``).
     jit : bool
+    loop : WMRClosedLoop, optional
+        A loop built before (e.g. ``loop.with_initial_state(pose0=...)``): reused as it is, so
+        that several initial states share one compiled loop.
 
     Returns
     -------
     dict
         ``cost`` (running + terminal), ``running_cost``, ``terminal_cost``, ``status``,
-        ``final_weights``, ``wall_time``, ``result`` (SimulationResult).
+        ``failure``, ``final_weights``, ``wall_time``, ``loop`` (the run as
+        :meth:`WMRClosedLoop.simulate` would score it: the same failure check and samples).
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    loop = WMRClosedLoop(cfg, jit=jit, policy=policy)
-    res = loop.simulate()
-    xT = res.x[-1]
-    run = float(res.metrics["cost"])
+    if loop is None:
+        if cfg is None:
+            raise WMRTypeError("cfg: expected a ScenarioConfig when no loop is given, found None")
+        loop = WMRClosedLoop(cfg, jit=jit, policy=policy)
+    # the raw run, scored as SimulationResult would (same failure check, same samples) but
+    # without its post-processing (disturbance, metrics), which costs more than the run
+    Z, MON, wall = loop.trajectory()
+    t = np.arange(Z.shape[1]) * loop.config.dt
+    K, failure = check_failures(t=t, Z=Z, MON=MON, config=loop.config)
+    xT = MON[4:8, min(K, MON.shape[1]) - 1]   # the controller's x at the last valid sample
+    run = float(Z[17, K - 1])
     term = float(xT @ design.P @ xT)
-    return {"cost": run + term, "running_cost": run, "terminal_cost": term, "status": res.status,
-            "failure": res.metrics["failure"], "final_weights": [float(w) for w in res.W[-1]],
-            "wall_time": float(res.metrics["wall_time"]), "result": res, "loop": loop}
+    return {"cost": run + term, "running_cost": run, "terminal_cost": term,
+            "status": "ok" if failure is None else failure.cause,
+            "failure": None if failure is None else str(failure),
+            "final_weights": [float(w) for w in Z[5:15, K - 1]], "wall_time": float(wall),
+            "loop": loop}
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -129,33 +159,40 @@ class RHCRun:
     statuses: tuple
 
 
-def _hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple:
-    """``hold(z, u_r, t0) -> (z_next, x_end, tau_max)``: plant + observer + cost over one sample.
+def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple:
+    """``hold(z, u_r, t0) -> (z_next, x, tau_max)``: plant + observer + cost over one sample.
 
-    ``z = (xp (5), eta (2), J (1))``; ``u_r`` is held, the compensation
-    ``u_d = -Z^{-1}(d_nominal + d_hat)`` is continuous (as in :class:`WMRClosedLoop` with
-    ``compensate_nominal=True``); fixed-step RK4 with ``dt_sim``.
+    ``z = (xp (5), eta (2), J (1))``; ``u_r`` is held over the sample while the measurement and
+    the compensation ``u_d`` are continuous, taken from the same
+    :func:`wmr_symbolic.robot.control.control_interface` as every other closed loop (so with
+    ``compensate_nominal``, ``u_d = -Z^{-1}(d_nominal + d_hat)`` and the nominal plant is
+    system (9)); fixed-step RK4 with ``dt_sim``.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        Scored as given (``compensate_nominal`` is *not* forced here).
+    sample : float
+        Hold time [s], an integer multiple of ``dt_sim``.
+    dt_sim : float
+        RK4 step [s].
 
     Returns
     -------
     (casadi.Function, casadi.Function, observer)
         ``hold`` (expanded), ``meas_x(z, t) -> x`` (4,) and the observer of ``cfg``.
     """
-    from wmr_symbolic.robot.closedloop import controller_parts
     m = build_model()
-    adp, obs = controller_parts(cfg)
+    _, obs = controller_parts(cfg)
+    interface = control_interface(cfg, obs)
     p_true = ca.DM(cfg.plant_params.vector())
-    p_nom = ca.DM(cfg.params.vector())
     z, ur, t = ca.SX.sym("z", 8), ca.SX.sym("u_r", 2), ca.SX.sym("t")
     ref = cfg.reference.expression(t)
     sr, sa, td = cfg.disturbance.expression(t)
     xp, eta = z[0:5], z[5:7]
-    prate = m.pose_rate(xp, sr, p_true)
-    x = m.error_state_from_pose(xp[0:3], prate, ref, p_nom)
-    omega = prate[2]
-    w_obs = ca.vertcat(omega, m.d_nominal(xp, ref, p_nom))
-    d_hat = obs.d_hat(x, eta)
-    tau = ur + obs.compensation(x, d_hat, w_obs)
+    meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
+    x, _, u_d, _, w_obs = interface(meas, ref, eta)
+    tau = ur + u_d
     zdot = ca.vertcat(m.plant_rhs(xp, tau, td, sr, sa, p_true), obs.eta_rate(x, tau, eta, w_obs),
                       ca.bilin(ca.DM(cfg.controller.Q), x, x) + ca.bilin(ca.DM(cfg.controller.R), ur, ur))
     rhs = ca.Function("rhs", [z, ur, t], [zdot, x, ca.mmax(ca.fabs(tau))])
@@ -179,15 +216,62 @@ def _hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tupl
                        ["z_next", "x", "tau_max"]).expand(), meas_x, obs
 
 
+def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
+                   settings: CompareSettings, cache: dict | None = None, compile: bool = True):
+    """The receding-horizon controller of ``settings.rhc_mode``, reset, built once per cache.
+
+    ``"rti"``: :class:`~wmr_symbolic.engines.rti.RealTimeNMPC` (one Gauss-Newton QP per sample,
+    HPIPM, compiled linearisation); ``"exact"``: IPOPT (``settings.solver``) converged at every
+    sample, :class:`~wmr_symbolic.engines.rhc.RecedingHorizonNMPC`.  Both bound ``e_p1`` by
+    :func:`~wmr_symbolic.studies.benchmark_problem.singularity_bound`.
+
+    Parameters
+    ----------
+    cfg, bm, design, settings
+        As in :func:`rhc_closed_loop`.
+    cache : dict, optional
+        Controllers by (mode, horizon, interval), reused (after ``reset()``) between runs of
+        the same benchmark problem.
+    compile : bool
+        RTI: compile the linearisation (3 s once, then ~4x faster steps); False for short
+        studies of many horizons where compiling each would cost more than it saves.
+    """
+    h = settings.interval
+    N = int(round(settings.rhc_horizon / h))
+    key = ("rhc", settings.rhc_mode, N, round(h, 12), settings.substeps, settings.solver,
+           settings.tol, compile)
+    if cache is not None and key in cache:
+        ctrl = cache[key]
+        ctrl.reset()
+        return ctrl
+    P_aug = np.zeros((6, 6))
+    P_aug[:4, :4] = design.P
+    nmpc = NMPCSettings(horizon=N * h, intervals=N, substeps=settings.substeps,
+                        solver=settings.solver, tol=settings.tol, x_lb=singularity_bound(cfg))
+    if settings.rhc_mode == "rti":
+        ctrl = RealTimeNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+                            settings=RTISettings.from_nmpc(nmpc, compile=compile),
+                            raise_on_failure=False)
+    else:
+        ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+                                   settings=nmpc, raise_on_failure=False)
+    if cache is not None:
+        cache[key] = ctrl
+    return ctrl
+
+
 def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
-                    settings: CompareSettings, pose0=None, progress=None) -> RHCRun:
+                    settings: CompareSettings, pose0=None, progress=None,
+                    cache: dict | None = None, compile: bool = True) -> RHCRun:
     """Receding-horizon NMPC over the plant at ``1/settings.interval`` Hz (zero-order hold).
 
     The plant (with the scenario's disturbance, if any) and the observer are integrated with
-    RK4 at the scenario's ``dt`` between samples (:func:`_hold_function`); at each sample the
+    RK4 at the scenario's ``dt`` between samples (:func:`hold_function`); at each sample the
     controller measures ``s = (x, theta, t)`` and solves the OCP of horizon
-    ``settings.rhc_horizon`` (warm started by shifting).  A failed solve ends the run with
-    status ``solver_failed``; its control is never applied.
+    ``settings.rhc_horizon`` (:func:`rhc_controller`: the real-time iteration, or IPOPT to
+    convergence), warm started from the LQR closed loop at the first sample and by shifting
+    after.  A failed solve ends the run with status ``solver_failed``; its control is never
+    applied.
 
     Returns
     -------
@@ -200,40 +284,29 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     if abs(steps * h - cfg.t_final) > 1e-9 * cfg.t_final:
         raise ParameterError(f"interval: expected t_final = {cfg.t_final:g} s to be a multiple of "
                              f"{h:g} s")
-    P_aug = np.zeros((6, 6))
-    P_aug[:4, :4] = design.P
-    ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
-                               settings=NMPCSettings(horizon=N * h, intervals=N,
-                                                     substeps=settings.substeps,
-                                                     solver=settings.solver, tol=settings.tol),
-                               raise_on_failure=False)
-    hold, meas_x, obs = _hold_function(cfg, sample=h, dt_sim=cfg.dt)
+    ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=settings, cache=cache,
+                          compile=compile)
+    hold, meas_x, obs = hold_function(cfg, sample=h, dt_sim=cfg.dt)
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     x0 = np.array(meas_x(np.r_[xp0, 0, 0, 0], 0.0)).ravel()
     eta0 = np.ravel(obs.eta0_for(x0=x0, d_hat0=np.array(cfg.d_hat0)))
     z = np.r_[xp0, eta0, 0.0]
     xs, us = [x0], []
     status, failure = "ok", None
+    lo = singularity_bound(cfg)[0]
+    rollout = lqr_rollout_function(bm, design, N=N, h=h, substeps=settings.substeps)
+    solver_name = "RTI (hpipm)" if settings.rhc_mode == "rti" else settings.solver
     for k in range(steps):
         t = k * h
         s = np.r_[np.array(meas_x(z, t)).ravel(), z[2], t]
-        if k == 0:
-            N_ = ctrl.settings.intervals
-            ctrl._raw = None
-            z0 = ctrl.ocp.pack(heading_guess(bm, cfg, s, N_, h), np.zeros((N_, 2)))
-            res, raw = ctrl.ocp.solve(x0=s, z0=z0, raise_on_failure=False)
-            ctrl.history.append(StepRecord(status=res.status, success=res.success,
-                                           iterations=res.iterations, solve_time=res.solve_time,
-                                           cost=res.cost, warm_started=False))
-            if res.success:
-                ctrl._raw = raw
-            u = np.array(res.u[0])
-        else:
-            u = ctrl.step(x=s)
+        if k == 0:  # warm start from the LQR closed loop on the prediction model
+            X, U = lqr_guess(rollout, s, h=h, lower=lo)
+            ctrl.initialize(x=X, u=U)
+        u = ctrl.step(x=s)
         rec = ctrl.history[-1]
         if not rec.success:
             status = "solver_failed"
-            failure = (f"{settings.solver} returned {rec.status!r} after {rec.iterations} "
+            failure = (f"{solver_name} returned {rec.status!r} after {rec.iterations} "
                        f"iterations at t = {t:.3g} s")
             break
         zn, xe, tmax = hold(z, u, t)
@@ -265,6 +338,53 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
                   statuses=tuple(r.status for r in hist))
 
 
+def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
+                  settings: CompareSettings, solver_cache: dict | None = None) -> dict:
+    """J_NMPC / J* of the real-time NMPC against its horizon H and sample time h.
+
+    Every (H, h) of ``settings.study_horizons`` x ``settings.study_samples`` (H a multiple of
+    h) runs the receding horizon of :func:`rhc_closed_loop` (mode ``settings.rhc_mode``, the
+    linearisation not compiled: each (H, h) is a new function) on the nominal plant from the
+    scenario's own pose, over ``settings.study_t_final`` seconds; its cost is divided by
+    ``J*`` of the same horizon at the comparison's interval, and ``J*(h)`` (the optimum over
+    controls held for h) is given beside it, so that the report separates what the slower
+    hold costs from what the shorter horizon costs.
+
+    Returns
+    -------
+    dict
+        ``t_final_s``, ``J_star`` (at ``settings.interval``), ``J_star_by_sample``
+        {h: J*(h)}, ``rows`` [{horizon_s, sample_s, status, J_NMPC, ratio, iterations_mean}]
+        (``J_NMPC``/``ratio`` null when the run failed, with ``failure``).
+    """
+    c = _scored_config(replace(cfg, t_final=settings.study_t_final))
+    xp0 = np.r_[c.pose0, c.wheel_speeds0]
+    s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
+    cache = {} if solver_cache is None else solver_cache
+    js = {}
+    for h in settings.study_samples:
+        st = replace(settings, interval=h, gap_check=False)
+        js[h] = optimal_cost(cfg=c, s0=s0, settings=st, bm=bm, design=design,
+                             check_doubling=False, solver_cache=cache)["J_star"].cost
+    J = js[settings.interval] if settings.interval in js else optimal_cost(
+        cfg=c, s0=s0, settings=replace(settings, gap_check=False), bm=bm, design=design,
+        check_doubling=False, solver_cache=cache)["J_star"].cost
+    rows = []
+    for h in settings.study_samples:
+        for H in settings.study_horizons:
+            n = H / h
+            if abs(n - round(n)) > 1e-9 * n or round(n) < 1:
+                continue
+            st = replace(settings, interval=h, rhc_horizon=H)
+            run = rhc_closed_loop(cfg=c, bm=bm, design=design, settings=st, compile=False)
+            rows.append({"horizon_s": H, "sample_s": h, "status": run.status,
+                         "failure": run.failure, "J_NMPC": run.cost,
+                         "ratio": None if run.cost is None else run.cost / J,
+                         "iterations_mean": float(run.iterations.mean())})
+    return {"t_final_s": settings.study_t_final, "mode": settings.rhc_mode, "J_star": J,
+            "J_star_by_sample": {f"{h:g}": v for h, v in js.items()}, "rows": rows}
+
+
 # ---------------------------------------------------------------------------------------------
 # one scenario, the report
 # ---------------------------------------------------------------------------------------------
@@ -275,18 +395,26 @@ COMPARE_KEYS = {
     "interval_s": "shooting interval h of J* and sampling period of the RHC [s]",
     "lqr": "K (2x4), P (4x4), weights (quadratic basis), omega_ref [rad/s], Riccati residuals",
     "initial_states": "list, one entry per initial pose: pose0, s0 = (x, theta, t), costs "
-                      "{J_star, J_ADP, J_ADP_frozen, J_LQR, J_NMPC, J_LQR_quadratic}, ratios "
-                      "(cost / J_star), critic value W'Phi(x0) (learned) and x0'Px0, statuses; "
-                      "null = not computed (the reason is in 'notes')",
+                      "{J_star, J_ADP, J_ADP_frozen (paper preset), J_ADP_learned, "
+                      "J_ADP_learned_frozen (learned preset), J_LQR, J_NMPC, J_LQR_quadratic}, "
+                      "ratios (cost / J_star), critic_value W'Phi(x0) of each preset's final "
+                      "weights, final_weights per preset, statuses; null = not computed (the "
+                      "reason is in 'notes')",
+    "presets": "the controller presets compared (wmr_symbolic.robot.scenarios.PRESETS)",
     "J_star_check": "own x0 only: J*(2T) and the relative change of the doubling; J*(h/2) and the "
                     "discretisation-gap estimate J*(h) - J*(h/2) and the Richardson "
                     "extrapolation J*(h/2) - gap/3 (O(h^2) zero-order-hold error)",
     "rhc": "own x0 only: status, solve-time median/max [s], mean iterations, number of failed "
            "solves (a failed solve ends the run and its cost is null)",
-    "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for the "
-                    "learned weights and for the LQR weights: mean |r|, median |r|, p95 |r|, max |r|, "
-                    "and the same relative to x'Qx + u_r'R u_r",
-    "weights": "learned (final, own x0) and LQR quadratic-basis weights, and their labels",
+    "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for each "
+                    "preset's final weights (own x0) and for the LQR weights: mean |r|, median "
+                    "|r|, p95 |r|, max |r|, and the same relative to x'Qx + u_r'R u_r",
+    "weights": "final weights of each preset (own x0) and the LQR quadratic-basis weights, and "
+               "their labels",
+    "horizon_study": "study scenario only (CompareSettings.study_scenario): J_NMPC / J* of the "
+                     "receding horizon (rhc mode) against its horizon H and sample time h, over "
+                     "t_final_s from the own pose; J_star at the comparison's interval and "
+                     "J_star_by_sample = J*(h) of controls held for h",
     "notes": "strings: what was not computed and why; caveats",
 }
 
@@ -307,7 +435,6 @@ def _stats(a):
 
 
 def _hjb_stats(cfg, design, W_learned, *, samples, seed):
-    from wmr_symbolic.robot.closedloop import controller_parts
     adp, _ = controller_parts(_scored_config(cfg))
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-0.2, 0.5, samples), rng.uniform(-0.5, 0.5, samples),
@@ -316,7 +443,8 @@ def _hjb_stats(cfg, design, W_learned, *, samples, seed):
     out, raw = {}, {}
     pol = adp.policy.map(samples)
     res_f = adp.hjb_residual.map(samples)
-    for name, W in (("learned", np.asarray(W_learned)), ("lqr", design.weights)):
+    sets = [(p, np.asarray(W)) for p, W in W_learned.items()] + [("lqr", design.weights)]
+    for name, W in sets:
         r = np.array(res_f(X.T, W, design.omega_ref)).ravel()
         u = np.array(pol(X.T, W, design.omega_ref)).T
         scale = np.einsum("ij,jk,ik->i", X, Q, X) + np.einsum("ij,jk,ik->i", u, R, u)
@@ -336,7 +464,9 @@ def _initial_poses(cfg: ScenarioConfig, settings: CompareSettings) -> list[tuple
 
 
 def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = None,
-                     progress=None, with_rhc: bool = True) -> tuple[dict, dict]:
+                     progress=None, with_rhc: bool = True,
+                     problem_cache: dict | None = None,
+                     with_study: bool = True) -> tuple[dict, dict]:
     """Compare ADP, frozen ADP, LQR, NMPC and J* on one scenario.
 
     Parameters
@@ -347,6 +477,14 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         ``progress(note)`` called after each unit of work.
     with_rhc : bool
         Run the receding-horizon closed loop (own initial state only).
+    problem_cache : dict, optional
+        Shared between scenarios with the same
+        :func:`~wmr_symbolic.studies.benchmark_problem.problem_key`: the prediction model, the
+        LQR design and the ``J*`` solvers (which remember their solutions per initial state).
+        ``settings`` must be the same for every scenario that shares it.
+    with_study : bool
+        Run the horizon study here when ``cfg`` is ``settings.study_scenario`` (with the
+        RHC); :func:`run_compare` runs it as a task of its own instead.
 
     Returns
     -------
@@ -358,20 +496,38 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     settings = settings or CompareSettings()
     tick = progress or (lambda note: None)
     disturbed = _disturbed(cfg)
-    bm = benchmark_model(cfg, eps=settings.eps)
-    design = lqr_design(cfg)
+    shared = {} if problem_cache is None else problem_cache
+    if "bm" not in shared:
+        shared.update(bm=benchmark_model(cfg, eps=settings.eps), design=lqr_design(cfg),
+                      solvers={})
+    bm, design = shared["bm"], shared["design"]
     notes = []
     if disturbed:
         notes.append("disturbed plant: J* is the optimum of the *nominal* benchmark problem and "
                      "is no lower bound here; ratios only show how far the disturbance pushes "
                      "each controller (all use the same observer and compensation)")
-    cache: dict = {}
+    cache: dict = shared["solvers"]
+    loops: dict = {}
     poses = _initial_poses(cfg, settings)
     entries, W_own = [], None
     for i, pose in enumerate(poses):
         own = i == 0
         xp0 = np.r_[pose, cfg.wheel_speeds0]
         s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
+        lo = singularity_bound(cfg)[0]
+        if s0[0] < lo:
+            # every path to e = 0 crosses e_p1 + L = 0, where kappa is singular: no feasible
+            # control of system (9) exists from here (and no closed loop through it is valid)
+            msg = (f"starts beyond kappa's singular set (e_p1 + L = {s0[0] + cfg.params.L:.3g} m "
+                   f"< kappa_margin = {cfg.controller.kappa_margin:g} m): the benchmark problem "
+                   "has no feasible control from it")
+            if own:
+                raise NumericalFailure("singular_kappa", f"own initial pose {list(pose)} {msg}",
+                                       where="compare", state=s0)
+            notes.append(f"pose {list(pose)}: {msg}; pose skipped")
+            tick("J* infeasible")
+            tick("skipped")
+            continue
         try:
             js = optimal_cost(cfg=cfg, s0=s0,
                               settings=replace(settings, gap_check=settings.gap_check and own),
@@ -384,35 +540,50 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
             tick("skipped")
             continue
         tick("J*")
-        adp = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose), design=design)
-        W = adp["final_weights"]
-        frozen = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose, W0=W, learning=False),
-                                  design=design)
-        lq = closed_loop_cost(cfg=_scored_config(cfg, pose0=pose, learning=False), design=design,
-                              policy=design.policy)
+        if not loops:  # one compiled loop per controller, shared by every initial pose
+            from wmr_symbolic.robot.closedloop import WMRClosedLoop
+            for preset in PRESETS:
+                loops[preset] = WMRClosedLoop(_scored_config(with_preset(cfg, preset)))
+            # a frozen critic has no update law: one loop serves both presets' weights
+            loops["frozen"] = WMRClosedLoop(_scored_config(cfg, learning=False))
+            loops["lqr"] = WMRClosedLoop(_scored_config(cfg, learning=False), policy=design.policy)
+        adps, frozens, Ws = {}, {}, {}
+        for preset in PRESETS:
+            adps[preset] = closed_loop_cost(loop=loops[preset].with_initial_state(pose0=pose),
+                                            design=design)
+            Ws[preset] = adps[preset]["final_weights"]
+            frozens[preset] = closed_loop_cost(
+                loop=loops["frozen"].with_initial_state(pose0=pose, W0=Ws[preset]), design=design)
+        lq = closed_loop_cost(loop=loops["lqr"].with_initial_state(pose0=pose), design=design)
         tick("closed loops")
         rhc = None
         if with_rhc and own:
-            rhc = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose)
+            rhc = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose,
+                                  cache=shared)
             tick("RHC")
         if own:
-            W_own = W
+            W_own = Ws
         J = js["J_star"].cost
-        costs = {"J_star": J,
-                 "J_ADP": adp["cost"] if adp["status"] == "ok" else None,
-                 "J_ADP_frozen": frozen["cost"] if frozen["status"] == "ok" else None,
-                 "J_LQR": lq["cost"] if lq["status"] == "ok" else None,
-                 "J_NMPC": rhc.cost if rhc is not None else None,
-                 "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])}
+
+        def ok_cost(run):
+            return run["cost"] if run["status"] == "ok" else None
+
+        costs = {"J_star": J}
+        statuses = {}
+        for preset, tag in zip(PRESETS, PRESET_TAGS):
+            costs[f"J_ADP{tag}"] = ok_cost(adps[preset])
+            costs[f"J_ADP{tag}_frozen"] = ok_cost(frozens[preset])
+            statuses[f"ADP{tag}"] = adps[preset]["status"]
+            statuses[f"ADP{tag}_frozen"] = frozens[preset]["status"]
+        costs.update({"J_LQR": ok_cost(lq), "J_NMPC": rhc.cost if rhc is not None else None,
+                      "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])})
+        statuses.update({"LQR": lq["status"], "NMPC": None if rhc is None else rhc.status,
+                         "J_star": js["J_star"].status})
         ratios = {k: (None if v is None else v / J) for k, v in costs.items() if k != "J_star"}
-        from wmr_symbolic.robot.closedloop import controller_parts
         adp_parts, _ = controller_parts(_scored_config(cfg))
         entry = {"pose0": list(pose), "s0": [float(v) for v in s0], "costs": costs, "ratios": ratios,
-                 "critic_value_learned": float(adp_parts.critic_value(s0[:4], W)),
-                 "statuses": {"ADP": adp["status"], "ADP_frozen": frozen["status"],
-                              "LQR": lq["status"], "NMPC": None if rhc is None else rhc.status,
-                              "J_star": js["J_star"].status},
-                 "final_weights": W}
+                 "critic_value": {p: float(adp_parts.critic_value(s0[:4], Ws[p])) for p in PRESETS},
+                 "statuses": statuses, "final_weights": Ws}
         if own:
             e_half = js["J_star_half_h"]
             gap = None if e_half is None else J - e_half.cost
@@ -424,13 +595,17 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
             if rhc is not None:
                 ok = rhc.solve_times[rhc.solve_times >= 0]
                 entry["rhc"] = {"status": rhc.status, "failure": rhc.failure,
-                                "solver": settings.solver, "horizon_s": settings.rhc_horizon,
+                                "mode": settings.rhc_mode,
+                                "solver": ("hpipm (RTI)" if settings.rhc_mode == "rti"
+                                           else settings.solver),
+                                "horizon_s": settings.rhc_horizon,
                                 "sample_s": settings.interval,
                                 "solve_time_median_s": float(np.median(ok[1:] if ok.size > 1 else ok)),
                                 "solve_time_max_s": float(ok.max()),
                                 "first_solve_time_s": float(ok[0]),
                                 "iterations_mean": float(rhc.iterations.mean()),
-                                "failed_solves": int(sum(s not in ("Solve_Succeeded",)
+                                "failed_solves": int(sum(s not in ("Solve_Succeeded",
+                                                                   "qp_solved")
                                                          for s in rhc.statuses)),
                                 "steps": int(len(rhc.statuses))}
         else:
@@ -439,14 +614,18 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         entries.append(entry)
     hjb, hjb_raw = _hjb_stats(cfg, design, W_own, samples=settings.hjb_samples, seed=settings.seed)
     tick("HJB")
+    study = None
+    if with_rhc and settings.study_scenario == cfg.name and with_study:
+        study = horizon_study(cfg=cfg, bm=bm, design=design, settings=settings,
+                              solver_cache=cache)
+        tick("horizon study")
     # value-function slices through the own x0 direction: x0 = a * e_i (theta = 0, t = 0)
     slices = {}
     if settings.slice_points and not disturbed:
-        from wmr_symbolic.robot.closedloop import controller_parts
         adp_parts, _ = controller_parts(_scored_config(cfg))
         for idx, lo, hi in ((0, -0.2, 0.5), (1, -0.5, 0.5)):
             a = np.linspace(lo, hi, settings.slice_points)
-            js_v, adp_v, lqr_v = [], [], []
+            js_v, adp_v, lqr_v = [], {p: [] for p in PRESETS}, []
             for ai in a:
                 s0 = np.zeros(6)
                 s0[idx] = ai
@@ -458,9 +637,11 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                 except NumericalFailure as exc:
                     notes.append(f"slice x[{idx}] = {ai:.3g}: J* solve failed ({exc}); plotted as gap")
                     js_v.append(np.nan)  # plot only; never written to JSON
-                adp_v.append(float(adp_parts.critic_value(s0[:4], W_own)))
+                for p in PRESETS:
+                    adp_v[p].append(float(adp_parts.critic_value(s0[:4], W_own[p])))
                 lqr_v.append(float(s0[:4] @ design.P @ s0[:4]))
-            slices[idx] = {"a": a, "J_star": np.array(js_v), "ADP": np.array(adp_v),
+            slices[idx] = {"a": a, "J_star": np.array(js_v),
+                           **{f"ADP {p}": np.array(adp_v[p]) for p in PRESETS},
                            "LQR": np.array(lqr_v)}
             tick("slice")
     report = {"scenario": cfg.name, "horizon_s": cfg.t_final, "interval_s": settings.interval,
@@ -470,9 +651,12 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                       "riccati_residual": design.riccati_residual,
                       "riccati_residual_relative": design.riccati_residual_relative},
               "initial_states": entries, "hjb_residual": hjb,
-              "weights": {"labels": list(quadratic_basis(4).labels), "learned": W_own,
+              "weights": {"labels": list(quadratic_basis(4).labels), **W_own,
                           "lqr": design.weights.tolist()},
+              "presets": {p: PRESETS[p][0] for p in PRESETS},
               "model_consistency_error": bm.consistency_error, "notes": notes}
+    if study is not None:
+        report["horizon_study"] = study
     return report, {"slices": slices, "hjb": hjb_raw}
 
 
@@ -507,8 +691,10 @@ def check_scenarios(*, scenarios, name: str = "scenarios") -> tuple[str, ...]:
     return names
 
 
-def _progress_steps(settings, n_poses, with_rhc, disturbed):
+def _progress_steps(settings, n_poses, with_rhc, disturbed, name=None):
     n = 2 * n_poses + (1 if with_rhc else 0) + 1
+    if with_rhc and name is not None and settings.study_scenario == name:
+        n += 1
     if settings.slice_points and not disturbed:
         n += 2
     return n
@@ -529,20 +715,56 @@ def progress_steps(*, scenarios, settings: CompareSettings | None = None,
     Returns
     -------
     int
-        Per scenario: two per initial pose, one for the RHC (if run), one for the HJB statistics and,
-        on the nominal plant with slices, two for the value-function slices.
+        Per scenario: two per initial pose, one for the RHC (if run), one for the HJB statistics,
+        on the nominal plant with slices two for the value-function slices, and one for the
+        horizon study (its scenario, with the RHC).
     """
     settings = settings or CompareSettings()
     total = 0
     for n in check_scenarios(scenarios=scenarios):
         cfg = BUILTIN[n]
         total += _progress_steps(settings, len(_initial_poses(cfg, settings)), with_rhc,
-                                 _disturbed(cfg))
+                                 _disturbed(cfg), n)
     return total
 
 
+_QUEUE = None  # progress queue of a worker process (set by _init_worker)
+
+
+def _init_worker(queue):
+    global _QUEUE
+    _QUEUE = queue
+
+
+def _ticker(name, progress):
+    def tick(note):
+        if progress is not None:
+            progress.update(1, f"{name}: {note}")
+        elif _QUEUE is not None:
+            _QUEUE.put(f"{name}: {note}")
+    return tick
+
+
+def _run_group(names, settings, with_rhc, progress=None):
+    """Compare the scenarios of one benchmark problem (they share its J* solutions), or run the
+    horizon study (``names = ("study", name)``)."""
+    if names[0] == "study":
+        cfg = BUILTIN[names[1]]
+        study = horizon_study(cfg=cfg, bm=benchmark_model(cfg, eps=settings.eps),
+                              design=lqr_design(cfg), settings=settings)
+        _ticker(names[1], progress)("horizon study")
+        return [("study", names[1], study)]
+    out, cache = [], {}
+    for name in names:
+        rep, arr = compare_scenario(cfg=BUILTIN[name], settings=settings,
+                                    progress=_ticker(name, progress), with_rhc=with_rhc,
+                                    problem_cache=cache, with_study=False)
+        out.append((name, rep, arr))
+    return out
+
+
 def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
-                progress=None, with_rhc: bool = True) -> CompareResult:
+                progress=None, with_rhc: bool = True, workers: int = 1) -> CompareResult:
     """Run :func:`compare_scenario` for several built-in scenarios.
 
     Parameters
@@ -555,6 +777,12 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     with_rhc : bool
         Run the receding-horizon NMPC closed loop of each scenario (own initial state only);
         without it ``J_NMPC`` is null.
+    workers : int
+        Worker processes.  Scenarios that share a benchmark problem
+        (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`, e.g. a nominal scenario
+        and its disturbed twin) form one task, so they share its ``J*`` solutions; with
+        ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that inherit the
+        derived model.  The result is the same as with one worker, number for number.
 
     Returns
     -------
@@ -564,14 +792,56 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     """
     settings = settings or CompareSettings()
     names = check_scenarios(scenarios=scenarios)
-    rep = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
-           "scenarios": {}, "keys": COMPARE_KEYS}
-    arrays = {}
+    workers = int(check_real(workers, "workers", positive=True, integer=True))
+    groups: dict = {}
     for name in names:
-        cfg = BUILTIN[name]
-        def tick(note, _n=name):
-            if progress is not None:
-                progress.update(1, f"{_n}: {note}")
-        rep["scenarios"][name], arrays[name] = compare_scenario(cfg=cfg, settings=settings,
-                                                                progress=tick, with_rhc=with_rhc)
-    return CompareResult(report=rep, arrays=arrays)
+        groups.setdefault(problem_key(BUILTIN[name]), []).append(name)
+    tasks = list(groups.values())
+    if with_rhc and settings.study_scenario in names:
+        tasks.insert(0, ["study", settings.study_scenario])  # the longest task first
+    done: dict = {}
+    studies: dict = {}
+    if workers == 1 or len(tasks) == 1:
+        for group in tasks:
+            for name, rep, arr in _run_group(group, settings, with_rhc, progress):
+                if name == "study":
+                    studies[rep] = arr
+                else:
+                    done[name] = (rep, arr)
+    else:
+        import multiprocessing as mp
+        import queue as queue_mod
+        from concurrent.futures import ProcessPoolExecutor
+        build_model()  # derived once here, inherited by the forked workers
+        ctx = mp.get_context("fork")
+        q = ctx.Queue()
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(q,)) as pool:
+            futures = [pool.submit(_run_group, group, settings, with_rhc) for group in tasks]
+            pending = set(futures)
+            while pending:
+                try:
+                    note = q.get(timeout=0.2)
+                    if progress is not None:
+                        progress.update(1, note)
+                except queue_mod.Empty:
+                    pass
+                pending = {f for f in pending if not f.done()}
+            while True:  # what the workers said last
+                try:
+                    note = q.get_nowait()
+                except queue_mod.Empty:
+                    break
+                if progress is not None:
+                    progress.update(1, note)
+            for f in futures:
+                for name, rep, arr in f.result():  # re-raises a worker's failure
+                    if name == "study":
+                        studies[rep] = arr
+                    else:
+                        done[name] = (rep, arr)
+    for name, study in studies.items():
+        done[name][0]["horizon_study"] = study
+    rep = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+           "scenarios": {n: done[n][0] for n in names}, "keys": COMPARE_KEYS}
+    return CompareResult(report=rep, arrays={n: done[n][1] for n in names})

@@ -22,7 +22,8 @@ from wmr_symbolic.studies.compare_result import CompareResult
 __all__ = ["write_compare", "split_timing", "benchmark_problem_markdown"]
 
 #: Controllers of the bar plot, in this order.
-_PLOT_KEYS = ("J_ADP", "J_ADP_frozen", "J_LQR", "J_NMPC")
+_PLOT_KEYS = ("J_ADP", "J_ADP_frozen", "J_ADP_learned", "J_ADP_learned_frozen", "J_LQR",
+              "J_NMPC")
 
 
 def _fmt(v, spec=".4g"):
@@ -39,11 +40,14 @@ def _intro_markdown(header: str) -> list[str]:
             "`T = t_final`, with the scenario's Q, R, lambda, the same initial plant state and the "
             "LQR `P` as tail estimate; every closed loop runs with `compensate_nominal = true` (the "
             "ADP runs keep the scenario's other settings).  `J*` is the optimum of the same "
-            "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting) for "
+            "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting, "
+            "e_p1 + L >= kappa_margin as a state bound) for "
             "system (9) closed by (theta, t) — see `wmr_symbolic.studies.compare`.  On the nominal plant no "
             "closed loop can be below `J*` except by the discretisation gap (estimated below).  "
-            "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz, zero-order hold over the "
-            "plant (RK4 at the scenario dt) with the same observer.\n"]
+            "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz (real-time iteration: one "
+            "Gauss-Newton QP per sample, HPIPM), zero-order hold over the plant (RK4 at the "
+            "scenario dt) with the same observer and compensation.  `learned` = the critic "
+            "preset with Bellman-error extrapolation (issue 9).\n"]
 
 
 def _scenario_markdown(name: str, rep: dict) -> list[str]:
@@ -52,8 +56,10 @@ def _scenario_markdown(name: str, rep: dict) -> list[str]:
           f"T = {rep['horizon_s']:g} s, h = {rep['interval_s']:g} s, "
           f"omega_ref = {rep['lqr']['omega_ref']:.4g} rad/s; Riccati residual "
           f"(relative) {rep['lqr']['riccati_residual_relative']:.2e}.\n",
-          "| pose0 | J* | J_ADP | J_ADP-frozen | J_LQR | J_NMPC | x0'Px0 | W'Phi(x0) |",
-          "|---|---|---|---|---|---|---|---|"]
+          "Presets: " + "; ".join(f"`{k}` = {v}" for k, v in rep["presets"].items()) + ".\n",
+          "| pose0 | J* | J_ADP | J_ADP-frozen | J_ADP learned | J_ADP-frozen learned | J_LQR "
+          "| J_NMPC | x0'Px0 | W'Phi(x0) paper | W'Phi(x0) learned |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in rep["initial_states"]:
         c, r = e["costs"], e["ratios"]
 
@@ -61,9 +67,10 @@ def _scenario_markdown(name: str, rep: dict) -> list[str]:
             return f"{_fmt(c[k])} ({_fmt(r[k], '.3f')})" if c[k] is not None else "—"
 
         md.append(f"| {tuple(round(v, 2) for v in e['pose0'])} | {c['J_star']:.4g} | "
-                  f"{cell('J_ADP')} | {cell('J_ADP_frozen')} | {cell('J_LQR')} | "
+                  f"{cell('J_ADP')} | {cell('J_ADP_frozen')} | {cell('J_ADP_learned')} | "
+                  f"{cell('J_ADP_learned_frozen')} | {cell('J_LQR')} | "
                   f"{cell('J_NMPC')} | {cell('J_LQR_quadratic')} | "
-                  f"{e['critic_value_learned']:.4g} |")
+                  f"{e['critic_value']['paper']:.4g} | {e['critic_value']['learned']:.4g} |")
     own = rep["initial_states"][0]
     chk = own["J_star_check"]
     md.append(f"\nJ* check (own x0): J*(T) = {chk['J_star']['cost']:.6g} "
@@ -75,21 +82,51 @@ def _scenario_markdown(name: str, rep: dict) -> list[str]:
               f"extrapolated J*(h -> 0) = {_fmt(chk['J_star_extrapolated'], '.6g')}.\n")
     if "rhc" in own:
         rh = own["rhc"]
-        md.append(f"RHC ({rh['solver']}, horizon {rh['horizon_s']:g} s, sample "
+        md.append(f"RHC ({rh.get('mode', 'exact')}, {rh['solver']}, horizon "
+                  f"{rh['horizon_s']:g} s, sample "
                   f"{rh['sample_s']:g} s): status {rh['status']}, {rh['steps']} solves, "
                   f"{rh['failed_solves']} failed, mean iterations "
                   f"{rh['iterations_mean']:.2f} (solve times: timing.json, `wmr bench`).\n")
     h = rep["hjb_residual"]
-    md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): learned "
-              f"median {h['learned']['relative']['median']:.3g}, p95 "
-              f"{h['learned']['relative']['p95']:.3g}; LQR weights median "
-              f"{h['lqr']['relative']['median']:.3g}, p95 {h['lqr']['relative']['p95']:.3g}.\n")
-    md.append("| weight | " + " | ".join(rep["weights"]["labels"]) + " |")
-    md.append("|---|" + "---|" * len(rep["weights"]["labels"]))
-    md.append("| learned | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["learned"]) + " |")
-    md.append("| LQR | " + " | ".join(f"{w:.3g}" for w in rep["weights"]["lqr"]) + " |")
+    md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): " + "; ".join(
+        f"{'LQR weights' if k == 'lqr' else k + ' preset'} median "
+        f"{v['relative']['median']:.3g}, p95 {v['relative']['p95']:.3g}" for k, v in h.items())
+        + ".\n")
+    W_lqr = np.asarray(rep["weights"]["lqr"])
+    md.append("| weight | " + " | ".join(rep["weights"]["labels"]) + " | error vs LQR |")
+    md.append("|---|" + "---|" * (len(rep["weights"]["labels"]) + 1))
+    for k in list(rep["presets"]) + ["lqr"]:
+        W = np.asarray(rep["weights"][k])
+        err = np.linalg.norm(W - W_lqr) / np.linalg.norm(W_lqr)
+        md.append(f"| {'LQR' if k == 'lqr' else k} | " + " | ".join(f"{w:.3g}" for w in W)
+                  + f" | {err:.2%} |")
+    if "horizon_study" in rep:
+        md += _study_markdown(rep["horizon_study"])
     for n in rep["notes"]:
         md.append(f"\n- {n}")
+    return md
+
+
+def _study_markdown(st: dict) -> list[str]:
+    """Table of the horizon and sample-time study: J_NMPC / J* by H (rows) and h (columns)."""
+    samples = sorted({r["sample_s"] for r in st["rows"]})
+    horizons = sorted({r["horizon_s"] for r in st["rows"]})
+    cell = {(r["horizon_s"], r["sample_s"]): r for r in st["rows"]}
+    md = [f"\nHorizon and sample-time study ({st['mode']} NMPC, own x0, T = "
+          f"{st['t_final_s']:g} s): J_NMPC / J*, J* = {st['J_star']:.6g} at the comparison's "
+          "interval.  The last row is J*(h) / J*: the optimum when controls are held for h, so "
+          "the rest of a column's ratio is what the shorter horizon costs.\n",
+          "| H [s] | " + " | ".join(f"h = {h:g} s" for h in samples) + " |",
+          "|---|" + "---|" * len(samples)]
+    for H in horizons:
+        vals = []
+        for h in samples:
+            r = cell.get((H, h))
+            vals.append("—" if r is None else (r["status"] if r["ratio"] is None
+                                               else f"{r['ratio']:.4f}"))
+        md.append(f"| {H:g} | " + " | ".join(vals) + " |")
+    md.append("| J*(h) / J* | " + " | ".join(
+        f"{st['J_star_by_sample'][f'{h:g}'] / st['J_star']:.4f}" for h in samples) + " |")
     return md
 
 
@@ -122,11 +159,30 @@ def _plot_value_slices(plt, path, *, slices: dict) -> None:
     """J*, the ADP critic and x'Px along each slice ``x[i] = a`` (one panel per slice)."""
     fig, axs = plt.subplots(1, len(slices), figsize=(9, 3))
     for axx, (idx, d) in zip(np.atleast_1d(axs), slices.items()):
-        axx.plot(d["a"], d["J_star"], "o-", label="J* (NMPC)")
-        axx.plot(d["a"], d["ADP"], "s--", label="ADP critic")
+        ok = np.isfinite(d["J_star"])   # a failed J* solve is a gap, not a point
+        axx.plot(d["a"][ok], d["J_star"][ok], "o-", label="J* (NMPC)")
+        for k, mark in zip([k for k in d if k.startswith("ADP")], ("s--", "^-.")):
+            axx.plot(d["a"], d[k], mark, label=f"{k} critic")
         axx.plot(d["a"], d["LQR"], ":", label="x'Px (LQR)")
         axx.set_xlabel(f"x[{idx}] (other x = 0, theta = heading, t = 0)")
         axx.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_horizon_study(plt, path, *, study: dict) -> None:
+    """J_NMPC / J* against the horizon, one line per sample time."""
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for h in sorted({r["sample_s"] for r in study["rows"]}):
+        rows = [r for r in study["rows"] if r["sample_s"] == h and r["ratio"] is not None]
+        ax.plot([r["horizon_s"] for r in rows], [r["ratio"] for r in rows], "o-",
+                label=f"h = {h:g} s")
+    ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("horizon H [s]")
+    ax.set_ylabel("J_NMPC / J*")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -163,8 +219,8 @@ def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
     -------
     list of str
         Files written (relative to ``out_dir``): the three text files, then per scenario
-        ``<name>_costs.png``, ``<name>_value_slices.png`` (nominal plant with slices only) and
-        ``<name>_hjb_residual.png``.
+        ``<name>_costs.png``, ``<name>_value_slices.png`` (nominal plant with slices only),
+        ``<name>_hjb_residual.png`` and ``<name>_horizon_study.png`` (study scenario only).
     """
     if not isinstance(result, CompareResult):
         raise WMRTypeError(f"result: expected CompareResult, found {type(result).__name__}")
@@ -192,6 +248,10 @@ def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
                 files.append(f"{name}_value_slices.png")
             _plot_hjb_residual(plt, st.path(f"{name}_hjb_residual.png"), hjb=arrays[name]["hjb"])
             files.append(f"{name}_hjb_residual.png")
+            if "horizon_study" in rep:
+                _plot_horizon_study(plt, st.path(f"{name}_horizon_study.png"),
+                                    study=rep["horizon_study"])
+                files.append(f"{name}_horizon_study.png")
             md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
         st.write_text("compare.md", "\n".join(md) + "\n")
         clean, timing = split_timing(report)

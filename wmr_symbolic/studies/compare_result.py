@@ -96,7 +96,7 @@ class CompareResult:
         Wall-clock timings are its ``*time*_s`` keys
         (:func:`wmr_symbolic.studies.compare_report.split_timing`).
     arrays : dict
-        ``{name: {"slices": {i: {"a", "J_star", "ADP", "LQR"}}, "hjb": {"learned", "lqr"}}}``
+        ``{name: {"slices": {i: {"a", "J_star", "ADP <preset>"..., "LQR"}}, "hjb": {<preset>..., "lqr"}}}``
         of numpy arrays: value-function slices along ``x[i]`` (int ``i``), each of shape
         (slice_points,) with ``a`` the coordinate [m] and the three value functions (cost
         units; ``J_star`` is NaN where a solve failed), ``{}`` on a disturbed plant or with

@@ -7,6 +7,8 @@ every deviation from the paper.  Output is deterministic: a rerun is byte-identi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import sympy as sp
 
 from wmr_symbolic.core.artifacts import (
@@ -187,6 +189,26 @@ def _benchmark_problem(params: WMRParams) -> str:
     return benchmark_problem_markdown(params)
 
 
+def critic_laws_markdown(params: WMRParams) -> str:
+    """The critic update law of each controller preset, as the ADP engine builds it.
+
+    The text comes from :attr:`wmr_symbolic.engines.adp.OnlineADP.law_markdown` of the engine
+    that the closed loop of each preset uses (``line_nominal`` with ``params``), so it cannot
+    describe a law other than the one simulated.
+    """
+    from wmr_symbolic.robot.control import controller_parts
+    from wmr_symbolic.robot.scenarios import BUILTIN, PRESETS, with_preset
+    lines = ["# Critic update laws of the controller presets", "",
+             "Policy (19) is the same for every preset: u_r = −½ R⁻¹ g_uᵀ Φ_xᵀ W. The presets "
+             "differ in the update law of W (``wmr simulate --preset NAME``, TOML key "
+             "``preset``; see `wmr_symbolic/robot/scenarios.py`).", ""]
+    for name, (description, _) in PRESETS.items():
+        cfg = with_preset(replace(BUILTIN["line_nominal"], params=params), name)
+        adp, _ = controller_parts(cfg)
+        lines += [f"## `{name}`: {description}", "", adp.law_markdown.strip(), ""]
+    return "\n".join(lines) + "\n"
+
+
 def load_params(path=None) -> WMRParams:
     """The robot parameters: Table 1 defaults, or a TOML file of ``WMRParams`` fields.
 
@@ -204,7 +226,8 @@ def load_params(path=None) -> WMRParams:
 
 
 def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
-    """Write ``wmr_model.md`` and ``model.json`` into ``out_dir`` (all or nothing)."""
+    """Write ``wmr_model.md``, ``model.json``, ``benchmark_problem.md`` and ``critic_laws.md``
+    into ``out_dir`` (all or nothing)."""
     params = params or WMRParams()
     digest = inputs_hash({"params": params.as_dict(), "command": COMMAND})
     with staged_output(out_dir) as stage:
@@ -214,4 +237,6 @@ def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
         stage.write_text("benchmark_problem.md", commented_header(COMMAND, digest, "md")
                          + _benchmark_problem(params))
         stage.write_text("model.json", json_text(data))
-    return ["wmr_model.md", "model.json", "benchmark_problem.md"]
+        stage.write_text("critic_laws.md", commented_header(COMMAND, digest, "md")
+                         + critic_laws_markdown(params))
+    return ["wmr_model.md", "model.json", "benchmark_problem.md", "critic_laws.md"]

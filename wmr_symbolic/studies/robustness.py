@@ -1,11 +1,14 @@
-"""Robustness and tuning sweeps of the WMR closed loop on Dask (issue 6).
+"""Robustness and tuning sweeps of the WMR closed loop on Dask (issues 6 and 12).
 
-:func:`run_closed_loop` is the run function that :func:`wmr_symbolic.engines.sweep.run_sweep` calls once
-per run (serially or on Dask workers): it maps the sweep keys of :data:`SWEEP_KEYS` onto a
-:class:`~wmr_symbolic.robot.scenarios.ScenarioConfig`, simulates it with
-:class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` and returns the status and scalar metrics of
-:data:`OUTPUT_KEYS`.  :func:`write_sweep_reports` (what ``wmr sweep`` does) reads and checks a
-TOML sweep specification (:func:`load_spec`, default: ``wmr_symbolic/data/sweep_default.toml``),
+:func:`run_closed_loop_batch` is the vectorized run function that
+:func:`wmr_symbolic.engines.sweep.run_sweep` calls once per batch of runs (serially or on Dask
+workers): it maps the sweep keys of :data:`SWEEP_KEYS` of every run onto a
+:class:`~wmr_symbolic.robot.scenarios.ScenarioConfig` and a controller of :data:`CONTROLLERS`,
+groups the runs that share a compiled loop and simulates each group with one
+:class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` call (compiled once per worker process and
+compile key, then reused by every batch), and returns the status and scalar metrics of
+:data:`OUTPUT_KEYS` per run.  :func:`run_closed_loop` is the same for one run.
+:func:`write_sweep_reports` (what ``wmr sweep`` does) reads and checks a TOML sweep specification (:func:`load_spec`, default: ``wmr_symbolic/data/sweep_default.toml``),
 runs it and writes the sweep report (:func:`wmr_symbolic.engines.sweep_report.write_report`) and
 the failure regions (:mod:`wmr_symbolic.studies.robustness_report`).
 
@@ -28,7 +31,17 @@ Sweep keys (every key optional; the default is the scenario's own value)
                         the controller's error state; the plant's physics does not use it);
     ``t_final``         simulated time [s] (an integer multiple of the scenario's dt);
     ``torque_bound``    |τ_i| [N m] above which a run stops with status ``torque_bound``;
-    ``jit``             compile the closed loop with CasADi's JIT (default ``false``, see below).
+    ``slip_frequency``, ``tau_d_frequency``
+                        angular frequencies [rad/s] of the slip and of τ_d (replace the
+                        scenario's values);
+    ``controller``      one of :data:`CONTROLLERS` (default ``paper``);
+    ``heading_error0``, ``lateral_offset0``, ``longitudinal_offset0``
+                        initial pose relative to the reference at t = 0 (used when any is
+                        given; the others default to 0): heading θ0 − θ_T(0) [rad], and the
+                        offset [m] of the tracked point P = M + L(cos θ, sin θ) from the
+                        reference point, to the left of / along the reference direction;
+                        ``pose_*0`` offsets are added on top;
+    ``jit``             compile the closed loop with CasADi's JIT (default ``true``).
 
 Status
     ``ok`` when the simulation finished without a numerical failure *and* converged
@@ -48,23 +61,22 @@ Reference cost ``j_lqr`` and ``cost_ratio_lqr``
     cost (with disturbances, model error and the nonlinearity) to it.  Ratios near 1 mean the
     learned policy is close to LQR-optimal; it is empty when ``j_lqr`` is 0 (x0 = 0).
 
-JIT or virtual machine
-    Every sweep run has its own plant (model error, slip, disturbance and reference are
-    constants baked into the CasADi step function), so a compiled loop is almost never reused:
-    the JIT compile (~0.5 s) is paid per run.  Measured on the 2-core development machine with
-    distinct configs (other jobs were sharing the machine, so the numbers are noisy): per run
-    (build + simulate + metrics) JIT 0.43 s vs VM 0.25 s for 10 s runs, 0.92 s vs 0.76 s for
-    20 s runs, and about equal (1.8 s each, heavily loaded machine) for 30 s runs — the compile
-    eats what the JIT saves in the time loop, and both pay the same post-processing (metrics).
-    Sweeps therefore default to ``jit = false`` (also: no C compiler needed on the workers, no
-    compiler processes competing with them); set ``jit = true`` in ``[fixed]`` for horizons
-    well beyond 30 s, where the JIT pays.  :func:`bench_sweep` measures both.
+Compile once
+    What a run varies (initial pose, plant parameters, disturbance amplitudes and frequencies,
+    α1, α2, the observer gain, the stopping thresholds) is an input of the batched loop, so
+    one compiled function serves every run with the same compile-time settings (reference,
+    ``dt``, Q, R, λ and L of the controller, controller kind; see
+    :mod:`wmr_symbolic.robot.batch`).  ``q_scale``, ``r_scale``, ``lam`` and ``scenario``
+    values with another reference are compile-time: each distinct value costs one compile
+    (about 1-2 s) per worker.  ``jit = false`` uses CasADi's virtual machine (no C compiler
+    needed on the workers, about 10x slower per run).
 
 Caches
-    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`, ~8 s
-    once), the closed loops of the last few configurations (:func:`closed_loop`, keyed by the
-    frozen config and the JIT flag) and the LQR reference (:func:`lqr_reference`).  Runs
-    share no other state.
+    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`, ~5 s
+    once), the batched loops (:func:`batched_loop`, keyed by compile key, controller and JIT
+    flag), the per-configuration loops used to rerun one run with its full trajectory
+    (:func:`closed_loop`, :func:`rerun`) and the LQR reference (:func:`lqr_reference`).  Runs
+    share no other state, and a run's row does not depend on the other runs of its batch.
 """
 
 from __future__ import annotations
@@ -74,10 +86,11 @@ import math
 import shutil
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from numbers import Integral, Real
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -89,9 +102,10 @@ from wmr_symbolic.engines.sweep_report import write_report
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.robustness_report import write_failure_regions
 
-__all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "scenario_config",
-           "closed_loop", "lqr_reference", "run_closed_loop", "bench_sweep", "default_spec_path",
-           "load_spec", "write_sweep_reports"]
+__all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
+           "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
+           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun", "bench_sweep",
+           "default_spec_path", "load_spec", "write_sweep_reports"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
@@ -114,7 +128,13 @@ SWEEP_KEYS: dict = {
     "observer_gain": (float, "observer gain k (rho(x) = k x2) [1/s]"),
     "t_final": (float, "simulated time [s], an integer multiple of dt"),
     "torque_bound": (float, "|tau_i| [N m] above which a run stops with status torque_bound"),
-    "jit": (bool, "compile the closed loop with CasADi's JIT (default false)"),
+    "slip_frequency": (float, "angular frequency of the slip [rad/s] (replaces the scenario's)"),
+    "tau_d_frequency": (float, "angular frequency of tau_d [rad/s] (replaces the scenario's)"),
+    "controller": (str, "controller: one of CONTROLLERS (default paper)"),
+    "heading_error0": (float, "initial heading theta0 - theta_T(0) [rad] (pose from the reference)"),
+    "lateral_offset0": (float, "initial offset of the tracked point left of the reference [m]"),
+    "longitudinal_offset0": (float, "initial offset of the tracked point along the reference [m]"),
+    "jit": (bool, "compile the closed loop with CasADi's JIT (default true)"),
 }
 
 #: Output columns of :func:`run_closed_loop` and their meaning.
@@ -140,7 +160,60 @@ REPORT_METRICS = ("convergence_time", "cost_ratio_lqr", "cost", "final_error",
 
 _SCALE_KEYS = ("slip_scale", "tau_d_scale")
 _POSITIVE_KEYS = ("mass_scale", "inertia_scale", "q_scale", "r_scale", "lam", "alpha1",
-                  "observer_gain", "t_final", "torque_bound")
+                  "observer_gain", "t_final", "torque_bound", "slip_frequency", "tau_d_frequency")
+_RELATIVE_POSE_KEYS = ("heading_error0", "lateral_offset0", "longitudinal_offset0")
+
+
+# ====================================================================== controllers
+def _frozen_critic(cfg):
+    return replace(cfg, controller=replace(cfg.controller, learning=False))
+
+
+def _learned_preset(cfg):
+    from wmr_symbolic.robot.scenarios import PRESETS
+    return replace(cfg, controller=replace(cfg.controller, **PRESETS["learned"][1]))
+
+
+def _lqr_policy(cfg):
+    from wmr_symbolic.studies.benchmark_problem import lqr_design
+    return lqr_design(cfg).policy
+
+
+@dataclass(frozen=True, kw_only=True)
+class Controller:
+    """A controller the sweeps and region-of-attraction maps can compare.
+
+    Attributes
+    ----------
+    description : str
+        One line for the reports.
+    configure : callable
+        ``configure(cfg) -> cfg``: the scenario's settings for this controller (e.g. a
+        frozen critic, another preset of ADP settings).
+    policy : callable
+        ``policy(cfg) -> casadi.Function or None``: a fixed law replacing the critic's policy
+        (19), as ``WMRClosedLoop(policy=...)``; None keeps the critic.
+    """
+
+    description: str
+    configure: Callable = lambda cfg: cfg
+    policy: Callable = lambda cfg: None
+
+
+#: Controllers by name (the ``controller`` sweep key, and one map each in ``wmr roa``); all use
+#: the scenario's observer (22) and compensation (21).  One more controller is one more entry,
+#: e.g. a preset of ``wmr_symbolic.robot.scenarios.PRESETS``:
+#: ``"learned": Controller(description=..., configure=lambda c: replace(c, controller=replace(
+#: c.controller, **PRESETS["learned"][1])))`` (checked against WMRClosedLoop: the batched loop
+#: handles the extrapolation term, see :mod:`wmr_symbolic.robot.batch`).
+CONTROLLERS: dict[str, Controller] = {
+    "paper": Controller(description="the paper's online ADP, update law (18), policy (19)"),
+    "learned": Controller(description="the learned preset: law (18) + Bellman-error "
+                                      "extrapolation with a Gauss-Newton gain",
+                          configure=_learned_preset),
+    "lqr": Controller(description="LQR of (9) linearised at x = 0, omega = omega_ref (critic "
+                                  "frozen)", configure=_frozen_critic, policy=_lqr_policy),
+}
 
 
 def default_spec_path():
@@ -183,7 +256,8 @@ def scenario_config(inputs: dict):
     if name not in BUILTIN:
         raise ConfigError(f"sweep key scenario: expected one of {', '.join(BUILTIN)}, "
                           f"found {name!r}")
-    jit = inputs.get("jit", False)
+    ctrl_name = controller_name(inputs)
+    jit = inputs.get("jit", True)
     if not isinstance(jit, bool):
         raise WMRTypeError(f"sweep key jit: expected true or false, found {jit!r}")
     for key in _SCALE_KEYS:
@@ -192,13 +266,19 @@ def scenario_config(inputs: dict):
     for key in _POSITIVE_KEYS:
         if key in inputs:
             _number(inputs, key, positive=True)
-    cfg = BUILTIN[name]
+    for key in _RELATIVE_POSE_KEYS:
+        if key in inputs:
+            _number(inputs, key)
+    cfg = CONTROLLERS[ctrl_name].configure(BUILTIN[name])
     get = inputs.get
 
     dist = cfg.disturbance
     s_slip, s_tau = float(get("slip_scale", 1.0)), float(get("tau_d_scale", 1.0))
     dist = replace(dist, slip_long=tuple(s_slip * v for v in dist.slip_long),
                    slip_lat=s_slip * dist.slip_lat, tau_d=tuple(s_tau * v for v in dist.tau_d))
+    for key in ("slip_frequency", "tau_d_frequency"):
+        if key in inputs:
+            dist = replace(dist, **{key: float(inputs[key])})
 
     ctrl = cfg.controller
     q, r = float(get("q_scale", 1.0)), float(get("r_scale", 1.0))
@@ -217,7 +297,11 @@ def scenario_config(inputs: dict):
                 scale[n] = scale.get(n, 1.0) * float(inputs[key])
     offset = np.array([float(_number(inputs, k)) if k in inputs else 0.0
                        for k in ("pose_x0", "pose_y0", "pose_theta0")])
-    pose0 = tuple(float(v) for v in np.asarray(cfg.pose0) + offset)
+    start = cfg.pose0
+    if any(k in inputs for k in _RELATIVE_POSE_KEYS):
+        start = relative_pose(cfg.reference, params.L, *(float(get(k, 0.0))
+                                                          for k in _RELATIVE_POSE_KEYS))
+    pose0 = tuple(float(v) for v in np.asarray(start) + offset)
     changes = dict(disturbance=dist, controller=ctrl, params=params,
                    plant_scale=tuple(scale.items()), pose0=pose0)
     if "t_final" in inputs:
@@ -225,9 +309,52 @@ def scenario_config(inputs: dict):
     return replace(cfg, **changes), jit
 
 
+def controller_name(inputs: dict) -> str:
+    """The ``controller`` sweep key of ``inputs`` (default ``paper``), checked."""
+    name = inputs.get("controller", "paper")
+    if name not in CONTROLLERS:
+        raise ConfigError(f"sweep key controller: expected one of {', '.join(CONTROLLERS)}, "
+                          f"found {name!r}")
+    return name
+
+
+@lru_cache(maxsize=16)
+def _reference_start(reference) -> tuple:
+    import casadi as ca
+    t = ca.SX.sym("t")
+    r = np.array(ca.Function("ref0", [t], [reference.expression(t)])(0.0)).ravel()
+    return float(r[0]), float(r[1]), float(math.atan2(r[3], r[2]))
+
+
+def relative_pose(reference, L: float, heading_error: float, lateral: float,
+                  longitudinal: float) -> tuple:
+    """Initial pose (x_M, y_M, θ) from the tracked point's offset to the reference at t = 0.
+
+    Parameters
+    ----------
+    reference : ReferenceSpec
+        The reference (its point and direction θ_T at t = 0).
+    L : float
+        Offset of the tracked point P ahead of M [m].
+    heading_error : float
+        θ0 − θ_T(0) [rad].
+    lateral, longitudinal : float
+        Position of P relative to the reference point, to the left of and along θ_T(0) [m].
+
+    Returns
+    -------
+    tuple of 3 float
+    """
+    x_t, y_t, psi = _reference_start(reference)
+    px = x_t + longitudinal * math.cos(psi) - lateral * math.sin(psi)
+    py = y_t + longitudinal * math.sin(psi) + lateral * math.cos(psi)
+    th = psi + heading_error
+    return (px - L * math.cos(th), py - L * math.sin(th), th)
+
+
 # ====================================================================== per-process caches
 @lru_cache(maxsize=4)
-def closed_loop(cfg, jit: bool = False):
+def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
     """The :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` of ``cfg`` (cached per process).
 
     Parameters
@@ -236,13 +363,37 @@ def closed_loop(cfg, jit: bool = False):
         A frozen (hashable) configuration.
     jit : bool
         JIT-compile the step function.
+    controller : str
+        Name in :data:`CONTROLLERS` (``cfg`` already configured for it).
 
     Returns
     -------
     WMRClosedLoop
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    return WMRClosedLoop(cfg, jit=jit)
+    return WMRClosedLoop(cfg, jit=jit, policy=CONTROLLERS[controller].policy(cfg))
+
+
+@lru_cache(maxsize=8)
+def batched_loop(key, controller: str = "paper", jit: bool = True):
+    """The :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` of a compile key (cached).
+
+    Parameters
+    ----------
+    key : ScenarioConfig
+        :func:`~wmr_symbolic.robot.batch.compile_key` of the runs' configuration (already
+        configured for ``controller``).
+    controller : str
+        Name in :data:`CONTROLLERS` (its fixed policy, if any, is compile-time).
+    jit : bool
+        JIT-compile the fold.
+
+    Returns
+    -------
+    BatchedClosedLoop
+    """
+    from wmr_symbolic.robot.batch import BatchedClosedLoop
+    return BatchedClosedLoop(key, policy=CONTROLLERS[controller].policy(key), jit=jit)
 
 
 @lru_cache(maxsize=32)
@@ -290,11 +441,75 @@ def _finite_or_none(v):
     return v
 
 
-def run_closed_loop(inputs: dict) -> dict:
-    """Simulate one sweep run; the run function of ``wmr sweep``.
+def run_closed_loop_batch(inputs_list: list) -> list:
+    """Simulate a batch of sweep runs; the (vectorized) run function of ``wmr sweep``.
 
-    Top-level and picklable, so Dask workers import it; the model and the closed loops are
-    cached per worker process (see the module docstring).
+    Top-level and picklable, so Dask workers import it.  Runs are grouped by compile key,
+    controller, JIT flag and horizon; each group is one
+    :meth:`~wmr_symbolic.robot.batch.BatchedClosedLoop.simulate` call (no Python call per run).
+
+    Parameters
+    ----------
+    inputs_list : list of dict
+        Sweep keys of :data:`SWEEP_KEYS` per run (all optional).
+
+    Returns
+    -------
+    list of dict
+        Per run: ``status`` (``ok``, ``not_converged`` or the failure cause), ``error``
+        (message or None) and the outputs of :data:`OUTPUT_KEYS`.  A failing simulation is a
+        returned row, not an exception.
+
+    Raises
+    ------
+    ConfigError, ParameterError, WMRTypeError
+        Bad inputs of any run (the sweep engine then retries run by run, so only the bad runs
+        become rows with status ``error``).
+    """
+    from wmr_symbolic.robot.batch import compile_key
+    if not isinstance(inputs_list, (list, tuple)):
+        raise WMRTypeError(f"inputs_list: expected a list of dicts, found "
+                           f"{type(inputs_list).__name__}")
+    setups = []
+    for inputs in inputs_list:
+        cfg, jit = scenario_config(inputs)
+        setups.append((cfg, jit, controller_name(inputs)))
+    groups: dict = {}
+    for i, (cfg, jit, ctrl) in enumerate(setups):
+        groups.setdefault((compile_key(cfg), ctrl, jit, cfg.t_final), []).append(i)
+    rows: list = [None] * len(setups)
+    for (key, ctrl, jit, t_final), idx in groups.items():
+        cfgs = [setups[i][0] for i in idx]
+        res = batched_loop(key, ctrl, jit).simulate(configs=cfgs, t_final=t_final)
+        status = res.sweep_status()
+        P = lqr_reference(cfgs[0])           # Q, R and the nominal parameters are compile-time
+        for j, i in enumerate(idx):
+            m = {k: float(v[j]) for k, v in res.metrics.items()}
+            x0 = res.x0[j]
+            j_lqr = float(x0 @ P @ x0)
+            cost = _finite_or_none(m["cost"])
+            out = {
+                "status": str(status[j]),
+                "error": res.failure_message(j),
+                "sim_status": str(res.status[j]),
+                "converged": bool(math.isfinite(m["convergence_time"])),
+                "t_end": m["t_end"],
+                "convergence_time": m["convergence_time"],
+                "final_error": m["final_error"],
+                "rms_error_after_convergence": m["rms_error_after_convergence"],
+                "cost": cost,
+                "peak_torque": m["peak_torque"],
+                "observer_error_rms": m["observer_error_rms"],
+                "j_lqr": j_lqr,
+                "cost_ratio_lqr": (cost / j_lqr) if (cost is not None and j_lqr > 0) else None,
+            }
+            # no wall-clock time in the rows: the table is deterministic (throughput: `wmr bench`)
+            rows[i] = {k: _finite_or_none(v) for k, v in out.items()}
+    return rows
+
+
+def run_closed_loop(inputs: dict) -> dict:
+    """Simulate one sweep run: :func:`run_closed_loop_batch` of ``[inputs]``.
 
     Parameters
     ----------
@@ -304,44 +519,43 @@ def run_closed_loop(inputs: dict) -> dict:
     Returns
     -------
     dict
-        ``status`` (``ok``, ``not_converged`` or the failure cause), ``error`` (message or
-        None) and the outputs of :data:`OUTPUT_KEYS`.  A failing simulation is a returned row,
-        not an exception.
+        The row of the run (see :func:`run_closed_loop_batch`).
+    """
+    if not isinstance(inputs, dict):
+        raise WMRTypeError(f"inputs: expected a dict of sweep keys, found {type(inputs).__name__}")
+    return run_closed_loop_batch([inputs])[0]
+
+
+def rerun(out_dir, run_id: str):
+    """Rerun one run of a finished sweep by its ``run_id``, with its full trajectory.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        The sweep's output folder (``runs.csv`` / ``runs.json``).
+    run_id : str
+        The run's id (column ``run_id``; the worst-case tables list them).
+
+    Returns
+    -------
+    (dict, SimulationResult)
+        The run's inputs and its simulation by
+        :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` (plots, save; its metrics equal
+        the row's to rounding, see ``tests/test_batch.py``).
 
     Raises
     ------
-    ConfigError, ParameterError, WMRTypeError
-        Bad inputs (the sweep engine turns them into rows with status ``error``).
+    ConfigError
+        No finished sweep in ``out_dir`` or no run with that id.
     """
-    cfg, jit = scenario_config(inputs)
-    res = closed_loop(cfg, jit).simulate()
-    m = res.metrics
-    x0 = np.asarray(res.x[0], dtype=float)
-    j_lqr = float(x0 @ lqr_reference(cfg) @ x0)
-    cost = _finite_or_none(m.get("cost"))
-    converged = m.get("convergence_time") is not None
-    status, error = res.status, m.get("failure")
-    if status == "ok" and not converged:
-        status = "not_converged"
-        error = (f"|e_p| = {m['final_error']:.3g} m at t = {m['t_end']:g} s: did not settle below "
-                 f"0.02 m")
-    out = {
-        "status": status,
-        "error": error,
-        "sim_status": res.status,
-        "converged": converged,
-        "t_end": m.get("t_end"),
-        "convergence_time": m.get("convergence_time"),
-        "final_error": m.get("final_error"),
-        "rms_error_after_convergence": m.get("rms_error_after_convergence"),
-        "cost": cost,
-        "peak_torque": m.get("peak_torque"),
-        "observer_error_rms": m.get("observer_error_rms"),
-        "j_lqr": j_lqr,
-        "cost_ratio_lqr": (cost / j_lqr) if (cost is not None and j_lqr > 0) else None,
-    }
-    # no wall-clock time in the rows: the table is deterministic (throughput: `wmr bench`)
-    return {k: _finite_or_none(v) for k, v in out.items()}
+    from wmr_symbolic.engines.sweep import load_runs
+    res = load_runs(out_dir)
+    for row in res.rows:
+        if row.get("run_id") == run_id:
+            inputs = {k: row[k] for k in res.input_keys if row.get(k) is not None}
+            cfg, jit = scenario_config(inputs)
+            return inputs, closed_loop(cfg, jit, controller_name(inputs)).simulate()
+    raise ConfigError(f"run_id: expected the id of a run in {str(out_dir)!r}, found {run_id!r}")
 
 
 # ====================================================================== benchmark
@@ -351,44 +565,51 @@ def _bench_inputs(n_runs: int, t_final: float, jit: bool) -> list[dict]:
              "t_final": float(t_final), "jit": jit} for i in range(n_runs)]
 
 
-def bench_sweep(*, n_runs: int = 8, t_final: float = 10.0, workers=(1, 2)) -> dict:
-    """Sweep throughput on LocalClusters of 1 and 2 workers, and JIT vs VM per run.
+def _closed_loop_per_config(inputs: dict) -> float:
+    """Seconds of the pre-batch path for one run: build a WMRClosedLoop, simulate, metrics."""
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    cfg, jit = scenario_config(inputs)
+    t0 = time.perf_counter()
+    WMRClosedLoop(cfg, jit=jit).simulate()
+    return time.perf_counter() - t0
 
-    Uses :func:`wmr_symbolic.engines.sweep.benchmark_scaling` with ``n_runs`` distinct configurations
-    (``circle_disturbed``, mass model error from 0.8 to 1.2, ``t_final`` seconds each, VM), after
-    one warm-up run per worker (model build excluded).  Then times two distinct runs serially in
-    this process with ``jit`` true and false.
 
-    Parameters
-    ----------
-    n_runs : int
-        Timed runs per worker count.
-    t_final : float
-        Simulated seconds per run.
-    workers : sequence of int
-        Worker counts.
+def bench_sweep(*, n_runs: int = 256, t_final: float = 10.0, workers=(1, 2),
+                batch_size: int = 64, before: bool = True) -> dict:
+    """Sweep throughput: batched runs per core, 1 -> 2 worker scaling, and the per-config path.
+
+    * ``per_core``: :func:`~wmr_symbolic.robot.batch.bench_batch` in this process (runs per
+      CPU second = per core, and per wall second; compile time apart).
+    * scaling: :func:`wmr_symbolic.engines.sweep.benchmark_scaling` of
+      :func:`run_closed_loop_batch` with ``n_runs`` distinct configurations
+      (``circle_disturbed``, mass model error 0.8 ... 1.2, ``t_final`` seconds each, JIT) in
+      batches of ``batch_size`` on LocalClusters of ``workers`` workers, after one warm-up run
+      per worker (model build and compile excluded).
+    * ``before`` (optional): seconds per run of the pre-batch path (one ``WMRClosedLoop`` built,
+      compiled and simulated per configuration), JIT and VM, two distinct runs each.
 
     Returns
     -------
     dict
         ``workers``, ``runs_per_s``, ``speedup``, ``efficiency`` (speedup / worker ratio),
-        ``n_runs``, ``n_failed``, ``n_cores``, ``t_final``, and ``per_run_s`` with the serial
-        ``jit`` and ``vm`` seconds per run (build + simulate + metrics).
+        ``n_runs``, ``n_failed``, ``n_cores``, ``t_final``, ``batch_size``, ``per_core`` and
+        ``per_run_s`` (``jit``, ``vm``: the per-config path; empty without ``before``).
     """
+    from wmr_symbolic.robot.batch import bench_batch
     if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
         raise ConfigError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
     t_final = check_real(t_final, "t_final", positive=True)
-    out = benchmark_scaling(run_closed_loop, _bench_inputs(n_runs, t_final, False), workers=workers)
+    out = benchmark_scaling(run_closed_loop_batch, _bench_inputs(n_runs, t_final, True),
+                            workers=workers, batch_size=batch_size, vectorized=True)
     out["t_final"] = t_final
+    out["batch_size"] = batch_size
+    out["per_core"] = bench_batch(n_runs=min(n_runs, 128), t_final=t_final)
     per_run = {}
-    run_closed_loop(_bench_inputs(1, t_final, False)[0])   # model build outside the timing
-    for label, jit in (("jit", True), ("vm", False)):
-        items = [dict(x, mass_scale=x["mass_scale"] + 0.01 * (1 + jit))
-                 for x in _bench_inputs(2, t_final, jit)]
-        t0 = time.perf_counter()
-        for x in items:
-            run_closed_loop(x)
-        per_run[label] = (time.perf_counter() - t0) / len(items)
+    if before:
+        for label, jit in (("jit", True), ("vm", False)):
+            items = [dict(x, mass_scale=x["mass_scale"] + 0.01 * (1 + jit))
+                     for x in _bench_inputs(2, t_final, jit)]
+            per_run[label] = sum(_closed_loop_per_config(x) for x in items) / len(items)
     out["per_run_s"] = per_run
     return out
 
@@ -444,7 +665,7 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     """Run (or resume) a WMR sweep and write its tables and reports into ``out_dir``; ``wmr sweep``.
 
     Checks everything before writing: the spec (:func:`load_spec`), the scheduler / worker
-    pair and that ``out_dir`` is writable.  Then runs :func:`run_closed_loop` over the spec with
+    pair and that ``out_dir`` is writable.  Then runs :func:`run_closed_loop_batch` over the spec with
     :func:`~wmr_symbolic.engines.sweep.run_sweep` (``runs.csv``, ``runs.json``, ``parts/``;
     reusing ``out_dir`` skips finished runs) and writes ``sweep.md`` with its PNG plots
     (metrics :data:`REPORT_METRICS`, worst cases by ``cost_ratio_lqr``) and
@@ -489,9 +710,9 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
     logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
     try:
-        res = run_sweep(spec, run_closed_loop, out_dir=out, scheduler=scheduler,
+        res = run_sweep(spec, run_closed_loop_batch, out_dir=out, scheduler=scheduler,
                         n_workers=workers, progress=not quiet,
-                        output_descriptions=OUTPUT_KEYS, command="wmr sweep")
+                        output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True)
     except ConfigError:
         # e.g. an unreachable scheduler: remove the folder this call created if it holds no runs
         if not existed and out.is_dir() and not list((out / "parts").glob("part-*.json")):

@@ -105,7 +105,8 @@ def write_failure_regions(res, out_dir) -> list:
         lines.append("")
     has_samples = bool(rows) and rows[0].get("sample") is not None
     n_samples = len({r.get("sample") for r in rows})
-    rnd_keys = [k for k in swept if has_samples
+    crossed = has_samples and len(rows) > n_samples   # per_point sweeps never repeat a sample
+    rnd_keys = [k for k in swept if crossed
                 and len({(r["sample"], r.get(k)) for r in rows}) == n_samples]
     if rnd_keys:
         # every random sample is crossed with every grid point: per sample, how often it fails

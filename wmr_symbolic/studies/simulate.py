@@ -17,7 +17,13 @@ from wmr_symbolic.core.artifacts import round_floats as _round
 from wmr_symbolic.core.errors import ConfigError
 from wmr_symbolic.core.tomlio import load_toml
 from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult
-from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, scenario_from_mapping
+from wmr_symbolic.robot.scenarios import (
+    BUILTIN,
+    PRESETS,
+    ScenarioConfig,
+    scenario_from_mapping,
+    with_preset,
+)
 
 TIMING_KEYS = ("wall_time", "realtime_factor")
 FIGURES = ("trajectory", "position_errors", "velocity_errors", "weights", "disturbance", "torques")
@@ -27,9 +33,103 @@ def deterministic_metrics(result: SimulationResult) -> dict:
     return _round({k: v for k, v in result.metrics.items() if k not in TIMING_KEYS})
 
 
+#: Keys of the ``excitation`` block of ``metrics.json`` (issue 9: why a run learns or not).
+EXCITATION_KEYS = {
+    "trajectory_min_eig_final": "lambda_min of int sigma sigma'/(1 + sigma'sigma)^2 dt along the "
+                                "trajectory at t_final (sigma of law (18)); it stops growing "
+                                "when the run stops exciting the critic",
+    "extrapolation_min_eig_min": "min over time of lambda_min(sum_i omega_i omega_i'/rho_i^2) over "
+                                 "the extrapolation states (rank condition); null without "
+                                 "extrapolation",
+    "weight_error_final": "|W(t_final) - W_LQR| / |W_LQR| (quadratic-basis LQR weights of system "
+                          "(9) at omega_ref)",
+    "weight_error_at_5s": "the same at t = 5 s",
+    "time_within_5pct": "first time [s] after which the weight error stays below 5 %; null if "
+                        "never",
+    "sample_period": "period [s] of the samples the diagnostics are computed on",
+}
+
+
+def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10):
+    """Excitation diagnostics of one closed-loop run (issue 9), computed post hoc.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run (finite part).
+    cfg : ScenarioConfig
+        Its scenario (the critic's model, the LQR weights of its benchmark problem).
+    every : int
+        Use every ``every``-th sample.
+
+    Returns
+    -------
+    (dict, wmr_symbolic.engines.adp.ExcitationDiagnostics)
+        The summary of :data:`EXCITATION_KEYS` and the time series.
+    """
+    from wmr_symbolic.engines.adp import excitation_diagnostics
+    from wmr_symbolic.robot.control import controller_parts
+    from wmr_symbolic.studies.benchmark_problem import lqr_design
+    adp, _ = controller_parts(cfg)
+    W_ref = lqr_design(cfg).weights
+    idx = np.arange(0, len(result.t), every)
+    dg = excitation_diagnostics(adp, t=result.t[idx], x=result.x[idx], W=result.W[idx],
+                                w=result.pose_rate[idx, 2:3], W_ref=W_ref)
+    err = dg.weight_error
+    above = np.flatnonzero(err >= 0.05)
+    if above.size == 0:
+        t5 = float(dg.t[0])
+    elif above[-1] + 1 < err.size:
+        t5 = float(dg.t[above[-1] + 1])
+    else:
+        t5 = None
+    i5 = int(np.searchsorted(dg.t, 5.0))
+    summary = {"trajectory_min_eig_final": float(dg.trajectory_min_eig[-1]),
+               "extrapolation_min_eig_min": (None if dg.extrapolation_min_eig is None
+                                             else float(dg.extrapolation_min_eig.min())),
+               "weight_error_final": float(err[-1]),
+               "weight_error_at_5s": float(err[i5]) if i5 < err.size else None,
+               "time_within_5pct": t5, "sample_period": float(cfg.dt * every)}
+    return summary, dg
+
+
+def plot_excitation(dg, *, title: str):
+    """λ_min of the information matrices and the weight error over time (one figure)."""
+    import matplotlib.pyplot as plt
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
+    def positive(y):  # a log axis shows the samples where the eigenvalue is > 0
+        keep = y > 0
+        return dg.t[keep], y[keep]
+
+    axs[0].semilogy(*positive(dg.trajectory_min_eig), label="along the trajectory")
+    if dg.extrapolation_min_eig is not None:
+        axs[0].semilogy(*positive(dg.extrapolation_min_eig), label="extrapolation states")
+    axs[0].set_xlabel("t [s]")
+    axs[0].set_ylabel("λ_min of the information matrix")
+    axs[0].legend(fontsize=8)
+    axs[1].semilogy(*positive(dg.weight_error))
+    axs[1].axhline(0.05, color="k", lw=0.8, ls="--", label="5 %")
+    axs[1].set_xlabel("t [s]")
+    axs[1].set_ylabel("|W - W_LQR| / |W_LQR|")
+    axs[1].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
 def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str,
-                   save_result: bool = True) -> None:
-    """Figures, ``metrics.json`` (+ ``timing.json`` and the saved result) of one run."""
+                   save_result: bool = True, cfg: ScenarioConfig | None = None) -> dict | None:
+    """Figures, ``metrics.json`` (+ ``timing.json`` and the saved result) of one run.
+
+    With ``cfg`` (the run's scenario) the excitation diagnostics are added: an
+    ``excitation`` block in ``metrics.json``, ``excitation.png`` and (with the saved result)
+    ``excitation.npz``.
+
+    Returns
+    -------
+    dict or None
+        The excitation summary (:data:`EXCITATION_KEYS`), None without ``cfg``.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -39,10 +139,21 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
         fig = fig.figure if hasattr(fig, "figure") and not hasattr(fig, "savefig") else fig
         fig.savefig(stage.path(f"{prefix}{name}.png"), dpi=90, metadata={"Software": None})
         plt.close(fig)
-    stage.write_text(f"{prefix}metrics.json", json_text({
-        "_generated_by": command, "_inputs_sha256": digest,
-        "_keys": {k: v for k, v in METRIC_KEYS.items() if k not in TIMING_KEYS},
-        "name": result.name, "metrics": deterministic_metrics(result), "config": _round(result.config)}))
+    doc = {"_generated_by": command, "_inputs_sha256": digest,
+           "_keys": {k: v for k, v in METRIC_KEYS.items() if k not in TIMING_KEYS},
+           "name": result.name, "metrics": deterministic_metrics(result)}
+    if cfg is not None:
+        summary, dg = excitation(result, cfg)
+        doc["_keys"] = {**doc["_keys"], "excitation": EXCITATION_KEYS}
+        doc["excitation"] = _round(summary)
+        fig = plot_excitation(dg, title=f"{result.name}: excitation and weight error")
+        fig.savefig(stage.path(f"{prefix}excitation.png"), dpi=90, metadata={"Software": None})
+        plt.close(fig)
+        if save_result:
+            np.savez(stage.path(f"{prefix}excitation.npz"), **dg.arrays())
+    doc["config"] = _round(result.config)
+    stage.write_text(f"{prefix}metrics.json", json_text(doc))
+    return doc.get("excitation")
     stage.write_text(f"{prefix}timing.json", json_text(_round(
         {k: result.metrics[k] for k in TIMING_KEYS})))
     if save_result:
@@ -50,7 +161,7 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
         stage.path(f"{prefix}result.json")
 
 
-def load_config(*, config=None, scenario=None) -> ScenarioConfig:
+def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
     """The scenario of a ``wmr simulate`` run: a built-in one, or a TOML file based on one.
 
     Parameters
@@ -60,21 +171,28 @@ def load_config(*, config=None, scenario=None) -> ScenarioConfig:
         else ``scenario``, names the built-in scenario it starts from.
     scenario : str, optional
         Built-in scenario name (default ``line_nominal``).
+    preset : str, optional
+        Controller preset (:data:`wmr_symbolic.robot.scenarios.PRESETS`); overrides the file's
+        ``preset`` key.  Default: the file's, else ``paper``.
 
     Raises
     ------
     ConfigError
         For an unknown scenario name or a bad file.
     """
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"--preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
     if config:
         data = load_toml(config, "config file")
         if scenario and "base" not in data:
             data = {**data, "base": scenario}
+        if preset is not None:
+            data = {**data, "preset": preset}
         return scenario_from_mapping(data, source=f"config file {config!r}")
     name = scenario or "line_nominal"
     if name not in BUILTIN:
         raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
-    return BUILTIN[name]
+    return with_preset(BUILTIN[name], preset) if preset is not None else BUILTIN[name]
 
 
 def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None) -> SimulationResult:
@@ -137,7 +255,7 @@ def _fmt(v, spec=".3g"):
 
 
 def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: dict, *,
-                     command: str) -> str:
+                     command: str, excitation: dict | None = None) -> str:
     digest = inputs_hash({"configs": [r.config for r in results], "tuning": [t["changes"] for t in tuning],
                           "command": command})
     o = [commented_header(command, digest, "md"), "# Closed-loop results: ADP + disturbance observer\n\n"]
@@ -145,14 +263,33 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
              "R = diag(0.01, 0.01) (not given in the paper), λ = 1 s⁻¹, observer ρ(x) = 20 x2, "
              "tracked point L = a = 0.3 m, critic basis: the 10 quadratic monomials of x, "
              "W0 = (x1² + x2² + x3² + x4²) weights (uninformed start), 1 kHz RK4.\n\n")
-    o.append("| scenario | status | convergence time [s] | final error [m] | RMS after conv. [m] "
-             "| cost J | peak torque [N m] | observer RMS (last 10 s) |\n|---|---|---|---|---|---|---|---|\n")
+    o.append("Presets: " + "; ".join(f"`{k}` = {v[0]}" for k, v in PRESETS.items()) + ".\n\n")
+    o.append("| scenario | preset | status | convergence time [s] | final error [m] | RMS after "
+             "conv. [m] | cost J | peak torque [N m] | observer RMS (last 10 s) |\n"
+             "|---|---|---|---|---|---|---|---|---|\n")
     for r in results:
         m = r.metrics
-        o.append(f"| {r.name} | {m['status']} | {_fmt(m['convergence_time'], '.3f')} | "
+        o.append(f"| {r.name} | {r.config.get('preset', 'paper')} | {m['status']} | "
+                 f"{_fmt(m['convergence_time'], '.3f')} | "
                  f"{_fmt(m['final_error'], '.2e')} | {_fmt(m['rms_error_after_convergence'], '.2e')} | "
                  f"{_fmt(m['cost'], '.4g')} | {_fmt(m['peak_torque'], '.3g')} | "
                  f"{_fmt(m['observer_error_rms_last_10s'], '.2e')} |\n")
+    if excitation:
+        o.append("\n## Does the critic learn? (excitation diagnostics)\n\n"
+                 "| scenario | weight error at 5 s | final weight error | within 5 % of LQR from "
+                 "[s] | λ_min trajectory info (final) | λ_min extrapolation info (min) |\n"
+                 "|---|---|---|---|---|---|\n")
+        for r in results:
+            e = excitation.get(r.name)
+            if e is None:
+                continue
+            o.append(f"| {r.name} | {_fmt(e['weight_error_at_5s'], '.3g')} | "
+                     f"{_fmt(e['weight_error_final'], '.3g')} | {_fmt(e['time_within_5pct'], '.3g')} | "
+                     f"{_fmt(e['trajectory_min_eig_final'], '.2e')} | "
+                     f"{_fmt(e['extrapolation_min_eig_min'], '.2e')} |\n")
+        o.append("\nWeight error = |W - W_LQR| / |W_LQR| against the quadratic-basis LQR weights "
+                 "of system (9); the information matrices are the ones of issue 9 "
+                 "(`simulate/<scenario>/excitation.png`).\n")
     o.append("\nConvergence time: first time after which |e_p| stays below 2 cm. Figures per "
              "scenario in `simulate/<scenario>/` (trajectory, position and velocity errors as in "
              "the paper's Figures 3–6, critic weights, d̂ vs d, torques).\n\n")
@@ -175,28 +312,37 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
                              command: str = "wmr all") -> list[SimulationResult]:
     """Every built-in scenario, the tuning study and the convergence check into ``out_dir``.
 
-    Writes ``simulate/<scenario>/...``, ``metrics.json`` (all scenarios) and ``summary.md``.
+    Each scenario runs with every controller preset (:data:`PRESETS`): ``simulate/<scenario>/``
+    (``paper``) and ``simulate/<scenario>_learned/``; ``metrics.json`` (all runs) and
+    ``summary.md``.
     """
     from wmr_symbolic.core.artifacts import staged_output
     from wmr_symbolic.core.progress import Progress
-    bar = Progress(len(BUILTIN) + len(TUNING) + 1, "closed-loop runs", enabled=not quiet)
+    bar = Progress(len(BUILTIN) * len(PRESETS) + len(TUNING) + 1, "closed-loop runs",
+                   enabled=not quiet)
     with staged_output(out_dir) as stage:
-        results = []
-        for name, cfg in BUILTIN.items():
-            r = run_config(cfg, jit=jit)
-            results.append(r)
-            write_scenario(stage, r, prefix=f"simulate/{name}/", command=command)
-            bar.update(note=name)
+        results, excit = [], {}
+        for cfg0 in BUILTIN.values():
+            for preset in PRESETS:
+                cfg = with_preset(cfg0, preset)
+                r = run_config(cfg, jit=jit)
+                results.append(r)
+                excit[cfg.name] = write_scenario(stage, r, prefix=f"simulate/{cfg.name}/",
+                                                 command=command, cfg=cfg)
+                bar.update(note=cfg.name)
         tuning = tuning_study(jit=jit, progress=lambda: bar.update(note="tuning"))
         conv = convergence_check()
         bar.update(note="CVODES check")
         digest = inputs_hash({"configs": [r.config for r in results], "command": command})
         stage.write_text("metrics.json", json_text({
             "_generated_by": command, "_inputs_sha256": digest,
-            "_keys": {"scenarios": "metrics per built-in scenario (keys as in simulate/*/metrics.json)",
+            "_keys": {"scenarios": "metrics per built-in scenario and preset (keys as in "
+                                   "simulate/*/metrics.json; <name>_learned = the learned preset)",
                       "tuning": "tuning study on circle_disturbed",
                       "convergence_check": "RK4 1 kHz vs CVODES on circle_disturbed, 0-10 s"},
-            "scenarios": {r.name: deterministic_metrics(r) for r in results},
+            "scenarios": {r.name: {**deterministic_metrics(r), "excitation": excit[r.name]}
+                          for r in results},
             "tuning": tuning, "convergence_check": conv}))
-        stage.write_text("summary.md", summary_markdown(results, tuning, conv, command=command))
+        stage.write_text("summary.md", summary_markdown(results, tuning, conv, command=command,
+                                                        excitation=excit))
     return results

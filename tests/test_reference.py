@@ -1,0 +1,94 @@
+"""The references are worth their name: the sampled plant *is* J*'s prediction model, and a
+receding horizon on it reproduces J*.
+
+These are the checks that would have caught the missing ``-Z^{-1} d_nominal`` in the NMPC
+plant (issue 10): they test the loop that is actually simulated, not the vector fields at a
+few points, and they can fail in both directions (a cost too high as well as one below J*).
+"""
+
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from wmr_symbolic.robot.scenarios import BUILTIN
+from wmr_symbolic.studies.benchmark_problem import (
+    CompareSettings,
+    benchmark_model,
+    lqr_design,
+    optimal_cost,
+    singularity_bound,
+)
+from wmr_symbolic.studies.compare import _scored_config, hold_function, rhc_closed_loop
+
+
+def _rk4(F, s, u, h, n):
+    s = ca.DM(s)
+    for _ in range(n):
+        k1 = F(s, u)
+        k2 = F(s + h / 2 * k1, u)
+        k3 = F(s + h / 2 * k2, u)
+        k4 = F(s + h * k3, u)
+        s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array(s).ravel()
+
+
+@pytest.mark.parametrize("name", ["line_nominal", "circle_nominal", "switch_nominal"])
+def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
+    """Over one sample under a held u_r, plant + observer + compensation = system (9).
+
+    Both sides are RK4 at the plant's dt over the same 0.1 s, one in plant coordinates and
+    one in the error coordinates of the prediction model; RK4 is not coordinate invariant, but
+    at dt = 1 ms its local error (~dt^5) and rounding stay far below 1e-8, while the bug this
+    catches (no d_nominal compensation) made them differ by 3e-2 (issue 10).
+    """
+    cfg = _scored_config(BUILTIN[name])
+    bm = benchmark_model(cfg)
+    sample = 0.1
+    n = int(round(sample / cfg.dt))
+    hold, meas_x, obs = hold_function(cfg, sample=sample, dt_sim=cfg.dt)
+    for pose, u, t0 in [(cfg.pose0, (24.75, 3.28), 0.0)] + [
+            (rng.uniform([-0.5, -0.5, -0.8], [0.5, 0.5, 0.8]), rng.uniform(-20, 20, 2),
+             float(rng.uniform(0, 20))) for _ in range(3)]:
+        xp0 = np.r_[pose, rng.uniform(-1, 1, 2) if t0 else cfg.wheel_speeds0]
+        s0 = np.array(bm.state_from_plant(xp0, t0)).ravel()
+        x0 = s0[:4]
+        eta0 = np.ravel(obs.eta0_for(x0=x0, d_hat0=np.zeros(2)))
+        _, x_plant, _ = hold(np.r_[xp0, eta0, 0.0], np.asarray(u), t0)
+        s_pred = _rk4(bm.F, s0, np.asarray(u), cfg.dt, n)
+        err = np.abs(np.array(x_plant).ravel() - s_pred[:4]).max()
+        assert err <= 1e-8, (name, pose, u, t0, err)
+        # and the check is not blind: the uncompensated plant is far from the model
+    cfg_raw = replace(cfg, controller=replace(cfg.controller, compensate_nominal=False))
+    hold_raw, _, obs_raw = hold_function(cfg_raw, sample=sample, dt_sim=cfg.dt)
+    xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
+    s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
+    eta0 = np.ravel(obs_raw.eta0_for(x0=s0[:4], d_hat0=np.zeros(2)))
+    _, x_raw, _ = hold_raw(np.r_[xp0, eta0, 0.0], np.array([24.75, 3.28]), 0.0)
+    s_pred = _rk4(bm.F, s0, np.array([24.75, 3.28]), cfg.dt, n)
+    assert np.abs(np.array(x_raw).ravel() - s_pred[:4]).max() > 1e-3
+
+
+def test_receding_horizon_on_the_nominal_plant_reproduces_j_star():
+    """J_NMPC / J* = 1 within what separates the two, from above *and* from below.
+
+    J* (h = 0.1 s, RK4 with 2 substeps per interval) and the closed loop (the same held
+    controls, RK4 at 1 ms on the plant) differ by the prediction model's integration error;
+    a 2 s horizon with the LQR tail is long enough on the line (issue 10 measured 1.0000).
+    Tolerance 1e-4 relative: 40x the integration error seen (~6e-7 at T = 30 s, scaled up
+    for safety), and 1000x below the bug's 1.105.
+    """
+    cfg = replace(BUILTIN["line_nominal"], t_final=6.0)
+    st = CompareSettings(gap_check=False)
+    bm = benchmark_model(cfg)
+    design = lqr_design(cfg)
+    xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
+    s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
+    J = optimal_cost(cfg=cfg, s0=s0, settings=st, bm=bm, design=design,
+                     check_doubling=False)["J_star"].cost
+    run = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=st)
+    assert run.status == "ok"
+    assert abs(run.cost / J - 1.0) < 1e-4, run.cost / J
+    # the singular set is a constraint of the OCP: the closed loop stayed on its side
+    assert np.all(run.x[:, 0] >= singularity_bound(cfg)[0])

@@ -1,0 +1,37 @@
+"""``wmr roa [--scheduler ADDRESS|local|serial] [--workers N] [--out DIR] [--rerun RUN_ID]``.
+
+Region-of-attraction maps of every controller over the initial heading error and lateral offset,
+and a Monte Carlo study over disturbances, model errors and the observer gain
+(:func:`wmr_symbolic.studies.roa.write_roa_reports`), on Dask; writes ``roa.md`` /
+``roa_maps.png``, ``montecarlo.md`` / ``montecarlo_sensitivity.png`` and the run tables
+``roa_runs/``, ``montecarlo_runs/`` into the output folder.  Reusing ``--out`` skips finished
+runs.  ``--rerun RUN_ID`` instead reruns one run of that folder with its full trajectory and
+writes its plots into ``DIR/rerun/RUN_ID/``.
+"""
+
+from __future__ import annotations
+
+HELP = "region-of-attraction maps per controller and a Monte Carlo study (Sobol, Wilson CIs)"
+
+
+def add_arguments(parser):
+    parser.add_argument("--scheduler", metavar="ADDRESS", default="local",
+                        help="'local' (start a LocalCluster, default), 'serial' (this process) "
+                             "or the address of a running Dask scheduler, e.g. tcp://host:8786")
+    parser.add_argument("--workers", metavar="N", type=int, default=None,
+                        help="workers of the LocalCluster (default: number of cores)")
+    parser.add_argument("--out", metavar="DIR", default="reports/roa",
+                        help="output folder (default reports/roa); reusing it resumes")
+    parser.add_argument("--rerun", metavar="RUN_ID", default=None,
+                        help="rerun one run of --out (its run_id in the tables) and write its "
+                             "trajectory plots into DIR/rerun/RUN_ID/")
+
+
+def run(args) -> int:
+    from wmr_symbolic.studies.roa import rerun_report, write_roa_reports
+    if args.rerun is not None:
+        rerun_report(out_dir=args.out, run_id=args.rerun, quiet=args.quiet)
+        return 0
+    write_roa_reports(out_dir=args.out, scheduler=args.scheduler, workers=args.workers,
+                      quiet=args.quiet)
+    return 0

@@ -1,0 +1,757 @@
+"""Compile once, run many: the WMR closed loop as one parametric, batched CasADi function.
+
+:class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` bakes gains, parameters and disturbance
+settings into its compiled step, so every configuration of a sweep pays a compile.  Here what a
+sweep varies is an *input* of one compiled function, and many runs are evaluated per call:
+
+* the RK4 step of the closed loop (plant + the controller of
+  :func:`~wmr_symbolic.robot.control.control_interface`, the ADP critic (18)/(19) or a fixed
+  policy, the observer (22)/(21)) with a per-run status carried in the state, so that a run
+  stops — its state is frozen — at its first failure;
+* folded over ``chunk`` steps (``Function.fold``), mapped over ``width`` runs
+  (``Function.map``) and compiled to native code as one function with CasADi's JIT ("shell"
+  compiler, as :data:`WMRClosedLoop.JIT_OPTIONS`).  Python calls it once per chunk of steps
+  for a whole batch of runs, and stops early when every run of the batch has failed.
+
+Run inputs (one value per run, :data:`RUN_INPUTS`)
+    initial pose, wheel speeds, critic weights and d̂(0); the plant's parameter vector ``p``
+    (model error); the disturbance amplitudes, frequencies and onset of
+    :class:`~wmr_symbolic.robot.scenarios.DisturbanceSpec`; the observer gain ``k``; α1 and
+    α2 of (18); the stopping thresholds ``torque_bound`` and ``kappa_margin``.
+
+Compile time (one value per :class:`BatchedClosedLoop`)
+    the reference (kind, speed, radius, ...), ``dt``, ``Q``, ``R``, the critic basis, the
+    controller's nominal parameters (``params``: also λ and L), ``compensate_nominal``,
+    ``learning``, probing, ``stabilizing_switch`` and a replacement ``policy`` (e.g. LQR).
+    ``weight_bound`` is not supported (the projection makes (18) nonlinear in α1, α2).
+    ``t_final`` is a per-call argument (every run of a call has the same horizon).
+
+How the gains become inputs
+    The weight rate is ``Ẇ = α1 T1(x, W, ω) + α2 T2(x, W, ω) + E(x, W, ω)``: (18) is linear in
+    α1 and α2 (the stabilizing switch, if on, gates T2 by a condition independent of the
+    gains), and ``E`` collects what does not depend on them (Bellman-error extrapolation, if
+    configured; 0 for the paper's law).  So the engine is built three times, with (α1, α2) =
+    (1, 0), (2, 0) and (1, 1): ``T1``, ``T2`` and ``E`` are their differences.  The observer's default
+    design ``ρ(x) = k ρ₁(x)`` is linear in the gain: with the unit-gain observer, the state
+    ``η`` of the gain-``k`` observer is passed as ``η + (k − 1) ρ₁(x)`` (so the shared
+    interface forms ``d̂ = η + k ρ₁(x)`` and the compensation from it) and
+    ``η̇ = k η̇₁``.  Both identities are checked numerically when a loop is built
+    (:meth:`BatchedClosedLoop._check_linearity`), and the whole loop against
+    ``WMRClosedLoop.simulate`` by ``tests/test_batch.py``.
+
+Status and metrics
+    Codes :data:`STATUS`: a run stops at the first step ``k`` at which its state or controller
+    output is non-finite, ``|e_p1 + L| < kappa_margin`` or ``max |τ_i| > torque_bound`` (in
+    this priority), or when the next state is non-finite (then at ``k + 1``) — the definitions
+    of :func:`~wmr_symbolic.robot.results.check_failures`.  The metrics of
+    :func:`~wmr_symbolic.robot.results.compute_metrics` that need no stored trajectory are
+    accumulated in the state over the valid samples (``observer_error_rms_last_10s`` is not).
+    ``not_converged`` is added by :meth:`BatchResult.sweep_status`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields, replace
+from numbers import Integral
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.core.checks import as_array
+from wmr_symbolic.core.errors import (
+    ConfigError,
+    ParameterError,
+    ShapeError,
+    WMRTypeError,
+)
+from wmr_symbolic.robot.control import control_interface, controller_parts
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.params import PARAM_NAMES
+from wmr_symbolic.robot.results import CONVERGENCE_RADIUS
+from wmr_symbolic.robot.scenarios import (
+    ControllerSettings,
+    DisturbanceSpec,
+    ScenarioConfig,
+)
+
+__all__ = ["RUN_INPUTS", "STATUS", "BatchedClosedLoop", "BatchResult", "run_inputs",
+           "compile_key", "disturbance_signals", "bench_batch"]
+
+NZ = 18
+#: Status codes of the batched runs (index = code).
+STATUS = ("ok", "non_finite_state", "singular_kappa", "torque_bound")
+
+#: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
+RUN_INPUTS: dict = {
+    "pose0": (3, "m, m, rad", "initial pose (x_M, y_M, theta)"),
+    "wheel_speeds0": (2, "rad/s", "initial wheel speeds"),
+    "W0": (10, "-", "initial critic weights"),
+    "d_hat0": (2, "N m", "initial disturbance estimate"),
+    "p_plant": (10, "SI", "the plant's true parameter vector WMRParams.vector() (model error)"),
+    "tau_d": (2, "N m", "amplitudes (A_R, A_L) of the torque disturbance"),
+    "tau_d_frequency": (1, "rad/s", "angular frequency of the torque disturbance"),
+    "slip_long": (2, "m/s", "amplitudes of the longitudinal slip rates"),
+    "slip_lat": (1, "m/s", "amplitude of the lateral slip rate"),
+    "slip_frequency": (1, "rad/s", "angular frequency of the slip"),
+    "onset": (1, "s", "onset time of the disturbance"),
+    "observer_gain": (1, "1/s", "observer gain k (rho(x) = k x2)"),
+    "alpha1": (1, "-", "critic learning rate alpha1 of (18)"),
+    "alpha2": (1, "-", "stabilizing gain alpha2 of (18)"),
+    "torque_bound": (1, "N m", "a run stops when max |tau_i| exceeds it"),
+    "kappa_margin": (1, "m", "a run stops when |e_p1 + L| is below it"),
+}
+_INITIAL = ("pose0", "wheel_speeds0", "W0", "d_hat0")
+_THETA = tuple(k for k in RUN_INPUTS if k not in _INITIAL)
+_POSITIVE = ("tau_d_frequency", "slip_frequency", "observer_gain", "alpha1", "torque_bound",
+             "kappa_margin")
+_NONNEGATIVE = ("onset", "alpha2")
+
+
+def _offsets(keys):
+    out, i = {}, 0
+    for k in keys:
+        n = RUN_INPUTS[k][0]
+        out[k] = slice(i, i + n)
+        i += n
+    return out, i
+
+
+_TH, N_THETA = _offsets(_THETA)
+_IN, N_INIT = _offsets(_INITIAL)
+
+# augmented state: z (18), then the run's bookkeeping
+_AUX = ("k", "k_end", "status", "k_fail", "J_valid", "peak_tau", "err_sq", "last_out", "err_sq_out",
+        "max_after", "last_err", "obs_sq", "d_hat_last1", "d_hat_last2", "tau_fail")
+_A = {name: NZ + i for i, name in enumerate(_AUX)}
+NS = NZ + len(_AUX)
+
+
+# ====================================================================== inputs
+def compile_key(config: ScenarioConfig) -> ScenarioConfig:
+    """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values.
+
+    Two configurations can share one :class:`BatchedClosedLoop` exactly when their keys are
+    equal (any setting not listed in :data:`RUN_INPUTS` is compile-time, also settings added
+    to :class:`ScenarioConfig` later).
+    """
+    if not isinstance(config, ScenarioConfig):
+        raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
+    c0 = ControllerSettings()
+    ctrl = replace(config.controller, alpha1=c0.alpha1, alpha2=c0.alpha2,
+                   observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
+                   kappa_margin=c0.kappa_margin)
+    return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
+                   wheel_speeds0=(0.0, 0.0), W0=(0.0,) * 10, d_hat0=(0.0, 0.0),
+                   disturbance=DisturbanceSpec(), plant_scale=(), controller=ctrl)
+
+
+def run_inputs(configs) -> dict:
+    """The :data:`RUN_INPUTS` of a sequence of configurations, as arrays.
+
+    Parameters
+    ----------
+    configs : sequence of ScenarioConfig
+        Non-empty.
+
+    Returns
+    -------
+    dict
+        name -> ``numpy.ndarray`` of shape ``(n_runs, size)``.
+    """
+    configs = list(configs)
+    if not configs or not all(isinstance(c, ScenarioConfig) for c in configs):
+        raise WMRTypeError("configs: expected a non-empty sequence of ScenarioConfig, found "
+                           f"{[type(c).__name__ for c in configs[:3]]}")
+    rows = {k: [] for k in RUN_INPUTS}
+    for c in configs:
+        d, ct = c.disturbance, c.controller
+        vals = {"pose0": c.pose0, "wheel_speeds0": c.wheel_speeds0, "W0": c.W0,
+                "d_hat0": c.d_hat0, "p_plant": c.plant_params.vector(), "tau_d": d.tau_d,
+                "tau_d_frequency": d.tau_d_frequency, "slip_long": d.slip_long,
+                "slip_lat": d.slip_lat, "slip_frequency": d.slip_frequency, "onset": d.onset,
+                "observer_gain": ct.observer_gain, "alpha1": ct.alpha1, "alpha2": ct.alpha2,
+                "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin}
+        for k, v in vals.items():
+            rows[k].append(np.ravel(np.asarray(v, dtype=float)))
+    return {k: np.vstack(v) for k, v in rows.items()}
+
+
+def _check_inputs(inputs) -> tuple[dict, int]:
+    if not isinstance(inputs, dict):
+        raise WMRTypeError(f"inputs: expected a dict name -> array, found {type(inputs).__name__}")
+    unknown = sorted(set(inputs) - set(RUN_INPUTS))
+    missing = [k for k in RUN_INPUTS if k not in inputs]
+    if unknown or missing:
+        raise ConfigError("inputs: expected the keys of RUN_INPUTS, found "
+                          + (f"unknown {', '.join(map(repr, unknown))}" if unknown else "")
+                          + ("; " if unknown and missing else "")
+                          + (f"missing {', '.join(map(repr, missing))}" if missing else ""))
+    n = -1   # the first input fixes the number of runs
+    out = {}
+    for k, (size, unit, _) in RUN_INPUTS.items():
+        a = inputs[k]
+        if size == 1 and np.ndim(a) == 1:
+            a = np.reshape(a, (-1, 1))
+        a = as_array(a, f"inputs[{k!r}]", (n, size))
+        n = a.shape[0]
+        if n < 1:
+            raise ShapeError(f"inputs[{k!r}]: expected at least one run, found shape {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if k in _POSITIVE:
+            bad |= ~(a > 0).all(axis=1)
+        if k in _NONNEGATIVE:
+            bad |= ~(a >= 0).all(axis=1)
+        if k == "p_plant":
+            pos = np.array([nm != "L" for nm in PARAM_NAMES])
+            bad |= ~((a[:, pos] > 0).all(axis=1) & (a[:, ~pos] >= 0).all(axis=1))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            rule = ("> 0" if k in _POSITIVE else ">= 0" if k in _NONNEGATIVE else
+                    "> 0 (L >= 0)" if k == "p_plant" else "finite")
+            raise ParameterError(f"inputs[{k!r}] [{unit}]: expected finite values {rule}, found "
+                                 f"{a[i].tolist()} in run {i}")
+        out[k] = a
+    return out, n
+
+
+# ====================================================================== signals
+def disturbance_signals(t, theta):
+    """Slip rate, slip acceleration and τ_d of :class:`DisturbanceSpec` with symbolic settings.
+
+    Parameters
+    ----------
+    t : casadi.SX
+        Time [s].
+    theta : casadi.SX, shape (N_THETA, 1)
+        Run parameters (layout of :data:`RUN_INPUTS` without the initial state).
+
+    Returns
+    -------
+    (slip_rate (3), slip_acc (3), tau_d (2)) : casadi.SX
+        The same expressions as ``DisturbanceSpec.expression`` (tested for equality).
+    """
+    A = theta[_TH["tau_d"]]
+    wd = theta[_TH["tau_d_frequency"]]
+    B = theta[_TH["slip_long"]]
+    C = theta[_TH["slip_lat"]]
+    ws = theta[_TH["slip_frequency"]]
+    onset = theta[_TH["onset"]]
+    dt_on = t - onset
+    s = ca.if_else(dt_on > 0, 1 - ca.exp(-dt_on ** 2), 0)
+    tau_d = s * ca.vertcat(A[0] * ca.sin(wd * t), A[1] * ca.cos(wd * t))
+    slip_rate = s * ca.vertcat(B[0] * ca.sin(ws * t), B[1] * ca.sin(ws * t + 1),
+                               C * ca.sin(0.5 * ws * t))
+    slip_acc = ca.jacobian(slip_rate, t)
+    return slip_rate, slip_acc, tau_d
+
+
+def _all_finite(v):
+    flags = [ca.fabs(v[i]) < ca.inf for i in range(v.numel())]
+    out = flags[0]
+    for f in flags[1:]:
+        out = ca.logic_and(out, f)
+    return out
+
+
+# ====================================================================== result
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BatchResult:
+    """Outcome of :meth:`BatchedClosedLoop.simulate` (one entry per run, arrays of length n).
+
+    Attributes
+    ----------
+    status : numpy.ndarray of str
+        ``ok`` or the failure cause (:data:`STATUS`).
+    failure_time : numpy.ndarray of float
+        Time [s] of the first failure (NaN for ``ok`` runs; never written to a report).
+    metrics : dict
+        name -> array: ``t_end``, ``convergence_time`` (NaN = never), ``final_error``,
+        ``rms_error_after_convergence`` (NaN = never converged), ``max_error_after_convergence``,
+        ``cost``, ``peak_torque``, ``observer_error_rms`` — as
+        :func:`~wmr_symbolic.robot.results.compute_metrics` defines them.
+    x0 : numpy.ndarray, shape (n, 4)
+        The controller's initial error state.
+    z_final : numpy.ndarray, shape (n, 18)
+        State at ``t_final``, or for a failed run the state at which it stopped: the sample
+        at ``failure_time`` (one after the last valid sample; the last valid state of a
+        ``non_finite_state`` run).
+    t_final : float
+        Horizon [s].
+    wall_time : float
+        Wall-clock time of the integration [s] (not a metric of the runs).
+    inputs : dict
+        The run inputs (:data:`RUN_INPUTS`, arrays ``(n, size)``).
+    tau_at_failure : numpy.ndarray
+        max |τ_i| [N m] at the failing step (0 where none failed that way).
+    L : float
+        Offset of the tracked point of the controller [m] (for the singular_kappa message).
+    """
+
+    status: np.ndarray
+    failure_time: np.ndarray
+    metrics: dict
+    x0: np.ndarray
+    z_final: np.ndarray
+    t_final: float
+    wall_time: float
+    inputs: dict
+    tau_at_failure: np.ndarray
+    L: float
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.status.size)
+
+    def sweep_status(self) -> np.ndarray:
+        """Status with ``not_converged`` for finished runs whose error did not settle."""
+        st = self.status.astype(object).copy()
+        nc = (self.status == "ok") & ~np.isfinite(self.metrics["convergence_time"])
+        st[nc] = "not_converged"
+        return st.astype(str)
+
+    def failure_message(self, i: int) -> str | None:
+        """The failure of run ``i`` in words (as the sweep's ``error`` column), or None.
+
+        Worded as :func:`~wmr_symbolic.robot.results.check_failures` words its failures.
+        """
+        st = str(self.status[i])
+        m = {k: float(v[i]) for k, v in self.metrics.items()}
+        if st == "ok":
+            if not np.isfinite(m["convergence_time"]):
+                return (f"|e_p| = {m['final_error']:.3g} m at t = {m['t_end']:g} s: did not "
+                        f"settle below {CONVERGENCE_RADIUS:g} m")
+            return None
+        why = {"non_finite_state": "the closed-loop state or controller output turned non-finite",
+               "singular_kappa": f"|e_p1 + L| < kappa_margin = "
+                                 f"{float(self.inputs['kappa_margin'][i, 0]):g} m "
+                                 f"(det kappa near 0; L = {self.L:g} m)",
+               "torque_bound": f"|tau| = {float(self.tau_at_failure[i]):.4g} N m exceeds "
+                               f"torque_bound = {float(self.inputs['torque_bound'][i, 0]):g} N m"}[st]
+        return f"{st}: {why}, at t = {float(self.failure_time[i]):.6g} s"
+
+
+# ====================================================================== the loop
+class BatchedClosedLoop:
+    """One compiled, parametric, batched closed loop for every run sharing a compile key.
+
+    Parameters
+    ----------
+    config : ScenarioConfig
+        Supplies the compile-time settings (see the module docstring); its run inputs are
+        only defaults.
+    policy : casadi.Function, optional
+        Replaces the critic's policy, as in ``WMRClosedLoop`` (``(x)`` or ``(x, omega) ->
+        u_r``); the critic is then frozen.
+    width : int
+        Runs per compiled call (shorter batches are padded; default 32).
+    chunk : int
+        Steps per compiled call (default 500); Python loops over chunks and stops when every
+        run of the batch has stopped.
+    jit : bool
+        Compile with CasADi's JIT (default); ``False`` uses the virtual machine (slow; tests).
+    observer_error : bool
+        Accumulate ``observer_error_rms`` (default).  The true lumped disturbance ``d`` costs
+        more operations than the rest of a step's monitor, so ``False`` (e.g. for
+        region-of-attraction maps) makes a step about a quarter cheaper; the metric is then NaN.
+
+    Attributes (casadi.Function)
+    ----------
+    rhs : ``batch_rhs(z, t, theta) -> (z_dot, monitor)``
+        The closed-loop right-hand side with the run parameters ``theta`` as an input;
+        ``monitor = (tau, u_r, x, d_hat, det_kappa, omega, d)`` (14).
+    step : ``batch_step(s) -> s_next``
+        One RK4 step of the augmented state ``s = (z, bookkeeping, theta)``.
+    initial : ``batch_initial(init, theta) -> (s0, x0)``
+        The initial augmented state (as ``WMRClosedLoop.z0``) and error state.
+
+    Raises
+    ------
+    ConfigError
+        ``weight_bound`` is set, or the linearity checks of the gains fail.
+    """
+
+    def __init__(self, config: ScenarioConfig, *, policy: ca.Function | None = None,
+                 width: int = 32, chunk: int = 500, jit: bool = True,
+                 observer_error: bool = True):
+        if not isinstance(config, ScenarioConfig):
+            raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
+        for name, v in (("width", width), ("chunk", chunk)):
+            if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+                raise ParameterError(f"{name}: expected an integer >= 1, found {v!r}")
+        if config.controller.weight_bound is not None:
+            raise ConfigError("controller.weight_bound: expected None for the batched loop (the "
+                              "projection is nonlinear in alpha1, alpha2), found "
+                              f"{config.controller.weight_bound!r}")
+        if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
+                                   or policy.size_out(0) != (2, 1)):
+            raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
+                               f"found {policy!r}")
+        self.key = compile_key(config)
+        self.config = config
+        self.policy = policy
+        self.width, self.chunk, self.jit = int(width), int(chunk), bool(jit)
+        if not isinstance(observer_error, bool):
+            raise WMRTypeError(f"observer_error: expected true or false, found {observer_error!r}")
+        self.observer_error = observer_error
+        self.model = build_model()
+        unit = replace(self.key, controller=replace(self.key.controller, alpha1=1.0, alpha2=0.0,
+                                                     observer_gain=1.0))
+        self._adp1, self.observer1 = controller_parts(unit)             # T1 + E
+        self._adp12, _ = controller_parts(replace(unit, controller=replace(unit.controller,
+                                                                           alpha2=1.0)))  # T1+T2+E
+        self._adp2, _ = controller_parts(replace(unit, controller=replace(unit.controller,
+                                                                          alpha1=2.0)))   # 2 T1 + E
+        self.interface = control_interface(unit, self.observer1)
+        self._check_linearity()
+        self.rhs = self._rhs()
+        self.step = self._step()
+        self.initial = self._initial()
+        self._compiled = {}
+
+    # ------------------------------------------------------------------ construction
+    def _check_linearity(self, n_points: int = 4):
+        """Check the gain identities of the module docstring at pseudo-random points."""
+        a1, a2, k = 0.37, 0.023, 7.0
+        c = replace(self.key.controller, alpha1=a1, alpha2=a2, observer_gain=k)
+        adp_k, obs_k = controller_parts(replace(self.key, controller=c))
+        rng = np.random.default_rng(0)
+        for _ in range(n_points):
+            x, W = rng.standard_normal(4) * 0.5, rng.standard_normal(10)
+            om, eta, tau = rng.standard_normal(), rng.standard_normal(2), rng.standard_normal(2)
+            A = np.array(self._adp1.weight_rate(x, W, om)).ravel()
+            T1 = np.array(self._adp2.weight_rate(x, W, om)).ravel() - A
+            T2 = np.array(self._adp12.weight_rate(x, W, om)).ravel() - A
+            E = A - T1
+            ref = np.array(adp_k.weight_rate(x, W, om)).ravel()
+            rho1 = np.array(self.observer1.rho_function(x)).ravel()
+            w_obs = rng.standard_normal(self.observer1.k)
+            e_k = np.array(obs_k.eta_rate(x, tau, eta, w_obs)).ravel()
+            e_1 = k * np.array(self.observer1.eta_rate(x, tau, eta + (k - 1) * rho1,
+                                                       w_obs)).ravel()
+            dh_k = np.array(obs_k.d_hat(x, eta)).ravel()
+            dh_1 = np.array(self.observer1.d_hat(x, eta + (k - 1) * rho1)).ravel()
+            for what, a, b in (("weight rate (18)", a1 * T1 + a2 * T2 + E, ref),
+                               ("observer rate (22)", e_1, e_k), ("d_hat", dh_1, dh_k)):
+                if not np.allclose(a, b, rtol=1e-10, atol=1e-12):
+                    raise ConfigError(f"batched loop: expected the {what} to be linear in the "
+                                      f"gains, found a mismatch {np.max(np.abs(a - b)):.3g}")
+
+    def _rhs(self) -> ca.Function:
+        """``batch_rhs(z, t, theta) -> (z_dot, monitor)``: WMRClosedLoop's rhs, parametric."""
+        key, m = self.key, self.model
+        p_nom = ca.DM(key.params.vector())
+        z = ca.SX.sym("z", NZ)
+        t = ca.SX.sym("t")
+        th = ca.SX.sym("theta", N_THETA)
+        p_true = th[_TH["p_plant"]]
+        k_obs, a1, a2 = th[_TH["observer_gain"]], th[_TH["alpha1"]], th[_TH["alpha2"]]
+        ref = key.reference.expression(t)
+        sr, sa, td = disturbance_signals(t, th)
+        xp, W, eta = z[0:5], z[5:15], z[15:17]
+        meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
+        x_pre = self.interface(meas, ref, ca.DM.zeros(2))[0]
+        rho1 = self.observer1.rho_function(x_pre)
+        eta_in = eta + (k_obs - 1) * rho1
+        x, omega, u_d, d_hat, w_obs = self.interface(meas, ref, eta_in)
+        if self.policy is None:
+            u_r = self._adp1.policy(x, W, omega)
+        else:
+            u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
+        tau = u_r + u_d + self._adp1.probe(t)
+        if key.controller.learning and self.policy is None:
+            A = self._adp1.weight_rate(x, W, omega)
+            T1 = self._adp2.weight_rate(x, W, omega) - A
+            T2 = self._adp12.weight_rate(x, W, omega) - A
+            W_dot = a1 * T1 + a2 * T2 + (A - T1)
+        else:
+            W_dot = ca.SX.zeros(10)
+        eta_dot = k_obs * self.observer1.eta_rate(x, tau, eta_in, w_obs)
+        xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
+        Q, R = ca.DM(key.controller.Q), ca.DM(key.controller.R)
+        J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
+        d_true = m.d(xp, ref, sr, sa, td, p_true)
+        if key.controller.compensate_nominal:
+            d_true = d_true - m.d_nominal(xp, ref, p_nom)
+        mon = ca.vertcat(tau, u_r, x, d_hat, m.det_kappa(x, p_nom), omega, d_true)
+        return ca.Function("batch_rhs", [z, t, th], [ca.vertcat(xp_dot, W_dot, eta_dot, J_dot), mon],
+                           ["z", "t", "theta"], ["z_dot", "monitor"])
+
+    def _step(self) -> ca.Function:
+        """``batch_step(s) -> s_next``: one RK4 step with the run's bookkeeping.
+
+        ``s = (z (18), bookkeeping, theta)`` with ``theta`` passed through unchanged.
+        """
+        dt = self.key.dt
+        L = self.key.params.L
+        s = ca.SX.sym("s", NS)
+        th = ca.SX.sym("theta", N_THETA)
+        z = s[0:NZ]
+        kk = s[_A["k"]]
+        t = kk * dt
+        k1, mon = self.rhs(z, t, th)
+        k2, _ = self.rhs(z + dt / 2 * k1, t + dt / 2, th)
+        k3, _ = self.rhs(z + dt / 2 * k2, t + dt / 2, th)
+        k4, _ = self.rhs(z + dt * k3, t + dt, th)
+        z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        tau, x, d_hat, d_true = mon[0:2], mon[4:8], mon[8:10], mon[12:14]
+        alive = ca.logic_and(s[_A["status"]] == 0, kk < s[_A["k_end"]])
+        fin = _all_finite(ca.vertcat(z, mon[0:12]))
+        sing = ca.fabs(x[0] + L) < th[_TH["kappa_margin"]]
+        tmax = ca.fmax(ca.fabs(tau[0]), ca.fabs(tau[1]))
+        over = tmax > th[_TH["torque_bound"]]
+        event = ca.logic_or(ca.logic_not(fin), ca.logic_or(sing, over))
+        cause = ca.if_else(ca.logic_not(fin), 1, ca.if_else(sing, 2, 3))
+        next_fin = _all_finite(z_next)
+        fail_now = ca.logic_and(alive, event)
+        fail_next = ca.logic_and(alive, ca.logic_and(ca.logic_not(event), ca.logic_not(next_fin)))
+        accept = ca.logic_and(alive, ca.logic_not(event))
+        # a run failing at step 0 still reports its sample 0 (as check_failures: K >= 1)
+        record = ca.logic_or(accept, ca.logic_and(fail_now, ca.logic_and(kk == 0, fin)))
+        advance = ca.logic_and(accept, next_fin)
+
+        def sel(c, a, b):
+            return ca.if_else(c, a, b)
+
+        err = ca.sqrt(x[0] ** 2 + x[1] ** 2)
+        e2 = err ** 2
+        o2 = ca.sumsqr(d_hat - d_true) if self.observer_error else ca.SX(0.0)
+        outside = err >= CONVERGENCE_RADIUS
+        S = s[_A["err_sq"]]
+        new = {
+            "k": sel(advance, kk + 1, kk),
+            "k_end": s[_A["k_end"]],
+            "status": sel(fail_now, cause, sel(fail_next, 1, s[_A["status"]])),
+            "k_fail": sel(fail_now, kk, sel(fail_next, kk + 1, s[_A["k_fail"]])),
+            "J_valid": sel(record, z[17], s[_A["J_valid"]]),
+            "peak_tau": sel(record, ca.fmax(s[_A["peak_tau"]], tmax), s[_A["peak_tau"]]),
+            "err_sq": sel(record, S + e2, S),
+            "last_out": sel(ca.logic_and(record, outside), kk, s[_A["last_out"]]),
+            "err_sq_out": sel(ca.logic_and(record, outside), S + e2, s[_A["err_sq_out"]]),
+            "max_after": sel(record, sel(outside, 0, ca.fmax(s[_A["max_after"]], err)),
+                             s[_A["max_after"]]),
+            "last_err": sel(record, err, s[_A["last_err"]]),
+            "obs_sq": sel(record, s[_A["obs_sq"]] + o2, s[_A["obs_sq"]]),
+            "d_hat_last1": sel(record, d_hat[0], s[_A["d_hat_last1"]]),
+            "d_hat_last2": sel(record, d_hat[1], s[_A["d_hat_last2"]]),
+            "tau_fail": sel(fail_now, tmax, s[_A["tau_fail"]]),
+        }
+        z_new = ca.vertcat(*[sel(advance, z_next[i], z[i]) for i in range(NZ)])
+        s_next = ca.vertcat(z_new, *[new[a] for a in _AUX], th)
+        # theta rides along in the folded state (mapaccum would repeat it per step otherwise)
+        s_full = ca.vertcat(s, th)
+        return ca.Function("batch_step", [s_full], [s_next], ["s"], ["s_next"], {"cse": True})
+
+    def _initial(self) -> ca.Function:
+        """``batch_initial(init, theta) -> (s0, x0)``: as ``WMRClosedLoop.z0`` (η0 from d̂(0))."""
+        key, m = self.key, self.model
+        ini = ca.SX.sym("init", N_INIT)
+        th = ca.SX.sym("theta", N_THETA)
+        t0 = ca.SX(0.0)
+        tt = ca.SX.sym("t")
+        ref_f = ca.Function("ref", [tt], [key.reference.expression(tt)])
+        sr_f = ca.Function("sr", [tt, th], [disturbance_signals(tt, th)[0]])
+        ref0, sr0 = ref_f(t0), sr_f(t0, th)
+        xp0 = ca.vertcat(ini[_IN["pose0"]], ini[_IN["wheel_speeds0"]])
+        prate0 = m.pose_rate(xp0, sr0, th[_TH["p_plant"]])
+        x0 = m.error_state_from_pose(xp0[0:3], prate0, ref0, ca.DM(key.params.vector()))
+        eta0 = ini[_IN["d_hat0"]] - th[_TH["observer_gain"]] * self.observer1.rho_function(x0)
+        aux = {a: 0.0 for a in _AUX}
+        aux.update(k_fail=-1.0, last_out=-1.0)
+        s0 = ca.vertcat(xp0, ini[_IN["W0"]], eta0, 0.0, *[aux[a] for a in _AUX])
+        return ca.Function("batch_initial", [ini, th], [s0, x0], ["init", "theta"], ["s0", "x0"])
+
+    def compiled(self) -> ca.Function:
+        """``batch_chunk(s) -> s_next`` over ``width`` runs and ``chunk`` steps (cached).
+
+        ``s`` is ``(NS + N_THETA, width)``: state, bookkeeping and run parameters per column.
+        """
+        if "chunk" not in self._compiled:
+            mapped = self.step.fold(self.chunk).map(self.width)
+            s = ca.MX.sym("s", NS + N_THETA, self.width)
+            opts = dict(_jit_options()) if self.jit else {}
+            self._compiled["chunk"] = ca.Function("batch_chunk", [s], [mapped(s)], ["s"],
+                                                  ["s_next"], opts)
+        return self._compiled["chunk"]
+
+    def warm_up(self) -> float:
+        """Compile now (the first :meth:`simulate` otherwise does); returns the seconds spent."""
+        t0 = time.perf_counter()
+        self.compiled()
+        return time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ simulation
+    def inputs_for(self, configs) -> dict:
+        """:func:`run_inputs` of ``configs`` after checking that they share this loop's key."""
+        configs = list(configs)
+        for i, c in enumerate(configs):
+            if not isinstance(c, ScenarioConfig):
+                raise WMRTypeError(f"configs[{i}]: expected ScenarioConfig, found {type(c).__name__}")
+            if compile_key(c) != self.key:
+                diff = _diff(compile_key(c), self.key)
+                raise ConfigError(f"configs[{i}] ({c.name}): expected the compile-time settings of "
+                                  f"this batched loop, found a different {diff}")
+        return run_inputs(configs)
+
+    def simulate(self, *, inputs=None, configs=None, t_final: float | None = None) -> BatchResult:
+        """Run every run to ``t_final`` (or its first failure).
+
+        Parameters
+        ----------
+        inputs : dict, optional
+            name -> array ``(n_runs, size)`` for every key of :data:`RUN_INPUTS`.
+        configs : sequence of ScenarioConfig, optional
+            Instead of ``inputs``: configurations sharing this loop's compile key.
+        t_final : float, optional
+            Horizon [s] (default ``config.t_final``), an integer multiple of ``dt``.
+
+        Returns
+        -------
+        BatchResult
+        """
+        if (inputs is None) == (configs is None):
+            raise ConfigError("simulate: expected exactly one of inputs= or configs=, found "
+                              f"{'both' if inputs is not None else 'neither'}")
+        if configs is not None:
+            configs = list(configs)
+            inputs = self.inputs_for(configs)
+            if t_final is None and len({c.t_final for c in configs}) > 1:
+                raise ConfigError("configs: expected one t_final for all runs, found "
+                                  f"{sorted({c.t_final for c in configs})}")
+            if t_final is None:
+                t_final = configs[0].t_final
+        inputs, n = _check_inputs(inputs)
+        t_final = self.config.t_final if t_final is None else t_final
+        dt = self.key.dt
+        if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not t_final > 0:
+            raise ParameterError(f"t_final [s]: expected a number > 0, found {t_final!r}")
+        steps = int(round(t_final / dt))
+        if steps < 1 or abs(steps * dt - t_final) > 1e-9 * t_final:
+            raise ParameterError(f"t_final [s]: expected an integer multiple of dt = {dt:g}, "
+                                 f"found {t_final:g}")
+        theta = np.hstack([inputs[k] for k in _THETA]).T           # (N_THETA, n)
+        init = np.hstack([inputs[k] for k in _INITIAL]).T           # (N_INIT, n)
+        s0, x0 = (np.array(a) for a in self.initial.map(n)(init, theta))
+        f = self.compiled()
+        t0 = time.perf_counter()
+        S = np.empty((NS, n))
+        W = self.width
+        for b in range(0, n, W):
+            idx = np.arange(b, min(b + W, n))
+            pad = np.r_[idx, np.full(W - idx.size, idx[-1])]
+            s = np.vstack([s0[:, pad], theta[:, pad]])
+            s[_A["k_end"]] = steps
+            for _ in range(-(-steps // self.chunk)):
+                s = np.array(f(s))
+                if np.all(s[_A["status"]] != 0):
+                    break
+            S[:, idx] = s[:NS, :idx.size]
+        wall = time.perf_counter() - t0
+        return self._result(S, x0.T, theta, steps, wall, inputs)
+
+    def _result(self, S, x0, theta, steps, wall, inputs) -> BatchResult:
+        dt = self.key.dt
+        code = S[_A["status"]].astype(int)
+        ok = code == 0
+        k_fail = S[_A["k_fail"]]
+        K = np.where(ok, steps + 1, np.maximum(k_fail, 1))          # valid samples
+        t_end = (K - 1) * dt
+        last_out = S[_A["last_out"]]
+        last_err = S[_A["last_err"]]
+        # the final sample repeats the last controller output (as SimulationResult.from_run)
+        extra_e2 = np.where(ok, last_err ** 2, 0.0)
+        err_sq = S[_A["err_sq"]] + extra_e2
+        never_out = last_out < 0
+        tc = np.where(never_out, 0.0, np.where(ok & (last_out < steps - 1),
+                                               (last_out + 1) * dt, np.nan))
+        # samples after convergence: all of them (tc = 0) or those after the last outside step
+        n_after = np.where(never_out, K, K - (last_out + 1))
+        sum_after = np.where(never_out, err_sq, err_sq - S[_A["err_sq_out"]])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_after = np.where(np.isfinite(tc), np.sqrt(np.maximum(sum_after, 0) / n_after), np.nan)
+        max_after = np.where(np.isfinite(tc), np.maximum(S[_A["max_after"]],
+                                                         np.where(ok, last_err, 0.0)), np.nan)
+        # observer error at the final sample of finished runs: d at the final state
+        obs_sq = S[_A["obs_sq"]].copy()
+        if ok.any() and self.observer_error:
+            z_fin = S[:NZ]
+            d_fin = np.array(self._d_final().map(S.shape[1])(z_fin, steps * dt, theta))
+            dh = np.vstack([S[_A["d_hat_last1"]], S[_A["d_hat_last2"]]])
+            obs_sq = obs_sq + np.where(ok, np.sum((dh - d_fin) ** 2, axis=0), 0.0)
+        cost = np.where(ok, S[17], S[_A["J_valid"]])
+        metrics = {
+            "t_end": t_end, "convergence_time": tc, "final_error": last_err,
+            "rms_error_after_convergence": rms_after, "max_error_after_convergence": max_after,
+            "cost": cost, "peak_torque": S[_A["peak_tau"]],
+            "observer_error_rms": np.sqrt(obs_sq / K) if self.observer_error else np.full(K.size, np.nan),
+        }
+        return BatchResult(status=np.array([STATUS[c] for c in code]),
+                           failure_time=np.where(ok, np.nan, k_fail * dt), metrics=metrics,
+                           x0=x0, z_final=S[:NZ].T.copy(), t_final=steps * dt, wall_time=wall,
+                           inputs=inputs, tau_at_failure=S[_A["tau_fail"]].copy(),
+                           L=float(self.key.params.L))
+
+    def _d_final(self) -> ca.Function:
+        if "d_final" not in self._compiled:
+            z = ca.SX.sym("z", NZ)
+            t = ca.SX.sym("t")
+            th = ca.SX.sym("theta", N_THETA)
+            self._compiled["d_final"] = ca.Function(
+                "batch_d_final", [z, t, th], [self.rhs(z, t, th)[1][12:14]],
+                ["z", "t", "theta"], ["d"])
+        return self._compiled["d_final"]
+
+
+#: CasADi JIT settings of the batched fold: as ``WMRClosedLoop.JIT_OPTIONS`` but ``-O3`` (the
+#: fold is compiled once per process, so optimising harder pays: about 1.5 s to compile).
+JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_name": "wmr_jit_closed_loop_batch",
+               "jit_temp_suffix": True, "jit_options": {"flags": ["-O3"], "verbose": False}}
+
+
+def _jit_options() -> dict:
+    return dict(JIT_OPTIONS)
+
+
+def _diff(a, b) -> str:
+    for f in fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if va != vb:
+            if hasattr(va, "__dataclass_fields__"):
+                for g in fields(va):
+                    if getattr(va, g.name) != getattr(vb, g.name):
+                        return f"{f.name}.{g.name} ({getattr(va, g.name)!r} vs {getattr(vb, g.name)!r})"
+            return f"{f.name} ({va!r} vs {vb!r})"
+    return "setting"
+
+
+def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 32,
+                scenario: str = "circle_disturbed") -> dict:
+    """Throughput of the batched loop in this process (one core).
+
+    Builds the loop of the built-in ``scenario`` and compiles it (timed apart), then simulates
+    ``n_runs`` distinct runs (mass error 0.8 ... 1.2, headings ±0.5 rad: all finish) of
+    ``t_final`` seconds at the scenario's ``dt``.
+
+    Returns
+    -------
+    dict
+        ``runs_per_s`` (wall clock), ``runs_per_cpu_s`` (per core: CPU time of this process,
+        insensitive to other load on the machine), ``compile_s``, ``n_runs``, ``t_final``,
+        ``steps``, ``n_ok``.
+    """
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
+        raise ParameterError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
+    base = replace(BUILTIN[scenario], t_final=float(t_final))
+    loop = BatchedClosedLoop(base, width=width)
+    compile_s = loop.warm_up()
+    u = np.linspace(0.0, 1.0, n_runs)
+    cfgs = [replace(base, plant_scale=(("m_G", 0.8 + 0.4 * a),),
+                    pose0=(base.pose0[0], base.pose0[1], base.pose0[2] - 0.5 + a)) for a in u]
+    inputs = loop.inputs_for(cfgs)
+    c0, w0 = time.process_time(), time.perf_counter()
+    res = loop.simulate(inputs=inputs, t_final=float(t_final))
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return {"runs_per_s": n_runs / wall, "runs_per_cpu_s": n_runs / cpu, "compile_s": compile_s,
+            "n_runs": n_runs, "t_final": float(t_final), "steps": int(round(t_final / base.dt)),
+            "n_ok": int(np.sum(res.status == "ok"))}

@@ -1,0 +1,105 @@
+"""The WMR controller's interface to the plant: one source for measurement and compensation.
+
+Every closed loop of the toolkit applies its control through the functions here, so that the
+ADP and LQR loops (:class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop`), the receding-horizon
+NMPC loop and the sampled plant that ``J*``'s prediction model must reproduce
+(:func:`wmr_symbolic.studies.compare.hold_function`) cannot drift apart.
+
+What the controller does with a measurement
+-------------------------------------------
+From ``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)`` and the reference it forms the error
+state ``x`` and the yaw rate ``ω`` (nominal ``L`` and ``λ``), the observer estimate
+``d̂ = η + ρ(x)`` and the compensation
+
+    u_d = −Z⁻¹ (d_nominal + d̂)     (``compensate_nominal = true``; system (9) exactly)
+    u_d = −Z⁻¹ d̂                   (``compensate_nominal = false``; the paper's (21) alone)
+
+so that the applied torque is ``τ = u + u_d`` for whatever ``u`` the controller commands (the
+critic's policy (19), an LQR law, an NMPC control held over a sample, plus probing if any).
+``d_nominal`` is the known part of ``d`` (model facts); with it compensated, the nominal plant
+*is* system (9), ``ẋ = f(x, ω) + g_u(x) u``.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.observer import DisturbanceObserver
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.scenarios import ScenarioConfig
+
+__all__ = ["controller_parts", "control_interface"]
+
+
+def controller_parts(cfg: ScenarioConfig):
+    """ADP engine and observer of the nominal model for ``cfg`` (built from CasADi symbols).
+
+    Returns
+    -------
+    (OnlineADP, DisturbanceObserver)
+        The critic of system (9) with the scenario's gains, and the observer; with
+        ``compensate_nominal`` the observer's model is ``ẋ = f + g_d d_nominal + g_u u + g_d d``
+        with ``d_nominal`` a measured signal, so that it estimates the unknown rest only.
+    """
+    model = build_model()
+    p_nom = ca.DM(cfg.params.vector())
+    x = ca.SX.sym("x", 4)
+    omega = ca.SX.sym("omega")
+    f = model.f(x, omega, p_nom)
+    g_u = model.g_u(x, p_nom)
+    system = ControlAffineSystem(x=x, f=f, g=g_u, w=omega, w_name="omega")
+    c = cfg.controller
+    settings = ADPSettings(Q=c.Q, R=c.R, alpha1=c.alpha1, alpha2=c.alpha2,
+                           probe_amplitude=c.probe_amplitude, probe_frequencies=c.probe_frequencies,
+                           probe_t_end=c.probe_t_end, stabilizing_switch=c.stabilizing_switch,
+                           weight_bound=c.weight_bound, extrapolation=c.extrapolation)
+    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=settings)
+    g_d = np.vstack([np.zeros((2, 2)), np.eye(2)])
+    if c.compensate_nominal:
+        w_obs = ca.SX.sym("w_obs", 3)
+        f_obs = ca.substitute(f, omega, w_obs[0]) + ca.mtimes(ca.DM(g_d), w_obs[1:3])
+        obs_system = ControlAffineSystem(x=x, f=f_obs, g=g_u, w=w_obs, w_name="w_obs")
+    else:
+        obs_system = system
+    observer = DisturbanceObserver(system=obs_system, g_d=g_d, gain=c.observer_gain)
+    return adp, observer
+
+
+def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver) -> ca.Function:
+    """Measurement and compensation of the controller of ``cfg`` (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        Nominal parameters and ``controller.compensate_nominal``.
+    observer : DisturbanceObserver
+        The observer of ``controller_parts(cfg)``.
+
+    Returns
+    -------
+    casadi.Function
+        ``control_interface(meas (8), ref (6), eta (2)) -> (x (4), omega, u_d (2), d_hat (2),
+        w_obs)``; ``w_obs`` is the observer's exogenous input (``omega``, and ``d_nominal`` with
+        compensation), to be passed to ``observer.eta_rate(x, tau, eta, w_obs)`` with the
+        applied ``tau = u + u_d``.
+    """
+    m = build_model()
+    p_nom = ca.DM(cfg.params.vector())
+    meas = ca.SX.sym("meas", 8)
+    ref = ca.SX.sym("ref", 6)
+    eta = ca.SX.sym("eta", 2)
+    x = m.error_state_from_pose(meas[0:3], meas[3:6], ref, p_nom)
+    omega = meas[5]
+    d_hat = observer.d_hat(x, eta)
+    if cfg.controller.compensate_nominal:
+        d_nom = m.d_nominal(ca.vertcat(meas[0:3], meas[6:8]), ref, p_nom)
+        w_obs = ca.vertcat(omega, d_nom)
+        d_comp = d_hat + d_nom
+    else:
+        w_obs, d_comp = omega, d_hat
+    u_d = observer.compensation(x, d_comp, w_obs)
+    return ca.Function("control_interface", [meas, ref, eta], [x, omega, u_d, d_hat, w_obs],
+                       ["meas", "ref", "eta"], ["x", "omega", "u_d", "d_hat", "w_obs"])

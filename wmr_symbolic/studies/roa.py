@@ -1,0 +1,301 @@
+"""Where does the controller work?  Region-of-attraction maps and a Monte Carlo study (issue 12).
+
+:func:`write_roa_reports` (what ``wmr roa`` does) runs two sweeps of
+:func:`~wmr_symbolic.studies.robustness.run_closed_loop_batch` with the resumable Dask engine
+(:func:`~wmr_symbolic.engines.sweep.run_sweep`, one LocalCluster shared by both) and writes
+their reports (:mod:`wmr_symbolic.studies.roa_report`):
+
+Region of attraction (``roa_runs/``, ``roa.md``, ``roa_maps.png``)
+    A grid over the initial heading error θ0 − θ_T(0) in (−π, π] and the lateral offset of the
+    tracked point from the reference (± ``lateral_max``), at a fixed longitudinal offset, for
+    every controller of :data:`~wmr_symbolic.studies.robustness.CONTROLLERS` (the list is
+    data: a new entry there is a new map here).  Every run is classified by its status (ok,
+    not_converged, singular_kappa, torque_bound, non_finite_state).
+
+Monte Carlo (``montecarlo_runs/``, ``montecarlo.md``)
+    ``mc_samples`` distinct points of a scrambled Sobol design (``scipy.stats.qmc``, seeded)
+    over the slip amplitude and frequency, the τ_d amplitude and frequency, the mass and
+    inertia errors of the plant and the observer gain (:data:`MC_INPUTS`), on a disturbed
+    scenario.  The report gives success rates with Wilson intervals, the worst cases with their
+    inputs and run ids (:func:`~wmr_symbolic.studies.robustness.rerun` reruns one) and the rank
+    sensitivity of each metric to each input.
+
+Both sweeps use the same compiled loops (the ROA scenario and the Monte Carlo scenario differ
+only in run inputs), so a worker compiles once per controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+from dataclasses import dataclass, field
+from numbers import Integral
+from pathlib import Path
+
+from wmr_symbolic.core.artifacts import probe_writable
+from wmr_symbolic.core.checks import check_real
+from wmr_symbolic.core.errors import ConfigError, WMRTypeError
+from wmr_symbolic.engines.sweep import run_sweep, shared_scheduler
+from wmr_symbolic.engines.sweep_spec import SweepSpec
+from wmr_symbolic.studies.robustness import (
+    CONTROLLERS,
+    OUTPUT_KEYS,
+    SWEEP_KEYS,
+    run_closed_loop_batch,
+)
+
+__all__ = ["ROASettings", "MC_INPUTS", "roa_spec", "montecarlo_spec", "heading_grid",
+           "lateral_grid", "write_roa_reports", "rerun_report", "bench_roa"]
+
+#: Monte Carlo inputs: sweep key -> (low, high, meaning of the range).
+MC_INPUTS: dict = {
+    "slip_scale": (0.0, 10.0, "x the scenario's slip amplitudes (0.03, 0.02; 0.02 m/s)"),
+    "slip_frequency": (0.1, 3.0, "slip angular frequency [rad/s]"),
+    "tau_d_scale": (0.0, 5.0, "x the scenario's tau_d amplitudes (1.0, 0.8 N m)"),
+    "tau_d_frequency": (0.2, 5.0, "tau_d angular frequency [rad/s]"),
+    "mass_scale": (0.7, 1.3, "plant m_G, m_w = nominal x factor (model error)"),
+    "inertia_scale": (0.7, 1.3, "plant I_G, I_w, I_D = nominal x factor (model error)"),
+    "observer_gain": (2.0, 40.0, "observer gain k [1/s]"),
+}
+
+
+def _int(value, name, low):
+    if isinstance(value, bool) or not isinstance(value, Integral) or value < low:
+        raise ConfigError(f"{name}: expected an integer >= {low}, found {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ROASettings:
+    """What ``wmr roa`` computes (defaults: >= 25 x 25 points per controller, 1024 samples).
+
+    Parameters
+    ----------
+    scenario : str
+        Built-in scenario of the maps (default ``circle_nominal``: no disturbance).
+    controllers : tuple of str
+        Names in :data:`~wmr_symbolic.studies.robustness.CONTROLLERS` (default: all of them).
+    n_heading, n_lateral : int
+        Grid points (>= 2) over the heading error in (−π, π] and the lateral offset (default
+        26 x 25: an even heading count puts 0 on the grid).
+    lateral_max : float
+        Half range of the lateral offset [m] (> 0).
+    longitudinal : float
+        Longitudinal offset of the tracked point for the whole map [m].
+    t_final : float
+        Horizon of the map runs [s] (default 10 s: no map run ends ``not_converged``, and the
+        ok areas of the paper's ADP and LQR, 9.36 and 9.57 rad·m, match those of a 32 x 25
+        grid at 15 s, 9.35 and 9.49 rad·m).
+    mc_scenario : str
+        Built-in scenario of the Monte Carlo runs (default ``circle_disturbed``).
+    mc_samples : int
+        Monte Carlo samples (>= 1; a power of 2 keeps the Sobol design balanced).
+    mc_t_final : float
+        Horizon of the Monte Carlo runs [s].
+    seed : int
+        Seed of the Sobol design.
+    batch_size : int
+        Runs per Dask task (one compiled batched call per controller and task).
+    """
+
+    scenario: str = "circle_nominal"
+    controllers: tuple = field(default_factory=lambda: tuple(CONTROLLERS))
+    n_heading: int = 26
+    n_lateral: int = 25
+    lateral_max: float = 1.0
+    longitudinal: float = 0.0
+    t_final: float = 10.0
+    mc_scenario: str = "circle_disturbed"
+    mc_samples: int = 1024
+    mc_t_final: float = 10.0
+    seed: int = 12
+    batch_size: int = 64
+
+    def __post_init__(self):
+        from wmr_symbolic.robot.scenarios import BUILTIN
+        for name in ("scenario", "mc_scenario"):
+            if getattr(self, name) not in BUILTIN:
+                raise ConfigError(f"{name}: expected one of {', '.join(BUILTIN)}, found "
+                                  f"{getattr(self, name)!r}")
+        ctrl = self.controllers
+        if isinstance(ctrl, str) or not isinstance(ctrl, (tuple, list)) or not ctrl:
+            raise WMRTypeError(f"controllers: expected a non-empty tuple of names, found {ctrl!r}")
+        bad = [c for c in ctrl if c not in CONTROLLERS]
+        if bad or len(set(ctrl)) != len(ctrl):
+            raise ConfigError(f"controllers: expected distinct names of {', '.join(CONTROLLERS)}, "
+                              f"found {list(ctrl)!r}")
+        object.__setattr__(self, "controllers", tuple(ctrl))
+        for name, low in (("n_heading", 2), ("n_lateral", 2), ("mc_samples", 1), ("seed", 0),
+                          ("batch_size", 1)):
+            object.__setattr__(self, name, _int(getattr(self, name), name, low))
+        for name in ("lateral_max", "t_final", "mc_t_final"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, positive=True))
+        object.__setattr__(self, "longitudinal", check_real(self.longitudinal, "longitudinal"))
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()
+                if not k.startswith("_")}
+
+
+def heading_grid(n: int) -> list[float]:
+    """``n`` headings evenly spaced over (−π, π]: −π + 2π(i + 1)/n [rad] (0 is one for even n)."""
+    return [float(-math.pi + 2 * math.pi * (i + 1) / n) for i in range(n)]
+
+
+def lateral_grid(n: int, half: float) -> list[float]:
+    """``n`` lateral offsets evenly spaced over [−half, half] [m]."""
+    return [float(-half + 2 * half * i / (n - 1)) for i in range(n)]
+
+
+def roa_spec(settings: ROASettings) -> SweepSpec:
+    """The region-of-attraction sweep: controller x heading error x lateral offset."""
+    s = settings
+    data = {"sweep": {"name": "region_of_attraction", "batch_size": s.batch_size},
+            "grid": {"controller": list(s.controllers),
+                     "heading_error0": heading_grid(s.n_heading),
+                     "lateral_offset0": lateral_grid(s.n_lateral, s.lateral_max)},
+            "fixed": {"scenario": s.scenario, "longitudinal_offset0": s.longitudinal,
+                      "t_final": s.t_final}}
+    return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="roa spec")
+
+
+def montecarlo_spec(settings: ROASettings) -> SweepSpec:
+    """The Monte Carlo sweep: ``mc_samples`` Sobol points over :data:`MC_INPUTS`."""
+    s = settings
+    data = {"sweep": {"name": "monte_carlo", "seed": s.seed, "batch_size": s.batch_size,
+                      "sampling": "sobol"},
+            "random": {"samples": s.mc_samples,
+                       **{k: {"dist": "uniform", "low": lo, "high": hi}
+                          for k, (lo, hi, _) in MC_INPUTS.items()}},
+            "fixed": {"scenario": s.mc_scenario, "t_final": s.mc_t_final}}
+    return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="monte carlo spec")
+
+
+def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler: str = "local",
+                      workers: int | None = None, quiet: bool = False, command: str = "wmr roa"):
+    """Run (or resume) the region-of-attraction and Monte Carlo sweeps and write their reports.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Output folder: ``roa_runs/`` and ``montecarlo_runs/`` (tables; reusing the folder
+        resumes), ``roa.md``, ``roa_maps.png``, ``montecarlo.md``, ``montecarlo_sensitivity.png``.
+    settings : ROASettings, optional
+    scheduler : str
+        ``"local"`` (one LocalCluster for both sweeps), ``"serial"`` or a scheduler address.
+    workers : int, optional
+        Workers of the LocalCluster (default: number of cores); only with ``"local"``.
+    quiet : bool
+        No progress on stderr.
+    command : str
+        Command named in the headers.
+
+    Returns
+    -------
+    (SweepResult, SweepResult)
+        The ROA and Monte Carlo tables.
+    """
+    from wmr_symbolic.studies.roa_report import (
+        write_montecarlo_report,
+        write_roa_report,
+    )
+    settings = settings or ROASettings()
+    if not isinstance(settings, ROASettings):
+        raise WMRTypeError(f"settings: expected ROASettings, found {type(settings).__name__}")
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ConfigError(f"--scheduler: expected 'local', 'serial' or an address, found "
+                          f"{scheduler!r}")
+    if workers is not None and (workers < 1 or scheduler != "local"):
+        raise ConfigError(f"--workers: expected an integer >= 1 with --scheduler local, found "
+                          f"{workers} with --scheduler {scheduler!r}")
+    specs = (roa_spec(settings), montecarlo_spec(settings))
+    probe_writable(out_dir)
+    out = Path(out_dir)
+    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
+    if not quiet:
+        sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(settings.controllers)} "
+                         f"controllers) + {specs[1].n_runs} Monte Carlo runs\n")
+    results = []
+    with shared_scheduler(scheduler, workers) as sched:
+        for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
+            results.append(run_sweep(spec, run_closed_loop_batch, out_dir=out / sub,
+                                     scheduler=sched, progress=not quiet,
+                                     output_descriptions=OUTPUT_KEYS, command=command,
+                                     vectorized=True))
+    roa, mc = results
+    files = write_roa_report(roa, out, settings=settings, command=command)
+    files += write_montecarlo_report(mc, out, settings=settings, inputs=MC_INPUTS,
+                                     command=command)
+    if not quiet:
+        sys.stderr.write(f"{command}: wrote {len(files)} report files into {out}\n")
+    return roa, mc
+
+
+def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "wmr roa --rerun"):
+    """Rerun one run of ``out_dir`` (either table) by its id; write its plots and metrics.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        A ``wmr roa`` output folder.
+    run_id : str
+        Id of a run in ``roa_runs/`` or ``montecarlo_runs/``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_dir/rerun/<run_id>/`` with the trajectory figures and ``metrics.json`` of
+        :func:`wmr_symbolic.studies.simulate.write_scenario` (the inputs are in its config).
+
+    Raises
+    ------
+    ConfigError
+        No such run in either table.
+    """
+    from wmr_symbolic.core.artifacts import staged_output
+    from wmr_symbolic.studies.robustness import rerun
+    from wmr_symbolic.studies.simulate import write_scenario
+    out = Path(out_dir)
+    if not isinstance(run_id, str) or not run_id:
+        raise ConfigError(f"--rerun: expected a run id, found {run_id!r}")
+    errors = []
+    for sub in ("roa_runs", "montecarlo_runs"):
+        try:
+            inputs, result = rerun(out / sub, run_id)
+        except ConfigError as exc:
+            errors.append(str(exc))
+            continue
+        probe_writable(out / "rerun")
+        with staged_output(out / "rerun") as stage:
+            write_scenario(stage, result, prefix=f"{run_id}/", command=command, save_result=False)
+        if not quiet:
+            shown = ", ".join(f"{k} = {v}" for k, v in inputs.items())
+            sys.stderr.write(f"{command}: run {run_id} ({shown}): status {result.status}; "
+                             f"wrote {out / 'rerun' / run_id}\n")
+        return out / "rerun" / run_id
+    raise ConfigError(f"--rerun: expected the id of a run in {str(out)!r}, found {run_id!r} "
+                      f"({'; '.join(errors)})")
+
+
+def bench_roa(*, workers: int = 2, settings: ROASettings | None = None) -> dict:
+    """Wall time of the whole ``wmr roa`` study (the ``wmr all`` step) into a temporary folder.
+
+    Includes starting a LocalCluster of ``workers`` workers, the model build and the compiles
+    on every worker, both sweeps and the reports (target: <= 60 s on 2 cores).
+
+    Returns
+    -------
+    dict
+        ``wall_s``, ``workers``, ``n_map_runs``, ``n_montecarlo_runs``, ``runs_per_s``.
+    """
+    import tempfile
+    import time
+    settings = settings or ROASettings()
+    with tempfile.TemporaryDirectory(prefix="wmr-bench-roa-") as tmp:
+        t0 = time.perf_counter()
+        roa, mc = write_roa_reports(out_dir=tmp, settings=settings, workers=workers, quiet=True)
+        wall = time.perf_counter() - t0
+    n = roa.counts["n_runs"] + mc.counts["n_runs"]
+    return {"wall_s": wall, "workers": workers, "n_map_runs": roa.counts["n_runs"],
+            "n_montecarlo_runs": mc.counts["n_runs"], "runs_per_s": n / wall}
