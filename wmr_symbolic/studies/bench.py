@@ -179,9 +179,42 @@ def _flat(d, prefix=""):
     return rows
 
 
+def _nmpc_table(nmpc: dict) -> str:
+    """The NMPC modes side by side (same problem, same run)."""
+    o = ["| mode | step median [ms] | step p95 [ms] | speed-up vs IPOPT | mean iterations | "
+         "build [s] | closed-loop cost |\n|---|---|---|---|---|---|---|\n"]
+    for key, v in nmpc.items():
+        if not (key.startswith("rhc_") and isinstance(v, dict)):
+            continue
+        if "error" in v:
+            o.append(f"| {key[4:]} | {v['error']} | | | | | |\n")
+            continue
+        o.append(f"| {key[4:]} | {1e3 * v['step_median_s']:.3g} | {1e3 * v['step_p95_s']:.3g} | "
+                 f"{v.get('speedup_vs_ipopt', float('nan')):.3g} | {v['iterations_mean']:.3g} | "
+                 f"{v['build_s']:.3g} | {v['closed_loop_cost']:.6g} |\n")
+    return "".join(o) + "\n"
+
+
+def _codegen_options_table(co: dict) -> str:
+    """The C controller step for each code-generation variant (same run)."""
+    o = ["| variant | ns median | ns min | CasADi instructions | C statements |\n"
+         "|---|---|---|---|---|\n"]
+    for label, r in co["rows"].items():
+        o.append(f"| {label} | {r['ns_median']:.4g} | {r['ns_min']:.4g} | {r['instructions']} | "
+                 f"{r['c_statements']} |\n")
+    return "".join(o) + f"\nSame results in every variant: {co['checksums_equal']}.\n\n"
+
+
 def markdown(res: dict) -> str:
     o = ["# wmr bench\n\nRun-dependent timings (not committed). Ratios are measured in one run.\n\n"]
+    if isinstance(res.get("nmpc"), dict):
+        o.append("## NMPC modes on the WMR benchmark problem\n\n" + _nmpc_table(res["nmpc"]))
+    if isinstance(res.get("codegen_options"), dict) and "rows" in res["codegen_options"]:
+        o.append("## C controller step by code-generation variant\n\n"
+                 + _codegen_options_table(res["codegen_options"]))
     for section, data in res.items():
+        if section == "codegen_options" and isinstance(data, dict) and "rows" in data:
+            continue   # the table above
         o.append(f"## {section}\n\n| quantity | value |\n|---|---|\n")
         for k, v in _flat(data) if isinstance(data, dict) else [(section, data)]:
             if isinstance(v, float):
