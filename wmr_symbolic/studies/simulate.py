@@ -214,12 +214,49 @@ TUNING = (
 )
 
 
-def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=None) -> list[dict]:
-    rows = []
+def tuning_configs(*, base: str = "circle_disturbed") -> list[ScenarioConfig]:
+    """The scenarios of the tuning study (:data:`TUNING` applied to ``base``)."""
     cfg0 = BUILTIN[base]
-    for label, changes in TUNING:
-        cfg = replace(cfg0, controller=replace(cfg0.controller, **changes))
-        r = run_config(cfg, jit=jit)
+    return [replace(cfg0, controller=replace(cfg0.controller, **changes)) for _, changes in TUNING]
+
+
+def run_configs(cfgs, *, jit: bool = True, workers: int = 1, progress=None) -> list:
+    """:func:`run_config` for several scenarios, in forked worker processes if ``workers > 1``.
+
+    The results are those of the serial runs, in the order given (every run is independent
+    and deterministic).  ``progress(name)`` is called as each run finishes.
+    """
+    cfgs = list(cfgs)
+    if workers <= 1 or len(cfgs) <= 1:
+        out = []
+        for c in cfgs:
+            out.append(run_config(c, jit=jit))
+            if progress:
+                progress(c.name)
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wmr_symbolic.robot.model import build_model
+    build_model()   # derived once here, inherited by the forked workers
+    with ProcessPoolExecutor(max_workers=min(workers, len(cfgs)),
+                             mp_context=mp.get_context("fork")) as pool:
+        futures = [pool.submit(run_config, c, jit=jit) for c in cfgs]
+        out = []
+        for c, f in zip(cfgs, futures):
+            out.append(f.result())
+            if progress:
+                progress(c.name)
+    return out
+
+
+def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=None,
+                 results=None) -> list[dict]:
+    """Rows of the tuning study; ``results`` are the runs of :func:`tuning_configs` if done."""
+    rows = []
+    cfgs = tuning_configs(base=base)
+    for i, ((label, changes), cfg) in enumerate(zip(TUNING, cfgs)):
+        r = results[i] if results is not None else run_config(cfg, jit=jit)
         m = r.metrics
         rows.append(_round({"label": label, "changes": {k: list(v) if isinstance(v, tuple) else v
                                                         for k, v in changes.items()},
@@ -309,28 +346,32 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
 
 
 def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
-                             command: str = "wmr all") -> list[SimulationResult]:
+                             command: str = "wmr all", workers: int | None = None
+                             ) -> list[SimulationResult]:
     """Every built-in scenario, the tuning study and the convergence check into ``out_dir``.
 
     Each scenario runs with every controller preset (:data:`PRESETS`): ``simulate/<scenario>/``
     (``paper``) and ``simulate/<scenario>_learned/``; ``metrics.json`` (all runs) and
-    ``summary.md``.
+    ``summary.md``.  The runs go to ``workers`` forked processes (default: the number of
+    CPUs); the files do not depend on it.
     """
+    import os
+
     from wmr_symbolic.core.artifacts import staged_output
     from wmr_symbolic.core.progress import Progress
-    bar = Progress(len(BUILTIN) * len(PRESETS) + len(TUNING) + 1, "closed-loop runs",
-                   enabled=not quiet)
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    cfgs = [with_preset(cfg0, preset) for cfg0 in BUILTIN.values() for preset in PRESETS]
+    tune = tuning_configs()
+    bar = Progress(2 * len(cfgs) + len(tune) + 1, "closed-loop runs", enabled=not quiet)
+    runs = run_configs(cfgs + tune, jit=jit, workers=workers,
+                       progress=lambda name: bar.update(note=f"ran {name}"))
     with staged_output(out_dir) as stage:
-        results, excit = [], {}
-        for cfg0 in BUILTIN.values():
-            for preset in PRESETS:
-                cfg = with_preset(cfg0, preset)
-                r = run_config(cfg, jit=jit)
-                results.append(r)
-                excit[cfg.name] = write_scenario(stage, r, prefix=f"simulate/{cfg.name}/",
-                                                 command=command, cfg=cfg)
-                bar.update(note=cfg.name)
-        tuning = tuning_study(jit=jit, progress=lambda: bar.update(note="tuning"))
+        results, excit = runs[:len(cfgs)], {}
+        for cfg, r in zip(cfgs, results):
+            excit[cfg.name] = write_scenario(stage, r, prefix=f"simulate/{cfg.name}/",
+                                             command=command, cfg=cfg)
+            bar.update(note=f"wrote {cfg.name}")
+        tuning = tuning_study(results=runs[len(cfgs):])
         conv = convergence_check()
         bar.update(note="CVODES check")
         digest = inputs_hash({"configs": [r.config for r in results], "command": command})
