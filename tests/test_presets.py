@@ -16,7 +16,12 @@ from wmr_symbolic.robot.scenarios import (
 )
 from wmr_symbolic.studies.benchmark_problem import lqr_design
 from wmr_symbolic.studies.compare import _scored_config
-from wmr_symbolic.studies.simulate import excitation, load_config, run_config
+from wmr_symbolic.studies.simulate import (
+    excitation,
+    load_config,
+    run_config,
+    small_box_config,
+)
 
 
 def test_presets_by_name_and_errors(tmp_path):
@@ -26,7 +31,8 @@ def test_presets_by_name_and_errors(tmp_path):
         "circle_disturbed_learned", "learned", LEARNED_EXTRAPOLATION)
     back = with_preset(c, "paper")
     assert back.name == "circle_disturbed" and back.controller == BUILTIN["circle_disturbed"].controller
-    assert c.to_dict()["controller"]["extrapolation"]["radius"] == 0.02
+    assert c.to_dict()["controller"]["extrapolation"]["radius"] == 0.3
+    assert c.to_dict()["controller"]["extrapolation"]["centre"] == [0.15, 0.0, 0.0, 0.0]
     assert BUILTIN["line_nominal"].to_dict()["controller"]["extrapolation"] is None
     with pytest.raises(ConfigError, match="^preset: expected one of paper, learned, found 'fast'$"):
         with_preset(BUILTIN["line_nominal"], "fast")
@@ -48,15 +54,18 @@ def test_presets_by_name_and_errors(tmp_path):
         load_config(scenario="line_nominal", preset="nope")
 
 
-@pytest.mark.parametrize("preset, learns", [("learned", True), ("paper", False)])
+@pytest.mark.parametrize("preset, learns", [("small_box", True), ("paper", False)])
 def test_critic_reaches_lqr_weights_only_with_extrapolation(preset, learns):
     """The loop that is simulated: within 5 % of LQR's weights by t = 5 s (learned), or not.
 
-    The limit is the LQR weights because the box (radius 0.02) is small: the best quadratic
-    fit of the value function there is LQR's P up to ~2 % (issue 9, adp-learning note).  The
-    paper's law stays near W0 (about 90 % away), so the check fails in both directions.
+    The limit is the LQR weights because the box (radius 0.02, ``SMALL_BOX``) is small: the
+    best quadratic fit of the value function there is LQR's P up to ~2 % (issue 9,
+    adp-learning note).  The paper's law stays near W0 (about 90 % away), so the check fails
+    in both directions.
     """
-    cfg = _scored_config(replace(with_preset(BUILTIN["line_nominal"], preset), t_final=5.0))
+    base = (small_box_config() if preset == "small_box"
+            else with_preset(BUILTIN["line_nominal"], preset))
+    cfg = _scored_config(replace(base, t_final=5.0))
     res = run_config(cfg)
     assert res.status == "ok"
     summary, dg = excitation(res, cfg)

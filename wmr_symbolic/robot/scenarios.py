@@ -330,21 +330,34 @@ class ScenarioConfig:
         return d
 
 
-#: Extrapolation of the ``learned`` preset, chosen on the nominal scenarios (compare study,
-#: ``reports/compare/compare.md``): 24 points in mirror pairs in a box of radius 0.02 about
-#: x = 0 and a Gauss–Newton rate of 10 1/s.
+#: Extrapolation of the ``learned`` preset, chosen on the nominal scenarios (closed loops of
+#: ``wmr compare``, own x0; J* = 4.596): 24 points in mirror pairs in the box
+#: |x - (0.15, 0, 0, 0)|inf <= 0.3 and a Gauss–Newton rate of 20 1/s.
 #:
-#: * radius 0.02: the fitted quadratic critic is then the LQR value function to within ~2 %
-#:   (the fit is over the box; 0.1 gives 6 %, the unit box 19 %), which is what the target
-#:   "frozen learned policy <= 1.02 J*" needs;
+#: * the box covers the error states the runs start from and cross (the HJB residual of the
+#:   comparison is sampled on e_p1 in [-0.2, 0.5], the rest in [-0.5, 0.5]): the fitted
+#:   quadratic critic is then the best one *there*, not at x = 0 only.  Measured on
+#:   line_nominal (learning run / frozen policy / median relative HJB residual; LQR's is 0.142):
+#:   radius 0.02 about 0: 1.022 / 1.016 / 0.144 (weights 1.9 % from LQR's); radius 0.1: 1.019 /
+#:   1.002 / 0.172; radius 0.3 about 0: 1.063 / 1.017 / 0.180; this box: 1.042 / 1.015 / 0.084
+#:   (weights 15 % from LQR's: P is the best quadratic value function near 0 only);
 #: * 24 points = 12 mirror pairs for 10 weights: the rank condition with a margin (12 points,
-#:   6 pairs, left the information matrix singular and the run at 1.5 J*); more points only
-#:   cost compile time (the step grows linearly with them);
-#: * rate 10 1/s: the weights are within 5 % of LQR's after ~0.3 s, before most of the
-#:   transient cost accrues (rate 2: 1.07 J* with learning on, rate 5: 1.03, rate 10: 1.02);
-#:   α dt = 0.01 at the 1 kHz RK4 step.
-LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0,
-                                              symmetric=True, gain="gauss_newton", rate=10.0)
+#:   6 pairs, left the information matrix singular and the run at 1.5 J*); the step grows
+#:   linearly with the points (compile time);
+#: * rate 20 1/s: with the wide box the critic must settle fast for the learning run to stay
+#:   below 1.05 J* (rate 10: 1.060, 20: 1.042, 40: 1.031); alpha dt = 0.02 at 1 kHz.
+#:
+#: A small box (radius <= 0.02) makes the critic converge to the LQR weights instead (issue 9;
+#: ``SMALL_BOX`` below, reported in ``summary.md``).
+LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.3,
+                                              centre=np.array([0.15, 0.0, 0.0, 0.0]),
+                                              n_points=24, seed=0, symmetric=True,
+                                              gain="gauss_newton", rate=20.0)
+
+#: The same law over a small box about x = 0 (radius 0.02, rate 10 1/s): the critic then
+#: converges to the LQR weights of system (9) (within ~2 % by t = 5 s on line_nominal).
+SMALL_BOX = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0,
+                                  symmetric=True, gain="gauss_newton", rate=10.0)
 
 #: Controller presets: name -> (description, controller changes).  ``paper`` is the paper's law
 #: (18) with its gains, as every built-in scenario; ``learned`` adds Bellman-error
@@ -352,7 +365,7 @@ LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.02, n_point
 PRESETS = {
     "paper": ("the paper's update law (18) and gains", {"extrapolation": None}),
     "learned": ("law (18) + model-based Bellman-error extrapolation, Gauss-Newton gain "
-                "(24 points, box radius 0.02, rate 10 1/s)",
+                "(24 points in the box |x - (0.15, 0, 0, 0)| <= 0.3, rate 20 1/s)",
                 {"extrapolation": LEARNED_EXTRAPOLATION}),
 }
 

@@ -20,6 +20,7 @@ from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult
 from wmr_symbolic.robot.scenarios import (
     BUILTIN,
     PRESETS,
+    SMALL_BOX,
     ScenarioConfig,
     scenario_from_mapping,
     with_preset,
@@ -195,6 +196,17 @@ def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
     return with_preset(BUILTIN[name], preset) if preset is not None else BUILTIN[name]
 
 
+def small_box_config() -> ScenarioConfig:
+    """line_nominal with the learned law over a small box about x = 0 (``SMALL_BOX``).
+
+    Its critic converges to the LQR weights (issue 9: within 5 % by t = 5 s with radius
+    <= 0.02); ``wmr all`` reports it beside the presets as ``line_nominal_learned_small_box``.
+    """
+    cfg = with_preset(BUILTIN["line_nominal"], "learned")
+    return replace(cfg, name="line_nominal_learned_small_box",
+                   controller=replace(cfg.controller, extrapolation=SMALL_BOX))
+
+
 def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None) -> SimulationResult:
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     return WMRClosedLoop(cfg, jit=jit).simulate(progress=progress)
@@ -351,8 +363,8 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
     """Every built-in scenario, the tuning study and the convergence check into ``out_dir``.
 
     Each scenario runs with every controller preset (:data:`PRESETS`): ``simulate/<scenario>/``
-    (``paper``) and ``simulate/<scenario>_learned/``; ``metrics.json`` (all runs) and
-    ``summary.md``.  The runs go to ``workers`` forked processes (default: the number of
+    (``paper``) and ``simulate/<scenario>_learned/``, and :func:`small_box_config` once;
+    ``metrics.json`` (all runs) and ``summary.md``.  The runs go to ``workers`` forked processes (default: the number of
     CPUs); the files do not depend on it.
     """
     import os
@@ -361,6 +373,7 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
     from wmr_symbolic.core.progress import Progress
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     cfgs = [with_preset(cfg0, preset) for cfg0 in BUILTIN.values() for preset in PRESETS]
+    cfgs.append(small_box_config())
     tune = tuning_configs()
     bar = Progress(2 * len(cfgs) + len(tune) + 1, "closed-loop runs", enabled=not quiet)
     runs = run_configs(cfgs + tune, jit=jit, workers=workers,
