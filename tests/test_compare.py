@@ -224,3 +224,13 @@ def test_closed_loop_cost_scores_the_run_as_simulate_does():
         assert a["final_weights"] == [float(w) for w in r.W[-1]]
         statuses.append(a["status"])
     assert statuses == ["ok", "torque_bound"]
+
+
+def test_compare_settings_reject_bad_nmpc_and_study_settings():
+    with pytest.raises(ParameterError, match="^rhc_mode: expected 'rti' or 'exact', found 'fast'$"):
+        CompareSettings(rhc_mode="fast")
+    with pytest.raises(ParameterError, match="study_samples: expected divisors of study_t_final"):
+        CompareSettings(study_samples=(0.3,))
+    with pytest.raises(ParameterError, match="study_horizons"):
+        CompareSettings(study_horizons=(-1.0,))
+    assert CompareSettings().rhc_mode == "rti"

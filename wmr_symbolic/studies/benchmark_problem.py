@@ -143,6 +143,11 @@ class CompareSettings:
             object.__setattr__(self, nm, vals)
         object.__setattr__(self, "study_t_final",
                            check_real(self.study_t_final, "study_t_final", positive=True))
+        for h in self.study_samples:
+            n = self.study_t_final / h
+            if abs(n - round(n)) > 1e-9 * n:
+                raise ParameterError(f"study_samples: expected divisors of study_t_final = "
+                                     f"{self.study_t_final:g} s, found {h:g} s")
         if self.study_scenario is not None and not isinstance(self.study_scenario, str):
             raise WMRTypeError(f"study_scenario: expected a scenario name or None, found "
                                f"{self.study_scenario!r}")

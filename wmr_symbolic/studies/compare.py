@@ -363,7 +363,7 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     cache = {} if solver_cache is None else solver_cache
     js = {}
     for h in settings.study_samples:
-        st = replace(settings, interval=h, gap_check=False)
+        st = replace(settings, interval=h, rhc_horizon=h, gap_check=False)  # J* only
         js[h] = optimal_cost(cfg=c, s0=s0, settings=st, bm=bm, design=design,
                              check_doubling=False, solver_cache=cache)["J_star"].cost
     J = js[settings.interval] if settings.interval in js else optimal_cost(
