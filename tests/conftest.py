@@ -26,3 +26,9 @@ def p_table1():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Run the long tests (marked ``slow``: the staleness tests that regenerate the committed
+    reports) first, so that with pytest-xdist they run side by side instead of last."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
