@@ -506,6 +506,36 @@ def _check_w_traj(dyn: Dynamics, w, N) -> np.ndarray:
     raise ShapeError(f"w: expected shape ({dyn.nw},) or ({N}, {dyn.nw}), found {arr.shape}")
 
 
+def decision_bounds(settings, *, nx: int, nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of the decision vector ``z = [x_0, u_0, ..., u_{N-1}, x_N]``.
+
+    ``settings.x_lb``/``x_ub`` on ``x_1..x_N`` (not on the measured ``x_0``) and
+    ``settings.u_lb``/``u_ub`` on ``u_0..u_{N-1}``; ``+-inf`` where not given.  Shared by
+    :class:`MultipleShootingOCP` and :class:`wmr_symbolic.engines.rti.RealTimeNMPC`.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        ``lb``, ``ub``, shape (N (nx + nu) + nx,).
+    """
+    N = settings.intervals
+    nz = N * (nx + nu) + nx
+    lb, ub = np.full(nz, -np.inf), np.full(nz, np.inf)
+    for k in range(N + 1):
+        i = k * (nx + nu)
+        if k >= 1:
+            if settings.x_lb is not None:
+                lb[i:i + nx] = settings.x_lb
+            if settings.x_ub is not None:
+                ub[i:i + nx] = settings.x_ub
+        if k < N:
+            if settings.u_lb is not None:
+                lb[i + nx:i + nx + nu] = settings.u_lb
+            if settings.u_ub is not None:
+                ub[i + nx:i + nx + nu] = settings.u_ub
+    return lb, ub
+
+
 class MultipleShootingOCP:
     """A multiple-shooting NLP built once and solved for many ``(x0, w)``.
 
@@ -573,21 +603,7 @@ class MultipleShootingOCP:
             self.solver = ca.nlpsol("ocp", s.solver, nlp, opts)
         if s.jit:
             self.solver = self._compiled_solver(opts)
-        inf = np.inf
-        lbx, ubx = np.full(self.nz, -inf), np.full(self.nz, inf)
-        for k in range(N + 1):
-            i = k * (n + m)
-            if k >= 1:
-                if s.x_lb is not None:
-                    lbx[i:i + n] = s.x_lb
-                if s.x_ub is not None:
-                    ubx[i:i + n] = s.x_ub
-            if k < N:
-                if s.u_lb is not None:
-                    lbx[i + n:i + n + m] = s.u_lb
-                if s.u_ub is not None:
-                    ubx[i + n:i + n + m] = s.u_ub
-        self._lbx, self._ubx = lbx, ubx
+        self._lbx, self._ubx = decision_bounds(s, nx=n, nu=m)
 
     def _compiled_solver(self, opts) -> ca.Function:
         """The same solver with the NLP functions (f, g, gradients, Jacobian, Hessian of the

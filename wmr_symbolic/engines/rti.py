@@ -135,6 +135,7 @@ from wmr_symbolic.engines.nmpc import (
     _interval_function,
     _validate_bounds,
     compile_function,
+    decision_bounds,
     rk4_quadrature,
 )
 
@@ -412,7 +413,7 @@ class RealTimeNMPC:
         self.stage = gauss_newton_stage(self.dyn, self.Q, self.R, dt=settings.dt,
                                         substeps=settings.substeps)
         _self_check(self.stage, self.interval, n, m, nw)
-        self._lb_abs, self._ub_abs = self._absolute_bounds()
+        self._lb_abs, self._ub_abs = decision_bounds(self.settings, nx=self.dyn.nx, nu=self.dyn.nu)
         lin = self._linearization_function()
         self.linearization = compile_function(lin, name="wmr_rti_linearization",
                                               flags=COMPILE_FLAGS) if settings.compile else lin
@@ -472,24 +473,6 @@ class RealTimeNMPC:
         self._update_fn = ca.Function("rti_update", [z, dz, x],
                                       [ca.vertcat(x, z[n:] + dz[n:])], ["z", "dz", "x"],
                                       ["z_new"])
-
-    def _absolute_bounds(self):
-        s = self.settings
-        n, m, N = self.dyn.nx, self.dyn.nu, s.intervals
-        lb, ub = np.full(self.nz, -np.inf), np.full(self.nz, np.inf)
-        for k in range(N + 1):
-            i = k * (n + m)
-            if k >= 1:
-                if s.x_lb is not None:
-                    lb[i:i + n] = s.x_lb
-                if s.x_ub is not None:
-                    ub[i:i + n] = s.x_ub
-            if k < N:
-                if s.u_lb is not None:
-                    lb[i + n:i + n + m] = s.u_lb
-                if s.u_ub is not None:
-                    ub[i + n:i + n + m] = s.u_ub
-        return lb, ub
 
     def _qp_solver(self, hsp: ca.Sparsity, asp: ca.Sparsity) -> ca.Function:
         s = self.settings

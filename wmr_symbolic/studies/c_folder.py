@@ -758,16 +758,9 @@ def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
     if not main_c.is_file() or not wmr_c.is_file():
         raise WMRInputError(f"generated_dir: expected {BASENAME}.c and example/main.c in "
                             f"{str(gen)!r}, found them missing")
-    out = artifacts.check_writable(out_dir)
-    exe = out / "wmr_example"
-    cmd = [compiler, *flags, optimize, "-I", str(gen), "-o", str(exe), str(main_c), str(wmr_c),
-           "-lm"]
-    r = codegen.run_tool(cmd, what="compiling the C example", timeout=timeout)
-    if r.returncode != 0:
-        raise codegen.CompileError(f"compiling example/main.c: expected exit status 0, found "
-                                   f"{r.returncode}", command=cmd, returncode=r.returncode,
-                                   stderr=r.stderr)
-    return exe
+    return cverify.build_program([main_c, wmr_c], out_dir=out_dir, name="wmr_example",
+                                 include_dirs=[gen], flags=flags, optimize=optimize,
+                                 compiler=compiler, timeout=timeout)
 
 
 def run_example(exe, *, out_csv, timeout: float = 600.0) -> np.ndarray:
