@@ -54,7 +54,7 @@ def _stale_files(produced_root, committed_root):
 @pytest.mark.slow
 def test_committed_compare_report_is_fresh(tmp_path, capfd):
     from wmr_symbolic.cli import main
-    assert main(["compare", "--quiet", "--out", str(tmp_path)]) == 0
+    assert main(["compare", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
     # no solver step evaluates the model at kappa's singularity (a state bound of every OCP):
     # CasADi printed "NaN detected" warnings here before (issue 10); nothing else is printed
     err = capfd.readouterr().err

@@ -17,6 +17,13 @@ def add_arguments(parser):
     parser.add_argument("--workers", type=int, metavar="N", default=None,
                         help="worker processes (default: the number of CPUs; the result does "
                              "not depend on it)")
+    from wmr_symbolic.core.cache import DEFAULT_CACHE_DIR
+    parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
+                        help="reuse the J* solutions stored here by an earlier run of the same "
+                             "benchmark problem, settings and code, and store new ones (default: "
+                             f"{DEFAULT_CACHE_DIR}; the result does not depend on it)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="compute every J* solution, store nothing")
 
 
 def run(args) -> int:
@@ -38,10 +45,20 @@ def run(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ParameterError(f"--workers: expected an integer >= 1, found {workers}")
-    result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers)
+    cache = None
+    if not args.no_cache:
+        from wmr_symbolic.core.cache import ResultCache
+        probe_writable(args.cache)
+        cache = ResultCache(args.cache)
+    result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers,
+                         cache=cache)
     # the header names the command and what determines the content, not where it was written
     cmd = "wmr compare --scenarios " + " ".join(args.scenarios)
     files = write_compare(out_dir=args.out, result=result, command=cmd)
     if not args.quiet:
+        if cache is not None:
+            reused, computed = result.cache_counts
+            sys.stderr.write(f"wmr compare: J* solutions: {reused} reused from {args.cache}, "
+                             f"{computed} computed and stored there\n")
         sys.stderr.write(f"wmr compare: wrote {len(files)} files to {args.out}\n")
     return 0

@@ -57,6 +57,7 @@ from wmr_symbolic.engines.nmpc import (
     AVAILABLE_SOLVERS,
     MultipleShootingOCP,
     NMPCSettings,
+    OptimalControlResult,
     rk4_quadrature,
 )
 from wmr_symbolic.robot.model import build_model
@@ -406,11 +407,23 @@ class OptimalCostSolver:
     substeps : int
     tol : float
     solver : str
+    store : wmr_symbolic.core.cache.ResultCache, optional
+        Where solutions are looked up before IPOPT runs, and stored after (kind ``"J_star"``,
+        keyed by :meth:`cache_inputs`).  A reused solution is the stored one bit for bit, so
+        reports do not depend on whether it was reused; its ``solve_time`` and ``build_time``
+        are those of the run that computed it.
     """
 
     def __init__(self, *, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                  horizon: float, interval: float, substeps: int = 2, tol: float = 1e-8,
-                 solver: str = "ipopt"):
+                 solver: str = "ipopt", store=None):
+        from wmr_symbolic.core.cache import ResultCache
+        if store is not None and not isinstance(store, ResultCache):
+            raise WMRTypeError(f"store: expected a ResultCache or None, found "
+                               f"{type(store).__name__}")
+        self.store = store
+        self._identity = None
+        self.design = design
         self.cfg = cfg
         N = int(round(horizon / interval))
         self.settings = NMPCSettings(horizon=N * interval, intervals=N, substeps=substeps,
@@ -421,41 +434,91 @@ class OptimalCostSolver:
         self.P_aug = P_aug
         self.R = cfg.controller.R
         self.bm = bm
-        t0 = time.perf_counter()
-        self.ocp = MultipleShootingOCP(F=bm.F, Q=bm.Q_aug, R=self.R, settings=self.settings,
-                                       P_terminal=P_aug)
-        self.build_time = time.perf_counter() - t0
-        self._q = _exact_cost_fn(bm.F, bm.Q_aug[:4, :4], self.R, self.settings.dt,
-                                 substeps).map(N)
+        self.substeps = substeps
+        self._built = None  # (ocp, build_time, exact cost, LQR rollout), built at the first solve
         self._memo: dict = {}
-        self._rollout = lqr_rollout_function(bm, design, N=N, h=self.settings.dt,
-                                             substeps=substeps)
+
+    def _build(self):
+        if self._built is None:
+            N, dt = self.settings.intervals, self.settings.dt
+            t0 = time.perf_counter()
+            ocp = MultipleShootingOCP(F=self.bm.F, Q=self.bm.Q_aug, R=self.R,
+                                      settings=self.settings, P_terminal=self.P_aug)
+            build_time = time.perf_counter() - t0
+            q = _exact_cost_fn(self.bm.F, self.bm.Q_aug[:4, :4], self.R, dt, self.substeps).map(N)
+            rollout = lqr_rollout_function(self.bm, self.design, N=N, h=dt, substeps=self.substeps)
+            self._built = (ocp, build_time, q, rollout)
+        return self._built
+
+    @property
+    def ocp(self) -> MultipleShootingOCP:
+        """The NLP (built at the first access: a solver whose solutions all come from the
+        ``store`` never builds it)."""
+        return self._build()[0]
+
+    @property
+    def build_time(self) -> float:
+        """Construction time of :attr:`ocp` [s]."""
+        return self._build()[1]
 
     def exact_parts(self, res) -> tuple[float, float]:
         """Running cost with ``eps = 0`` and terminal cost of an OCP solution."""
-        q = np.array(self._q(res.x[:-1].T, res.u.T)).ravel()
+        q = np.array(self._build()[2](res.x[:-1].T, res.u.T)).ravel()
         xN = res.x[-1, :4]
         return float(q.sum()), float(xN @ self.P_aug[:4, :4] @ xN)
+
+    def cache_inputs(self, s0) -> dict:
+        """Everything the solution from ``s0`` (default initial guess) depends on, for the
+        :class:`~wmr_symbolic.core.cache.ResultCache` key: the serialised prediction model,
+        the weights, the LQR gain of the initial guess, the discretisation and solver settings,
+        ``s0`` exactly, the CasADi version and the source of the modules that compute it."""
+        if self._identity is None:
+            import hashlib
+            import sys
+
+            from wmr_symbolic.core.cache import source_hash
+            from wmr_symbolic.engines import lqr as lqr_mod
+            from wmr_symbolic.engines import nmpc as nmpc_mod
+            st = self.settings
+            self._identity = {
+                "model": hashlib.sha256(self.bm.F.serialize().encode()).hexdigest(),
+                "Q_aug": self.bm.Q_aug.tolist(), "R": np.asarray(self.R).tolist(),
+                "P_aug": self.P_aug.tolist(), "K_guess": np.asarray(self.design.K).tolist(),
+                "intervals": st.intervals, "dt": st.dt, "substeps": st.substeps,
+                "solver": st.solver, "tol": st.tol, "max_iter": st.max_iter,
+                "x_lb": [None if not np.isfinite(v) else float(v) for v in st.x_lb],
+                "casadi": ca.__version__,
+                "source": source_hash(sys.modules[__name__], nmpc_mod, lqr_mod)}
+        return {**self._identity, "s0": [float(v) for v in s0]}
 
     def solve(self, s0, *, z0=None) -> OptimalCost:
         """Solve from ``s0`` (6,); raises ``NumericalFailure`` if IPOPT fails.
 
         Solutions from the default initial guess are remembered per ``s0``: the same problem
         from the same state (e.g. a nominal and a disturbed scenario, which share the
-        benchmark problem) is solved once.
+        benchmark problem) is solved once, and with a ``store`` once per cache folder.
         """
         s0 = as_array(s0, "s0", (6,))
         key = tuple(float(v) for v in s0)
         if z0 is None and key in self._memo:
             return self._memo[key]
-        out = self._solve(s0, z0=z0)
+        if z0 is None and self.store is not None:
+            inputs = self.cache_inputs(s0)
+            value = self.store.get("J_star", inputs)
+            if value is not None:
+                out = _cost_from_json(value)
+            else:
+                out = self._solve(s0)
+                self.store.put("J_star", inputs, _cost_to_json(out))
+        else:
+            out = self._solve(s0, z0=z0)
         if z0 is None:
             self._memo[key] = out
         return out
 
     def _solve(self, s0, *, z0=None) -> OptimalCost:
         if z0 is None:  # warm start from the LQR closed loop on the prediction model
-            z0 = self.ocp.pack(*lqr_guess(self._rollout, s0, h=self.settings.dt,
+            z0 = self.ocp.pack(*lqr_guess(self._build()[3], s0, h=self.settings.dt,
                                           lower=singularity_bound(self.cfg)[0]))
         res, _ = self.ocp.solve(x0=s0, z0=z0, raise_on_failure=True)
         run, term = self.exact_parts(res)
@@ -463,6 +526,33 @@ class OptimalCostSolver:
                            regularization=res.cost - run - term, horizon=self.settings.horizon,
                            interval=self.settings.dt, status=res.status, iterations=res.iterations,
                            solve_time=res.solve_time, build_time=self.build_time, result=res)
+
+
+_RESULT_ARRAYS = ("t", "x", "u")
+
+
+def _cost_to_json(oc: OptimalCost) -> dict:
+    """An :class:`OptimalCost` as JSON-ready values (floats round-trip exactly)."""
+    def plain(v):
+        return v.item() if isinstance(v, np.generic) else v
+
+    r = oc.result
+    res = {k: (np.asarray(getattr(r, k), dtype=float).tolist() if k in _RESULT_ARRAYS
+               else plain(getattr(r, k)))
+           for k in OptimalControlResult.__dataclass_fields__}
+    out = {k: plain(getattr(oc, k)) for k in OptimalCost.__dataclass_fields__ if k != "result"}
+    return {**out, "result": res}
+
+
+def _cost_from_json(d: dict) -> OptimalCost:
+    """Inverse of :func:`_cost_to_json`."""
+    r = dict(d["result"])
+    for k in _RESULT_ARRAYS:
+        a = np.array(r[k], dtype=float)
+        a.setflags(write=False)
+        r[k] = a
+    return OptimalCost(**{k: v for k, v in d.items() if k != "result"},
+                       result=OptimalControlResult(**r))
 
 
 def singularity_bound(cfg: ScenarioConfig) -> tuple:
@@ -576,7 +666,7 @@ def heading_guess(bm: BenchmarkModel, cfg: ScenarioConfig, s0, N, h):
 def optimal_cost(*, cfg: ScenarioConfig, s0, settings: CompareSettings | None = None,
                  horizon: float | None = None, bm: BenchmarkModel | None = None,
                  design: LQRDesign | None = None, check_doubling: bool = True,
-                 solver_cache: dict | None = None) -> dict:
+                 solver_cache: dict | None = None, store=None) -> dict:
     """``J*`` from ``s0`` with the doubling check (and, if asked, the discretisation gap).
 
     Parameters
@@ -593,6 +683,9 @@ def optimal_cost(*, cfg: ScenarioConfig, s0, settings: CompareSettings | None = 
         Also solve with ``2T`` and report the relative change.
     solver_cache : dict, optional
         ``(T, h) -> OptimalCostSolver`` reused between calls.
+    store : wmr_symbolic.core.cache.ResultCache, optional
+        Reuse and keep solutions across runs (:class:`OptimalCostSolver`); used by solvers
+        this call creates.
 
     Returns
     -------
@@ -611,7 +704,8 @@ def optimal_cost(*, cfg: ScenarioConfig, s0, settings: CompareSettings | None = 
         key = (round(TT, 9), round(h, 9))
         if key not in cache:
             cache[key] = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=TT,
-                                           interval=h, substeps=settings.substeps, tol=settings.tol)
+                                           interval=h, substeps=settings.substeps, tol=settings.tol,
+                                           store=store)
         return cache[key].solve(s0)
 
     out = {"J_star": solve(T, settings.interval), "J_star_2T": None,

@@ -339,7 +339,8 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
 
 
 def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
-                  settings: CompareSettings, solver_cache: dict | None = None) -> dict:
+                  settings: CompareSettings, solver_cache: dict | None = None,
+                  store=None) -> dict:
     """J_NMPC / J* of the real-time NMPC against its horizon H and sample time h.
 
     Every (H, h) of ``settings.study_horizons`` x ``settings.study_samples`` (H a multiple of
@@ -348,7 +349,8 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     scenario's own pose, over ``settings.study_t_final`` seconds; its cost is divided by
     ``J*`` of the same horizon at the comparison's interval, and ``J*(h)`` (the optimum over
     controls held for h) is given beside it, so that the report separates what the slower
-    hold costs from what the shorter horizon costs.
+    hold costs from what the shorter horizon costs.  ``store`` (a
+    :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the ``J*`` solutions across runs.
 
     Returns
     -------
@@ -365,10 +367,11 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     for h in settings.study_samples:
         st = replace(settings, interval=h, rhc_horizon=h, gap_check=False)  # J* only
         js[h] = optimal_cost(cfg=c, s0=s0, settings=st, bm=bm, design=design,
-                             check_doubling=False, solver_cache=cache)["J_star"].cost
+                             check_doubling=False, solver_cache=cache,
+                             store=store)["J_star"].cost
     J = js[settings.interval] if settings.interval in js else optimal_cost(
         cfg=c, s0=s0, settings=replace(settings, gap_check=False), bm=bm, design=design,
-        check_doubling=False, solver_cache=cache)["J_star"].cost
+        check_doubling=False, solver_cache=cache, store=store)["J_star"].cost
     rows = []
     for h in settings.study_samples:
         for H in settings.study_horizons:
@@ -466,7 +469,7 @@ def _initial_poses(cfg: ScenarioConfig, settings: CompareSettings) -> list[tuple
 def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = None,
                      progress=None, with_rhc: bool = True,
                      problem_cache: dict | None = None,
-                     with_study: bool = True) -> tuple[dict, dict]:
+                     with_study: bool = True, store=None) -> tuple[dict, dict]:
     """Compare ADP, frozen ADP, LQR, NMPC and J* on one scenario.
 
     Parameters
@@ -485,6 +488,9 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     with_study : bool
         Run the horizon study here when ``cfg`` is ``settings.study_scenario`` (with the
         RHC); :func:`run_compare` runs it as a task of its own instead.
+    store : wmr_symbolic.core.cache.ResultCache, optional
+        Reuse ``J*`` solutions of earlier runs and keep new ones (the report is the same
+        either way).
 
     Returns
     -------
@@ -531,7 +537,8 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         try:
             js = optimal_cost(cfg=cfg, s0=s0,
                               settings=replace(settings, gap_check=settings.gap_check and own),
-                              bm=bm, design=design, check_doubling=own, solver_cache=cache)
+                              bm=bm, design=design, check_doubling=own, solver_cache=cache,
+                              store=store)
         except NumericalFailure as exc:
             if own:
                 raise
@@ -617,7 +624,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     study = None
     if with_rhc and settings.study_scenario == cfg.name and with_study:
         study = horizon_study(cfg=cfg, bm=bm, design=design, settings=settings,
-                              solver_cache=cache)
+                              solver_cache=cache, store=store)
         tick("horizon study")
     # value-function slices through the own x0 direction: x0 = a * e_i (theta = 0, t = 0)
     slices = {}
@@ -633,7 +640,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                 try:
                     js_v.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
                                              bm=bm, design=design, check_doubling=False,
-                                             solver_cache=cache)["J_star"].cost)
+                                             solver_cache=cache, store=store)["J_star"].cost)
                 except NumericalFailure as exc:
                     notes.append(f"slice x[{idx}] = {ai:.3g}: J* solve failed ({exc}); plotted as gap")
                     js_v.append(np.nan)  # plot only; never written to JSON
@@ -745,26 +752,33 @@ def _ticker(name, progress):
     return tick
 
 
-def _run_group(names, settings, with_rhc, progress=None):
+def _run_group(names, settings, with_rhc, progress=None, store=None):
     """Compare the scenarios of one benchmark problem (they share its J* solutions), or run the
-    horizon study (``names = ("study", name)``)."""
+    horizon study (``names = ("study", name)``).  Returns the outputs and the cache counts
+    ``(hits, misses)`` of ``store`` in this task."""
+    hits0, misses0 = (store.hits, store.misses) if store is not None else (0, 0)
+
+    def counts():
+        return (0, 0) if store is None else (store.hits - hits0, store.misses - misses0)
+
     if names[0] == "study":
         cfg = BUILTIN[names[1]]
         study = horizon_study(cfg=cfg, bm=benchmark_model(cfg, eps=settings.eps),
-                              design=lqr_design(cfg), settings=settings)
+                              design=lqr_design(cfg), settings=settings, store=store)
         _ticker(names[1], progress)("horizon study")
-        return [("study", names[1], study)]
+        return [("study", names[1], study)], counts()
     out, cache = [], {}
     for name in names:
         rep, arr = compare_scenario(cfg=BUILTIN[name], settings=settings,
                                     progress=_ticker(name, progress), with_rhc=with_rhc,
-                                    problem_cache=cache, with_study=False)
+                                    problem_cache=cache, with_study=False, store=store)
         out.append((name, rep, arr))
-    return out
+    return out, counts()
 
 
 def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
-                progress=None, with_rhc: bool = True, workers: int = 1) -> CompareResult:
+                progress=None, with_rhc: bool = True, workers: int = 1,
+                cache=None) -> CompareResult:
     """Run :func:`compare_scenario` for several built-in scenarios.
 
     Parameters
@@ -783,6 +797,13 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         and its disturbed twin) form one task, so they share its ``J*`` solutions; with
         ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that inherit the
         derived model.  The result is the same as with one worker, number for number.
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Reuse the ``J*`` solutions (own state, ``2T``, ``h/2``, slices, horizon study) that an
+        earlier run with exactly the same benchmark problem, settings and code stored there,
+        and store the new ones.  ``J*`` does not depend on the controllers compared, so after
+        a change of an ADP or observer gain only the closed loops run again.  The result is
+        the same with or without it, number for number; ``result.cache_counts`` gives
+        ``(reused, computed)``.
 
     Returns
     -------
@@ -790,6 +811,9 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         ``report = {"settings": ..., "scenarios": {name: report}, "keys": COMPARE_KEYS}`` and
         ``arrays = {name: arrays}`` for the plots.
     """
+    from wmr_symbolic.core.cache import ResultCache
+    if cache is not None and not isinstance(cache, ResultCache):
+        raise WMRTypeError(f"cache: expected a ResultCache or None, found {type(cache).__name__}")
     settings = settings or CompareSettings()
     names = check_scenarios(scenarios=scenarios)
     workers = int(check_real(workers, "workers", positive=True, integer=True))
@@ -801,9 +825,12 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         tasks.insert(0, ["study", settings.study_scenario])  # the longest task first
     done: dict = {}
     studies: dict = {}
+    hits = misses = 0
     if workers == 1 or len(tasks) == 1:
         for group in tasks:
-            for name, rep, arr in _run_group(group, settings, with_rhc, progress):
+            outs, (h, m) = _run_group(group, settings, with_rhc, progress, cache)
+            hits, misses = hits + h, misses + m
+            for name, rep, arr in outs:
                 if name == "study":
                     studies[rep] = arr
                 else:
@@ -817,7 +844,8 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         q = ctx.Queue()
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
                                  initializer=_init_worker, initargs=(q,)) as pool:
-            futures = [pool.submit(_run_group, group, settings, with_rhc) for group in tasks]
+            futures = [pool.submit(_run_group, group, settings, with_rhc, None, cache)
+                       for group in tasks]
             pending = set(futures)
             while pending:
                 try:
@@ -835,7 +863,9 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
                 if progress is not None:
                     progress.update(1, note)
             for f in futures:
-                for name, rep, arr in f.result():  # re-raises a worker's failure
+                outs, (h, m) = f.result()  # re-raises a worker's failure
+                hits, misses = hits + h, misses + m
+                for name, rep, arr in outs:
                     if name == "study":
                         studies[rep] = arr
                     else:
@@ -844,4 +874,5 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         done[name][0]["horizon_study"] = study
     rep = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
            "scenarios": {n: done[n][0] for n in names}, "keys": COMPARE_KEYS}
-    return CompareResult(report=rep, arrays={n: done[n][1] for n in names})
+    return CompareResult(report=rep, arrays={n: done[n][1] for n in names},
+                         cache_counts=(hits, misses))

@@ -102,10 +102,16 @@ class CompareResult:
         units; ``J_star`` is NaN where a solve failed), ``{}`` on a disturbed plant or with
         ``slice_points = 0``; and the relative HJB residuals, shape (hjb_samples,), for the
         learned and the LQR weights.
+    cache_counts : tuple of int
+        ``(reused, computed)``: ``J*`` solutions taken from the
+        :class:`~wmr_symbolic.core.cache.ResultCache` of the run and solutions computed and
+        stored there; ``(0, 0)`` without a cache (not saved: it describes the run, not the
+        result).
     """
 
     report: dict
     arrays: dict
+    cache_counts: tuple = (0, 0)
 
     def __post_init__(self):
         if not isinstance(self.report, dict):

@@ -1,0 +1,147 @@
+"""A folder of computed results, keyed by a hash of everything that determines them.
+
+Long, deterministic computations whose inputs rarely change between runs of a design loop (the
+optimal cost ``J*`` of a benchmark problem does not depend on the ADP gains being tuned) are
+stored in a :class:`ResultCache` and reused when exactly the same computation is asked for
+again.  The key of an entry is the SHA-256 of a canonical JSON text of its *inputs*, which the
+caller makes complete: the serialised CasADi model, every numerical setting, the initial state
+to the last bit, the CasADi version and a hash of the source files of the code that computes
+the result (:func:`source_hash`), so that editing that code invalidates its entries.
+
+An entry is one JSON file ``<folder>/<kind>/<key>.json`` holding the inputs and the value.  It
+is written to a temporary file in the same folder and renamed into place, so a reader never sees
+a partial entry, and parallel workers that compute the same entry write the same content.  A
+reused value is the stored one bit for bit (floats round-trip exactly through JSON), so a run
+that reuses an entry writes the same reports as a run that computes it.
+
+The cache is explicit: a :class:`ResultCache` is passed to the functions that use it (the CLI
+creates one for ``--cache DIR``, default ``.wmr_cache``); there is no global cache.  Delete the
+folder to empty it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
+
+__all__ = ["CacheError", "ResultCache", "source_hash", "DEFAULT_CACHE_DIR"]
+
+#: Folder of the CLI's cache, relative to the working directory (git-ignored).
+DEFAULT_CACHE_DIR = ".wmr_cache"
+
+#: Version of the entry layout; part of every key.
+SCHEMA = 1
+
+
+class CacheError(WMRInputError):
+    """A cache folder or entry cannot be used (not a folder, not writable, or malformed)."""
+
+
+def source_hash(*modules) -> str:
+    """SHA-256 of the source files of ``modules`` (module objects), in the given order."""
+    h = hashlib.sha256()
+    for mod in modules:
+        path = getattr(mod, "__file__", None)
+        if path is None:
+            raise WMRTypeError(f"modules: expected modules with a source file, found {mod!r}")
+        h.update(Path(path).read_bytes())
+    return h.hexdigest()
+
+
+def _canonical(inputs) -> str:
+    try:
+        return json.dumps(inputs, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise WMRTypeError(f"inputs: expected JSON-serialisable finite values, found an error: "
+                           f"{exc}") from None
+
+
+class ResultCache:
+    """Results stored as JSON files in ``folder``, keyed by the hash of their inputs.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Created if missing (with its parents).
+
+    Attributes
+    ----------
+    hits, misses : int
+        Entries reused and entries not found, counted by :meth:`get` (this object only).
+    """
+
+    def __init__(self, folder):
+        if not isinstance(folder, (str, os.PathLike)):
+            raise WMRTypeError(f"folder: expected a path, found {type(folder).__name__}")
+        self.folder = Path(folder)
+        if self.folder.exists() and not self.folder.is_dir():
+            raise CacheError(f"cache folder {str(self.folder)!r}: expected a folder, found a file")
+        self.hits = 0
+        self.misses = 0
+
+    def __repr__(self):
+        return f"ResultCache({str(self.folder)!r})"
+
+    def __reduce__(self):  # workers get a cache of the same folder with fresh counters
+        return (ResultCache, (str(self.folder),))
+
+    @staticmethod
+    def key(inputs: dict) -> str:
+        """SHA-256 (hex) of the canonical JSON of ``inputs``."""
+        return hashlib.sha256(_canonical(inputs).encode()).hexdigest()
+
+    def _path(self, kind: str, key: str) -> Path:
+        if not (isinstance(kind, str) and kind.isidentifier()):
+            raise WMRTypeError(f"kind: expected an identifier, found {kind!r}")
+        return self.folder / kind / f"{key}.json"
+
+    def get(self, kind: str, inputs: dict):
+        """The stored value for ``inputs``, or None (counted as a hit or a miss).
+
+        Raises
+        ------
+        CacheError
+            The entry exists but is not valid JSON of this layout, or was stored for other
+            inputs (delete it, or the folder, to recompute).
+        """
+        text = _canonical(inputs)
+        path = self._path(kind, hashlib.sha256(text.encode()).hexdigest())
+        try:
+            raw = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            self.misses += 1
+            return None
+        try:
+            entry = json.loads(raw)
+            ok = isinstance(entry, dict) and entry.get("schema") == SCHEMA and "value" in entry
+        except json.JSONDecodeError:
+            ok = False
+        if not ok:
+            raise CacheError(f"cache entry {str(path)!r}: expected a JSON entry of schema "
+                             f"{SCHEMA}, found something else; delete it to recompute")
+        if _canonical(entry.get("inputs")) != text:
+            raise CacheError(f"cache entry {str(path)!r}: stored for other inputs than its name "
+                             "says; delete it to recompute")
+        self.hits += 1
+        return entry["value"]
+
+    def put(self, kind: str, inputs: dict, value) -> Path:
+        """Store ``value`` (JSON-serialisable, finite) for ``inputs``; returns the file."""
+        path = self._path(kind, self.key(inputs))
+        body = json.dumps({"schema": SCHEMA, "kind": kind, "inputs": inputs, "value": value},
+                          sort_keys=True, indent=1, allow_nan=False)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(body)
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise CacheError(f"cache folder {str(self.folder)!r}: cannot write an entry "
+                             f"({exc.strerror or exc})") from None
+        return path
