@@ -1,7 +1,7 @@
 """Shared fixtures: the derivation and the CasADi model are built once per test session."""
 
-import wmr_symbolic  # noqa: F401  first: pins the numerical kernels before NumPy loads (KERNEL_PINS)
-import numpy as np  # noqa: I001
+import wmr_symbolic  # noqa: F401, I001  first: pins the numerical kernels before NumPy loads
+import numpy as np
 import pytest
 
 from wmr_symbolic.robot.params import WMRParams

@@ -109,3 +109,61 @@ def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path)
     assert clean(none) == clean(first)  # without a cache: the same numbers
     for idx in arr1["slices"]:
         assert np.array_equal(arr1["slices"][idx]["J_star"], arr2["slices"][idx]["J_star"])
+
+
+def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
+    """Reused study = computed study; a critic gain does not change the key, the observer does."""
+    from wmr_symbolic.studies.compare import _study_inputs, horizon_study
+    cfg = BUILTIN["line_nominal"]
+    st = CompareSettings(study_horizons=(0.4,), study_samples=(0.2,), study_t_final=2.0)
+    bm, design = benchmark_model(cfg), lqr_design(cfg)
+    store = ResultCache(tmp_path)
+    first = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store)
+    hits = store.hits
+    second = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store)
+    assert store.hits == hits + 1
+    assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
+    assert first["rows"] and first["rows"][0]["status"] == "ok"
+    fresh = horizon_study(cfg=cfg, bm=bm, design=design, settings=st)
+    assert json.dumps(fresh, sort_keys=True) == json.dumps(first, sort_keys=True)
+    key = ResultCache.key(_study_inputs(cfg, bm, design, st))
+    critic = replace(cfg, controller=replace(cfg.controller, alpha1=2 * cfg.controller.alpha1))
+    assert ResultCache.key(_study_inputs(critic, bm, design, st)) == key
+    obs = replace(cfg, controller=replace(cfg.controller,
+                                          observer_gain=2 * cfg.controller.observer_gain))
+    assert ResultCache.key(_study_inputs(obs, bm, design, st)) != key
+    assert ResultCache.key(_study_inputs(cfg, bm, design, replace(st, tol=1e-6))) != key
+
+
+def test_model_round_trips_through_the_cache_entry(model, rng):
+    """A loaded model has the same functions (same serialisation, hence the same graphs built on
+    them) and the same expressions as the derived one."""
+    import casadi as ca
+
+    from wmr_symbolic.robot.model import _model_from_json, _model_to_json
+    value = json.loads(json.dumps(_model_to_json(model)))  # through JSON text, as stored
+    back = _model_from_json(value)
+    assert list(back.functions) == list(model.functions)
+    for k, f in model.functions.items():
+        assert back.functions[k].serialize() == f.serialize(), k
+    assert set(back.sym) == set(model.sym) and set(back.expr) == set(model.expr)
+    syms = list(model.sym)
+    for k in model.expr:
+        f0 = ca.Function("a", [model.sym[s] for s in syms], [model.expr[k]])
+        f1 = ca.Function("b", [back.sym[s] for s in syms], [back.expr[k]])
+        args = [rng.uniform(0.5, 1.5, f0.sparsity_in(i).shape) for i in range(f0.n_in())]
+        assert np.array_equal(np.array(f0(*args)), np.array(f1(*args))), k
+    assert back.derivation is None
+
+
+def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path):
+    import subprocess
+    import sys
+    (tmp_path / "f").write_text("")
+    proc = subprocess.run([sys.executable, "-m", "wmr_symbolic", "compare", "--scenarios",
+                           "line_nominal", "--cache", str(tmp_path / "f"), "--out",
+                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cache folder" in lines[0], proc.stderr
+    assert not (tmp_path / "out").exists()

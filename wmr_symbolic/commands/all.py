@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 
 HELP = ("run everything: derive, simulate all scenarios, compare, codegen, default sweep, "
         "region-of-attraction maps and Monte Carlo study")
@@ -22,8 +23,16 @@ STEPS = (
 
 
 def add_arguments(parser):
+    from wmr_symbolic.core.cache import DEFAULT_CACHE_DIR
     parser.add_argument("--reports", metavar="DIR", default="reports",
                         help="folder of the closed-loop reports (default reports)")
+    parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
+                        help="the derived model, the compiled closed loops and the results of "
+                             "wmr compare that do not depend on the controllers' gains are kept "
+                             f"here and reused by the next run (default: {DEFAULT_CACHE_DIR}; the "
+                             "outputs do not depend on it)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="compute everything, store nothing")
 
 
 def _sub_args(command, argv, quiet):
@@ -39,17 +48,28 @@ def run(args) -> int:
     from wmr_symbolic.studies.simulate import write_simulation_reports
     for d in ("derivations", args.reports, "generated"):
         probe_writable(d)
+    cache_args = ["--no-cache"] if args.no_cache else ["--cache", args.cache]
+    cache = None
+    if not args.no_cache:
+        from wmr_symbolic.core.cache import ResultCache
+        cache = ResultCache(args.cache)  # the simulate step loads the model from it first
+        probe_writable(args.cache)
+    start = time.perf_counter()
     for step, command, argv in STEPS:
+        t0 = time.perf_counter()
         if not args.quiet:
             sys.stderr.write(f"wmr all: step {step}\n")
         if command is None:
-            write_simulation_reports(out_dir=args.reports, quiet=args.quiet)
-            continue
-        mod, sub = _sub_args(command, argv, args.quiet)
-        rc = mod.run(sub)
-        if rc:
-            sys.stderr.write(f"wmr all: step {step} failed with exit code {rc}\n")
-            return rc
+            write_simulation_reports(out_dir=args.reports, quiet=args.quiet, build_cache=cache)
+        else:
+            mod, sub = _sub_args(command, argv + (cache_args if command == "compare" else []),
+                                 args.quiet)
+            rc = mod.run(sub)
+            if rc:
+                sys.stderr.write(f"wmr all: step {step} failed with exit code {rc}\n")
+                return rc
+        if not args.quiet:
+            sys.stderr.write(f"wmr all: step {step} took {time.perf_counter() - t0:.1f} s\n")
     if not args.quiet:
-        sys.stderr.write("wmr all: done\n")
+        sys.stderr.write(f"wmr all: done in {time.perf_counter() - start:.1f} s\n")
     return 0

@@ -19,11 +19,12 @@ def add_arguments(parser):
                              "not depend on it)")
     from wmr_symbolic.core.cache import DEFAULT_CACHE_DIR
     parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
-                        help="reuse the J* solutions stored here by an earlier run of the same "
-                             "benchmark problem, settings and code, and store new ones (default: "
-                             f"{DEFAULT_CACHE_DIR}; the result does not depend on it)")
+                        help="reuse what an earlier run with the same inputs and code stored "
+                             "here (the derived model, J* solutions, the horizon study, compiled "
+                             f"closed loops) and store what is new (default: {DEFAULT_CACHE_DIR}; "
+                             "the result does not depend on it)")
     parser.add_argument("--no-cache", action="store_true",
-                        help="compute every J* solution, store nothing")
+                        help="compute everything, store nothing")
 
 
 def run(args) -> int:
@@ -48,8 +49,8 @@ def run(args) -> int:
     cache = None
     if not args.no_cache:
         from wmr_symbolic.core.cache import ResultCache
+        cache = ResultCache(args.cache)  # a file there: CacheError naming the cache folder
         probe_writable(args.cache)
-        cache = ResultCache(args.cache)
     result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers,
                          cache=cache)
     # the header names the command and what determines the content, not where it was written
@@ -58,7 +59,7 @@ def run(args) -> int:
     if not args.quiet:
         if cache is not None:
             reused, computed = result.cache_counts
-            sys.stderr.write(f"wmr compare: J* solutions: {reused} reused from {args.cache}, "
-                             f"{computed} computed and stored there\n")
+            sys.stderr.write(f"wmr compare: {reused} results (J* solutions, study) reused from "
+                             f"{args.cache}, {computed} computed and stored there\n")
         sys.stderr.write(f"wmr compare: wrote {len(files)} files to {args.out}\n")
     return 0

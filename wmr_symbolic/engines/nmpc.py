@@ -177,7 +177,7 @@ def compiled_library(functions, *, name: str, compiler: str = "cc", flags=("-O2"
 
 
 def compile_function(f: ca.Function, *, name: str | None = None,
-                     flags=("-O2",)) -> ca.Function:
+                     flags=("-O2",), cache=None, compiler: str = "cc") -> ca.Function:
     """Compile one CasADi Function to C and return the loaded compiled Function.
 
     Parameters
@@ -188,6 +188,13 @@ def compile_function(f: ca.Function, *, name: str | None = None,
         Stem of the library (default ``f.name()``).
     flags : sequence of str
         Compiler flags (default ``-O2``).
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the library in ``<cache folder>/lib``, named by the SHA-256 of the generated C, the
+        flags, the compiler and its version, and load it from there when the same function is
+        compiled again (a design loop recompiles the same closed loops every run); without it
+        the library lives in a temporary folder, removed at once.
+    compiler : str
+        The C compiler command.
 
     Returns
     -------
@@ -199,8 +206,60 @@ def compile_function(f: ca.Function, *, name: str | None = None,
     wmr_symbolic.engines.codegen.CompileError
         No working C compiler.
     """
-    with compiled_library([f], name=name or f.name(), flags=flags) as lib:
-        return ca.external(f.name(), lib)
+    stem = name or f.name()
+    if cache is None:
+        with compiled_library([f], name=stem, flags=flags, compiler=compiler) as lib:
+            return ca.external(f.name(), lib)
+    return ca.external(f.name(), _cached_library(f, stem=stem, flags=tuple(flags),
+                                                 compiler=compiler, folder=cache.folder / "lib"))
+
+
+def _compiler_version(compiler: str) -> str:
+    if compiler not in _COMPILER_VERSIONS:
+        from wmr_symbolic.engines.codegen import run_tool
+        r = run_tool([compiler, "--version"], what=f"asking {compiler} its version", timeout=60)
+        _COMPILER_VERSIONS[compiler] = r.stdout.strip()
+    return _COMPILER_VERSIONS[compiler]
+
+
+_COMPILER_VERSIONS: dict = {}
+
+
+def _cached_library(f: ca.Function, *, stem: str, flags: tuple, compiler: str, folder) -> str:
+    """Path of the library of ``f`` in ``folder``, compiled first if it is not there yet.
+
+    The library is compiled in a private folder beside it and renamed into place, so that a
+    parallel process never loads a partial file."""
+    import hashlib
+    import json
+    from pathlib import Path
+    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    gen.add(f)
+    src = gen.dump()
+    key = hashlib.sha256(json.dumps([src, list(flags), compiler, _compiler_version(compiler),
+                                     ca.__version__]).encode()).hexdigest()
+    folder = Path(folder)
+    lib = folder / f"{stem}_{key[:40]}.so"
+    if lib.is_file():
+        return str(lib)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=f".{stem}_", dir=folder)
+    except OSError as exc:
+        from wmr_symbolic.core.cache import CacheError
+        raise CacheError(f"cache folder {str(folder)!r}: cannot write a library "
+                         f"({exc.strerror or exc})") from None
+    try:
+        c_file = os.path.join(tmp, f"{stem}.c")
+        with open(c_file, "w", encoding="utf-8") as fh:
+            fh.write(src)
+        out = os.path.join(tmp, f"{stem}.so")
+        _run_compiler([compiler, *flags, "-fPIC", "-shared", c_file, "-o", out, "-lm"],
+                      what=f"compiling {stem}.c", timeout=600.0)
+        os.replace(out, lib)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return str(lib)
 
 
 def _bounds_tuple(value, name):

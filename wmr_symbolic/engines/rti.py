@@ -373,6 +373,9 @@ class RealTimeNMPC:
         the rest).
     P_terminal : array_like, shape (n, n), optional
         Terminal weight (symmetric PSD); zero if omitted.
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the compiled linearisation there and reuse it when the same one is compiled
+        again (:func:`~wmr_symbolic.engines.nmpc.compile_function`).
     raise_on_failure : bool
         If True (default) a failed QP raises ``NumericalFailure("solver_failed")`` naming the
         step; if False the failure is recorded in :attr:`history` and the first control of the
@@ -393,8 +396,13 @@ class RealTimeNMPC:
         Construction time [s] (including compilation).
     """
 
-    def __init__(self, *, F, Q, R, settings, P_terminal=None, raise_on_failure: bool = True):
+    def __init__(self, *, F, Q, R, settings, P_terminal=None, raise_on_failure: bool = True,
+                 build_cache=None):
         t_build = time.perf_counter()
+        from wmr_symbolic.core.cache import ResultCache
+        if build_cache is not None and not isinstance(build_cache, ResultCache):
+            raise WMRTypeError(f"build_cache: expected a ResultCache or None, found "
+                               f"{type(build_cache).__name__}")
         if isinstance(settings, NMPCSettings):
             settings = RTISettings.from_nmpc(settings)
         if not isinstance(settings, RTISettings):
@@ -416,7 +424,8 @@ class RealTimeNMPC:
         self._lb_abs, self._ub_abs = decision_bounds(self.settings, nx=self.dyn.nx, nu=self.dyn.nu)
         lin = self._linearization_function()
         self.linearization = compile_function(lin, name="wmr_rti_linearization",
-                                              flags=COMPILE_FLAGS) if settings.compile else lin
+                                              flags=COMPILE_FLAGS, cache=build_cache
+                                              ) if settings.compile else lin
         self.qp = self._qp_solver(lin.sparsity_out("h"), lin.sparsity_out("a"))
         self._small_functions()
         self._w = ca.DM.zeros(N * nw, 1)

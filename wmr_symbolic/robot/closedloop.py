@@ -50,18 +50,16 @@ class WMRClosedLoop:
         Replaces the critic's policy (19): ``(x) -> u_r`` or ``(x, omega) -> u_r`` (e.g. an LQR
         or NMPC law); the critic is then frozen.
     jit : bool
-        Compile the RK4 step to native code with CasADi's JIT (the system C compiler ``cc`` via
-        CasADi's "shell" compiler, ``-O1``, or ``-O0`` for large steps, see
-        :attr:`LARGE_STEP`; about 0.5 s once, then ~10x faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A missing compiler is an error,
-        not a silent fallback.
+        Compile the RK4 step to native code with the system C compiler ``cc``
+        (:func:`wmr_symbolic.engines.nmpc.compile_function`: CasADi's C code generation,
+        ``-O1``, or ``-O0`` for large steps, see :attr:`LARGE_STEP`; about 0.5 s once, then
+        ~10x faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A
+        missing compiler is an error, not a silent fallback.
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the compiled step in the cache folder and load it from there when the same step
+        is compiled again; without it the library is compiled in a temporary folder.  Nothing
+        is written to the working directory either way.
     """
-
-    #: CasADi JIT settings.  CasADi writes the temporary C source and objects into the working
-    #: directory under unique names (``wmr_jit_closed_loop*``, ``tmp_casadi_compiler_shell*``)
-    #: and removes them after compiling; a process killed mid-compile can leave them behind.
-    JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_name": "wmr_jit_closed_loop",
-                   "jit_temp_suffix": True,
-                   "jit_options": {"flags": ["-O1"], "verbose": False}}
 
     #: Above this many SX instructions the step is compiled with ``-O0`` instead of ``-O1``:
     #: gcc's optimiser costs far more than it saves on the large steps of the ``learned``
@@ -71,13 +69,18 @@ class WMRClosedLoop:
     LARGE_STEP = 10_000
 
     @classmethod
-    def jit_options(cls, n_instructions: int) -> dict:
-        """:attr:`JIT_OPTIONS` with the optimisation level for a step of this size."""
-        level = "-O0" if n_instructions > cls.LARGE_STEP else "-O1"
-        return {**cls.JIT_OPTIONS, "jit_options": {**cls.JIT_OPTIONS["jit_options"],
-                                                   "flags": [level]}}
+    def compile_flags(cls, n_instructions: int) -> tuple:
+        """Compiler flags of a step of this size (see :attr:`LARGE_STEP`)."""
+        return ("-O0",) if n_instructions > cls.LARGE_STEP else ("-O1",)
 
-    def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None):
+    def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None,
+                 build_cache=None):
+        from wmr_symbolic.core.cache import ResultCache
+        if build_cache is not None and not isinstance(build_cache, ResultCache):
+            from wmr_symbolic.core.errors import WMRTypeError
+            raise WMRTypeError(f"build_cache: expected a ResultCache or None, found "
+                               f"{type(build_cache).__name__}")
+        self.build_cache = build_cache
         if not isinstance(config, ScenarioConfig):
             from wmr_symbolic.core.errors import WMRTypeError
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
@@ -172,8 +175,10 @@ class WMRClosedLoop:
         step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
                            ["z_next", "monitor"])
         if self.jit:
-            step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
-                               ["z_next", "monitor"], self.jit_options(step.n_instructions()))
+            from wmr_symbolic.engines.nmpc import compile_function
+            step = compile_function(step, name="wmr_closed_loop_step",
+                                    flags=self.compile_flags(step.n_instructions()),
+                                    cache=self.build_cache)
         return StepFunctions(rhs=rhs, step=step, signals=signals)
 
     def with_initial_state(self, *, pose0=None, W0=None) -> "WMRClosedLoop":

@@ -30,7 +30,6 @@ Functions (inputs -> outputs)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -121,14 +120,16 @@ class WMRModel:
         Derived expressions in those symbols.
     functions : dict of str -> casadi.Function
         Named functions, see the module docstring.
-    derivation : wmr_symbolic.robot.derivation.Derivation
-        The sympy source of everything.
+    derivation : wmr_symbolic.robot.derivation.Derivation or None
+        The sympy source of everything; None when the model was loaded from a cache
+        (:func:`build_model` with ``cache``): :func:`wmr_symbolic.robot.derivation.derive`
+        gives it.
     """
 
     sym: dict
     expr: dict
     functions: dict
-    derivation: D.Derivation = field(repr=False)
+    derivation: D.Derivation | None = field(repr=False)
 
     def __getattr__(self, name):
         fns = self.__dict__.get("functions", {})
@@ -142,9 +143,74 @@ def _fn(name, ins, outs):
                        [n for n, _ in ins], [n for n, _ in outs])
 
 
-@lru_cache(maxsize=1)
-def build_model() -> WMRModel:
-    """Derive (sympy) and convert (CasADi) the whole model; cached per process."""
+_MODEL: list = []  # the model of this process, built (or loaded) once by build_model
+
+
+def build_model(*, cache=None) -> WMRModel:
+    """Derive (sympy) and convert (CasADi) the whole model, once per process.
+
+    Parameters
+    ----------
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Load the CasADi functions and expressions from the cache folder instead of deriving
+        them (the sympy derivation takes about 5 s), and store them there after deriving.  The
+        entry is keyed by the source of :mod:`wmr_symbolic.robot.derivation` and of this
+        module and by the sympy and CasADi versions; the loaded functions are the serialised
+        ones, so everything built on them is the same graph.  Only the first call of a process
+        can load: later calls return the model already built.
+
+    Returns
+    -------
+    WMRModel
+    """
+    if _MODEL:
+        return _MODEL[0]
+    model, inputs = None, None
+    if cache is not None:
+        from wmr_symbolic.core.cache import ResultCache
+        if not isinstance(cache, ResultCache):
+            from wmr_symbolic.core.errors import WMRTypeError
+            raise WMRTypeError(f"cache: expected a ResultCache or None, found "
+                               f"{type(cache).__name__}")
+        inputs = _cache_inputs()
+        value = cache.get("model", inputs)
+        if value is not None:
+            model = _model_from_json(value)
+    if model is None:
+        model = _derive_model()
+        if cache is not None:
+            cache.put("model", inputs, _model_to_json(model))
+    _MODEL.append(model)
+    return model
+
+
+def _cache_inputs() -> dict:
+    import sys
+
+    from wmr_symbolic.core.cache import source_hash
+    return {"source": source_hash(D, sys.modules[__name__]), "sympy": sp.__version__,
+            "casadi": ca.__version__}
+
+
+def _model_to_json(m: WMRModel) -> dict:
+    syms, exprs = list(m.sym), list(m.expr)
+    bundle = ca.Function("model_expressions", [m.sym[k] for k in syms], [m.expr[k] for k in exprs],
+                         [f"sym_{k}" for k in syms], [f"expr_{k}" for k in exprs])
+    return {"functions": [[k, f.serialize()] for k, f in m.functions.items()],  # in order
+            "expressions": bundle.serialize()}
+
+
+def _model_from_json(value: dict) -> WMRModel:
+    bundle = ca.Function.deserialize(value["expressions"])
+    names_in = [bundle.name_in(i) for i in range(bundle.n_in())]
+    sym = {n[4:]: ca.SX.sym(n[4:], *bundle.sparsity_in(i).shape) for i, n in enumerate(names_in)}
+    out = bundle.call({n: sym[n[4:]] for n in names_in})
+    expr = {bundle.name_out(i)[5:]: out[bundle.name_out(i)] for i in range(bundle.n_out())}
+    functions = {k: ca.Function.deserialize(v) for k, v in value["functions"]}
+    return WMRModel(sym=sym, expr=expr, functions=functions, derivation=None)
+
+
+def _derive_model() -> WMRModel:
     der = D.derive()
     xp = ca.SX.sym("xp", 5)
     tau = ca.SX.sym("tau", 2)

@@ -217,7 +217,8 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple
 
 
 def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
-                   settings: CompareSettings, cache: dict | None = None, compile: bool = True):
+                   settings: CompareSettings, cache: dict | None = None, compile: bool = True,
+                   store=None):
     """The receding-horizon controller of ``settings.rhc_mode``, reset, built once per cache.
 
     ``"rti"``: :class:`~wmr_symbolic.engines.rti.RealTimeNMPC` (one Gauss-Newton QP per sample,
@@ -235,6 +236,8 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
     compile : bool
         RTI: compile the linearisation (3 s once, then ~4x faster steps); False for short
         studies of many horizons where compiling each would cost more than it saves.
+    store : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the compiled linearisation there (reused by the next run).
     """
     h = settings.interval
     N = int(round(settings.rhc_horizon / h))
@@ -251,7 +254,7 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
     if settings.rhc_mode == "rti":
         ctrl = RealTimeNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
                             settings=RTISettings.from_nmpc(nmpc, compile=compile),
-                            raise_on_failure=False)
+                            raise_on_failure=False, build_cache=store)
     else:
         ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
                                    settings=nmpc, raise_on_failure=False)
@@ -262,7 +265,7 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
 
 def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                     settings: CompareSettings, pose0=None, progress=None,
-                    cache: dict | None = None, compile: bool = True) -> RHCRun:
+                    cache: dict | None = None, compile: bool = True, store=None) -> RHCRun:
     """Receding-horizon NMPC over the plant at ``1/settings.interval`` Hz (zero-order hold).
 
     The plant (with the scenario's disturbance, if any) and the observer are integrated with
@@ -271,7 +274,8 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     ``settings.rhc_horizon`` (:func:`rhc_controller`: the real-time iteration, or IPOPT to
     convergence), warm started from the LQR closed loop at the first sample and by shifting
     after.  A failed solve ends the run with status ``solver_failed``; its control is never
-    applied.
+    applied.  ``store`` (a :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the compiled
+    linearisation for the next run.
 
     Returns
     -------
@@ -285,7 +289,7 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
         raise ParameterError(f"interval: expected t_final = {cfg.t_final:g} s to be a multiple of "
                              f"{h:g} s")
     ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=settings, cache=cache,
-                          compile=compile)
+                          compile=compile, store=store)
     hold, meas_x, obs = hold_function(cfg, sample=h, dt_sim=cfg.dt)
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     x0 = np.array(meas_x(np.r_[xp0, 0, 0, 0], 0.0)).ravel()
@@ -350,7 +354,9 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     ``J*`` of the same horizon at the comparison's interval, and ``J*(h)`` (the optimum over
     controls held for h) is given beside it, so that the report separates what the slower
     hold costs from what the shorter horizon costs.  ``store`` (a
-    :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the ``J*`` solutions across runs.
+    :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the study (and its ``J*`` solutions)
+    across runs: it does not depend on the ADP or observer gains of the scenario's
+    controllers, only on the plant, the benchmark problem and the settings of the study.
 
     Returns
     -------
@@ -360,6 +366,53 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
         (``J_NMPC``/``ratio`` null when the run failed, with ``failure``).
     """
     c = _scored_config(replace(cfg, t_final=settings.study_t_final))
+    inputs = None
+    if store is not None:
+        inputs = _study_inputs(c, bm, design, settings)
+        hit = store.get("horizon_study", inputs)
+        if hit is not None:
+            return hit
+    study = _horizon_study(c, bm, design, settings, solver_cache, store)
+    if store is not None:
+        store.put("horizon_study", inputs, study)
+    return study
+
+
+def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
+                  settings: CompareSettings) -> dict:
+    """What the horizon study depends on (its cache key): the benchmark problem, the initial
+    state, the serialised prediction model and sampled plants (plant, disturbance, observer,
+    compensation), the LQR design, the settings of the study, and the source of the modules
+    that run it; not the critic's settings, which no run of the study uses."""
+    import hashlib
+    import sys
+
+    from wmr_symbolic.core.cache import source_hash
+    from wmr_symbolic.engines import lqr, nmpc, observer, rhc, rti
+    from wmr_symbolic.studies import benchmark_problem
+
+    def digest(f):
+        return hashlib.sha256(f.serialize().encode()).hexdigest()
+
+    fields = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "study_horizons",
+              "study_samples", "study_t_final")
+    d, ctrl = c.to_dict(), c.to_dict()["controller"]
+    used = {"problem": problem_key(c), "t_final": d["t_final"], "dt": d["dt"],
+            "pose0": d["pose0"], "wheel_speeds0": d["wheel_speeds0"], "d_hat0": d["d_hat0"],
+            "disturbance": d["disturbance"], "plant_scale": d["plant_scale"],
+            "torque_bound": ctrl["torque_bound"],
+            "observer_gain": ctrl["observer_gain"],
+            "compensate_nominal": ctrl["compensate_nominal"]}
+    return {"config": used, "model": digest(bm.F),
+            "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt)[0])
+                       for h in settings.study_samples},
+            "K": np.asarray(design.K).tolist(), "P": np.asarray(design.P).tolist(),
+            "settings": {k: getattr(settings, k) for k in fields}, "casadi": ca.__version__,
+            "source": source_hash(sys.modules[__name__], benchmark_problem, lqr, nmpc, observer,
+                                  rhc, rti)}
+
+
+def _horizon_study(c, bm, design, settings, solver_cache, store) -> dict:
     xp0 = np.r_[c.pose0, c.wheel_speeds0]
     s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
     cache = {} if solver_cache is None else solver_cache
@@ -386,6 +439,73 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                          "iterations_mean": float(run.iterations.mean())})
     return {"t_final_s": settings.study_t_final, "mode": settings.rhc_mode, "J_star": J,
             "J_star_by_sample": {f"{h:g}": v for h, v in js.items()}, "rows": rows}
+
+
+def slice_states(cfg: ScenarioConfig, settings: CompareSettings) -> dict:
+    """Initial states of the value-function slices: ``s0 = a e_i`` (theta the reference
+    heading, t = 0) for ``a`` on ``settings.slice_points`` points, ``i = 0`` (a in
+    [-0.2, 0.5] m) and ``i = 1`` (a in [-0.5, 0.5] m).
+
+    Returns
+    -------
+    dict
+        ``{i: (a (slice_points,), s0 list)}``.
+    """
+    out = {}
+    for idx, lo, hi in ((0, -0.2, 0.5), (1, -0.5, 0.5)):
+        a = np.linspace(lo, hi, settings.slice_points)
+        states = []
+        for ai in a:
+            s0 = np.zeros(6)
+            s0[idx] = ai
+            s0[4] = cfg.reference.heading
+            states.append(s0)
+        out[idx] = (a, states)
+    return out
+
+
+def slice_costs(*, cfg: ScenarioConfig, settings: CompareSettings, bm: BenchmarkModel,
+                design: LQRDesign, solver_cache: dict | None = None, store=None,
+                progress=None) -> tuple[dict, list]:
+    """``J*`` along the slices of :func:`slice_states` (one progress call per slice).
+
+    Returns
+    -------
+    j_star : dict
+        ``{i: (a, s0 list, J* values)}``; NaN where a solve failed (plotted as a gap, never
+        written to JSON).
+    notes : list of str
+        One per failed solve.
+    """
+    tick = progress or (lambda note: None)
+    notes, out = [], {}
+    solver_cache = {} if solver_cache is None else solver_cache  # one NLP for every point
+    for idx, (a, states) in slice_states(cfg, settings).items():
+        values = []
+        for ai, s0 in zip(a, states):
+            try:
+                values.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
+                                           bm=bm, design=design, check_doubling=False,
+                                           solver_cache=solver_cache, store=store)["J_star"].cost)
+            except NumericalFailure as exc:
+                notes.append(f"slice x[{idx}] = {ai:.3g}: J* solve failed ({exc}); plotted as gap")
+                values.append(np.nan)  # plot only; never written to JSON
+        out[idx] = (a, states, np.array(values))
+        tick("slice")
+    return out, notes
+
+
+def slice_arrays(*, cfg: ScenarioConfig, design: LQRDesign, weights: dict, j_star: dict) -> dict:
+    """The slices of the plots: ``J*`` (:func:`slice_costs`), each preset's critic value with
+    its final ``weights`` and the LQR value ``x'Px`` at the same states."""
+    adp_parts, _ = controller_parts(_scored_config(cfg))
+    slices = {}
+    for idx, (a, pts, js_v) in j_star.items():
+        slices[idx] = {"a": a, "J_star": js_v,
+                       **{f"ADP {p}": np.array([float(adp_parts.critic_value(s0[:4], weights[p]))
+                                                for s0 in pts]) for p in PRESETS},
+                       "LQR": np.array([float(s0[:4] @ design.P @ s0[:4]) for s0 in pts])}
+    return slices
 
 
 # ---------------------------------------------------------------------------------------------
@@ -469,7 +589,8 @@ def _initial_poses(cfg: ScenarioConfig, settings: CompareSettings) -> list[tuple
 def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = None,
                      progress=None, with_rhc: bool = True,
                      problem_cache: dict | None = None,
-                     with_study: bool = True, store=None) -> tuple[dict, dict]:
+                     with_study: bool = True, store=None,
+                     with_slices: bool = True) -> tuple[dict, dict]:
     """Compare ADP, frozen ADP, LQR, NMPC and J* on one scenario.
 
     Parameters
@@ -489,8 +610,11 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         Run the horizon study here when ``cfg`` is ``settings.study_scenario`` (with the
         RHC); :func:`run_compare` runs it as a task of its own instead.
     store : wmr_symbolic.core.cache.ResultCache, optional
-        Reuse ``J*`` solutions of earlier runs and keep new ones (the report is the same
-        either way).
+        Reuse ``J*`` solutions of earlier runs and keep new ones, and keep the compiled closed
+        loops and RTI linearisation (the report is the same either way).
+    with_slices : bool
+        Compute the value-function slices here (:func:`slice_costs`, :func:`slice_arrays`);
+        :func:`run_compare` computes them as tasks of their own instead.
 
     Returns
     -------
@@ -550,10 +674,12 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         if not loops:  # one compiled loop per controller, shared by every initial pose
             from wmr_symbolic.robot.closedloop import WMRClosedLoop
             for preset in PRESETS:
-                loops[preset] = WMRClosedLoop(_scored_config(with_preset(cfg, preset)))
+                loops[preset] = WMRClosedLoop(_scored_config(with_preset(cfg, preset)),
+                                              build_cache=store)
             # a frozen critic has no update law: one loop serves both presets' weights
-            loops["frozen"] = WMRClosedLoop(_scored_config(cfg, learning=False))
-            loops["lqr"] = WMRClosedLoop(_scored_config(cfg, learning=False), policy=design.policy)
+            loops["frozen"] = WMRClosedLoop(_scored_config(cfg, learning=False), build_cache=store)
+            loops["lqr"] = WMRClosedLoop(_scored_config(cfg, learning=False), policy=design.policy,
+                                         build_cache=store)
         adps, frozens, Ws = {}, {}, {}
         for preset in PRESETS:
             adps[preset] = closed_loop_cost(loop=loops[preset].with_initial_state(pose0=pose),
@@ -566,7 +692,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         rhc = None
         if with_rhc and own:
             rhc = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose,
-                                  cache=shared)
+                                  cache=shared, store=store)
             tick("RHC")
         if own:
             W_own = Ws
@@ -626,31 +752,12 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         study = horizon_study(cfg=cfg, bm=bm, design=design, settings=settings,
                               solver_cache=cache, store=store)
         tick("horizon study")
-    # value-function slices through the own x0 direction: x0 = a * e_i (theta = 0, t = 0)
     slices = {}
-    if settings.slice_points and not disturbed:
-        adp_parts, _ = controller_parts(_scored_config(cfg))
-        for idx, lo, hi in ((0, -0.2, 0.5), (1, -0.5, 0.5)):
-            a = np.linspace(lo, hi, settings.slice_points)
-            js_v, adp_v, lqr_v = [], {p: [] for p in PRESETS}, []
-            for ai in a:
-                s0 = np.zeros(6)
-                s0[idx] = ai
-                s0[4] = cfg.reference.heading
-                try:
-                    js_v.append(optimal_cost(cfg=cfg, s0=s0, settings=replace(settings, gap_check=False),
-                                             bm=bm, design=design, check_doubling=False,
-                                             solver_cache=cache, store=store)["J_star"].cost)
-                except NumericalFailure as exc:
-                    notes.append(f"slice x[{idx}] = {ai:.3g}: J* solve failed ({exc}); plotted as gap")
-                    js_v.append(np.nan)  # plot only; never written to JSON
-                for p in PRESETS:
-                    adp_v[p].append(float(adp_parts.critic_value(s0[:4], W_own[p])))
-                lqr_v.append(float(s0[:4] @ design.P @ s0[:4]))
-            slices[idx] = {"a": a, "J_star": np.array(js_v),
-                           **{f"ADP {p}": np.array(adp_v[p]) for p in PRESETS},
-                           "LQR": np.array(lqr_v)}
-            tick("slice")
+    if with_slices and settings.slice_points and not disturbed:
+        js_slices, slice_notes = slice_costs(cfg=cfg, settings=settings, bm=bm, design=design,
+                                             solver_cache=cache, store=store, progress=tick)
+        slices = slice_arrays(cfg=cfg, design=design, weights=W_own, j_star=js_slices)
+        notes.extend(slice_notes)
     report = {"scenario": cfg.name, "horizon_s": cfg.t_final, "interval_s": settings.interval,
               "disturbed": disturbed,
               "lqr": {"omega_ref": design.omega_ref, "K": design.K.tolist(), "P": design.P.tolist(),
@@ -753,27 +860,46 @@ def _ticker(name, progress):
 
 
 def _run_group(names, settings, with_rhc, progress=None, store=None):
-    """Compare the scenarios of one benchmark problem (they share its J* solutions), or run the
-    horizon study (``names = ("study", name)``).  Returns the outputs and the cache counts
+    """One task of :func:`run_compare`: compare the scenarios of one benchmark problem (they
+    share its J* solutions) without their slices, or run the horizon study
+    (``names = ("study", name)``), or compute the J* of a scenario's value-function slices
+    (``names = ("slices", name)``).  Returns the outputs and the cache counts
     ``(hits, misses)`` of ``store`` in this task."""
     hits0, misses0 = (store.hits, store.misses) if store is not None else (0, 0)
 
     def counts():
         return (0, 0) if store is None else (store.hits - hits0, store.misses - misses0)
 
-    if names[0] == "study":
+    if names[0] in ("study", "slices"):
         cfg = BUILTIN[names[1]]
-        study = horizon_study(cfg=cfg, bm=benchmark_model(cfg, eps=settings.eps),
-                              design=lqr_design(cfg), settings=settings, store=store)
-        _ticker(names[1], progress)("horizon study")
-        return [("study", names[1], study)], counts()
+        bm, design = benchmark_model(cfg, eps=settings.eps), lqr_design(cfg)
+        tick = _ticker(names[1], progress)
+        if names[0] == "study":
+            out = horizon_study(cfg=cfg, bm=bm, design=design, settings=settings, store=store)
+            tick("horizon study")
+        else:
+            out = slice_costs(cfg=cfg, settings=settings, bm=bm, design=design, store=store,
+                              progress=tick)
+        return [(names[0], names[1], out)], counts()
     out, cache = [], {}
     for name in names:
         rep, arr = compare_scenario(cfg=BUILTIN[name], settings=settings,
                                     progress=_ticker(name, progress), with_rhc=with_rhc,
-                                    problem_cache=cache, with_study=False, store=store)
+                                    problem_cache=cache, with_study=False, store=store,
+                                    with_slices=False)
         out.append((name, rep, arr))
     return out, counts()
+
+
+def _collect(first, second, third, done, studies, slices):
+    """Sort one output of :func:`_run_group`: ``("study", name, study)``,
+    ``("slices", name, (j_star, notes))`` or ``(name, report, arrays)``."""
+    if first == "study":
+        studies[second] = third
+    elif first == "slices":
+        slices[second] = third
+    else:
+        done[first] = (second, third)
 
 
 def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
@@ -820,26 +946,28 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     groups: dict = {}
     for name in names:
         groups.setdefault(problem_key(BUILTIN[name]), []).append(name)
+    # the longest tasks first (closed loops and RHC of a problem, then the slices, the study)
     tasks = list(groups.values())
+    if settings.slice_points:
+        tasks += [["slices", n] for n in names if not _disturbed(BUILTIN[n])]
     if with_rhc and settings.study_scenario in names:
-        tasks.insert(0, ["study", settings.study_scenario])  # the longest task first
+        tasks.append(["study", settings.study_scenario])
+    build_model(cache=cache)  # the derived model is loaded from the cache if it is there
     done: dict = {}
     studies: dict = {}
+    slices: dict = {}
     hits = misses = 0
     if workers == 1 or len(tasks) == 1:
         for group in tasks:
             outs, (h, m) = _run_group(group, settings, with_rhc, progress, cache)
             hits, misses = hits + h, misses + m
             for name, rep, arr in outs:
-                if name == "study":
-                    studies[rep] = arr
-                else:
-                    done[name] = (rep, arr)
+                _collect(name, rep, arr, done, studies, slices)
     else:
         import multiprocessing as mp
         import queue as queue_mod
         from concurrent.futures import ProcessPoolExecutor
-        build_model()  # derived once here, inherited by the forked workers
+        # the model (built above) is inherited by the forked workers
         ctx = mp.get_context("fork")
         q = ctx.Queue()
         with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
@@ -866,10 +994,13 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
                 outs, (h, m) = f.result()  # re-raises a worker's failure
                 hits, misses = hits + h, misses + m
                 for name, rep, arr in outs:
-                    if name == "study":
-                        studies[rep] = arr
-                    else:
-                        done[name] = (rep, arr)
+                    _collect(name, rep, arr, done, studies, slices)
+    for name, (j_star, notes) in slices.items():  # as compare_scenario would have done
+        rep, arr = done[name]
+        cfg = BUILTIN[name]
+        arr["slices"] = slice_arrays(cfg=cfg, design=lqr_design(cfg), j_star=j_star,
+                                     weights={p: rep["weights"][p] for p in PRESETS})
+        rep["notes"].extend(notes)
     for name, study in studies.items():
         done[name][0]["horizon_study"] = study
     rep = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},

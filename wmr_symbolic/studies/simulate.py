@@ -9,6 +9,7 @@ and the virtual-machine evaluation do not change the files.
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -154,12 +155,12 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
             np.savez(stage.path(f"{prefix}excitation.npz"), **dg.arrays())
     doc["config"] = _round(result.config)
     stage.write_text(f"{prefix}metrics.json", json_text(doc))
-    return doc.get("excitation")
     stage.write_text(f"{prefix}timing.json", json_text(_round(
         {k: result.metrics[k] for k in TIMING_KEYS})))
     if save_result:
         result.save(stage.path(f"{prefix}result.npz"))
         stage.path(f"{prefix}result.json")
+    return doc.get("excitation")
 
 
 def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
@@ -207,9 +208,11 @@ def small_box_config() -> ScenarioConfig:
                    controller=replace(cfg.controller, extrapolation=SMALL_BOX))
 
 
-def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None) -> SimulationResult:
+def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None,
+               build_cache=None) -> SimulationResult:
+    """One closed-loop run (``build_cache``: keep and reuse the compiled step there)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    return WMRClosedLoop(cfg, jit=jit).simulate(progress=progress)
+    return WMRClosedLoop(cfg, jit=jit, build_cache=build_cache).simulate(progress=progress)
 
 
 #: Tuning study on circle_disturbed: (label, controller changes).
@@ -239,27 +242,49 @@ def run_configs(cfgs, *, jit: bool = True, workers: int = 1, progress=None) -> l
     and deterministic).  ``progress(name)`` is called as each run finishes.
     """
     cfgs = list(cfgs)
-    if workers <= 1 or len(cfgs) <= 1:
+    return _in_parallel([(run_config, (c,), {"jit": jit}, c.name) for c in cfgs],
+                        workers=workers, progress=progress)
+
+
+def _in_parallel(calls, *, workers: int, progress=None) -> list:
+    """``[fn(*args, **kwargs) for fn, args, kwargs, label in calls]``, in forked processes if
+    ``workers > 1`` (the model is derived first and inherited); ``progress(label)`` after each,
+    in the order given."""
+    calls = list(calls)
+    if workers <= 1 or len(calls) <= 1:
         out = []
-        for c in cfgs:
-            out.append(run_config(c, jit=jit))
+        for fn, args, kwargs, label in calls:
+            out.append(fn(*args, **kwargs))
             if progress:
-                progress(c.name)
+                progress(label)
         return out
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     from wmr_symbolic.robot.model import build_model
     build_model()   # derived once here, inherited by the forked workers
-    with ProcessPoolExecutor(max_workers=min(workers, len(cfgs)),
+    with ProcessPoolExecutor(max_workers=min(workers, len(calls)),
                              mp_context=mp.get_context("fork")) as pool:
-        futures = [pool.submit(run_config, c, jit=jit) for c in cfgs]
+        futures = [pool.submit(fn, *args, **kwargs) for fn, args, kwargs, _ in calls]
         out = []
-        for c, f in zip(cfgs, futures):
+        for (_, _, _, label), f in zip(calls, futures):
             out.append(f.result())
             if progress:
-                progress(c.name)
+                progress(label)
     return out
+
+
+def _run_and_write(cfg: ScenarioConfig, *, root, prefix: str, command: str, jit: bool,
+                   build_cache=None):
+    """Run one scenario and write its files into the staging folder ``root`` (a worker task of
+    :func:`write_simulation_reports`); returns the result, the excitation summary and the
+    files written (for the parent's :class:`~wmr_symbolic.core.artifacts.Stage`)."""
+    from wmr_symbolic.core.artifacts import Stage
+    result = run_config(cfg, jit=jit, build_cache=build_cache)
+    stage = Stage(Path(root))
+    summary = write_scenario(stage, result, prefix=prefix, command=command, cfg=cfg,
+                             save_result=False)
+    return result, summary, stage.files
 
 
 def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=None,
@@ -358,33 +383,45 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
 
 
 def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
-                             command: str = "wmr all", workers: int | None = None
-                             ) -> list[SimulationResult]:
+                             command: str = "wmr all", workers: int | None = None,
+                             build_cache=None) -> list[SimulationResult]:
     """Every built-in scenario, the tuning study and the convergence check into ``out_dir``.
 
     Each scenario runs with every controller preset (:data:`PRESETS`): ``simulate/<scenario>/``
     (``paper``) and ``simulate/<scenario>_learned/``, and :func:`small_box_config` once;
     ``metrics.json`` (all runs) and ``summary.md``.  The runs go to ``workers`` forked processes (default: the number of
-    CPUs); the files do not depend on it.
+    CPUs), each of which also writes its scenario's figures; the files do not depend on it.
+    The raw results (``result.npz``, about 9 MB a run) are not saved here: ``wmr simulate``
+    saves them for one scenario.  ``build_cache`` (a
+    :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the compiled closed loops for the
+    next run.
     """
     import os
 
     from wmr_symbolic.core.artifacts import staged_output
     from wmr_symbolic.core.progress import Progress
+    from wmr_symbolic.robot.model import build_model
+    build_model(cache=build_cache)  # loaded from the cache if it is there
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     cfgs = [with_preset(cfg0, preset) for cfg0 in BUILTIN.values() for preset in PRESETS]
     cfgs.append(small_box_config())
     tune = tuning_configs()
-    bar = Progress(2 * len(cfgs) + len(tune) + 1, "closed-loop runs", enabled=not quiet)
-    runs = run_configs(cfgs + tune, jit=jit, workers=workers,
-                       progress=lambda name: bar.update(note=f"ran {name}"))
+    bar = Progress(len(cfgs) + len(tune) + 1, "closed-loop runs", enabled=not quiet)
     with staged_output(out_dir) as stage:
-        results, excit = runs[:len(cfgs)], {}
-        for cfg, r in zip(cfgs, results):
-            excit[cfg.name] = write_scenario(stage, r, prefix=f"simulate/{cfg.name}/",
-                                             command=command, cfg=cfg)
-            bar.update(note=f"wrote {cfg.name}")
-        tuning = tuning_study(results=runs[len(cfgs):])
+        # each scenario is run and written (figures, diagnostics) by one worker
+        calls = [(_run_and_write, (cfg,), {"root": str(stage.root), "jit": jit,
+                                           "prefix": f"simulate/{cfg.name}/", "command": command,
+                                           "build_cache": build_cache},
+                  f"ran and wrote {cfg.name}") for cfg in cfgs]
+        calls += [(run_config, (c,), {"jit": jit, "build_cache": build_cache}, f"ran {c.name}")
+                  for c in tune]
+        outs = _in_parallel(calls, workers=workers, progress=lambda note: bar.update(note=note))
+        results, excit = [], {}
+        for cfg, (r, summary, files) in zip(cfgs, outs[:len(cfgs)]):
+            results.append(r)
+            excit[cfg.name] = summary
+            stage.files.extend(f for f in files if f not in stage.files)
+        tuning = tuning_study(results=outs[len(cfgs):])
         conv = convergence_check()
         bar.update(note="CVODES check")
         digest = inputs_hash({"configs": [r.config for r in results], "command": command})
