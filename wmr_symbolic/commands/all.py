@@ -23,16 +23,12 @@ STEPS = (
 
 
 def add_arguments(parser):
-    from wmr_symbolic.core.cache import DEFAULT_CACHE_DIR
+    from wmr_symbolic.core.cache import add_cache_arguments
     parser.add_argument("--reports", metavar="DIR", default="reports",
                         help="folder of the closed-loop reports (default reports)")
-    parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
-                        help="the derived model, the compiled closed loops and the results of "
-                             "wmr compare that do not depend on the controllers' gains are kept "
-                             f"here and reused by the next run (default: {DEFAULT_CACHE_DIR}; the "
-                             "outputs do not depend on it)")
-    parser.add_argument("--no-cache", action="store_true",
-                        help="compute everything, store nothing")
+    add_cache_arguments(parser, what="the derived model, the compiled closed loops and the "
+                                     "results of wmr compare that do not depend on the "
+                                     "controllers' gains")
 
 
 def _sub_args(command, argv, quiet):
@@ -49,11 +45,8 @@ def run(args) -> int:
     for d in ("derivations", args.reports, "generated"):
         probe_writable(d)
     cache_args = ["--no-cache"] if args.no_cache else ["--cache", args.cache]
-    cache = None
-    if not args.no_cache:
-        from wmr_symbolic.core.cache import ResultCache
-        cache = ResultCache(args.cache)  # the simulate step loads the model from it first
-        probe_writable(args.cache)
+    from wmr_symbolic.core.cache import cache_from_arguments
+    cache = cache_from_arguments(args)  # the simulate step loads the model from it first
     start = time.perf_counter()
     for step, command, argv in STEPS:
         t0 = time.perf_counter()

@@ -17,14 +17,9 @@ def add_arguments(parser):
     parser.add_argument("--workers", type=int, metavar="N", default=None,
                         help="worker processes (default: the number of CPUs; the result does "
                              "not depend on it)")
-    from wmr_symbolic.core.cache import DEFAULT_CACHE_DIR
-    parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
-                        help="reuse what an earlier run with the same inputs and code stored "
-                             "here (the derived model, J* solutions, the horizon study, compiled "
-                             f"closed loops) and store what is new (default: {DEFAULT_CACHE_DIR}; "
-                             "the result does not depend on it)")
-    parser.add_argument("--no-cache", action="store_true",
-                        help="compute everything, store nothing")
+    from wmr_symbolic.core.cache import add_cache_arguments
+    add_cache_arguments(parser, what="the derived model, the J* solutions, the horizon study and "
+                                     "the compiled closed loops")
 
 
 def run(args) -> int:
@@ -46,11 +41,8 @@ def run(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ParameterError(f"--workers: expected an integer >= 1, found {workers}")
-    cache = None
-    if not args.no_cache:
-        from wmr_symbolic.core.cache import ResultCache
-        cache = ResultCache(args.cache)  # a file there: CacheError naming the cache folder
-        probe_writable(args.cache)
+    from wmr_symbolic.core.cache import cache_from_arguments
+    cache = cache_from_arguments(args)
     result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers,
                          cache=cache)
     # the header names the command and what determines the content, not where it was written

@@ -29,7 +29,8 @@ from pathlib import Path
 
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
-__all__ = ["CacheError", "ResultCache", "source_hash", "DEFAULT_CACHE_DIR"]
+__all__ = ["CacheError", "ResultCache", "source_hash", "DEFAULT_CACHE_DIR",
+           "add_cache_arguments", "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
 DEFAULT_CACHE_DIR = ".wmr_cache"
@@ -145,3 +146,25 @@ class ResultCache:
             raise CacheError(f"cache folder {str(self.folder)!r}: cannot write an entry "
                              f"({exc.strerror or exc})") from None
         return path
+
+
+def add_cache_arguments(parser, *, what: str) -> None:
+    """``--cache DIR`` (default :data:`DEFAULT_CACHE_DIR`) and ``--no-cache`` of a command;
+    ``what`` says what the command keeps there."""
+    parser.add_argument("--cache", metavar="DIR", default=DEFAULT_CACHE_DIR,
+                        help=f"keep {what} here and reuse what an earlier run with the same inputs "
+                             f"and code stored (default: {DEFAULT_CACHE_DIR}; the outputs do not "
+                             "depend on it)")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="compute everything, store nothing")
+
+
+def cache_from_arguments(args):
+    """The :class:`ResultCache` of ``--cache`` (checked: a folder that can be written), or None
+    with ``--no-cache``."""
+    if args.no_cache:
+        return None
+    from wmr_symbolic.core.artifacts import probe_writable
+    cache = ResultCache(args.cache)  # a file there: CacheError naming the cache folder
+    probe_writable(args.cache)
+    return cache
