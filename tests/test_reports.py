@@ -69,3 +69,13 @@ def test_committed_sweep_report_is_fresh(tmp_path):
     assert main(["sweep", "--quiet", "--out", str(tmp_path)]) == 0
     stale = _stale_files(tmp_path, ROOT / "reports" / "sweep")
     assert not stale, f"reports/sweep is stale, rerun `wmr sweep --out reports/sweep`: {stale}"
+
+
+def test_numerical_kernels_are_pinned_in_the_test_process():
+    """The staleness tests compare bytes: the kernels must be the pinned ones (docs/design.md,
+    "Reproducible artifacts"); conftest imports wmr_symbolic before NumPy for that."""
+    import os
+
+    import wmr_symbolic
+    for key, value in wmr_symbolic.KERNEL_PINS.items():
+        assert os.environ.get(key) == value, (key, os.environ.get(key))
