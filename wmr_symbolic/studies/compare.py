@@ -920,13 +920,15 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     workers : int
         Worker processes.  Scenarios that share a benchmark problem
         (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`, e.g. a nominal scenario
-        and its disturbed twin) form one task, so they share its ``J*`` solutions; with
-        ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that inherit the
-        derived model.  The result is the same as with one worker, number for number.
+        and its disturbed twin) form one task, so they share its ``J*`` solutions; the
+        value-function slices of each nominal scenario and the horizon study are tasks of their
+        own.  With ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that
+        inherit the derived model.  The result is the same as with one worker, number for
+        number.
     cache : wmr_symbolic.core.cache.ResultCache, optional
-        Reuse the ``J*`` solutions (own state, ``2T``, ``h/2``, slices, horizon study) that an
-        earlier run with exactly the same benchmark problem, settings and code stored there,
-        and store the new ones.  ``J*`` does not depend on the controllers compared, so after
+        Reuse the derived model, the ``J*`` solutions (own state, ``2T``, ``h/2``, slices), the
+        horizon study and the compiled closed loops that an earlier run with exactly the same
+        inputs and code stored there, and store the new ones.  ``J*`` does not depend on the controllers compared, so after
         a change of an ADP or observer gain only the closed loops run again.  The result is
         the same with or without it, number for number; ``result.cache_counts`` gives
         ``(reused, computed)``.
