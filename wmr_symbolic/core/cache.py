@@ -29,7 +29,7 @@ from pathlib import Path
 
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
-__all__ = ["CacheError", "ResultCache", "source_hash", "DEFAULT_CACHE_DIR",
+__all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
            "add_cache_arguments", "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
@@ -41,6 +41,14 @@ SCHEMA = 1
 
 class CacheError(WMRInputError):
     """A cache folder or entry cannot be used (not a folder, not writable, or malformed)."""
+
+
+def check_cache(value, name: str):
+    """``value`` if it is a :class:`ResultCache` or None, else :class:`WMRTypeError` naming
+    ``name`` (the parameter)."""
+    if value is not None and not isinstance(value, ResultCache):
+        raise WMRTypeError(f"{name}: expected a ResultCache or None, found {type(value).__name__}")
+    return value
 
 
 def source_hash(*modules) -> str:

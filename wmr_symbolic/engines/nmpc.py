@@ -128,6 +128,12 @@ def _run_compiler(cmd, *, what: str, timeout: float):
                            returncode=r.returncode, stderr=r.stderr)
 
 
+def _compile_shared(c_file: str, lib: str, *, compiler: str, flags, timeout: float) -> None:
+    """Compile ``c_file`` into the shared library ``lib`` (``-fPIC -shared ... -lm``)."""
+    _run_compiler([compiler, *flags, "-fPIC", "-shared", c_file, "-o", lib, "-lm"],
+                  what=f"compiling {os.path.basename(c_file)}", timeout=timeout)
+
+
 @contextlib.contextmanager
 def compiled_library(functions, *, name: str, compiler: str = "cc", flags=("-O2",),
                      timeout: float = 600.0):
@@ -169,8 +175,7 @@ def compiled_library(functions, *, name: str, compiler: str = "cc", flags=("-O2"
             gen.add(f)
         c_file = gen.generate(folder + os.sep)
         lib = os.path.join(folder, f"{name}.so")
-        _run_compiler([compiler, *flags, "-fPIC", "-shared", c_file, "-o", lib, "-lm"],
-                      what=f"compiling {name}.c", timeout=timeout)
+        _compile_shared(c_file, lib, compiler=compiler, flags=flags, timeout=timeout)
         yield lib
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -254,8 +259,7 @@ def _cached_library(f: ca.Function, *, stem: str, flags: tuple, compiler: str, f
         with open(c_file, "w", encoding="utf-8") as fh:
             fh.write(src)
         out = os.path.join(tmp, f"{stem}.so")
-        _run_compiler([compiler, *flags, "-fPIC", "-shared", c_file, "-o", out, "-lm"],
-                      what=f"compiling {stem}.c", timeout=600.0)
+        _compile_shared(c_file, out, compiler=compiler, flags=flags, timeout=600.0)
         os.replace(out, lib)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -399,10 +399,8 @@ class RealTimeNMPC:
     def __init__(self, *, F, Q, R, settings, P_terminal=None, raise_on_failure: bool = True,
                  build_cache=None):
         t_build = time.perf_counter()
-        from wmr_symbolic.core.cache import ResultCache
-        if build_cache is not None and not isinstance(build_cache, ResultCache):
-            raise WMRTypeError(f"build_cache: expected a ResultCache or None, found "
-                               f"{type(build_cache).__name__}")
+        from wmr_symbolic.core.cache import check_cache
+        check_cache(build_cache, "build_cache")
         if isinstance(settings, NMPCSettings):
             settings = RTISettings.from_nmpc(settings)
         if not isinstance(settings, RTISettings):

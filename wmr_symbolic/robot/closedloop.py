@@ -75,12 +75,8 @@ class WMRClosedLoop:
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None,
                  build_cache=None):
-        from wmr_symbolic.core.cache import ResultCache
-        if build_cache is not None and not isinstance(build_cache, ResultCache):
-            from wmr_symbolic.core.errors import WMRTypeError
-            raise WMRTypeError(f"build_cache: expected a ResultCache or None, found "
-                               f"{type(build_cache).__name__}")
-        self.build_cache = build_cache
+        from wmr_symbolic.core.cache import check_cache
+        self.build_cache = check_cache(build_cache, "build_cache")
         if not isinstance(config, ScenarioConfig):
             from wmr_symbolic.core.errors import WMRTypeError
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")

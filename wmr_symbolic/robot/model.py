@@ -166,12 +166,8 @@ def build_model(*, cache=None) -> WMRModel:
     if _MODEL:
         return _MODEL[0]
     model, inputs = None, None
-    if cache is not None:
-        from wmr_symbolic.core.cache import ResultCache
-        if not isinstance(cache, ResultCache):
-            from wmr_symbolic.core.errors import WMRTypeError
-            raise WMRTypeError(f"cache: expected a ResultCache or None, found "
-                               f"{type(cache).__name__}")
+    from wmr_symbolic.core.cache import check_cache
+    if check_cache(cache, "cache") is not None:
         inputs = _cache_inputs()
         value = cache.get("model", inputs)
         if value is not None:

@@ -417,11 +417,8 @@ class OptimalCostSolver:
     def __init__(self, *, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                  horizon: float, interval: float, substeps: int = 2, tol: float = 1e-8,
                  solver: str = "ipopt", store=None):
-        from wmr_symbolic.core.cache import ResultCache
-        if store is not None and not isinstance(store, ResultCache):
-            raise WMRTypeError(f"store: expected a ResultCache or None, found "
-                               f"{type(store).__name__}")
-        self.store = store
+        from wmr_symbolic.core.cache import check_cache
+        self.store = check_cache(store, "store")
         self._identity = None
         self.design = design
         self.cfg = cfg

@@ -939,9 +939,8 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         ``report = {"settings": ..., "scenarios": {name: report}, "keys": COMPARE_KEYS}`` and
         ``arrays = {name: arrays}`` for the plots.
     """
-    from wmr_symbolic.core.cache import ResultCache
-    if cache is not None and not isinstance(cache, ResultCache):
-        raise WMRTypeError(f"cache: expected a ResultCache or None, found {type(cache).__name__}")
+    from wmr_symbolic.core.cache import check_cache
+    check_cache(cache, "cache")
     settings = settings or CompareSettings()
     names = check_scenarios(scenarios=scenarios)
     workers = int(check_real(workers, "workers", positive=True, integer=True))
