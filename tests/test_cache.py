@@ -167,3 +167,39 @@ def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "cache folder" in lines[0], proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def _fake_group(names, settings, with_rhc, progress=None, store=None):
+    """Stands in for ``compare._run_group`` in a forked worker: the first scenario of a
+    problem stores a value, its twin reports whether it found it."""
+    import time
+    name = names[0]
+    key = {"problem": name.split("_")[0]}
+    found = store.get("J_star", key) if store is not None else None
+    if name.endswith("_nominal"):
+        time.sleep(0.5 if name == "line_nominal" else 0.0)  # a free worker, a busy nominal
+        store.put("J_star", key, {"by": name, "finished": time.time()})
+    rep = {"notes": [], "found": found, "started": time.time()}
+    return [(name, rep, {})], (0, 0)
+
+
+@pytest.mark.parametrize("with_cache", [False, True])
+def test_parallel_compare_runs_a_twin_after_its_nominal_and_shares_its_results(
+        tmp_path, monkeypatch, with_cache):
+    """workers > 1: each scenario is a task; the disturbed twin starts after its nominal has
+    finished and finds what it stored, in the given cache or in a temporary one."""
+    from wmr_symbolic.studies import compare
+    monkeypatch.setattr(compare, "_run_group", _fake_group)
+    st = CompareSettings(slice_points=0, study_scenario=None)
+    names = ["line_nominal", "circle_nominal", "line_disturbed", "circle_disturbed"]
+    cache = ResultCache(tmp_path / "c") if with_cache else None
+    res = compare.run_compare(scenarios=names, settings=st, with_rhc=False, workers=2,
+                              cache=cache)
+    reps = res.report["scenarios"]
+    assert list(reps) == names
+    for problem in ("line", "circle"):
+        nominal, twin = reps[f"{problem}_nominal"], reps[f"{problem}_disturbed"]
+        assert nominal["found"] is None
+        assert twin["found"]["by"] == f"{problem}_nominal"
+        assert twin["started"] >= twin["found"]["finished"]
+    assert bool(list(tmp_path.glob("c/J_star/*.json"))) == with_cache

@@ -375,3 +375,26 @@ def test_rhc_initialize_warm_starts_the_next_solve():
     np.testing.assert_allclose(u, opt.u[0], atol=1e-6)
     with pytest.raises(ShapeError, match=r"initial x guess: expected shape \(21, 3\)"):
         ctrl.initialize(x=opt.x[:-1], u=opt.u)
+
+
+def test_nlp_has_the_documented_layout_of_z_g_and_cost():
+    """The NLP (one mapped call of the interval) against its documented layout written out
+    interval by interval: z = [x_0, u_0, ..., x_N], g = [x_0 - x0, x_{k+1} - Phi(x_k, u_k, w_k)],
+    f = sum_k q_k + x_N' P x_N, with a parameter w per interval."""
+    x, u, w = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("w", 1)
+    F = dynamics_function(x=x, u=u, w=w, xdot=ca.vertcat(x[1] * w, u - ca.sin(x[0])))
+    N, P = 4, np.array([[2.0, 0.3], [0.3, 1.0]])
+    rng = np.random.default_rng(3)
+    for expand in (True, False):  # an SX and an MX graph
+        ocp = MultipleShootingOCP(F=F, Q=np.eye(2), R=np.eye(1), P_terminal=P,
+                                  settings=NMPCSettings(horizon=1.0, intervals=N, expand=expand))
+        z, x0, ws = rng.normal(size=ocp.nz), rng.normal(size=2), rng.normal(size=N)
+        f, g = (np.array(v).ravel() for v in ocp.solver.oracle()(z, np.r_[x0, ws]))
+        xs, us = ocp.unpack(z)
+        g_ref, f_ref = [xs[0] - x0], xs[N] @ P @ xs[N]
+        for k in range(N):
+            xf, q = (np.array(v).ravel() for v in ocp.interval(xs[k], us[k], ws[k]))
+            g_ref.append(xs[k + 1] - xf)
+            f_ref += float(q[0])
+        np.testing.assert_allclose(g, np.concatenate(g_ref), rtol=1e-14, atol=1e-14)
+        assert float(f[0]) == pytest.approx(f_ref, rel=1e-14)

@@ -643,16 +643,24 @@ class MultipleShootingOCP:
         sym = ca.SX if (s.expand and self.interval.is_a("SXFunction")) else ca.MX
         z = sym.sym("z", self.nz)
         p = sym.sym("p", n + N * nw)
-        xs = [z[k * (n + m): k * (n + m) + n] for k in range(N + 1)]
-        us = [z[k * (n + m) + n: (k + 1) * (n + m)] for k in range(N)]
-        ws = [p[n + k * nw: n + (k + 1) * nw] for k in range(N)]
-        g, J = [xs[0] - p[:n]], 0
-        for k in range(N):
-            xf, q = self.interval(xs[k], us[k], ws[k])
-            g.append(xs[k + 1] - xf)  # this sign is required by fatrop structure detection
-            J = J + q
-        Jt = ca.bilin(ca.DM(self.P), xs[N], xs[N])
-        nlp = {"x": z, "p": p, "f": J + Jt, "g": ca.vertcat(*g)}
+        xN = z[N * (n + m):]
+        if s.solver == "fatrop":  # fatrop's structure detection reads one call per interval
+            xs = [z[k * (n + m): k * (n + m) + n] for k in range(N)] + [xN]
+            us = [z[k * (n + m) + n: (k + 1) * (n + m)] for k in range(N)]
+            ws = [p[n + k * nw: n + (k + 1) * nw] for k in range(N)]
+            g, J = [xs[0] - p[:n]], 0
+            for k in range(N):
+                xf, q = self.interval(xs[k], us[k], ws[k])
+                g.append(xs[k + 1] - xf)  # this sign is required by fatrop structure detection
+                J = J + q
+            g = ca.vertcat(*g)
+        else:  # one mapped call: the same g and J, built and differentiated N times faster
+            Z = ca.reshape(z[:N * (n + m)], n + m, N)  # column k = (x_k, u_k)
+            XF, q = self.interval.map(N)(Z[:n, :], Z[n:, :], ca.reshape(p[n:], nw, N))
+            g = ca.vertcat(z[:n] - p[:n], ca.vec(ca.horzcat(Z[:n, 1:], xN) - XF))
+            J = ca.sum2(q)
+        Jt = ca.bilin(ca.DM(self.P), xN, xN)
+        nlp = {"x": z, "p": p, "f": J + Jt, "g": g}
         self.ng = n * (N + 1)
         self._cost_parts = ca.Function("cost_parts", [z, p], [J, Jt], ["z", "p"], ["running", "terminal"])
         opts = self._solver_options()

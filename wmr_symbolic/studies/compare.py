@@ -902,6 +902,67 @@ def _collect(first, second, third, done, studies, slices):
         done[first] = (second, third)
 
 
+def _run_parallel(groups, other_tasks, settings, with_rhc, progress, cache, workers,
+                  done, studies, slices) -> tuple[int, int]:
+    """The parallel path of :func:`run_compare`: forked workers (they inherit the derived
+    model).  The first scenario of each benchmark problem runs as a task of its own; the others
+    of that problem (a disturbed twin) are submitted when it has finished, so that they reuse
+    its ``J*`` solutions and its compiled RTI linearisation from the cache, instead of waiting
+    in one long task.  Without a ``cache`` a temporary one serves this run only.  Returns the
+    hits and misses of ``cache``."""
+    import multiprocessing as mp
+    import queue as queue_mod
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wmr_symbolic.core.cache import ResultCache
+    heads = [names[0] for names in groups.values()]
+    followers = {names[0]: names[1:] for names in groups.values()}
+    n_tasks = sum(len(names) for names in groups.values()) + len(other_tasks)
+    hits = misses = 0
+    with tempfile.TemporaryDirectory(prefix="wmr_compare_") as tmp:
+        store = cache if cache is not None else ResultCache(tmp)
+        ctx = mp.get_context("fork")
+        q = ctx.Queue()
+
+        def drain(block):
+            while True:
+                try:
+                    note = q.get(timeout=0.2) if block else q.get_nowait()
+                except queue_mod.Empty:
+                    return
+                block = False
+                if progress is not None:
+                    progress.update(1, note)
+
+        with ProcessPoolExecutor(max_workers=min(workers, n_tasks), mp_context=ctx,
+                                 initializer=_init_worker, initargs=(q,)) as pool:
+            def submit(group):
+                return pool.submit(_run_group, group, settings, with_rhc, None, store)
+            # the longest tasks first: the problems' first scenarios, the slices, the study
+            futures = {submit([h]): h for h in heads}
+            futures.update({submit(task): None for task in other_tasks})
+            results, pending = [], set(futures)
+            while pending:
+                drain(True)
+                for f in [f for f in pending if f.done()]:
+                    pending.discard(f)
+                    results.append(f)
+                    head = futures[f]
+                    if head is not None and f.exception() is None:
+                        for name in followers[head]:
+                            g = submit([name])
+                            futures[g] = None
+                            pending.add(g)
+            drain(False)  # what the workers said last
+            for f in results:
+                outs, (h, m) = f.result()  # re-raises a worker's failure
+                hits, misses = hits + h, misses + m
+                for name, rep, arr in outs:
+                    _collect(name, rep, arr, done, studies, slices)
+    return (hits, misses) if cache is not None else (0, 0)
+
+
 def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
                 progress=None, with_rhc: bool = True, workers: int = 1,
                 cache=None) -> CompareResult:
@@ -923,15 +984,18 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         and its disturbed twin) form one task, so they share its ``J*`` solutions; the
         value-function slices of each nominal scenario and the horizon study are tasks of their
         own.  With ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that
-        inherit the derived model.  The result is the same as with one worker, number for
-        number.
+        inherit the derived model, and each scenario is a task of its own: the others of a
+        problem start when its first has finished and take its ``J*`` solutions from the
+        ``cache`` (a temporary one if none is given).  The result is the same as with one
+        worker, number for number.
     cache : wmr_symbolic.core.cache.ResultCache, optional
         Reuse the derived model, the ``J*`` solutions (own state, ``2T``, ``h/2``, slices), the
         horizon study and the compiled closed loops that an earlier run with exactly the same
         inputs and code stored there, and store the new ones.  ``J*`` does not depend on the controllers compared, so after
         a change of an ADP or observer gain only the closed loops run again.  The result is
         the same with or without it, number for number; ``result.cache_counts`` gives
-        ``(reused, computed)``.
+        ``(reused, computed)`` (with ``workers > 1``, the solutions a disturbed twin takes
+        from its nominal scenario in the same run count as reused).
 
     Returns
     -------
@@ -965,37 +1029,8 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
             for name, rep, arr in outs:
                 _collect(name, rep, arr, done, studies, slices)
     else:
-        import multiprocessing as mp
-        import queue as queue_mod
-        from concurrent.futures import ProcessPoolExecutor
-        # the model (built above) is inherited by the forked workers
-        ctx = mp.get_context("fork")
-        q = ctx.Queue()
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx,
-                                 initializer=_init_worker, initargs=(q,)) as pool:
-            futures = [pool.submit(_run_group, group, settings, with_rhc, None, cache)
-                       for group in tasks]
-            pending = set(futures)
-            while pending:
-                try:
-                    note = q.get(timeout=0.2)
-                    if progress is not None:
-                        progress.update(1, note)
-                except queue_mod.Empty:
-                    pass
-                pending = {f for f in pending if not f.done()}
-            while True:  # what the workers said last
-                try:
-                    note = q.get_nowait()
-                except queue_mod.Empty:
-                    break
-                if progress is not None:
-                    progress.update(1, note)
-            for f in futures:
-                outs, (h, m) = f.result()  # re-raises a worker's failure
-                hits, misses = hits + h, misses + m
-                for name, rep, arr in outs:
-                    _collect(name, rep, arr, done, studies, slices)
+        hits, misses = _run_parallel(groups, tasks[len(groups):], settings, with_rhc, progress,
+                                     cache, workers, done, studies, slices)
     for name, (j_star, notes) in slices.items():  # as compare_scenario would have done
         rep, arr = done[name]
         cfg = BUILTIN[name]
