@@ -979,9 +979,9 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         Run the receding-horizon NMPC closed loop of each scenario (own initial state only);
         without it ``J_NMPC`` is null.
     workers : int
-        Worker processes.  Scenarios that share a benchmark problem
+        Worker processes.  With one worker, scenarios that share a benchmark problem
         (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`, e.g. a nominal scenario
-        and its disturbed twin) form one task, so they share its ``J*`` solutions; the
+        and its disturbed twin) run as one task and share its ``J*`` solutions in memory; the
         value-function slices of each nominal scenario and the horizon study are tasks of their
         own.  With ``workers > 1`` the tasks run in parallel in forked processes (POSIX) that
         inherit the derived model, and each scenario is a task of its own: the others of a
