@@ -860,8 +860,8 @@ def _ticker(name, progress):
 
 
 def _run_group(names, settings, with_rhc, progress=None, store=None):
-    """One task of :func:`run_compare`: compare the scenarios of one benchmark problem (they
-    share its J* solutions) without their slices, or run the horizon study
+    """One task of :func:`run_compare`: compare the given scenarios of one benchmark problem
+    (they share its J* solutions in memory) without their slices, or run the horizon study
     (``names = ("study", name)``), or compute the J* of a scenario's value-function slices
     (``names = ("slices", name)``).  Returns the outputs and the cache counts
     ``(hits, misses)`` of ``store`` in this task."""
@@ -1012,11 +1012,12 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     for name in names:
         groups.setdefault(problem_key(BUILTIN[name]), []).append(name)
     # the longest tasks first (closed loops and RHC of a problem, then the slices, the study)
-    tasks = list(groups.values())
+    extra = []
     if settings.slice_points:
-        tasks += [["slices", n] for n in names if not _disturbed(BUILTIN[n])]
+        extra += [["slices", n] for n in names if not _disturbed(BUILTIN[n])]
     if with_rhc and settings.study_scenario in names:
-        tasks.append(["study", settings.study_scenario])
+        extra.append(["study", settings.study_scenario])
+    tasks = list(groups.values()) + extra
     build_model(cache=cache)  # the derived model is loaded from the cache if it is there
     done: dict = {}
     studies: dict = {}
@@ -1029,8 +1030,8 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
             for name, rep, arr in outs:
                 _collect(name, rep, arr, done, studies, slices)
     else:
-        hits, misses = _run_parallel(groups, tasks[len(groups):], settings, with_rhc, progress,
-                                     cache, workers, done, studies, slices)
+        hits, misses = _run_parallel(groups, extra, settings, with_rhc, progress, cache,
+                                     workers, done, studies, slices)
     for name, (j_star, notes) in slices.items():  # as compare_scenario would have done
         rep, arr = done[name]
         cfg = BUILTIN[name]
