@@ -21,3 +21,13 @@ def test_markdown_tables_of_nmpc_modes_and_c_variants():
     assert "| rewritten, -O2 (default) | 51.5 | 50.6 | 372 | 350 |" in md
     assert "rows.rewritten" not in md          # not also dumped as key/value rows
     assert "| J_star | 4.596 |" in md            # the rest of a section stays listed
+
+
+def test_markdown_states_the_compiled_and_the_virtual_machine_j_star():
+    nmpc = {"J_star": 4.595906853541121, "J_star_vm": 4.595906853541120, "J_star_intervals": 300,
+            "J_star_iterations": 5, "J_star_solve_time_s": 0.18, "J_star_build_time_s": 5.5,
+            "J_star_vm_solve_time_s": 1.26, "J_star_vm_build_time_s": 0.16}
+    md = markdown({"nmpc": nmpc})
+    assert ("J* (300 intervals, IPOPT, 5 iterations): compiled interval 0.18 s per solve (built "
+            "in 5.5 s, compilation included), virtual machine 1.26 s (built in 0.16 s): 7x; "
+            "J* 4.59590685354 and 4.59590685354.") in md

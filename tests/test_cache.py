@@ -54,6 +54,8 @@ def test_result_cache_rejects_bad_entries_and_input(tmp_path):
 
 
 def _solver(cfg, store, **kw):
+    # 20 intervals: the virtual machine solves them faster than the interval compiles
+    kw.setdefault("compile_interval", False)
     return OptimalCostSolver(cfg=cfg, bm=benchmark_model(cfg), design=lqr_design(cfg),
                              horizon=2.0, interval=0.1, store=store, **kw)
 
@@ -86,7 +88,8 @@ def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path)
     """The loop a user reruns: the second run takes every J* from the cache, same report."""
     from wmr_symbolic.studies.compare import compare_scenario
     cfg = replace(BUILTIN["line_nominal"], t_final=3.0)
-    st = CompareSettings(extra_poses=(), slice_points=2, hjb_samples=10, study_scenario=None)
+    st = CompareSettings(extra_poses=(), slice_points=2, hjb_samples=10, study_scenario=None,
+                         compile_j_star=False)
     store = ResultCache(tmp_path)
     first, arr1 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
     computed = store.misses
@@ -115,7 +118,8 @@ def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     """Reused study = computed study; a critic gain does not change the key, the observer does."""
     from wmr_symbolic.studies.compare import _study_inputs, horizon_study
     cfg = BUILTIN["line_nominal"]
-    st = CompareSettings(study_horizons=(0.4,), study_samples=(0.2,), study_t_final=2.0)
+    st = CompareSettings(study_horizons=(0.4,), study_samples=(0.2,), study_t_final=2.0,
+                         compile_j_star=False)
     bm, design = benchmark_model(cfg), lqr_design(cfg)
     store = ResultCache(tmp_path)
     first = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store)

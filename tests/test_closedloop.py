@@ -65,8 +65,13 @@ def test_fixed_step_matches_cvodes():
     assert np.abs(Z - ref).max() < 1e-7
 
 
-def test_jit_matches_virtual_machine():
-    cfg = _cfg("circle_disturbed", t_final=1.0)
+@pytest.mark.parametrize("preset", ["paper", "learned"])
+def test_jit_matches_virtual_machine(preset):
+    """The compiled step (an MX graph of four calls to the right-hand side) against the
+    flattened SX step in the virtual machine; the learned preset's right-hand side is 8x the
+    paper's."""
+    from wmr_symbolic.robot.scenarios import with_preset
+    cfg = with_preset(_cfg("circle_disturbed", t_final=1.0), preset)
     a = WMRClosedLoop(cfg, jit=False).simulate()
     b = WMRClosedLoop(cfg, jit=True).simulate()
     np.testing.assert_allclose(a.xp, b.xp, rtol=1e-12, atol=1e-12)

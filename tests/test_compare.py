@@ -233,4 +233,6 @@ def test_compare_settings_reject_bad_nmpc_and_study_settings():
         CompareSettings(study_samples=(0.3,))
     with pytest.raises(ParameterError, match="study_horizons"):
         CompareSettings(study_horizons=(-1.0,))
-    assert CompareSettings().rhc_mode == "rti"
+    with pytest.raises(WMRTypeError, match="^compile_j_star: expected a bool, found 1$"):
+        CompareSettings(compile_j_star=1)
+    assert CompareSettings().rhc_mode == "rti" and CompareSettings().compile_j_star

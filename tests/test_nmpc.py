@@ -14,11 +14,13 @@ from wmr_symbolic.core.errors import (
     WMRInputError,
     WMRTypeError,
 )
-from wmr_symbolic.engines.lqr import dynamics_function, linearize, lqr
+from wmr_symbolic.engines.lqr import check_dynamics, dynamics_function, linearize, lqr
 from wmr_symbolic.engines.nmpc import (
     AVAILABLE_SOLVERS,
     MultipleShootingOCP,
     NMPCSettings,
+    _interval_function,
+    compiled_interval,
     converged_cost,
     example_lq_system,
     solve_open_loop,
@@ -348,6 +350,10 @@ def test_compiled_nlp_needs_a_compiler(lq, monkeypatch):
     (dict(jit=True, solver="fatrop"), "jit: expected solver 'ipopt' or 'sqpmethod'"),
     (dict(strict_bounds=True, solver="fatrop"), "strict_bounds: expected solver 'ipopt'"),
     (dict(jit="yes"), "jit: expected a bool"),
+    (dict(compile_interval=True), "compile_interval: expected expand=False"),
+    (dict(compile_interval=True, expand=False, solver="fatrop"),
+     "compile_interval: expected expand=False and solver 'ipopt'"),
+    (dict(compile_interval="yes", expand=False), "compile_interval: expected a bool"),
     (dict(strict_bounds=1), "strict_bounds: expected a bool"),
 ])
 def test_jit_and_strict_bounds_validation(kw, msg):
@@ -398,3 +404,52 @@ def test_nlp_has_the_documented_layout_of_z_g_and_cost():
             f_ref += float(q[0])
         np.testing.assert_allclose(g, np.concatenate(g_ref), rtol=1e-14, atol=1e-14)
         assert float(f[0]) == pytest.approx(f_ref, rel=1e-14)
+
+
+def _interval_derivatives(interval, n, m, nw):
+    """Values, Jacobian and Hessian of lam' xf + sigma q of an interval Function (MX)."""
+    x, u, w = ca.MX.sym("x", n), ca.MX.sym("u", m), ca.MX.sym("w", nw)
+    lam, sig = ca.MX.sym("lam", n), ca.MX.sym("sig")
+    xf, q = interval(x, u, w)
+    v = ca.vertcat(x, u)
+    H = ca.hessian(ca.dot(lam, xf) + sig * q, v)[0]
+    return ca.Function("d", [x, u, w, lam, sig],
+                       [xf, q, ca.jacobian(ca.vertcat(xf, q), v), H])
+
+
+def test_compiled_interval_equals_the_virtual_machine_interval(tmp_path):
+    """The compiled interval (the length h an input of the library) against the SX interval of
+    the virtual machine: values and the first and second derivatives IPOPT evaluates, at two
+    interval lengths served by one library.  Tolerance 1e-13 relative: the same operations,
+    but the derivatives are built from the stage function's instead of the whole interval's,
+    so they are summed in another order."""
+    from wmr_symbolic.core.cache import ResultCache
+    dyn = check_dynamics(unicycle_error_model())
+    Q, R = np.diag([1.0, 2.0, 0.5]), np.diag([0.1, 0.2])
+    store = ResultCache(tmp_path / "cache")
+    rng = np.random.default_rng(4)
+    for dt in (0.1, 0.037):
+        comp = _interval_derivatives(compiled_interval(dyn, Q, R, dt=dt, substeps=2,
+                                                       cache=store), 3, 2, 2)
+        vm = _interval_derivatives(_interval_function(dyn, Q, R, dt, 2), 3, 2, 2)
+        for _ in range(10):
+            args = [rng.normal(size=3), rng.normal(size=2), rng.normal(size=2),
+                    rng.normal(size=3), rng.uniform(0.5, 2.0)]
+            for a, b in zip(comp(*args), vm(*args)):
+                a, b = np.array(a), np.array(b)
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * np.abs(b).max())
+    # one library for both lengths, kept in the cache folder
+    assert len(list((tmp_path / "cache" / "lib").glob("wmr_ms_interval_*.so"))) == 1
+
+
+def test_ocp_with_the_compiled_interval_gives_the_same_solution():
+    F = unicycle_error_model()
+    base = NMPCSettings(horizon=3.0, intervals=30, substeps=2, expand=False, tol=1e-10)
+    x0, w = np.array([0.4, -0.3, 0.5]), np.array([0.5, 0.2])
+    Q, R = np.eye(3), 0.1 * np.eye(2)
+    ref = solve_open_loop(F=F, x0=x0, w=w, Q=Q, R=R, settings=base)
+    sol = solve_open_loop(F=F, x0=x0, w=w, Q=Q, R=R,
+                          settings=dataclasses.replace(base, compile_interval=True))
+    assert sol.success and sol.iterations == ref.iterations
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-10)

@@ -80,7 +80,7 @@ def test_receding_horizon_on_the_nominal_plant_reproduces_j_star():
     for safety), and 1000x below the bug's 1.105.
     """
     cfg = replace(BUILTIN["line_nominal"], t_final=6.0)
-    st = CompareSettings(gap_check=False)
+    st = CompareSettings(gap_check=False, compile_j_star=False)  # one short J*: the VM
     bm = benchmark_model(cfg)
     design = lqr_design(cfg)
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]

@@ -177,12 +177,33 @@ def test_compiled_and_uncompiled_linearisation_agree(lq_pair, lq):
     _, rti, s = lq_pair
     vm = RealTimeNMPC(F=F, Q=Q4, R=R2, P_terminal=P,
                       settings=RTISettings.from_nmpc(s, compile=False))
-    assert rti.linearization.is_a("External") and not vm.linearization.is_a("External")
+    assert rti.stage_function.is_a("External") and not vm.stage_function.is_a("External")
     z = np.random.default_rng(0).standard_normal(rti.nz)
     for a, b in zip(rti.linearization(z, NO_W), vm.linearization(z, NO_W)):
         # -O1 C against the virtual machine: the same operations, contraction aside
         np.testing.assert_allclose(np.array(ca.densify(a)), np.array(ca.densify(b)),
                                    rtol=1e-12, atol=1e-12)
+
+
+def test_one_compiled_stage_serves_every_horizon_and_sample_time(vl, tmp_path):
+    """The compiled stage has the interval length as an input: RTIs of two sample times and
+    horizons load one library from the cache, and each linearisation equals the virtual
+    machine's at its own h (a stage compiled for one h and reused at another would not)."""
+    from wmr_symbolic.core.cache import ResultCache
+    F, _, _ = vl
+    store = ResultCache(tmp_path / "cache")
+    for horizon, intervals in ((2.0, 20), (1.2, 4)):
+        s = NMPCSettings(horizon=horizon, intervals=intervals, substeps=2)
+        rti = RealTimeNMPC(F=F, Q=np.eye(2), R=np.eye(1), P_terminal=VL_P, settings=s,
+                           build_cache=store)
+        vm = RealTimeNMPC(F=F, Q=np.eye(2), R=np.eye(1), P_terminal=VL_P,
+                          settings=RTISettings.from_nmpc(s, compile=False))
+        assert rti.stage_function.is_a("External")
+        z = 0.3 * np.random.default_rng(1).standard_normal(rti.nz)
+        for a, b in zip(rti.linearization(z, NO_W), vm.linearization(z, NO_W)):
+            np.testing.assert_allclose(np.array(ca.densify(a)), np.array(ca.densify(b)),
+                                       rtol=1e-12, atol=1e-12)
+    assert len(list((tmp_path / "cache" / "lib").glob("wmr_rti_stage_*.so"))) == 1
 
 
 def test_state_bound_is_respected_and_reached(lq):

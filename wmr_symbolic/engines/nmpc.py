@@ -51,9 +51,24 @@ expand=False, jit      69 s / 27 ms         3.9 s / 3.0 ms
 The expanded SX graph is straight-line code without shared subexpressions and compiles very
 slowly; the MX graph calls the interval Function and its derivatives, so its C is small and
 also the fastest.  With ``-O1`` instead of ``-O2`` the ``N = 300`` build takes about half as
-long for the same solve time.  Compiling pays only after hundreds of solves of the same NLP (``J*`` is
-solved a few times per scenario: it does not pay there), so the defaults stay
-``expand=True``, ``jit=False``; use ``jit=True`` with ``expand=False``.
+long for the same solve time.  Compiling the whole NLP pays only after hundreds of solves of
+the same NLP, so the defaults stay ``expand=True``, ``jit=False``; use ``jit=True`` with
+``expand=False``.
+
+Compiling the interval only
+---------------------------
+``NMPCSettings(compile_interval=True)`` (with ``expand=False``) compiles just the shooting
+interval and the derivatives IPOPT's exact Hessian needs (:func:`compiled_interval`) and calls
+them from the MX graph of the NLP.  The interval is written as an MX graph of calls to one SX
+stage function with the interval length ``h`` as an input (:func:`interval_with_length`), so
+its C is small (0.9 MB for the WMR model, against 2.7 MB for the SX derivatives of the whole
+interval, whose register allocation takes gcc -O1 38 s) and one library serves every ``N``
+and ``h`` of a model.  Measured on the WMR ``J*`` problem (6 states, 2 controls, N = 300,
+2 substeps, 5 IPOPT iterations, 2 cores): 0.18 s per solve against 1.27 s in the virtual
+machine, for 5 s of compilation once per prediction model (-O0: 1.8 s to compile, 0.48 s per
+solve); the same optimum to 1e-16 relative.  ``J*`` uses it
+(:class:`wmr_symbolic.studies.benchmark_problem.OptimalCostSolver`): a ``wmr compare`` solves
+it about twenty times per model.
 
 Strict bounds
 -------------
@@ -96,7 +111,7 @@ from wmr_symbolic.engines.lqr import Dynamics, check_dynamics, dynamics_function
 __all__ = ["AVAILABLE_SOLVERS", "NMPCSettings", "OptimalControlResult", "MultipleShootingOCP",
            "StepRecord", "rk4_quadrature", "solve_open_loop", "ConvergedCostResult",
            "converged_cost", "example_lq_system", "compiled_library", "compile_function",
-           "JIT_MEASUREMENT"]
+           "compiled_interval", "interval_with_length", "INTERVAL_FLAGS", "JIT_MEASUREMENT"]
 
 AVAILABLE_SOLVERS: tuple[str, ...] = tuple(
     s for s in ("ipopt", "sqpmethod", "fatrop") if ca.has_nlpsol(s))
@@ -197,7 +212,8 @@ def compile_function(f: ca.Function, *, name: str | None = None,
         Keep the library in ``<cache folder>/lib``, named by the SHA-256 of the generated C, the
         flags, the compiler and its version, and load it from there when the same function is
         compiled again (a design loop recompiles the same closed loops every run); without it
-        the library lives in a temporary folder, removed at once.
+        the library lives in a temporary folder, removed at once, and the loaded Function is
+        reused when the same C is compiled again in this process.
     compiler : str
         The C compiler command.
 
@@ -211,12 +227,51 @@ def compile_function(f: ca.Function, *, name: str | None = None,
     wmr_symbolic.engines.codegen.CompileError
         No working C compiler.
     """
-    stem = name or f.name()
-    if cache is None:
-        with compiled_library([f], name=stem, flags=flags, compiler=compiler) as lib:
-            return ca.external(f.name(), lib)
-    return ca.external(f.name(), _cached_library(f, stem=stem, flags=tuple(flags),
-                                                 compiler=compiler, folder=cache.folder / "lib"))
+    return _external([f], stem=name or f.name(), flags=tuple(flags), cache=cache,
+                     compiler=compiler)
+
+
+_LOADED: dict = {}    # library key -> Function loaded from a temporary library
+_COMPILED: dict = {}  # library key -> path of a library compiled into a cache folder
+
+
+def _source(functions, stem: str) -> str:
+    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    return gen.dump()
+
+
+def _library_key(src: str, flags, compiler: str) -> str:
+    """SHA-256 of what a compiled library depends on: its C, the flags, the compiler and its
+    version, and the CasADi version."""
+    import hashlib
+    import json
+    return hashlib.sha256(json.dumps([src, list(flags), compiler, _compiler_version(compiler),
+                                      ca.__version__]).encode()).hexdigest()
+
+
+def _external(functions, *, stem: str, flags: tuple, cache, compiler: str) -> ca.Function:
+    """``casadi.external`` of ``functions[0]`` from a compiled library of ``functions``.
+
+    With a ``cache`` the library is kept in ``<cache folder>/lib`` (:func:`_cached_library`);
+    without one it is compiled in a temporary folder.  Either way one process compiles the same
+    C once: libraries are remembered by :func:`_library_key`, so building the same function
+    again (another horizon of an RTI, the same closed loop for another cache folder) loads or
+    copies the library compiled first.  A missing compiler is an error even then."""
+    if shutil.which(compiler) is None:  # the same error as a compilation would raise
+        _run_compiler([compiler, "--version"], what=f"compiling {stem}.c", timeout=60.0)
+    if cache is not None:
+        return ca.external(functions[0].name(), _cached_library(
+            functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib"))
+    key = _library_key(_source(functions, stem), flags, compiler)
+    if key not in _LOADED:
+        if key in _COMPILED and os.path.isfile(_COMPILED[key]):
+            _LOADED[key] = ca.external(functions[0].name(), _COMPILED[key])
+        else:
+            with compiled_library(functions, name=stem, flags=flags, compiler=compiler) as lib:
+                _LOADED[key] = ca.external(functions[0].name(), lib)
+    return _LOADED[key]
 
 
 def _compiler_version(compiler: str) -> str:
@@ -230,22 +285,19 @@ def _compiler_version(compiler: str) -> str:
 _COMPILER_VERSIONS: dict = {}
 
 
-def _cached_library(f: ca.Function, *, stem: str, flags: tuple, compiler: str, folder) -> str:
-    """Path of the library of ``f`` in ``folder``, compiled first if it is not there yet.
+def _cached_library(functions, *, stem: str, flags: tuple, compiler: str, folder) -> str:
+    """Path of the library of ``functions`` in ``folder``, compiled first if it is not there yet
+    (or copied, if this process compiled the same library into another folder).
 
     The library is compiled in a private folder beside it and renamed into place, so that a
     parallel process never loads a partial file."""
-    import hashlib
-    import json
     from pathlib import Path
-    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
-    gen.add(f)
-    src = gen.dump()
-    key = hashlib.sha256(json.dumps([src, list(flags), compiler, _compiler_version(compiler),
-                                     ca.__version__]).encode()).hexdigest()
+    src = _source(functions, stem)
+    key = _library_key(src, flags, compiler)
     folder = Path(folder)
     lib = folder / f"{stem}_{key[:40]}.so"
     if lib.is_file():
+        _COMPILED.setdefault(key, str(lib))
         return str(lib)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -255,14 +307,19 @@ def _cached_library(f: ca.Function, *, stem: str, flags: tuple, compiler: str, f
         raise CacheError(f"cache folder {str(folder)!r}: cannot write a library "
                          f"({exc.strerror or exc})") from None
     try:
-        c_file = os.path.join(tmp, f"{stem}.c")
-        with open(c_file, "w", encoding="utf-8") as fh:
-            fh.write(src)
         out = os.path.join(tmp, f"{stem}.so")
-        _compile_shared(c_file, out, compiler=compiler, flags=flags, timeout=600.0)
+        earlier = _COMPILED.get(key)
+        if earlier is not None and os.path.isfile(earlier):  # compiled by this process before
+            shutil.copyfile(earlier, out)
+        else:
+            c_file = os.path.join(tmp, f"{stem}.c")
+            with open(c_file, "w", encoding="utf-8") as fh:
+                fh.write(src)
+            _compile_shared(c_file, out, compiler=compiler, flags=flags, timeout=600.0)
         os.replace(out, lib)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    _COMPILED[key] = str(lib)
     return str(lib)
 
 
@@ -339,6 +396,12 @@ class NMPCSettings:
         faster solves for seconds to a minute of compilation (expanded graphs compile for
         minutes; see :data:`JIT_MEASUREMENT`).  ``ipopt`` and ``sqpmethod`` only.  A missing
         compiler raises :class:`wmr_symbolic.engines.codegen.CompileError`.
+    compile_interval : bool
+        Evaluate the shooting interval and its derivatives from compiled C
+        (:func:`compiled_interval`) inside the MX graph of the NLP: ~9x faster IPOPT solves of
+        the ``J*`` problem (N = 300) for ~5 s of compilation, once per model and process (or
+        once per cache folder, with ``build_cache``).  Needs ``expand=False`` and ``ipopt``
+        or ``sqpmethod``; default False.
     strict_bounds : bool
         Never evaluate the model outside ``x_lb``/``x_ub`` at the nodes (IPOPT
         ``bound_relax_factor = 0``, ``honor_original_bounds = yes``; the initial guess is
@@ -362,6 +425,7 @@ class NMPCSettings:
     warm_start_duals: bool = True
     expand: bool = True
     jit: bool = False
+    compile_interval: bool = False
     strict_bounds: bool = False
     verbose: bool = False
 
@@ -378,12 +442,18 @@ class NMPCSettings:
         if self.sqp_convexify not in (None, "regularize", "eigen-reflect", "eigen-clip"):
             raise ParameterError("sqp_convexify: expected None, 'regularize', 'eigen-reflect' or "
                                  f"'eigen-clip', found {self.sqp_convexify!r}")
-        for nm in ("warm_start_duals", "expand", "jit", "strict_bounds", "verbose"):
+        for nm in ("warm_start_duals", "expand", "jit", "compile_interval", "strict_bounds",
+                   "verbose"):
             if not isinstance(getattr(self, nm), bool):
                 raise WMRTypeError(f"{nm}: expected a bool, found {getattr(self, nm)!r}")
         if self.jit and self.solver == "fatrop":
             raise ParameterError("jit: expected solver 'ipopt' or 'sqpmethod' (fatrop detects its "
                                  "structure from the symbolic NLP), found solver 'fatrop'")
+        if self.compile_interval and (self.expand or self.solver == "fatrop"):
+            raise ParameterError("compile_interval: expected expand=False and solver 'ipopt' or "
+                                 "'sqpmethod' (the compiled interval is called from the MX graph "
+                                 f"of the NLP), found expand={self.expand}, solver "
+                                 f"{self.solver!r}")
         if self.strict_bounds and self.solver == "fatrop":
             raise ParameterError("strict_bounds: expected solver 'ipopt' or 'sqpmethod' (fatrop "
                                  "relaxes bounds), found solver 'fatrop'")
@@ -519,6 +589,85 @@ def _interval_function(dyn: Dynamics, Q, R, dt, substeps) -> ca.Function:
     return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])
 
 
+#: Compiler flags of :func:`compiled_interval` (-O1: as fast as -O2 here, compiles sooner).
+INTERVAL_FLAGS: tuple = ("-O1",)
+
+
+def interval_with_length(dyn: Dynamics, Q, R, substeps) -> ca.Function:
+    """``Phi(x, u, w, h) -> (xf, q)``: the shooting interval with its length ``h`` as an input.
+
+    The same arithmetic as the interval of :class:`MultipleShootingOCP` (``substeps`` RK4
+    steps of :func:`rk4_quadrature`), written as an MX graph of calls to one SX function
+    ``stage(x, u, w) -> (xdot, l)``.  Its derivatives are then graphs of calls to the small
+    derivatives of ``stage``, whose C compiles in seconds (the SX Hessian of the whole
+    interval is ~90,000 straight-line operations, whose register allocation takes gcc -O1 over
+    half a minute).
+    """
+    x, u, w = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu), ca.SX.sym("w", dyn.nw)
+    Qd, Rd = ca.DM(Q), ca.DM(R)
+    try:
+        out = dyn.F(*([x, u] + ([w] if dyn.has_w else [])))
+    except RuntimeError:  # MX-only dynamics: an MX stage
+        x, u, w = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
+        out = dyn.F(*([x, u] + ([w] if dyn.has_w else [])))
+    xdot = out[0] if isinstance(out, (tuple, list)) else out
+    stage = ca.Function("stage", [x, u, w], [xdot, ca.bilin(Qd, x, x) + ca.bilin(Rd, u, u)],
+                        ["x", "u", "w"], ["xdot", "l"])
+    X, U, W = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
+    h = ca.MX.sym("h")
+    xf, q = rk4_quadrature(lambda xx: stage(xx, U, W), X, dt=h, substeps=substeps)
+    return ca.Function("wmr_ms_interval", [X, U, W, h], [xf, q], ["x", "u", "w", "h"],
+                       ["xf", "q"])
+
+
+
+def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, cache=None,
+                      compiler: str = "cc") -> ca.Function:
+    """The shooting interval ``(x, u, w) -> (xf, q)`` evaluated from compiled C, with the
+    derivatives an NLP solver asks for.
+
+    :func:`interval_with_length` and the derivatives that IPOPT's exact Hessian needs (its
+    Jacobian, its reverse derivative and the Jacobian of that) are generated as C, compiled
+    (:data:`INTERVAL_FLAGS`) into one library and loaded with ``casadi.external``, which finds
+    the derivatives by CasADi's naming convention (``jac_``, ``adj1_``).  The interval length
+    is an input, so one library serves every ``N`` and ``h`` of a model.  The values are those
+    of the virtual-machine interval (the same operations in the same order; compiled without
+    ``-ffast-math``, so they agree bit for bit on x86-64).
+
+    Parameters
+    ----------
+    dyn : wmr_symbolic.engines.lqr.Dynamics
+    Q, R : numpy.ndarray
+        Running weights.
+    dt : float
+        Interval length [s].
+    substeps : int
+        RK4 steps per interval.
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the library in ``<cache folder>/lib`` (named by the SHA-256 of its C, the flags
+        and the compiler) and load it from there the next time; without one it is compiled in
+        a temporary folder, once per process (memoised by its C source).
+    compiler : str
+
+    Returns
+    -------
+    casadi.Function
+        ``interval(x, u, w) -> (xf, q)``, an MX Function calling the library.
+
+    Raises
+    ------
+    wmr_symbolic.engines.codegen.CompileError
+        No working C compiler (there is no fallback to the virtual machine).
+    """
+    phi = interval_with_length(dyn, Q, R, substeps)
+    adj = phi.reverse(1)
+    ext = _external([phi, phi.jacobian(), adj, adj.jacobian()], stem="wmr_ms_interval",
+                    flags=INTERVAL_FLAGS, cache=cache, compiler=compiler)
+    x, u, w = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
+    xf, q = ext(x, u, w, float(dt))
+    return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])
+
+
 def rk4_quadrature(rhs, x, *, dt, substeps):
     """``substeps`` RK4 steps over ``dt`` of a state and its running-cost integral.
 
@@ -620,10 +769,15 @@ class MultipleShootingOCP:
     warm_start : bool
         Configure the solver for warm starts from given multipliers (IPOPT
         ``warm_start_init_point``, if ``settings.warm_start_duals``).
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        With ``settings.compile_interval``: where the compiled interval is kept and found
+        again (:func:`compiled_interval`).
     """
 
     def __init__(self, *, F, Q, R, settings: NMPCSettings, P_terminal=None,
-                 warm_start: bool = False):
+                 warm_start: bool = False, build_cache=None):
+        from wmr_symbolic.core.cache import check_cache
+        check_cache(build_cache, "build_cache")
         self._warm_start = bool(warm_start)
         if not isinstance(settings, NMPCSettings):
             raise WMRTypeError(f"settings: expected NMPCSettings, found {type(settings).__name__}")
@@ -632,7 +786,12 @@ class MultipleShootingOCP:
         n, m = self.dyn.nx, self.dyn.nu
         self.Q, self.R, self.P = _as_weights(Q, R, P_terminal, n, m)
         _check_bound_lengths(settings, n, m)
-        self.interval = _interval_function(self.dyn, self.Q, self.R, settings.dt, settings.substeps)
+        if settings.compile_interval:
+            self.interval = compiled_interval(self.dyn, self.Q, self.R, dt=settings.dt,
+                                              substeps=settings.substeps, cache=build_cache)
+        else:
+            self.interval = _interval_function(self.dyn, self.Q, self.R, settings.dt,
+                                               settings.substeps)
         self._build()
 
     # -- construction --------------------------------------------------------------------------

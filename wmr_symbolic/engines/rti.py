@@ -78,15 +78,19 @@ are not bounded.
 
 Compilation
 -----------
-With ``compile=True`` (default) the per-sample linearisation (the stacked ``A_k, B_k``,
-defects, Gauss-Newton blocks and gradients: one Function that maps the per-interval Function
-over ``N`` with ``.map(N)``) is generated as C and compiled with ``cc`` (:data:`COMPILE_FLAGS`,
-:func:`wmr_symbolic.engines.nmpc.compile_function`); a missing compiler raises
-:class:`wmr_symbolic.engines.codegen.CompileError`.  On the WMR prediction model (25k
-operations per interval after one joint Jacobian sweep and common-subexpression elimination)
-the compiled linearisation takes 0.14 ms at ``N = 20`` against 1.2 ms in the virtual machine,
-and compiling it 2.8 s.  The linearisation hands its QP data to the
-QP solver as CasADi matrices (no NumPy round trip), so a sample costs two compiled calls and a
+With ``compile=True`` (default) the per-interval Gauss-Newton stage
+(:func:`gauss_newton_stage_with_length`: ``xf, A_k, B_k``, Gauss-Newton block and gradient,
+with the interval length ``h`` as an input) is generated as C and compiled with ``cc``
+(:data:`COMPILE_FLAGS`, :func:`wmr_symbolic.engines.nmpc.compile_function`); a missing
+compiler raises :class:`wmr_symbolic.engines.codegen.CompileError`.  The linearisation (the
+stage mapped over ``N`` with ``.map(N)``, the stacked QP matrices, the defects) is an MX
+Function around it.  Because ``h`` is an input and ``N`` only maps the stage, one library
+serves every horizon and sampling time of a model (the horizon study runs 12 of them on one).
+On the WMR prediction model (25k operations per interval after one joint Jacobian sweep and
+common-subexpression elimination) a linearisation at ``N = 20`` takes 0.23 ms against 2.4 ms
+in the virtual machine (0.22 ms when the whole linearisation was compiled, per ``N`` and
+``h``), and compiling the stage 3.3 s.  The linearisation hands its QP data to the
+QP solver as CasADi matrices (no NumPy round trip), so a sample costs two calls and a
 few vector operations in Python.  (CasADi's buffer interface, ``Function.buffer``, would save
 the remaining call overhead, but with HPIPM in CasADi 3.8.2 it returns stale solutions from
 the second call on, and calling the HPIPM conic inside an MX Function crashes; both are
@@ -140,14 +144,14 @@ from wmr_symbolic.engines.nmpc import (
 )
 
 __all__ = ["RTI_QP_SOLVERS", "COMPILE_FLAGS", "RTISettings", "RealTimeNMPC",
-           "gauss_newton_stage"]
+           "gauss_newton_stage", "gauss_newton_stage_with_length"]
 
 RTI_QP_SOLVERS: tuple[str, ...] = tuple(
     s for s in ("hpipm", "osqp", "daqp", "qrqp") if ca.has_conic(s))
 """QP solvers usable as ``RTISettings.qp_solver`` in this CasADi build."""
 
-#: Compiler flags of the linearisation: on the WMR prediction model (N = 20, 25k operations per
-#: interval) -O1 runs as fast as -O2 (135 us per linearisation) and compiles in 2.8 s, not 4.6 s.
+#: Compiler flags of the stage: on the WMR prediction model (25k operations per interval) -O1
+#: runs as fast as -O2 and compiles in 2.8-3.3 s, not 4.6 s.
 COMPILE_FLAGS = ("-O1",)
 
 _QP_MAX_ITER = {"hpipm": 100, "osqp": 10000, "qrqp": 1000}
@@ -277,13 +281,31 @@ def gauss_newton_stage(dyn: Dynamics, Q, R, *, dt: float, substeps: int) -> ca.F
         g (n+m), q)``: ``xf = Phi(x, u, w)``, ``A = dxf/dx``, ``B = dxf/du``, the Gauss-Newton
         Hessian ``H = 2 J^T J`` and gradient ``g = 2 J^T r`` of the running cost
         ``q = ||r||^2`` with respect to ``(x, u)`` (see the module docstring).  All outputs are
-        dense.
+        dense.  It evaluates :func:`gauss_newton_stage_with_length` at ``h = dt``.
 
     Raises
     ------
     NumericalFailure
         ``"not_sum_of_squares"`` if the quadrature of ``rk4_quadrature`` is not a positively
         weighted sum of stage costs (then the Gauss-Newton form would be wrong).
+    """
+    return _at_length(gauss_newton_stage_with_length(dyn, Q, R, dt=dt, substeps=substeps), dt)
+
+
+def _at_length(stage_h: ca.Function, dt: float) -> ca.Function:
+    """``(x, u, w) -> outputs`` of a stage Function ``(x, u, w, h)`` at ``h = dt``."""
+    ins = [ca.MX.sym(nm, stage_h.sparsity_in(i)) for i, nm in enumerate(stage_h.name_in()[:3])]
+    return ca.Function("rti_stage", ins, stage_h.call(ins + [ca.MX(float(dt))]),
+                       stage_h.name_in()[:3], stage_h.name_out())
+
+
+def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
+                                   substeps: int) -> ca.Function:
+    """:func:`gauss_newton_stage` with the interval length ``h`` as a fourth input.
+
+    ``stage(x, u, w, h) -> (xf, A, B, H, g, q)``: one Function, so one compiled library, for
+    every horizon and sampling time of a model.  The quadrature weights are checked at
+    ``h = dt`` (they are ``h / substeps / 6 * (1, 2, 2, 1)``, positive for every ``h > 0``).
     """
     if not isinstance(dyn, Dynamics):
         raise WMRTypeError(f"dyn: expected Dynamics (from check_dynamics), found "
@@ -298,7 +320,7 @@ def gauss_newton_stage(dyn: Dynamics, Q, R, *, dt: float, substeps: int) -> ca.F
                     + ([ca.SX.sym("w", nw)] if dyn.has_w else [])))
     except RuntimeError:  # MX-only dynamics
         sym = ca.MX
-    x, u, w = sym.sym("x", n), sym.sym("u", m), sym.sym("w", nw)
+    x, u, w, h = sym.sym("x", n), sym.sym("u", m), sym.sym("w", nw), sym.sym("h")
     stage_states, stage_costs = [], []
 
     def rhs(xx):  # record what rk4_quadrature evaluates the running cost at, and how it weighs it
@@ -309,23 +331,24 @@ def gauss_newton_stage(dyn: Dynamics, Q, R, *, dt: float, substeps: int) -> ca.F
         stage_costs.append(sym.sym(f"l{len(stage_costs)}"))
         return out, stage_costs[-1]
 
-    xf, q_lin = rk4_quadrature(rhs, x, dt=dt, substeps=substeps)
+    xf, q_lin = rk4_quadrature(rhs, x, dt=h, substeps=substeps)
     lsym = ca.vertcat(*stage_costs)
     weights_expr = ca.jacobian(q_lin, lsym)
     if ca.depends_on(weights_expr, ca.vertcat(x, u, w, lsym)):
         raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected the running cost "
                                "to be a constant-weighted sum of stage costs, found weights that "
                                "depend on the state", where="rti")
-    c = np.array(ca.evalf(weights_expr), dtype=float).reshape(-1)
+    c = np.array(ca.Function("weights", [h], [weights_expr])(dt), dtype=float).reshape(-1)
     if np.any(c <= 0) or abs(c.sum() - dt) > 1e-12 * dt:
         raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected positive stage "
                                f"weights summing to dt = {dt:g}, found {c.tolist()}", where="rti")
     LQ = np.linalg.cholesky(Q)
     LR = np.linalg.cholesky(R)
     res = []
-    for cs, xs in zip(c, stage_states):
-        res.append(np.sqrt(cs) * ca.mtimes(ca.DM(LQ.T), xs))
-        res.append(np.sqrt(cs) * ca.mtimes(ca.DM(LR.T), u))
+    for i, xs in enumerate(stage_states):
+        root = ca.sqrt(weights_expr[i])
+        res.append(root * ca.mtimes(ca.DM(LQ.T), xs))
+        res.append(root * ca.mtimes(ca.DM(LR.T), u))
     r = ca.vertcat(*res)
     xu = ca.vertcat(x, u)
     # one Jacobian of (xf, r): the stage states are intermediate values of xf, so a joint
@@ -338,8 +361,8 @@ def gauss_newton_stage(dyn: Dynamics, Q, R, *, dt: float, substeps: int) -> ca.F
     outs = [ca.densify(e) for e in (xf, A, B, H, g, q)]
     if sym is ca.SX:
         outs = ca.cse(outs)
-    return ca.Function("rti_stage", [x, u, w], outs,
-                       ["x", "u", "w"], ["xf", "A", "B", "H", "g", "q"])
+    return ca.Function("wmr_rti_stage", [x, u, w, h], outs,
+                       ["x", "u", "w", "h"], ["xf", "A", "B", "H", "g", "q"])
 
 
 def _self_check(stage: ca.Function, interval: ca.Function, n, m, nw) -> None:
@@ -374,8 +397,8 @@ class RealTimeNMPC:
     P_terminal : array_like, shape (n, n), optional
         Terminal weight (symmetric PSD); zero if omitted.
     build_cache : wmr_symbolic.core.cache.ResultCache, optional
-        Keep the compiled linearisation there and reuse it when the same one is compiled
-        again (:func:`~wmr_symbolic.engines.nmpc.compile_function`).
+        Keep the compiled stage there and reuse it when the same one is compiled again
+        (:func:`~wmr_symbolic.engines.nmpc.compile_function`; without it, once per process).
     raise_on_failure : bool
         If True (default) a failed QP raises ``NumericalFailure("solver_failed")`` naming the
         step; if False the failure is recorded in :attr:`history` and the first control of the
@@ -390,8 +413,13 @@ class RealTimeNMPC:
         the same as ``MultipleShootingOCP.interval`` (to simulate the nominal closed loop).
     stage : casadi.Function
         The per-interval linearisation (:func:`gauss_newton_stage`).
+    stage_function : casadi.Function
+        ``(x, u, w, h) -> ...``: the same with the interval length as an input
+        (:func:`gauss_newton_stage_with_length`; compiled, ``External``, if
+        ``settings.compile``).
     linearization : casadi.Function
-        ``(z, w) -> (h, a, g, b, f)``: QP data at ``z`` (compiled if ``settings.compile``).
+        ``(z, w) -> (h, a, g, b, f)``: QP data at ``z`` (an MX Function mapping
+        :attr:`stage_function`).
     build_time : float
         Construction time [s] (including compilation).
     """
@@ -416,14 +444,17 @@ class RealTimeNMPC:
         _check_bound_lengths(settings, n, m)
         self.nz = N * (n + m) + n
         self.interval = _interval_function(self.dyn, self.Q, self.R, settings.dt, settings.substeps)
-        self.stage = gauss_newton_stage(self.dyn, self.Q, self.R, dt=settings.dt,
-                                        substeps=settings.substeps)
+        stage_h = gauss_newton_stage_with_length(self.dyn, self.Q, self.R, dt=settings.dt,
+                                                 substeps=settings.substeps)
+        if settings.compile:  # one library per model: h is an input, N only maps it
+            stage_h = compile_function(stage_h, name="wmr_rti_stage", flags=COMPILE_FLAGS,
+                                       cache=build_cache)
+        self.stage_function = stage_h
+        self.stage = _at_length(stage_h, settings.dt)
         _self_check(self.stage, self.interval, n, m, nw)
         self._lb_abs, self._ub_abs = decision_bounds(self.settings, nx=self.dyn.nx, nu=self.dyn.nu)
         lin = self._linearization_function()
-        self.linearization = compile_function(lin, name="wmr_rti_linearization",
-                                              flags=COMPILE_FLAGS, cache=build_cache
-                                              ) if settings.compile else lin
+        self.linearization = lin
         self.qp = self._qp_solver(lin.sparsity_out("h"), lin.sparsity_out("a"))
         self._small_functions()
         self._w = ca.DM.zeros(N * nw, 1)
@@ -442,7 +473,9 @@ class RealTimeNMPC:
         Xk, Uk = XU[:n, :], XU[n:, :]
         Xnext = ca.horzcat(XU[:n, 1:], z[N * (n + m):]) if N > 1 else z[N * (n + m):]
         W = ca.reshape(wv, nw, N)
-        xf, A, B, H, g, q = self.stage.map(N)(Xk, Uk, W)
+        # the stage Function itself is mapped (h repeated): no wrapper call per interval
+        xf, A, B, H, g, q = self.stage_function.map(N)(Xk, Uk, W,
+                                                        ca.DM.ones(1, N) * self.settings.dt)
         defect = xf - Xnext
         AB = [ca.horzcat(a, b) for a, b in zip(ca.horzsplit(A, n), ca.horzsplit(B, m))]
         Hblocks = ca.horzsplit(H, n + m) + [ca.MX(ca.DM(2 * self.P))]

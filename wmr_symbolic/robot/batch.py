@@ -405,6 +405,7 @@ class BatchedClosedLoop:
         self.interface = control_interface(unit, self.observer1)
         self._check_linearity()
         self.rhs = self._rhs()
+        self.bookkeeping = self._bookkeeping()
         self.step = self._step()
         self.initial = self._initial()
         self._compiled = {}
@@ -482,18 +483,46 @@ class BatchedClosedLoop:
 
         ``s = (z (18), bookkeeping, theta)`` with ``theta`` passed through unchanged.
         """
+        s = ca.SX.sym("s", NS)
+        th = ca.SX.sym("theta", N_THETA)
+        s_next = self.bookkeeping(s, th, *self._rk4(s, th, self.rhs))
+        # theta rides along in the folded state (mapaccum would repeat it per step otherwise)
+        s_full = ca.vertcat(s, th)
+        return ca.Function("batch_step", [s_full], [s_next], ["s"], ["s_next"], {"cse": True})
+
+    def _rk4(self, s, th, rhs):
+        """``(z_next, monitor)``: one RK4 step of ``rhs`` from the state in ``s`` (SX or MX)."""
         dt = self.key.dt
+        z = s[0:NZ]
+        t = s[_A["k"]] * dt
+        k1, mon = rhs(z, t, th)
+        k2, _ = rhs(z + dt / 2 * k1, t + dt / 2, th)
+        k3, _ = rhs(z + dt / 2 * k2, t + dt / 2, th)
+        k4, _ = rhs(z + dt * k3, t + dt, th)
+        return z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), mon
+
+    def _compiled_step(self) -> ca.Function:
+        """:attr:`step` as an MX graph of four calls to the right-hand side (with common
+        subexpressions merged) and one to :attr:`bookkeeping`: the same operations, but its C
+        holds the right-hand side once, so it compiles several times faster (the ``learned``
+        preset: 2.5 s instead of 11 s at -O3) and runs about as fast."""
+        rhs = ca.Function("batch_rhs", self.rhs.sx_in(), self.rhs.call(self.rhs.sx_in()),
+                          self.rhs.name_in(), self.rhs.name_out(), {"cse": True})
+        S = ca.MX.sym("s", NS + N_THETA)
+        s, th = S[:NS], S[NS:]
+        return ca.Function("batch_step", [S], [self.bookkeeping(s, th, *self._rk4(s, th, rhs))],
+                           ["s"], ["s_next"])
+
+    def _bookkeeping(self) -> ca.Function:
+        """``batch_bookkeeping(s, theta, z_next, monitor) -> s_next``: the failure checks,
+        accumulated metrics and the frozen state of a failed run around one RK4 step."""
         L = self.key.params.L
         s = ca.SX.sym("s", NS)
         th = ca.SX.sym("theta", N_THETA)
+        z_next = ca.SX.sym("z_next", NZ)
+        mon = ca.SX.sym("monitor", self.rhs.size1_out(1))
         z = s[0:NZ]
         kk = s[_A["k"]]
-        t = kk * dt
-        k1, mon = self.rhs(z, t, th)
-        k2, _ = self.rhs(z + dt / 2 * k1, t + dt / 2, th)
-        k3, _ = self.rhs(z + dt / 2 * k2, t + dt / 2, th)
-        k4, _ = self.rhs(z + dt * k3, t + dt, th)
-        z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         tau, x, d_hat, d_true = mon[0:2], mon[4:8], mon[8:10], mon[12:14]
         alive = ca.logic_and(s[_A["status"]] == 0, kk < s[_A["k_end"]])
         fin = _all_finite(ca.vertcat(z, mon[0:12]))
@@ -538,9 +567,8 @@ class BatchedClosedLoop:
         }
         z_new = ca.vertcat(*[sel(advance, z_next[i], z[i]) for i in range(NZ)])
         s_next = ca.vertcat(z_new, *[new[a] for a in _AUX], th)
-        # theta rides along in the folded state (mapaccum would repeat it per step otherwise)
-        s_full = ca.vertcat(s, th)
-        return ca.Function("batch_step", [s_full], [s_next], ["s"], ["s_next"], {"cse": True})
+        return ca.Function("batch_bookkeeping", [s, th, z_next, mon], [s_next],
+                           ["s", "theta", "z_next", "monitor"], ["s_next"])
 
     def _initial(self) -> ca.Function:
         """``batch_initial(init, theta) -> (s0, x0)``: as ``WMRClosedLoop.z0`` (η0 from d̂(0))."""
@@ -567,7 +595,8 @@ class BatchedClosedLoop:
         ``s`` is ``(NS + N_THETA, width)``: state, bookkeeping and run parameters per column.
         """
         if "chunk" not in self._compiled:
-            mapped = self.step.fold(self.chunk).map(self.width)
+            step = self._compiled_step() if self.jit else self.step
+            mapped = step.fold(self.chunk).map(self.width)
             s = ca.MX.sym("s", NS + N_THETA, self.width)
             opts = dict(_jit_options()) if self.jit else {}
             self._compiled["chunk"] = ca.Function("batch_chunk", [s], [mapped(s)], ["s"],

@@ -28,6 +28,13 @@ from wmr_symbolic.robot.results import SimulationResult
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
+#: Compiler flags of the step.  The step is generated as an MX graph of four calls to the SX
+#: right-hand side, so its C holds the right-hand side once: on ``line_disturbed`` the
+#: ``learned`` preset (10,282 instructions in the right-hand side, 37,327 in the flattened
+#: step) compiles in 1.4 s and runs 30 s of closed loop in 0.38 s, against 2.0 s and 1.33 s
+#: for the flattened step at -O0 (at -O1 it took 14 s to compile); the ``paper`` preset
+#: compiles in 0.20 s instead of 0.46 s and runs in 0.07 s.  Same results bit for bit.
+COMPILE_FLAGS = ("-O1",)
 MONITOR = ("tau", "u_r", "x", "d_hat", "det_kappa", "omega")
 
 
@@ -51,27 +58,15 @@ class WMRClosedLoop:
         or NMPC law); the critic is then frozen.
     jit : bool
         Compile the RK4 step to native code with the system C compiler ``cc``
-        (:func:`wmr_symbolic.engines.nmpc.compile_function`: CasADi's C code generation,
-        ``-O1``, or ``-O0`` for large steps, see :attr:`LARGE_STEP`; about 0.5 s once, then
-        ~10x faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A
-        missing compiler is an error, not a silent fallback.
+        (:func:`wmr_symbolic.engines.nmpc.compile_function`: CasADi's C code generation of
+        the step as four calls to the right-hand side, :data:`COMPILE_FLAGS`; then ~10-20x
+        faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A missing
+        compiler is an error, not a silent fallback.
     build_cache : wmr_symbolic.core.cache.ResultCache, optional
         Keep the compiled step in the cache folder and load it from there when the same step
         is compiled again; without it the library is compiled in a temporary folder.  Nothing
         is written to the working directory either way.
     """
-
-    #: Above this many SX instructions the step is compiled with ``-O0`` instead of ``-O1``:
-    #: gcc's optimiser costs far more than it saves on the large steps of the ``learned``
-    #: preset (24 extrapolation points, 36,691 instructions: -O1 builds in 14 s and runs 30 s of
-    #: closed loop in 1.4 s, -O0 builds in 2.3 s and runs it in 2.0 s); the paper's step
-    #: (~2,000 instructions) keeps -O1.
-    LARGE_STEP = 10_000
-
-    @classmethod
-    def compile_flags(cls, n_instructions: int) -> tuple:
-        """Compiler flags of a step of this size (see :attr:`LARGE_STEP`)."""
-        return ("-O0",) if n_instructions > cls.LARGE_STEP else ("-O1",)
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None,
                  build_cache=None):
@@ -171,9 +166,19 @@ class WMRClosedLoop:
         step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
                            ["z_next", "monitor"])
         if self.jit:
+            # the same RK4 step as an MX graph of four calls to the SX right-hand side: its C
+            # holds the right-hand side once, so gcc -O1 compiles it in a fraction of the time
+            # of the flattened step (bit for bit the same results)
             from wmr_symbolic.engines.nmpc import compile_function
-            step = compile_function(step, name="wmr_closed_loop_step",
-                                    flags=self.compile_flags(step.n_instructions()),
+            Z, T, DT = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
+            k1, mon0 = rhs(Z, T)
+            k2, _ = rhs(Z + DT / 2 * k1, T + DT / 2)
+            k3, _ = rhs(Z + DT / 2 * k2, T + DT / 2)
+            k4, _ = rhs(Z + DT * k3, T + DT)
+            step_mx = ca.Function("closed_loop_step", [Z, T, DT],
+                                  [Z + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4), mon0],
+                                  ["z", "t", "dt"], ["z_next", "monitor"])
+            step = compile_function(step_mx, name="wmr_closed_loop_step", flags=COMPILE_FLAGS,
                                     cache=self.build_cache)
         return StepFunctions(rhs=rhs, step=step, signals=signals)
 

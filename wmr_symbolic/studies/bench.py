@@ -59,7 +59,8 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
     Returns
     -------
     dict
-        ``J_star_*`` (long horizon, IPOPT, warm started from the LQR closed loop) and per mode
+        ``J_star_*`` (long horizon, IPOPT, warm started from the LQR closed loop, with the
+        compiled interval; ``J_star_vm_*`` the same in CasADi's virtual machine) and per mode
         ``rhc_<mode>``: ``step_median_s``, ``step_p95_s``, ``first_s``, ``iterations_mean``,
         ``build_s``, ``closed_loop_cost`` (on the prediction model), ``speedup_vs_ipopt``
         (or ``error``).
@@ -89,9 +90,15 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
     sol = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=cfg.t_final,
                             interval=st.interval, substeps=st.substeps, tol=st.tol)
     oc = sol.solve(s0)
+    vm = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=cfg.t_final,
+                           interval=st.interval, substeps=st.substeps, tol=st.tol,
+                           compile_interval=False)
+    oc_vm = vm.solve(s0)
     out = {"J_star_horizon_s": cfg.t_final, "J_star_intervals": sol.settings.intervals,
            "J_star_build_time_s": sol.build_time, "J_star_solve_time_s": oc.solve_time,
            "J_star_iterations": oc.iterations, "J_star": oc.cost,
+           "J_star_vm_build_time_s": vm.build_time, "J_star_vm_solve_time_s": oc_vm.solve_time,
+           "J_star_vm": oc_vm.cost,
            "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval, "rhc_steps": steps}
     N = int(round(st.rhc_horizon / st.interval))
     rollout = lqr_rollout_function(bm, design, N=N, h=st.interval, substeps=st.substeps)
@@ -192,6 +199,14 @@ def _nmpc_table(nmpc: dict) -> str:
         o.append(f"| {key[4:]} | {1e3 * v['step_median_s']:.3g} | {1e3 * v['step_p95_s']:.3g} | "
                  f"{v.get('speedup_vs_ipopt', float('nan')):.3g} | {v['iterations_mean']:.3g} | "
                  f"{v['build_s']:.3g} | {v['closed_loop_cost']:.6g} |\n")
+    if "J_star_vm_solve_time_s" in nmpc:
+        o.append(f"\nJ* ({nmpc['J_star_intervals']} intervals, IPOPT, {nmpc['J_star_iterations']} "
+                 f"iterations): compiled interval {nmpc['J_star_solve_time_s']:.3g} s per solve "
+                 f"(built in {nmpc['J_star_build_time_s']:.3g} s, compilation included), virtual "
+                 f"machine {nmpc['J_star_vm_solve_time_s']:.3g} s (built in "
+                 f"{nmpc['J_star_vm_build_time_s']:.3g} s): "
+                 f"{nmpc['J_star_vm_solve_time_s'] / nmpc['J_star_solve_time_s']:.3g}x; "
+                 f"J* {nmpc['J_star']:.12g} and {nmpc['J_star_vm']:.12g}.\n")
     return "".join(o) + "\n"
 
 

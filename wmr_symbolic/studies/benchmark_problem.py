@@ -110,6 +110,13 @@ class CompareSettings:
         Horizons H and sample times h of the study [s] (pairs with H a multiple of h).
     study_t_final : float
         Closed-loop horizon of the study runs [s].
+    compile_j_star : bool
+        Solve ``J*`` with the shooting interval and its derivatives compiled to C
+        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`, ~5 s once per prediction model,
+        kept in the cache) instead of CasADi's virtual machine: ~7x faster solves, so it pays
+        from about five solves of the 300-interval problem on (a full ``wmr compare`` makes
+        ~20 per model).  The values agree to rounding (1e-16 relative), not bit for bit, so the
+        choice is part of the ``J*`` cache key.
     """
 
     interval: float = 0.1
@@ -128,6 +135,7 @@ class CompareSettings:
     study_horizons: tuple = (0.4, 1.0, 2.0, 4.0)
     study_samples: tuple = (0.05, 0.1, 0.2)
     study_t_final: float = 10.0
+    compile_j_star: bool = True
 
     def __post_init__(self):
         for nm in ("interval", "rhc_horizon", "tol", "eps"):
@@ -160,8 +168,9 @@ class CompareSettings:
         for i, pose in enumerate(self.extra_poses):
             poses.append(tuple(float(v) for v in as_array(pose, f"extra_poses[{i}]", (3,))))
         object.__setattr__(self, "extra_poses", tuple(poses))
-        if not isinstance(self.gap_check, bool):
-            raise WMRTypeError(f"gap_check: expected a bool, found {self.gap_check!r}")
+        for nm in ("gap_check", "compile_j_star"):
+            if not isinstance(getattr(self, nm), bool):
+                raise WMRTypeError(f"{nm}: expected a bool, found {getattr(self, nm)!r}")
         n = self.rhc_horizon / self.interval
         if abs(n - round(n)) > 1e-9 * n:
             raise ParameterError(f"rhc_horizon: expected an integer multiple of interval = "
@@ -411,12 +420,17 @@ class OptimalCostSolver:
         Where solutions are looked up before IPOPT runs, and stored after (kind ``"J_star"``,
         keyed by :meth:`cache_inputs`).  A reused solution is the stored one bit for bit, so
         reports do not depend on whether it was reused; its ``solve_time`` and ``build_time``
-        are those of the run that computed it.
+        are those of the run that computed it.  The compiled interval is kept there too.
+    compile_interval : bool
+        Evaluate the interval and its derivatives from compiled C
+        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`; default): one library per
+        prediction model serves ``T``, ``2T`` and ``h/2``.  False: CasADi's virtual machine
+        (~9x slower solves, no compiler needed).
     """
 
     def __init__(self, *, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                  horizon: float, interval: float, substeps: int = 2, tol: float = 1e-8,
-                 solver: str = "ipopt", store=None):
+                 solver: str = "ipopt", store=None, compile_interval: bool = True):
         from wmr_symbolic.core.cache import check_cache
         self.store = check_cache(store, "store")
         self._identity = None
@@ -425,6 +439,7 @@ class OptimalCostSolver:
         N = int(round(horizon / interval))
         self.settings = NMPCSettings(horizon=N * interval, intervals=N, substeps=substeps,
                                      solver=solver, tol=tol, max_iter=500, expand=False,
+                                     compile_interval=compile_interval,
                                      x_lb=singularity_bound(cfg))
         P_aug = np.zeros((6, 6))
         P_aug[:4, :4] = design.P
@@ -440,7 +455,8 @@ class OptimalCostSolver:
             N, dt = self.settings.intervals, self.settings.dt
             t0 = time.perf_counter()
             ocp = MultipleShootingOCP(F=self.bm.F, Q=self.bm.Q_aug, R=self.R,
-                                      settings=self.settings, P_terminal=self.P_aug)
+                                      settings=self.settings, P_terminal=self.P_aug,
+                                      build_cache=self.store)
             build_time = time.perf_counter() - t0
             q = _exact_cost_fn(self.bm.F, self.bm.Q_aug[:4, :4], self.R, dt, self.substeps).map(N)
             rollout = lqr_rollout_function(self.bm, self.design, N=N, h=dt, substeps=self.substeps)
@@ -483,6 +499,7 @@ class OptimalCostSolver:
                 "P_aug": self.P_aug.tolist(), "K_guess": np.asarray(self.design.K).tolist(),
                 "intervals": st.intervals, "dt": st.dt, "substeps": st.substeps,
                 "solver": st.solver, "tol": st.tol, "max_iter": st.max_iter,
+                "compile_interval": st.compile_interval,
                 "x_lb": [None if not np.isfinite(v) else float(v) for v in st.x_lb],
                 "casadi": ca.__version__,
                 "source": source_hash(sys.modules[__name__], nmpc_mod, lqr_mod)}
@@ -702,7 +719,7 @@ def optimal_cost(*, cfg: ScenarioConfig, s0, settings: CompareSettings | None = 
         if key not in cache:
             cache[key] = OptimalCostSolver(cfg=cfg, bm=bm, design=design, horizon=TT,
                                            interval=h, substeps=settings.substeps, tol=settings.tol,
-                                           store=store)
+                                           store=store, compile_interval=settings.compile_j_star)
         return cache[key].solve(s0)
 
     out = {"J_star": solve(T, settings.interval), "J_star_2T": None,

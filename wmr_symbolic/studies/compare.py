@@ -234,8 +234,9 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
         Controllers by (mode, horizon, interval), reused (after ``reset()``) between runs of
         the same benchmark problem.
     compile : bool
-        RTI: compile the linearisation (3 s once, then ~4x faster steps); False for short
-        studies of many horizons where compiling each would cost more than it saves.
+        RTI: compile the Gauss-Newton stage (3 s once per prediction model: its interval
+        length is an input, so every horizon and sample time of the model shares the library;
+        then a linearisation takes 0.23 ms instead of 2.4 ms at N = 20).
     store : wmr_symbolic.core.cache.ResultCache, optional
         Keep the compiled linearisation there (reused by the next run).
     """
@@ -275,7 +276,8 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     convergence), warm started from the LQR closed loop at the first sample and by shifting
     after.  A failed solve ends the run with status ``solver_failed``; its control is never
     applied.  ``store`` (a :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the compiled
-    linearisation for the next run.
+    RTI stage for the next run; ``cache`` (a dict) keeps the controllers and the sampled
+    plants (:func:`hold_function`, per scenario and sample time) between calls.
 
     Returns
     -------
@@ -290,7 +292,11 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
                              f"{h:g} s")
     ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=settings, cache=cache,
                           compile=compile, store=store)
-    hold, meas_x, obs = hold_function(cfg, sample=h, dt_sim=cfg.dt)
+    memo = {} if cache is None else cache
+    hkey = ("hold", cfg, round(h, 12))  # the sampled plant of this scenario and sample time
+    if hkey not in memo:
+        memo[hkey] = hold_function(cfg, sample=h, dt_sim=cfg.dt)
+    hold, meas_x, obs = memo[hkey]
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     x0 = np.array(meas_x(np.r_[xp0, 0, 0, 0], 0.0)).ravel()
     eta0 = np.ravel(obs.eta0_for(x0=x0, d_hat0=np.array(cfg.d_hat0)))
@@ -395,7 +401,7 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
         return hashlib.sha256(f.serialize().encode()).hexdigest()
 
     fields = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "study_horizons",
-              "study_samples", "study_t_final")
+              "study_samples", "study_t_final", "compile_j_star")
     d, ctrl = c.to_dict(), c.to_dict()["controller"]
     used = {"problem": problem_key(c), "t_final": d["t_final"], "dt": d["dt"],
             "pose0": d["pose0"], "wheel_speeds0": d["wheel_speeds0"], "d_hat0": d["d_hat0"],
@@ -425,14 +431,16 @@ def _horizon_study(c, bm, design, settings, solver_cache, store) -> dict:
     J = js[settings.interval] if settings.interval in js else optimal_cost(
         cfg=c, s0=s0, settings=replace(settings, gap_check=False), bm=bm, design=design,
         check_doubling=False, solver_cache=cache, store=store)["J_star"].cost
-    rows = []
+    rows, loops = [], {}
     for h in settings.study_samples:
         for H in settings.study_horizons:
             n = H / h
             if abs(n - round(n)) > 1e-9 * n or round(n) < 1:
                 continue
             st = replace(settings, interval=h, rhc_horizon=H)
-            run = rhc_closed_loop(cfg=c, bm=bm, design=design, settings=st, compile=False)
+            # one compiled RTI stage serves every (H, h) and one sampled plant every H of an h
+            run = rhc_closed_loop(cfg=c, bm=bm, design=design, settings=st, cache=loops,
+                                  store=store)
             rows.append({"horizon_s": H, "sample_s": h, "status": run.status,
                          "failure": run.failure, "J_NMPC": run.cost,
                          "ratio": None if run.cost is None else run.cost / J,
