@@ -158,3 +158,20 @@ def test_bad_config_exits_2(tmp_path, content, fragment):
     assert fragment in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
     assert not out.exists()
+
+
+def test_plot_envelope_keeps_the_extremes_of_every_bucket():
+    """Plots draw the min/max envelope of each time bucket: every bucket's extremes, the first
+    and last sample, in time order, and nothing else; short series are drawn whole."""
+    from wmr_symbolic.robot.results import envelope_indices
+    y = np.cumsum(np.random.default_rng(5).standard_normal(30001))
+    k = envelope_indices(y, buckets=100)
+    assert k[0] == 0 and k[-1] == len(y) - 1 and np.all(np.diff(k) > 0)
+    size = -(-len(y) // 100)
+    for b in range(100):
+        seg = y[b * size:(b + 1) * size]
+        assert b * size + int(seg.argmin()) in k and b * size + int(seg.argmax()) in k
+    assert len(k) <= 2 * 100 + 2
+    both = envelope_indices(y, -2 * y[::-1], buckets=100)   # every series' extremes
+    assert set(k) <= set(both)
+    np.testing.assert_array_equal(envelope_indices(np.arange(150.0), buckets=100), np.arange(150))

@@ -261,9 +261,24 @@ def _external(functions, *, stem: str, flags: tuple, cache, compiler: str) -> ca
     copies the library compiled first.  A missing compiler is an error even then."""
     if shutil.which(compiler) is None:  # the same error as a compilation would raise
         _run_compiler([compiler, "--version"], what=f"compiling {stem}.c", timeout=60.0)
+    # the same Function objects again (e.g. a memoised RTI stage): no C to generate
+    same = (tuple(id(f) for f in functions), stem, tuple(flags), compiler,
+            None if cache is None else str(cache.folder))
+    if same in _BY_OBJECT:
+        return _BY_OBJECT[same][1]
     if cache is not None:
-        return ca.external(functions[0].name(), _cached_library(
+        ext = ca.external(functions[0].name(), _cached_library(
             functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib"))
+    else:
+        ext = _temporary_external(functions, stem=stem, flags=flags, compiler=compiler)
+    _BY_OBJECT[same] = (tuple(functions), ext)  # the objects are kept: their ids stay theirs
+    return ext
+
+
+_BY_OBJECT: dict = {}
+
+
+def _temporary_external(functions, *, stem: str, flags: tuple, compiler: str) -> ca.Function:
     key = _library_key(_source(functions, stem), flags, compiler)
     if key not in _LOADED:
         if key in _COMPILED and os.path.isfile(_COMPILED[key]):

@@ -310,10 +310,39 @@ def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
     if not isinstance(dyn, Dynamics):
         raise WMRTypeError(f"dyn: expected Dynamics (from check_dynamics), found "
                            f"{type(dyn).__name__}")
-    n, m, nw = dyn.nx, dyn.nu, dyn.nw
+    n, m = dyn.nx, dyn.nu
     Q, R = check_spd(Q, "Q", n), check_spd(R, "R", m)
     dt = check_real(dt, "dt", positive=True)
-    substeps = check_real(substeps, "substeps", positive=True, integer=True)
+    substeps = int(check_real(substeps, "substeps", positive=True, integer=True))
+    try:  # built once per model and weights in a process (a study builds it for every (H, h))
+        import hashlib
+        key = (hashlib.sha256(dyn.F.serialize().encode()).hexdigest(), Q.tobytes(),
+               R.tobytes(), substeps)
+    except RuntimeError:  # a Function that cannot be serialised is built every time
+        key = None
+    if key is None or key not in _GN_STAGES:
+        built = _build_gauss_newton_stage(dyn, Q, R, substeps)
+        if key is None:
+            return _checked(built, dt)
+        _GN_STAGES[key] = built
+    return _checked(_GN_STAGES[key], dt)
+
+
+_GN_STAGES: dict = {}  # (model, Q, R, substeps) -> (stage, quadrature weights of h)
+
+
+def _checked(built, dt: float) -> ca.Function:
+    """The stage of ``built = (stage, weights)`` after checking its quadrature weights at dt."""
+    stage, weights = built
+    c = np.array(weights(dt), dtype=float).reshape(-1)
+    if np.any(c <= 0) or abs(c.sum() - dt) > 1e-12 * dt:
+        raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected positive stage "
+                               f"weights summing to dt = {dt:g}, found {c.tolist()}", where="rti")
+    return stage
+
+
+def _build_gauss_newton_stage(dyn: Dynamics, Q, R, substeps: int) -> tuple:
+    n, m, nw = dyn.nx, dyn.nu, dyn.nw
     sym = ca.SX
     try:
         _ = dyn.F(*([ca.SX.sym("x", n), ca.SX.sym("u", m)]
@@ -338,10 +367,7 @@ def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
         raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected the running cost "
                                "to be a constant-weighted sum of stage costs, found weights that "
                                "depend on the state", where="rti")
-    c = np.array(ca.Function("weights", [h], [weights_expr])(dt), dtype=float).reshape(-1)
-    if np.any(c <= 0) or abs(c.sum() - dt) > 1e-12 * dt:
-        raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected positive stage "
-                               f"weights summing to dt = {dt:g}, found {c.tolist()}", where="rti")
+    weights = ca.Function("weights", [h], [weights_expr])
     LQ = np.linalg.cholesky(Q)
     LR = np.linalg.cholesky(R)
     res = []
@@ -362,7 +388,7 @@ def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
     if sym is ca.SX:
         outs = ca.cse(outs)
     return ca.Function("wmr_rti_stage", [x, u, w, h], outs,
-                       ["x", "u", "w", "h"], ["xf", "A", "B", "H", "g", "q"])
+                       ["x", "u", "w", "h"], ["xf", "A", "B", "H", "g", "q"]), weights
 
 
 def _self_check(stage: ca.Function, interval: ca.Function, n, m, nw) -> None:

@@ -14,6 +14,43 @@ from wmr_symbolic.core.errors import NumericalFailure
 
 CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
+#: Time buckets of a plotted line (:func:`envelope_indices`): a figure 7 in wide at 90 dpi has
+#: 630 pixel columns, so 2000 buckets keep every column's extremes.
+PLOT_BUCKETS = 2000
+
+
+def envelope_indices(*ys, buckets: int = PLOT_BUCKETS) -> np.ndarray:
+    """Sample indices that draw the same lines as all samples, at a figure's resolution.
+
+    The first and last sample and, in each of ``buckets`` equal runs of samples, those where
+    any of ``ys`` (1-D arrays of one length) is smallest or largest, in time order (the
+    min/max envelope that a line chart rasterises; a run at 1 kHz over 30 s has 30,001 samples
+    per line, which takes Agg ~50 ms per line to draw).  Fewer than ``2 * buckets`` samples are
+    all kept.
+
+    Returns
+    -------
+    numpy.ndarray of int
+    """
+    n = len(ys[0])
+    if n <= 2 * buckets:
+        return np.arange(n)
+    size = -(-n // buckets)
+    idx = [np.array([0, n - 1])]
+    for y in ys:
+        y = np.asarray(y, dtype=float)
+        pad = np.concatenate([y, np.full(size * buckets - n, y[-1])]).reshape(buckets, size)
+        start = np.arange(buckets) * size
+        idx += [start + pad.argmin(axis=1), start + pad.argmax(axis=1)]
+    out = np.unique(np.concatenate(idx))
+    return out[out < n]
+
+
+def _line(ax, t, y, *args, **kwargs):
+    """``ax.plot`` of the :func:`envelope_indices` samples of ``(t, y)``."""
+    k = envelope_indices(y)
+    return ax.plot(t[k], y[k], *args, **kwargs)
+
 METRIC_KEYS = {
     "status": "'ok' or the failure cause (non_finite_state, singular_kappa, torque_bound)",
     "failure": "message of the failure (time, place, cause) or null",
@@ -147,10 +184,14 @@ class SimulationResult:
         L = self.config["params"]["L"]
         th = self.xp[:, 2]
         px, py = self.xp[:, 0] + L * np.cos(th), self.xp[:, 1] + L * np.sin(th)
-        ax.plot(self.ref[:, 0], self.ref[:, 1], "k--", lw=1.2, label="reference T")
-        ax.plot(px, py, "C0", lw=1.5, label=f"tracked point P (L = {L:g} m)")
+        k = envelope_indices(self.ref[:, 0], self.ref[:, 1])
+        ax.plot(self.ref[k, 0], self.ref[k, 1], "k--", lw=1.2, label="reference T")
+        k = envelope_indices(px, py)
+        ax.plot(px[k], py[k], "C0", lw=1.5, label=f"tracked point P (L = {L:g} m)")
         if L > 0:
-            ax.plot(self.xp[:, 0], self.xp[:, 1], "C1", lw=0.8, alpha=0.7, label="axle midpoint M")
+            k = envelope_indices(self.xp[:, 0], self.xp[:, 1])
+            ax.plot(self.xp[k, 0], self.xp[k, 1], "C1", lw=0.8, alpha=0.7,
+                    label="axle midpoint M")
         ax.plot(px[0], py[0], "C0o")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
@@ -179,17 +220,17 @@ class SimulationResult:
         th_ref = np.unwrap(np.arctan2(self.ref[:, 3], self.ref[:, 2]))
         eth = np.angle(np.exp(1j * (th_ref - th)))
         fig, axs = self._axes(3, f"{self.name}: position tracking errors")
-        axs[0].plot(self.t, ex, label="x_T − x_P")
-        axs[0].plot(self.t, ey, label="y_T − y_P")
+        _line(axs[0], self.t, ex, label="x_T − x_P")
+        _line(axs[0], self.t, ey, label="y_T − y_P")
         axs[0].set_ylabel("[m]")
         axs[0].legend(fontsize=8)
-        axs[1].plot(self.t, self.x[:, 0], label="e_p1")
-        axs[1].plot(self.t, self.x[:, 1], label="e_p2")
+        _line(axs[1], self.t, self.x[:, 0], label="e_p1")
+        _line(axs[1], self.t, self.x[:, 1], label="e_p2")
         axs[1].axhline(CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
         axs[1].axhline(-CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
         axs[1].set_ylabel("[m]")
         axs[1].legend(fontsize=8)
-        axs[2].plot(self.t, eth, label="θ_T − θ")
+        _line(axs[2], self.t, eth, label="θ_T − θ")
         axs[2].set_ylabel("[rad]")
         axs[2].legend(fontsize=8)
         tc = self.metrics.get("convergence_time")
@@ -207,9 +248,9 @@ class SimulationResult:
         th = self.xp[:, 2]
         beta = self.pose_rate[:, 0] * np.cos(th) + self.pose_rate[:, 1] * np.sin(th)
         fig, axs = self._axes(2, f"{self.name}: velocity errors")
-        axs[0].plot(self.t, speed_ref - beta)
+        _line(axs[0], self.t, speed_ref - beta)
         axs[0].set_ylabel("v_T − β [m/s]")
-        axs[1].plot(self.t, omega_ref - self.pose_rate[:, 2])
+        _line(axs[1], self.t, omega_ref - self.pose_rate[:, 2])
         axs[1].set_ylabel("ω_T − ω [rad/s]")
         return fig
 
@@ -219,7 +260,7 @@ class SimulationResult:
         labels = quadratic_basis(4).labels
         fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ")
         for i in range(self.W.shape[1]):
-            axs[0].plot(self.t, self.W[:, i], label=labels[i])
+            _line(axs[0], self.t, self.W[:, i], label=labels[i])
         axs[0].legend(fontsize=7, ncol=5)
         return fig
 
@@ -227,15 +268,15 @@ class SimulationResult:
         """Observer estimate d̂ against the true lumped disturbance d."""
         fig, axs = self._axes(2, f"{self.name}: disturbance estimate")
         for i in range(2):
-            axs[i].plot(self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1}")
-            axs[i].plot(self.t, self.d_hat[:, i], "C3--", lw=1.0, label=rf"$\hat d_{i + 1}$")
+            _line(axs[i], self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1}")
+            _line(axs[i], self.t, self.d_hat[:, i], "C3--", lw=1.0, label=rf"$\hat d_{i + 1}$")
             axs[i].legend(fontsize=8)
         return fig
 
     def plot_torques(self):
         fig, axs = self._axes(1, f"{self.name}: wheel torques")
-        axs[0].plot(self.t, self.tau[:, 0], label="τ_R")
-        axs[0].plot(self.t, self.tau[:, 1], label="τ_L")
+        _line(axs[0], self.t, self.tau[:, 0], label="τ_R")
+        _line(axs[0], self.t, self.tau[:, 1], label="τ_L")
         axs[0].set_ylabel("[N m]")
         axs[0].legend(fontsize=8)
         return fig

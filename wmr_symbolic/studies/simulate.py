@@ -17,7 +17,7 @@ from wmr_symbolic.core.artifacts import commented_header, inputs_hash, json_text
 from wmr_symbolic.core.artifacts import round_floats as _round
 from wmr_symbolic.core.errors import ConfigError
 from wmr_symbolic.core.tomlio import load_toml
-from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult
+from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult, envelope_indices
 from wmr_symbolic.robot.scenarios import (
     BUILTIN,
     PRESETS,
@@ -100,7 +100,8 @@ def plot_excitation(dg, *, title: str):
     import matplotlib.pyplot as plt
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
     def positive(y):  # a log axis shows the samples where the eigenvalue is > 0
-        keep = y > 0
+        keep = np.flatnonzero(y > 0)
+        keep = keep[envelope_indices(y[keep])] if keep.size else keep
         return dg.t[keep], y[keep]
 
     axs[0].semilogy(*positive(dg.trajectory_min_eig), label="along the trajectory")
