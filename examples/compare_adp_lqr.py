@@ -19,8 +19,10 @@ from wmr_symbolic.studies.compare_report import write_compare
 
 
 def main(out_dir=None) -> None:
-    # the scenario's own initial pose only, no receding-horizon NMPC, no value-function slices
-    settings = CompareSettings(extra_poses=(), slice_points=0, hjb_samples=100, gap_check=False)
+    # the scenario's own initial pose only, no receding-horizon NMPC, no value-function slices;
+    # two J* solves (T and 2T) take less in CasADi's virtual machine than compiling the interval
+    settings = CompareSettings(extra_poses=(), slice_points=0, hjb_samples=100, gap_check=False,
+                               compile_j_star=False)
     result = run_compare(scenarios=["line_nominal"], settings=settings, with_rhc=False)
     entry = result.report["scenarios"]["line_nominal"]["initial_states"][0]
     costs = entry["costs"]
