@@ -87,6 +87,7 @@ step); ``fatrop`` is rejected with ``strict_bounds``.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import os
@@ -231,7 +232,8 @@ def compile_function(f: ca.Function, *, name: str | None = None,
                      compiler=compiler)
 
 
-_LOADED: dict = {}    # library key -> Function loaded from a temporary library
+_LOADED = collections.OrderedDict()  # library key -> Function from a temporary library
+_LOADED_MAX = 64
 _COMPILED: dict = {}  # library key -> path of a library compiled into a cache folder
 
 
@@ -261,31 +263,20 @@ def _external(functions, *, stem: str, flags: tuple, cache, compiler: str) -> ca
     copies the library compiled first.  A missing compiler is an error even then."""
     if shutil.which(compiler) is None:  # the same error as a compilation would raise
         _run_compiler([compiler, "--version"], what=f"compiling {stem}.c", timeout=60.0)
-    # the same Function objects again (e.g. a memoised RTI stage): no C to generate
-    same = (tuple(id(f) for f in functions), stem, tuple(flags), compiler,
-            None if cache is None else str(cache.folder))
-    if same in _BY_OBJECT:
-        return _BY_OBJECT[same][1]
     if cache is not None:
-        ext = ca.external(functions[0].name(), _cached_library(
+        return ca.external(functions[0].name(), _cached_library(
             functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib"))
-    else:
-        ext = _temporary_external(functions, stem=stem, flags=flags, compiler=compiler)
-    _BY_OBJECT[same] = (tuple(functions), ext)  # the objects are kept: their ids stay theirs
-    return ext
-
-
-_BY_OBJECT: dict = {}
-
-
-def _temporary_external(functions, *, stem: str, flags: tuple, compiler: str) -> ca.Function:
     key = _library_key(_source(functions, stem), flags, compiler)
-    if key not in _LOADED:
+    if key in _LOADED:
+        _LOADED.move_to_end(key)
+    else:
         if key in _COMPILED and os.path.isfile(_COMPILED[key]):
             _LOADED[key] = ca.external(functions[0].name(), _COMPILED[key])
         else:
             with compiled_library(functions, name=stem, flags=flags, compiler=compiler) as lib:
                 _LOADED[key] = ca.external(functions[0].name(), lib)
+        if len(_LOADED) > _LOADED_MAX:  # a long sweep of distinct loops keeps only the latest
+            _LOADED.popitem(last=False)
     return _LOADED[key]
 
 

@@ -117,6 +117,7 @@ is returned, so the caller must check ``history[-1].success``.
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from dataclasses import dataclass, fields
 
@@ -329,6 +330,21 @@ def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
 
 
 _GN_STAGES: dict = {}  # (model, Q, R, substeps) -> (stage, quadrature weights of h)
+_COMPILED_STAGES: dict = {}  # (id of a stage kept in _GN_STAGES, cache folder) -> compiled
+
+
+def _compiled_stage(stage_h: ca.Function, build_cache) -> ca.Function:
+    """The compiled stage (:func:`~wmr_symbolic.engines.nmpc.compile_function`), once per
+    memoised stage and cache folder in a process (a study asks for it for every (H, h))."""
+    kept = any(stage_h is built[0] for built in _GN_STAGES.values())
+    key = (id(stage_h), None if build_cache is None else str(build_cache.folder))
+    if kept and key in _COMPILED_STAGES and shutil.which("cc") is not None:  # else: its error
+        if build_cache is None or (build_cache.folder / "lib").is_dir():
+            return _COMPILED_STAGES[key]
+    ext = compile_function(stage_h, name="wmr_rti_stage", flags=COMPILE_FLAGS, cache=build_cache)
+    if kept:
+        _COMPILED_STAGES[key] = ext
+    return ext
 
 
 def _checked(built, dt: float) -> ca.Function:
@@ -473,8 +489,7 @@ class RealTimeNMPC:
         stage_h = gauss_newton_stage_with_length(self.dyn, self.Q, self.R, dt=settings.dt,
                                                  substeps=settings.substeps)
         if settings.compile:  # one library per model: h is an input, N only maps it
-            stage_h = compile_function(stage_h, name="wmr_rti_stage", flags=COMPILE_FLAGS,
-                                       cache=build_cache)
+            stage_h = _compiled_stage(stage_h, build_cache)
         self.stage_function = stage_h
         self.stage = _at_length(stage_h, settings.dt)
         _self_check(self.stage, self.interval, n, m, nw)
