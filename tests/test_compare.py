@@ -192,12 +192,17 @@ def test_write_compare_from_loaded_result(small_result, tmp_path):
     small_result.save(tmp_path / "cmp")
     back = CompareResult.load(tmp_path / "cmp")
     files = write_compare(out_dir=tmp_path / "a", result=small_result, command="wmr compare")
-    assert write_compare(out_dir=tmp_path / "b", result=back, command="wmr compare") == files
+    # the loaded result, with the figures drawn by two forked processes: the same files
+    assert write_compare(out_dir=tmp_path / "b", result=back, command="wmr compare",
+                         workers=2) == files
     assert files[:3] == ["compare.md", "compare.json", "timing.json"]
     assert "line_nominal_value_slices.png" in files
     assert "circle_disturbed_value_slices.png" not in files
-    for f in ("compare.md", "compare.json", "timing.json"):
-        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    with pytest.raises(ParameterError, match="workers"):
+        write_compare(out_dir=tmp_path / "d", result=back, command="wmr compare", workers=0)
+    assert not (tmp_path / "d").exists()
     md = (tmp_path / "a" / "compare.md").read_text()
     assert "## circle_disturbed" in md and "| 7.5 (1.630) | — |" in md
     with pytest.raises(WMRTypeError, match="result: expected CompareResult"):

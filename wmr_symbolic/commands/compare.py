@@ -47,7 +47,7 @@ def run(args) -> int:
                          cache=cache)
     # the header names the command and what determines the content, not where it was written
     cmd = "wmr compare --scenarios " + " ".join(args.scenarios)
-    files = write_compare(out_dir=args.out, result=result, command=cmd)
+    files = write_compare(out_dir=args.out, result=result, command=cmd, workers=workers)
     if not args.quiet:
         if cache is not None:
             reused, computed = result.cache_counts

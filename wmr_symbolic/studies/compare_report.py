@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
 from wmr_symbolic.studies.benchmark_problem import lqr_design
@@ -203,7 +204,26 @@ def _plot_hjb_residual(plt, path, *, hjb: dict) -> None:
 # ---------------------------------------------------------------------------------------------
 # the files
 # ---------------------------------------------------------------------------------------------
-def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
+def _render_one(fn, path, kwargs) -> None:
+    fn(_pyplot(), path, **kwargs)
+
+
+def _render(jobs, workers: int) -> None:
+    """Draw the figures ``jobs = [(plot function, path, kwargs)]``, in forked processes if
+    ``workers > 1`` (each figure is independent; the files are the same either way)."""
+    if workers <= 1 or len(jobs) <= 1:
+        for fn, path, kwargs in jobs:
+            _render_one(fn, path, kwargs)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
+                             mp_context=mp.get_context("fork")) as pool:
+        for f in [pool.submit(_render_one, fn, path, kwargs) for fn, path, kwargs in jobs]:
+            f.result()   # re-raises a failure of a worker
+
+
+def write_compare(*, out_dir, result: CompareResult, command: str, workers: int = 1) -> list[str]:
     """Write ``compare.md``, ``compare.json``, ``timing.json`` and the plots (all-or-nothing).
 
     Parameters
@@ -214,6 +234,8 @@ def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
         From :func:`wmr_symbolic.studies.compare.run_compare` (or :meth:`CompareResult.load`).
     command : str
         Command line for the header.
+    workers : int
+        Processes that draw the figures (16 for the six scenarios, ~0.3 s each; forked, POSIX).
 
     Returns
     -------
@@ -231,28 +253,30 @@ def write_compare(*, out_dir, result: CompareResult, command: str) -> list[str]:
         round_floats,
         staged_output,
     )
-    plt = _pyplot()
+    workers = int(check_real(workers, "workers", positive=True, integer=True))
     report, arrays = result.report, result.arrays
     digest = inputs_hash({"settings": report["settings"], "scenarios": list(report["scenarios"])})
     md = _intro_markdown(commented_header(command, digest, "md"))
-    files = []
+    files, jobs = [], []
     with staged_output(out_dir) as st:
         for name, rep in report["scenarios"].items():
             md += _scenario_markdown(name, rep)
-            _plot_costs(plt, st.path(f"{name}_costs.png"), name=name,
-                        own=rep["initial_states"][0])
+            jobs.append((_plot_costs, st.path(f"{name}_costs.png"),
+                         {"name": name, "own": rep["initial_states"][0]}))
             files.append(f"{name}_costs.png")
             if arrays[name]["slices"]:
-                _plot_value_slices(plt, st.path(f"{name}_value_slices.png"),
-                                   slices=arrays[name]["slices"])
+                jobs.append((_plot_value_slices, st.path(f"{name}_value_slices.png"),
+                             {"slices": arrays[name]["slices"]}))
                 files.append(f"{name}_value_slices.png")
-            _plot_hjb_residual(plt, st.path(f"{name}_hjb_residual.png"), hjb=arrays[name]["hjb"])
+            jobs.append((_plot_hjb_residual, st.path(f"{name}_hjb_residual.png"),
+                         {"hjb": arrays[name]["hjb"]}))
             files.append(f"{name}_hjb_residual.png")
             if "horizon_study" in rep:
-                _plot_horizon_study(plt, st.path(f"{name}_horizon_study.png"),
-                                    study=rep["horizon_study"])
+                jobs.append((_plot_horizon_study, st.path(f"{name}_horizon_study.png"),
+                             {"study": rep["horizon_study"]}))
                 files.append(f"{name}_horizon_study.png")
             md.append("\n" + " ".join(f"![{f}]({f})" for f in files if f.startswith(name)) + "\n")
+        _render(jobs, workers)
         st.write_text("compare.md", "\n".join(md) + "\n")
         clean, timing = split_timing(report)
         st.write_text("compare.json", json_text(round_floats(clean)))
