@@ -211,16 +211,8 @@ def _render_one(fn, path, kwargs) -> None:
 def _render(jobs, workers: int) -> None:
     """Draw the figures ``jobs = [(plot function, path, kwargs)]``, in forked processes if
     ``workers > 1`` (each figure is independent; the files are the same either way)."""
-    if workers <= 1 or len(jobs) <= 1:
-        for fn, path, kwargs in jobs:
-            _render_one(fn, path, kwargs)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)),
-                             mp_context=mp.get_context("fork")) as pool:
-        for f in [pool.submit(_render_one, fn, path, kwargs) for fn, path, kwargs in jobs]:
-            f.result()   # re-raises a failure of a worker
+    from wmr_symbolic.core.parallel import in_forked_processes
+    in_forked_processes([(_render_one, job, {}, str(job[1])) for job in jobs], workers=workers)
 
 
 def write_compare(*, out_dir, result: CompareResult, command: str, workers: int = 1) -> list[str]:

@@ -248,31 +248,13 @@ def run_configs(cfgs, *, jit: bool = True, workers: int = 1, progress=None) -> l
 
 
 def _in_parallel(calls, *, workers: int, progress=None) -> list:
-    """``[fn(*args, **kwargs) for fn, args, kwargs, label in calls]``, in forked processes if
-    ``workers > 1`` (the model is derived first and inherited); ``progress(label)`` after each,
-    in the order given."""
-    calls = list(calls)
-    if workers <= 1 or len(calls) <= 1:
-        out = []
-        for fn, args, kwargs, label in calls:
-            out.append(fn(*args, **kwargs))
-            if progress:
-                progress(label)
-        return out
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
+    """:func:`~wmr_symbolic.core.parallel.in_forked_processes` after deriving the model, which
+    the forked workers then inherit instead of each deriving it."""
+    from wmr_symbolic.core.parallel import in_forked_processes
     from wmr_symbolic.robot.model import build_model
-    build_model()   # derived once here, inherited by the forked workers
-    with ProcessPoolExecutor(max_workers=min(workers, len(calls)),
-                             mp_context=mp.get_context("fork")) as pool:
-        futures = [pool.submit(fn, *args, **kwargs) for fn, args, kwargs, _ in calls]
-        out = []
-        for (_, _, _, label), f in zip(calls, futures):
-            out.append(f.result())
-            if progress:
-                progress(label)
-    return out
+    if workers > 1:
+        build_model()
+    return in_forked_processes(calls, workers=workers, progress=progress)
 
 
 def _run_and_write(cfg: ScenarioConfig, *, root, prefix: str, command: str, jit: bool,
