@@ -107,7 +107,12 @@ from wmr_symbolic.core.errors import (
     WMRInputError,
     WMRTypeError,
 )
-from wmr_symbolic.engines.lqr import Dynamics, check_dynamics, dynamics_function
+from wmr_symbolic.engines.lqr import (
+    Dynamics,
+    _eval_dyn,
+    check_dynamics,
+    dynamics_function,
+)
 
 __all__ = ["AVAILABLE_SOLVERS", "NMPCSettings", "OptimalControlResult", "MultipleShootingOCP",
            "StepRecord", "rk4_quadrature", "solve_open_loop", "ConvergedCostResult",
@@ -575,22 +580,24 @@ def _as_weights(Q, R, P_terminal, nx, nu):
     return 0.5 * (Q + Q.T), 0.5 * (R + R.T), 0.5 * (P + P.T)
 
 
+def _symbol_type(dyn: Dynamics):
+    """``casadi.SX`` if ``F`` can be called with SX symbols, else ``casadi.MX`` (MX-only
+    dynamics, e.g. a LAPACK solve)."""
+    try:
+        _eval_dyn(dyn, ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu), ca.SX.sym("w", dyn.nw))
+    except RuntimeError:
+        return ca.MX
+    return ca.SX
+
+
 def _interval_function(dyn: Dynamics, Q, R, dt, substeps) -> ca.Function:
     """``Phi(x, u, w) -> (xf, q)``: RK4 over one interval with the running-cost quadrature."""
-    sym = ca.SX
+    sym = _symbol_type(dyn)
     x, u, w = sym.sym("x", dyn.nx), sym.sym("u", dyn.nu), sym.sym("w", dyn.nw)
 
     def rhs(xx):
-        args = [xx, u] + ([w] if dyn.has_w else [])
-        out = dyn.F(*args)
-        out = out[0] if isinstance(out, (tuple, list)) else out
-        return out, ca.bilin(ca.DM(Q), xx, xx) + ca.bilin(ca.DM(R), u, u)
+        return _eval_dyn(dyn, xx, u, w), ca.bilin(ca.DM(Q), xx, xx) + ca.bilin(ca.DM(R), u, u)
 
-    try:
-        rhs(x)
-    except RuntimeError:  # MX-only dynamics
-        sym = ca.MX
-        x, u, w = sym.sym("x", dyn.nx), sym.sym("u", dyn.nu), sym.sym("w", dyn.nw)
     xf, q = rk4_quadrature(rhs, x, dt=dt, substeps=substeps)
     return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])
 
@@ -609,22 +616,17 @@ def interval_with_length(dyn: Dynamics, Q, R, substeps) -> ca.Function:
     interval is ~90,000 straight-line operations, whose register allocation takes gcc -O1 over
     half a minute).
     """
-    x, u, w = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu), ca.SX.sym("w", dyn.nw)
-    Qd, Rd = ca.DM(Q), ca.DM(R)
-    try:
-        out = dyn.F(*([x, u] + ([w] if dyn.has_w else [])))
-    except RuntimeError:  # MX-only dynamics: an MX stage
-        x, u, w = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
-        out = dyn.F(*([x, u] + ([w] if dyn.has_w else [])))
-    xdot = out[0] if isinstance(out, (tuple, list)) else out
-    stage = ca.Function("stage", [x, u, w], [xdot, ca.bilin(Qd, x, x) + ca.bilin(Rd, u, u)],
+    sym = _symbol_type(dyn)  # MX-only dynamics give an MX stage
+    x, u, w = sym.sym("x", dyn.nx), sym.sym("u", dyn.nu), sym.sym("w", dyn.nw)
+    stage = ca.Function("stage", [x, u, w],
+                        [_eval_dyn(dyn, x, u, w),
+                         ca.bilin(ca.DM(Q), x, x) + ca.bilin(ca.DM(R), u, u)],
                         ["x", "u", "w"], ["xdot", "l"])
     X, U, W = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
     h = ca.MX.sym("h")
     xf, q = rk4_quadrature(lambda xx: stage(xx, U, W), X, dt=h, substeps=substeps)
     return ca.Function("wmr_ms_interval", [X, U, W, h], [xf, q], ["x", "u", "w", "h"],
                        ["xf", "q"])
-
 
 
 def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, cache=None,

@@ -130,7 +130,7 @@ from wmr_symbolic.core.errors import (
     ParameterError,
     WMRTypeError,
 )
-from wmr_symbolic.engines.lqr import Dynamics, check_dynamics
+from wmr_symbolic.engines.lqr import Dynamics, _eval_dyn, check_dynamics
 from wmr_symbolic.engines.nmpc import (
     NMPCSettings,
     StepRecord,
@@ -138,6 +138,7 @@ from wmr_symbolic.engines.nmpc import (
     _check_bound_lengths,
     _check_w_traj,
     _interval_function,
+    _symbol_type,
     _validate_bounds,
     compile_function,
     decision_bounds,
@@ -359,19 +360,12 @@ def _checked(built, dt: float) -> ca.Function:
 
 def _build_gauss_newton_stage(dyn: Dynamics, Q, R, substeps: int) -> tuple:
     n, m, nw = dyn.nx, dyn.nu, dyn.nw
-    sym = ca.SX
-    try:
-        _ = dyn.F(*([ca.SX.sym("x", n), ca.SX.sym("u", m)]
-                    + ([ca.SX.sym("w", nw)] if dyn.has_w else [])))
-    except RuntimeError:  # MX-only dynamics
-        sym = ca.MX
+    sym = _symbol_type(dyn)
     x, u, w, h = sym.sym("x", n), sym.sym("u", m), sym.sym("w", nw), sym.sym("h")
     stage_states, stage_costs = [], []
 
     def rhs(xx):  # record what rk4_quadrature evaluates the running cost at, and how it weighs it
-        args = [xx, u] + ([w] if dyn.has_w else [])
-        out = dyn.F(*args)
-        out = out[0] if isinstance(out, (tuple, list)) else out
+        out = _eval_dyn(dyn, xx, u, w)
         stage_states.append(xx)
         stage_costs.append(sym.sym(f"l{len(stage_costs)}"))
         return out, stage_costs[-1]
@@ -494,9 +488,9 @@ class RealTimeNMPC:
         self.stage = _at_length(stage_h, settings.dt)
         _self_check(self.stage, self.interval, n, m, nw)
         self._lb_abs, self._ub_abs = decision_bounds(self.settings, nx=self.dyn.nx, nu=self.dyn.nu)
-        lin = self._linearization_function()
-        self.linearization = lin
-        self.qp = self._qp_solver(lin.sparsity_out("h"), lin.sparsity_out("a"))
+        self.linearization = self._linearization_function()
+        self.qp = self._qp_solver(self.linearization.sparsity_out("h"),
+                                  self.linearization.sparsity_out("a"))
         self._small_functions()
         self._w = ca.DM.zeros(N * nw, 1)
         self._zdm = ca.DM.zeros(self.nz, 1)       # the iterate zbar (linearisation point)

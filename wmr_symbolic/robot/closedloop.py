@@ -47,6 +47,20 @@ class StepFunctions:
     signals: ca.Function    # t -> (ref, slip_rate, slip_acc, tau_d)
 
 
+def _rk4_step(rhs: ca.Function, sym) -> ca.Function:
+    """``closed_loop_step(z, t, dt) -> (z_next, monitor)``: one RK4 step of ``rhs(z, t)``,
+    flattened into one SX graph (``sym = casadi.SX``) or as four calls to ``rhs`` (``casadi.MX``);
+    ``monitor`` is taken at the start of the step."""
+    z, t, dt = sym.sym("z", NZ), sym.sym("t"), sym.sym("dt")
+    k1, mon0 = rhs(z, t)
+    k2, _ = rhs(z + dt / 2 * k1, t + dt / 2)
+    k3, _ = rhs(z + dt / 2 * k2, t + dt / 2)
+    k4, _ = rhs(z + dt * k3, t + dt)
+    return ca.Function("closed_loop_step", [z, t, dt], [z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
+                                                         mon0],
+                       ["z", "t", "dt"], ["z_next", "monitor"])
+
+
 class WMRClosedLoop:
     """Closed loop of one scenario.
 
@@ -157,29 +171,15 @@ class WMRClosedLoop:
         z = ca.SX.sym("z", NZ)
         z_dot, mon = self.rhs_signals(z, t, ref, sr, sa, td)
         rhs = ca.Function("closed_loop_rhs", [z, t], [z_dot, mon], ["z", "t"], ["z_dot", "monitor"])
-        dt = ca.SX.sym("dt")
-        k1, mon0 = rhs(z, t)
-        k2, _ = rhs(z + dt / 2 * k1, t + dt / 2)
-        k3, _ = rhs(z + dt / 2 * k2, t + dt / 2)
-        k4, _ = rhs(z + dt * k3, t + dt)
-        z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        step = ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0], ["z", "t", "dt"],
-                           ["z_next", "monitor"])
         if self.jit:
-            # the same RK4 step as an MX graph of four calls to the SX right-hand side: its C
-            # holds the right-hand side once, so gcc -O1 compiles it in a fraction of the time
-            # of the flattened step (bit for bit the same results)
+            # the RK4 step as an MX graph of four calls to the SX right-hand side: its C holds
+            # the right-hand side once, so gcc -O1 compiles it in a fraction of the time of the
+            # flattened step (bit for bit the same results)
             from wmr_symbolic.engines.nmpc import compile_function
-            Z, T, DT = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
-            k1, mon0 = rhs(Z, T)
-            k2, _ = rhs(Z + DT / 2 * k1, T + DT / 2)
-            k3, _ = rhs(Z + DT / 2 * k2, T + DT / 2)
-            k4, _ = rhs(Z + DT * k3, T + DT)
-            step_mx = ca.Function("closed_loop_step", [Z, T, DT],
-                                  [Z + DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4), mon0],
-                                  ["z", "t", "dt"], ["z_next", "monitor"])
-            step = compile_function(step_mx, name="wmr_closed_loop_step", flags=COMPILE_FLAGS,
-                                    cache=self.build_cache)
+            step = compile_function(_rk4_step(rhs, ca.MX), name="wmr_closed_loop_step",
+                                    flags=COMPILE_FLAGS, cache=self.build_cache)
+        else:
+            step = _rk4_step(rhs, ca.SX)
         return StepFunctions(rhs=rhs, step=step, signals=signals)
 
     def with_initial_state(self, *, pose0=None, W0=None) -> "WMRClosedLoop":
