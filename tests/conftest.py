@@ -29,6 +29,32 @@ def rng():
     return np.random.default_rng(20261213)
 
 
+def pytest_configure(config):
+    """One build cache for the session (``WMR_BUILD_CACHE``, see wmr_symbolic.core.cache): the
+    test processes, the CLI subprocesses and the Dask workers compile each library and derive
+    the model once.  Set in the controlling process, before pytest-xdist starts its workers,
+    and removed at the end; a cache the caller already set is used as it is."""
+    import os
+    import tempfile
+
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV
+    if hasattr(config, "workerinput") or os.environ.get(BUILD_CACHE_ENV):
+        return
+    config._wmr_build_cache = tempfile.mkdtemp(prefix="wmr-test-build-")
+    os.environ[BUILD_CACHE_ENV] = config._wmr_build_cache
+
+
+def pytest_unconfigure(config):
+    import os
+    import shutil
+
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV
+    folder = getattr(config, "_wmr_build_cache", None)
+    if folder is not None:
+        os.environ.pop(BUILD_CACHE_ENV, None)
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def pytest_collection_modifyitems(config, items):
     """Run the long tests (marked ``slow``: the staleness tests that regenerate the committed
     reports) first, so that with pytest-xdist they run side by side instead of last."""

@@ -157,7 +157,8 @@ def test_model_round_trips_through_the_cache_entry(model, rng):
         f1 = ca.Function("b", [back.sym[s] for s in syms], [back.expr[k]])
         args = [rng.uniform(0.5, 1.5, f0.sparsity_in(i).shape) for i in range(f0.n_in())]
         assert np.array_equal(np.array(f0(*args)), np.array(f1(*args))), k
-    assert back.derivation is None
+    assert not back.has_derivation                  # derived on first access, as built
+    assert back.derivation.M == model.derivation.M and back.has_derivation
 
 
 def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path):
@@ -207,3 +208,86 @@ def test_parallel_compare_runs_a_twin_after_its_nominal_and_shares_its_results(
         assert twin["found"]["by"] == f"{problem}_nominal"
         assert twin["started"] >= twin["found"]["finished"]
     assert bool(list(tmp_path.glob("c/J_star/*.json"))) == with_cache
+
+
+# ------------------------------------------------------------------ WMR_BUILD_CACHE
+def test_build_cache_variable_unset_empty_folder_or_file(tmp_path, monkeypatch):
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, build_cache_from_environment
+    monkeypatch.delenv(BUILD_CACHE_ENV, raising=False)
+    assert build_cache_from_environment() is None
+    monkeypatch.setenv(BUILD_CACHE_ENV, "")
+    assert build_cache_from_environment() is None
+    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "b"))
+    assert build_cache_from_environment().folder == tmp_path / "b"
+    (tmp_path / "f").write_text("")
+    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "f"))
+    with pytest.raises(CacheError, match="WMR_BUILD_CACHE: expected a folder, found the file"):
+        build_cache_from_environment()
+
+
+_COMPILE_ONE = """
+import sys, casadi as ca
+from wmr_symbolic.engines.nmpc import compile_function
+x = ca.SX.sym("x")
+f = ca.Function("wmr_test_lock", [x], [ca.sin(x) * 3.0], ["x"], ["y"])
+g = compile_function(f, flags=("-O0",), compiler=sys.argv[1])
+print(float(g(0.5)))
+"""
+
+
+def test_build_cache_variable_shares_one_compilation_between_processes(tmp_path):
+    """Two processes that ask at once for the same library: one compiles, the other waits for
+    it and loads it (the lock); a third process later only loads it."""
+    import os
+    import subprocess
+    import sys
+    log = tmp_path / "compiles.log"
+    cc = tmp_path / "cc_logged"
+    cc.write_text('#!/bin/sh\ncase "$1" in --version) exec cc --version;; esac\n'
+                  f'echo compile >> "{log}"\nsleep 1\nexec cc "$@"\n')
+    cc.chmod(0o755)
+    env = {**os.environ, "WMR_BUILD_CACHE": str(tmp_path / "build")}
+    script = tmp_path / "one.py"
+    script.write_text(_COMPILE_ONE)
+    procs = [subprocess.Popen([sys.executable, str(script), str(cc)], env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-1000:] for o in outs]
+    assert {o[0].strip() for o in outs} == {repr(float(3.0 * np.sin(0.5)))}
+    assert log.read_text().count("compile") == 1
+    assert len(list((tmp_path / "build" / "lib").glob("wmr_test_lock_*.so"))) == 1
+    third = subprocess.run([sys.executable, str(script), str(cc)], env=env, text=True,
+                           capture_output=True, timeout=300)
+    assert third.returncode == 0, third.stderr[-1000:]
+    assert log.read_text().count("compile") == 1
+    # without the variable the same process compiles again (the library is not found)
+    env.pop("WMR_BUILD_CACHE")
+    fourth = subprocess.run([sys.executable, str(script), str(cc)], env=env, text=True,
+                            capture_output=True, timeout=300)
+    assert fourth.returncode == 0, fourth.stderr[-1000:]
+    assert log.read_text().count("compile") == 2
+
+
+def test_rewritten_graph_is_stored_and_reused_with_the_same_c(tmp_path):
+    import casadi as ca
+
+    from wmr_symbolic.engines import codegen
+    from wmr_symbolic.studies.c_export import rewritten
+
+    def c_text(f):
+        gen = ca.CodeGenerator("x.c", {"with_header": False})
+        gen.add(f)
+        return gen.dump()
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("toy", [x], [0.15 * x[0] + 0.5 * x[0] + 0.25 * x[1] * x[0]], ["x"], ["y"])
+    cache = ResultCache(tmp_path / "c")
+    first = rewritten(f, cache=cache)
+    assert (cache.hits, cache.misses) == (0, 1)
+    again = rewritten(f, cache=cache)
+    assert (cache.hits, cache.misses) == (1, 1)
+    assert c_text(again) == c_text(first) == c_text(codegen.fewer_operations(f))
+    assert first.n_instructions() < f.n_instructions()            # the rewrite did something
+    g = ca.Function("toy", [x], [0.15 * x[0] + 0.5 * x[1]], ["x"], ["y"])
+    rewritten(g, cache=cache)
+    assert cache.misses == 2                                         # another graph misses

@@ -70,7 +70,12 @@ def test_riccati_residual_random(seed, n, m):
     if not is_stabilizable(A, B):  # probability ~0 for Gaussian matrices
         return
     res = lqr(A, B, Q, R)
-    assert res.riccati_residual_relative < RICCATI_RTOL
+    # a backward-stable solve leaves a residual ~ eps x the conditioning of P, and random
+    # systems can be nearly unstabilizable (seed 840, n = 4, m = 1: cond(P) = 4.3e6, relative
+    # residual 8.1e-10, above the fixed 1e-10 of the well-conditioned cases); over 7,700
+    # samples the ratio residual / (eps cond(P)) stayed below 460, hence 1e3
+    rtol = 1e3 * np.finfo(float).eps * max(1.0, np.linalg.cond(res.P))
+    assert res.riccati_residual_relative < rtol
     assert np.all(res.closed_loop_eigenvalues.real < 0)
     np.testing.assert_allclose(res.P, res.P.T, atol=1e-12 * np.abs(res.P).max())
     assert np.linalg.eigvalsh(res.P).min() > 0

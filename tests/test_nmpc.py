@@ -446,7 +446,8 @@ def test_ocp_with_the_compiled_interval_gives_the_same_solution():
     F = unicycle_error_model()
     base = NMPCSettings(horizon=3.0, intervals=30, substeps=2, expand=False, tol=1e-10)
     x0, w = np.array([0.4, -0.3, 0.5]), np.array([0.5, 0.2])
-    Q, R = np.eye(3), 0.1 * np.eye(2)
+    # the weights of the test above: with $WMR_BUILD_CACHE both use one compiled library
+    Q, R = np.diag([1.0, 2.0, 0.5]), np.diag([0.1, 0.2])
     ref = solve_open_loop(F=F, x0=x0, w=w, Q=Q, R=R, settings=base)
     sol = solve_open_loop(F=F, x0=x0, w=w, Q=Q, R=R,
                           settings=dataclasses.replace(base, compile_interval=True))

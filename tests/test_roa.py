@@ -24,6 +24,9 @@ from wmr_symbolic.studies.robustness import (
     run_closed_loop_batch,
 )
 
+#: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("roa")
+
 ROOT = Path(__file__).resolve().parents[1]
 #: 4 x 3 map points per controller, 16 Monte Carlo samples, short horizons: a few seconds.
 TINY = roa.ROASettings(n_heading=4, n_lateral=3, t_final=2.0, mc_samples=16, mc_t_final=2.0,

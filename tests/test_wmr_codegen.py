@@ -25,6 +25,9 @@ from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 from wmr_symbolic.engines import codegen, cverify
 from wmr_symbolic.studies import c_export, c_folder
 
+#: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
+pytestmark = pytest.mark.xdist_group("codegen")
+
 REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
 # files `wmr codegen` writes (build products in generated/example are git-ignored)
@@ -48,7 +51,7 @@ def functions(loop):
 def regenerated(tmp_path_factory, loop):
     """``wmr codegen --out TMP`` through the CLI (the closed loop is rebuilt by the command)."""
     out = tmp_path_factory.mktemp("regen") / "generated"
-    assert cli_main(["codegen", "--quiet", "--out", str(out)]) == 0
+    assert cli_main(["codegen", "--quiet", "--no-cache", "--out", str(out)]) == 0
     return out
 
 
@@ -242,9 +245,15 @@ def test_closed_loop_step_equals_python_step_with_signals_at_stage_times(loop, f
     assert worst <= 1e-13
 
 
-def test_pure_c_closed_loop_matches_python_simulation(loop, regenerated, tmp_path):
-    exe = c_folder.build_example(generated_dir=regenerated, out_dir=tmp_path)
-    C = c_folder.run_example(exe, out_csv=tmp_path / "trajectory.csv")
+@pytest.fixture(scope="module")
+def example_exe(tmp_path_factory, regenerated):
+    """``example/main.c`` + ``wmr.c`` built once (``c_folder.build_example``, -O2, strict)."""
+    return c_folder.build_example(generated_dir=regenerated,
+                                  out_dir=tmp_path_factory.mktemp("example"))
+
+
+def test_pure_c_closed_loop_matches_python_simulation(loop, example_exe, tmp_path):
+    C = c_folder.run_example(example_exe, out_csv=tmp_path / "trajectory.csv")
     res = loop.simulate()
     assert res.status == "ok"
     assert C.shape == (loop.config.steps + 1, 1 + 18)
@@ -255,9 +264,9 @@ def test_pure_c_closed_loop_matches_python_simulation(loop, regenerated, tmp_pat
     assert np.abs(C[:, 18] - res.J).max() <= 1e-9
 
 
-def test_example_writes_csv_to_stdout(regenerated, tmp_path):
+def test_example_writes_csv_to_stdout(example_exe):
     import subprocess
-    exe = c_folder.build_example(generated_dir=regenerated, out_dir=tmp_path)
+    exe = example_exe
     r = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0
     lines = r.stdout.splitlines()

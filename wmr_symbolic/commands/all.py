@@ -21,12 +21,16 @@ STEPS = (
     ("roa", "roa", ["--out", "reports/roa"]),
 )
 
+#: the subcommands that get ``wmr all``'s ``--cache DIR`` / ``--no-cache``
+CACHED = ("compare", "codegen")
+
 
 def add_arguments(parser):
     from wmr_symbolic.core.cache import add_cache_arguments
     parser.add_argument("--reports", metavar="DIR", default="reports",
                         help="folder of the closed-loop reports (default reports)")
-    add_cache_arguments(parser, what="the derived model, the compiled closed loops and the "
+    add_cache_arguments(parser, what="the derived model, the compiled closed loops, the "
+                                     "rewritten controller graphs of wmr codegen and the "
                                      "results of wmr compare that do not depend on the "
                                      "controllers' gains")
 
@@ -55,7 +59,7 @@ def run(args) -> int:
         if command is None:
             write_simulation_reports(out_dir=args.reports, quiet=args.quiet, build_cache=cache)
         else:
-            mod, sub = _sub_args(command, argv + (cache_args if command == "compare" else []),
+            mod, sub = _sub_args(command, argv + (cache_args if command in CACHED else []),
                                  args.quiet)
             rc = mod.run(sub)
             if rc:

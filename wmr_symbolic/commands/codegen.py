@@ -1,4 +1,4 @@
-"""``wmr codegen [--out DIR]``."""
+"""``wmr codegen [--out DIR] [--cache DIR | --no-cache]``."""
 
 from __future__ import annotations
 
@@ -9,20 +9,24 @@ HELP = ("generate verified C99 code of the controller, observer, plant and close
 
 
 def add_arguments(parser):
+    from wmr_symbolic.core.cache import add_cache_arguments
     parser.add_argument("--out", metavar="DIR", default="generated",
                         help="output folder (default: generated)")
+    add_cache_arguments(parser, what="the rewritten controller graphs")
 
 
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
+    from wmr_symbolic.core.cache import cache_from_arguments
     from wmr_symbolic.studies.c_folder import write_codegen
     probe_writable(args.out)
+    cache = cache_from_arguments(args)
 
     def say(msg):
         if not args.quiet:
             sys.stderr.write(f"wmr codegen: {msg}\n")
 
-    manifest = write_codegen(out_dir=args.out, progress=say)
+    manifest = write_codegen(out_dir=args.out, progress=say, cache=cache)
     files = sorted(manifest["files"].values())
     say(f"wrote {', '.join(files)} to {args.out}")
     return 0

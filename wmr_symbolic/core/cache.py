@@ -15,8 +15,16 @@ reused value is the stored one bit for bit (floats round-trip exactly through JS
 that reuses an entry writes the same reports as a run that computes it.
 
 The cache is explicit: a :class:`ResultCache` is passed to the functions that use it (the CLI
-creates one for ``--cache DIR``, default ``.wmr_cache``); there is no global cache.  Delete the
-folder to empty it.
+creates one for ``--cache DIR``, default ``.wmr_cache``); there is no global cache of results.
+Delete the folder to empty it.
+
+Build products are the one exception (:data:`BUILD_CACHE_ENV`): when the environment variable
+``WMR_BUILD_CACHE`` names a folder, the compiled libraries and the derived model that a function
+would otherwise build in a temporary folder are kept there and shared by every process that has
+the variable, like ``ccache``'s ``CCACHE_DIR``.  Both are content-addressed (a library by the
+SHA-256 of its C, flags and compiler; the model by the source that derives it), so a result
+never depends on whether the variable is set; the test suite sets it for its session so that
+its processes compile each library once.
 """
 
 from __future__ import annotations
@@ -30,10 +38,15 @@ from pathlib import Path
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
 __all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
-           "add_cache_arguments", "cache_from_arguments"]
+           "BUILD_CACHE_ENV", "build_cache_from_environment", "add_cache_arguments",
+           "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
 DEFAULT_CACHE_DIR = ".wmr_cache"
+
+#: Environment variable naming a folder for build products (compiled libraries, the derived
+#: model) shared by processes; used only where no :class:`ResultCache` is passed.
+BUILD_CACHE_ENV = "WMR_BUILD_CACHE"
 
 #: Version of the entry layout; part of every key.
 SCHEMA = 1
@@ -49,6 +62,23 @@ def check_cache(value, name: str):
     if value is not None and not isinstance(value, ResultCache):
         raise WMRTypeError(f"{name}: expected a ResultCache or None, found {type(value).__name__}")
     return value
+
+
+def build_cache_from_environment():
+    """The :class:`ResultCache` of the folder named by ``$WMR_BUILD_CACHE``, or None when the
+    variable is unset or empty.
+
+    Raises
+    ------
+    CacheError
+        The variable names a file, not a folder.
+    """
+    folder = os.environ.get(BUILD_CACHE_ENV, "")
+    if not folder:
+        return None
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise CacheError(f"{BUILD_CACHE_ENV}: expected a folder, found the file {folder!r}")
+    return ResultCache(folder)
 
 
 def source_hash(*modules) -> str:

@@ -261,16 +261,24 @@ def _library_key(src: str, flags, compiler: str) -> str:
 def _external(functions, *, stem: str, flags: tuple, cache, compiler: str) -> ca.Function:
     """``casadi.external`` of ``functions[0]`` from a compiled library of ``functions``.
 
-    With a ``cache`` the library is kept in ``<cache folder>/lib`` (:func:`_cached_library`);
-    without one it is compiled in a temporary folder.  Either way one process compiles the same
-    C once: libraries are remembered by :func:`_library_key`, so building the same function
-    again (another horizon of an RTI, the same closed loop for another cache folder) loads or
-    copies the library compiled first.  A missing compiler is an error even then."""
+    With a ``cache`` the library is kept in ``<cache folder>/lib``; without one, in the folder
+    of ``$WMR_BUILD_CACHE`` (:func:`wmr_symbolic.core.cache.build_cache_from_environment`) if
+    that is set, else it is compiled in a temporary folder (:func:`_cached_library`).  With
+    both a ``cache`` and ``$WMR_BUILD_CACHE``, the library is compiled once into the latter and
+    copied into the former.  Either way one process compiles the same C once: libraries are
+    remembered by :func:`_library_key`, so building the same function again (another horizon
+    of an RTI, the same closed loop for another cache folder) loads or copies the library
+    compiled first.  A missing compiler is an error even then."""
     if shutil.which(compiler) is None:  # the same error as a compilation would raise
         _run_compiler([compiler, "--version"], what=f"compiling {stem}.c", timeout=60.0)
+    from wmr_symbolic.core.cache import build_cache_from_environment
+    shared = build_cache_from_environment()
+    if cache is None:
+        cache, shared = shared, None
     if cache is not None:
         return ca.external(functions[0].name(), _cached_library(
-            functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib"))
+            functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib",
+            shared=None if shared is None else shared.folder / "lib"))
     key = _library_key(_source(functions, stem), flags, compiler)
     if key in _LOADED:
         _LOADED.move_to_end(key)
@@ -296,31 +304,52 @@ def _compiler_version(compiler: str) -> str:
 _COMPILER_VERSIONS: dict = {}
 
 
-def _cached_library(functions, *, stem: str, flags: tuple, compiler: str, folder) -> str:
+def _cached_library(functions, *, stem: str, flags: tuple, compiler: str, folder,
+                    shared=None) -> str:
     """Path of the library of ``functions`` in ``folder``, compiled first if it is not there yet
-    (or copied, if this process compiled the same library into another folder).
+    (or copied, if this process compiled the same library into another folder, or if it is in
+    the folder ``shared``, where it is compiled first when missing there too).
 
     The library is compiled in a private folder beside it and renamed into place, so that a
-    parallel process never loads a partial file."""
-    from pathlib import Path
+    parallel process never loads a partial file.  Where the platform has ``fcntl``, a lock file
+    beside it makes a second process that asks for the same library wait for the first one's
+    compilation instead of repeating it (without the lock both compile the same bytes)."""
     src = _source(functions, stem)
-    key = _library_key(src, flags, compiler)
+    return _library_in(folder, src=src, key=_library_key(src, flags, compiler), stem=stem,
+                       flags=flags, compiler=compiler, shared=shared)
+
+
+def _library_in(folder, *, src: str, key: str, stem: str, flags: tuple, compiler: str,
+                shared=None) -> str:
+    from pathlib import Path
     folder = Path(folder)
     lib = folder / f"{stem}_{key[:40]}.so"
     if lib.is_file():
         _COMPILED.setdefault(key, str(lib))
         return str(lib)
+    if shared is not None and Path(shared).resolve() != folder.resolve():
+        _COMPILED[key] = _library_in(shared, src=src, key=key, stem=stem, flags=flags,
+                                     compiler=compiler)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=f".{stem}_", dir=folder)
+        lock = _exclusive_lock(folder / f".{lib.stem}.lock")
     except OSError as exc:
         from wmr_symbolic.core.cache import CacheError
         raise CacheError(f"cache folder {str(folder)!r}: cannot write a library "
                          f"({exc.strerror or exc})") from None
+    with lock:
+        if not lib.is_file():  # not compiled by another process meanwhile
+            _compile_into(lib, src, key, stem=stem, flags=flags, compiler=compiler)
+    _COMPILED[key] = str(lib)
+    return str(lib)
+
+
+def _compile_into(lib, src: str, key: str, *, stem: str, flags: tuple, compiler: str) -> None:
+    tmp = tempfile.mkdtemp(prefix=f".{stem}_", dir=lib.parent)
     try:
         out = os.path.join(tmp, f"{stem}.so")
         earlier = _COMPILED.get(key)
-        if earlier is not None and os.path.isfile(earlier):  # compiled by this process before
+        if earlier is not None and os.path.isfile(earlier):  # compiled before, or shared
             shutil.copyfile(earlier, out)
         else:
             c_file = os.path.join(tmp, f"{stem}.c")
@@ -330,8 +359,23 @@ def _cached_library(functions, *, stem: str, flags: tuple, compiler: str, folder
         os.replace(out, lib)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    _COMPILED[key] = str(lib)
-    return str(lib)
+
+
+@contextlib.contextmanager
+def _exclusive_lock(path):
+    """An exclusive ``flock`` on ``path`` (created) while the block runs; no lock where the
+    platform has no ``fcntl`` (then parallel processes may compile the same library twice)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _bounds_tuple(value, name):

@@ -9,8 +9,9 @@ sweep varies is an *input* of one compiled function, and many runs are evaluated
   policy, the observer (22)/(21)) with a per-run status carried in the state, so that a run
   stops — its state is frozen — at its first failure;
 * folded over ``chunk`` steps (``Function.fold``), mapped over ``width`` runs
-  (``Function.map``) and compiled to native code as one function with CasADi's JIT ("shell"
-  compiler, as :data:`WMRClosedLoop.JIT_OPTIONS`).  Python calls it once per chunk of steps
+  (``Function.map``) and compiled to native code as one function
+  (:func:`wmr_symbolic.engines.nmpc.compile_function`, :data:`COMPILE_FLAGS`).  Python calls
+  it once per chunk of steps
   for a whole batch of runs, and stops early when every run of the batch has failed.
 
 Run inputs (one value per run, :data:`RUN_INPUTS`)
@@ -349,7 +350,7 @@ class BatchedClosedLoop:
         Steps per compiled call (default 500); Python loops over chunks and stops when every
         run of the batch has stopped.
     jit : bool
-        Compile with CasADi's JIT (default); ``False`` uses the virtual machine (slow; tests).
+        Compile the fold to C (default); ``False`` uses the virtual machine (slow; tests).
     observer_error : bool
         Accumulate ``observer_error_rms`` (default).  The true lumped disturbance ``d`` costs
         more operations than the rest of a step's monitor, so ``False`` (e.g. for
@@ -598,9 +599,11 @@ class BatchedClosedLoop:
             step = self._compiled_step() if self.jit else self.step
             mapped = step.fold(self.chunk).map(self.width)
             s = ca.MX.sym("s", NS + N_THETA, self.width)
-            opts = dict(_jit_options()) if self.jit else {}
-            self._compiled["chunk"] = ca.Function("batch_chunk", [s], [mapped(s)], ["s"],
-                                                  ["s_next"], opts)
+            chunk = ca.Function("batch_chunk", [s], [mapped(s)], ["s"], ["s_next"])
+            if self.jit:
+                from wmr_symbolic.engines.nmpc import compile_function
+                chunk = compile_function(chunk, name="wmr_closed_loop_batch", flags=COMPILE_FLAGS)
+            self._compiled["chunk"] = chunk
         return self._compiled["chunk"]
 
     def warm_up(self) -> float:
@@ -731,14 +734,9 @@ class BatchedClosedLoop:
         return self._compiled["d_final"]
 
 
-#: CasADi JIT settings of the batched fold: as ``WMRClosedLoop.JIT_OPTIONS`` but ``-O3`` (the
-#: fold is compiled once per process, so optimising harder pays: about 1.5 s to compile).
-JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_name": "wmr_jit_closed_loop_batch",
-               "jit_temp_suffix": True, "jit_options": {"flags": ["-O3"], "verbose": False}}
-
-
-def _jit_options() -> dict:
-    return dict(JIT_OPTIONS)
+#: Compiler flags of the batched fold (``-O3``: it is compiled once per process, or once per
+#: build cache, and runs for every run of a sweep).
+COMPILE_FLAGS = ("-O3",)
 
 
 def _diff(a, b) -> str:

@@ -120,16 +120,27 @@ class WMRModel:
         Derived expressions in those symbols.
     functions : dict of str -> casadi.Function
         Named functions, see the module docstring.
-    derivation : wmr_symbolic.robot.derivation.Derivation or None
-        The sympy source of everything; None when the model was loaded from a cache
-        (:func:`build_model` with ``cache``): :func:`wmr_symbolic.robot.derivation.derive`
-        gives it.
+    derivation : wmr_symbolic.robot.derivation.Derivation
+        The sympy source of everything.  A model loaded from a cache (:func:`build_model`
+        with ``cache``) derives it on first access (:func:`wmr_symbolic.robot.derivation.derive`,
+        about 5 s); ``has_derivation`` says whether that is still to come.
     """
 
     sym: dict
     expr: dict
     functions: dict
-    derivation: D.Derivation | None = field(repr=False)
+    _derivation: D.Derivation | None = field(repr=False)
+
+    @property
+    def derivation(self) -> D.Derivation:
+        if self._derivation is None:
+            object.__setattr__(self, "_derivation", D.derive())
+        return self._derivation
+
+    @property
+    def has_derivation(self) -> bool:
+        """True when :attr:`derivation` is already at hand (built, not loaded)."""
+        return self._derivation is not None
 
     def __getattr__(self, name):
         fns = self.__dict__.get("functions", {})
@@ -157,7 +168,9 @@ def build_model(*, cache=None) -> WMRModel:
         entry is keyed by the source of :mod:`wmr_symbolic.robot.derivation` and of this
         module and by the sympy and CasADi versions; the loaded functions are the serialised
         ones, so everything built on them is the same graph.  Only the first call of a process
-        can load: later calls return the model already built.
+        can load: later calls return the model already built.  Without a cache, the folder
+        of ``$WMR_BUILD_CACHE`` is used if that variable is set
+        (:func:`wmr_symbolic.core.cache.build_cache_from_environment`).
 
     Returns
     -------
@@ -166,8 +179,10 @@ def build_model(*, cache=None) -> WMRModel:
     if _MODEL:
         return _MODEL[0]
     model, inputs = None, None
-    from wmr_symbolic.core.cache import check_cache
-    if check_cache(cache, "cache") is not None:
+    from wmr_symbolic.core.cache import build_cache_from_environment, check_cache
+    if check_cache(cache, "cache") is None:
+        cache = build_cache_from_environment()
+    if cache is not None:
         inputs = _cache_inputs()
         value = cache.get("model", inputs)
         if value is not None:
@@ -203,7 +218,7 @@ def _model_from_json(value: dict) -> WMRModel:
     out = bundle.call({n: sym[n[4:]] for n in names_in})
     expr = {bundle.name_out(i)[5:]: out[bundle.name_out(i)] for i in range(bundle.n_out())}
     functions = {k: ca.Function.deserialize(v) for k, v in value["functions"]}
-    return WMRModel(sym=sym, expr=expr, functions=functions, derivation=None)
+    return WMRModel(sym=sym, expr=expr, functions=functions, _derivation=None)
 
 
 def _derive_model() -> WMRModel:
@@ -306,7 +321,7 @@ def _derive_model() -> WMRModel:
                                          ("tau_d", tau_d), ("p", p)], [("x_dot", x_dot)])
     F["kinetic_energy"] = _fn("kinetic_energy", [("xp", xp), ("slip_rate", slip_rate), ("p", p)],
                               [("T", T_kin)])
-    return WMRModel(sym=sym, expr=expr, functions=F, derivation=der)
+    return WMRModel(sym=sym, expr=expr, functions=F, _derivation=der)
 
 
 def numeric(fn: ca.Function, **kwargs) -> np.ndarray:

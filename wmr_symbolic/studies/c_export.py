@@ -91,7 +91,7 @@ __all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "
            "INPUT_RANGES", "FUNCTION_OPTIONS", "VARIANT_PREFIXES", "VARIANT_FUNCTIONS",
            "REWRITTEN", "GUARD_STATUS", "GuardSettings", "guard_settings", "function_names",
            "variant_loops", "default_variants", "controller_update_function", "guarded_reference",
-           "build_functions", "codegen_inputs", "verify_functions"]
+           "build_functions", "rewritten", "codegen_inputs", "verify_functions"]
 
 #: Base name of the generated files (``wmr.c``, ``wmr.h``, ``wmr.json``).
 BASENAME = "wmr"
@@ -451,16 +451,63 @@ def variant_loops(variants) -> dict:
     return {name: _variant_loop(name, value) for name, value in (variants or {}).items()}
 
 
-def _controller_functions(loop, prefix: str, rewrite: bool) -> dict:
+def _controller_functions(loop, prefix: str, rewrite: bool, cache) -> dict:
     step = _rename(prefix + "controller_step", loop.controller)
     update = controller_update_function(loop, name=prefix + "controller_update")
     out = {prefix + "controller_step": step, prefix + "controller_update": update}
     if rewrite:
-        out = {k: codegen.fewer_operations(f) for k, f in out.items()}
+        out = {k: rewritten(f, cache=cache) for k, f in out.items()}
     return out
 
 
-def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = True) -> dict:
+def rewritten(f: ca.Function, *, cache=None) -> ca.Function:
+    """:func:`wmr_symbolic.engines.codegen.fewer_operations` of ``f``, kept in a cache.
+
+    The rewrite is a deterministic function of ``f``'s graph that takes seconds in Python (the
+    learned controller's update: ~12 s), so with a ``cache`` and/or ``$WMR_BUILD_CACHE``
+    (:func:`wmr_symbolic.core.cache.build_cache_from_environment`) its result is stored in
+    them as the serialised Function, keyed by the SHA-256 of ``f``'s serialisation, the source of
+    :mod:`wmr_symbolic.engines.codegen` and the CasADi version.  A stored result generates the
+    same C as a computed one (the staleness test of ``generated/`` runs on either).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        An SX function.
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+
+    Returns
+    -------
+    casadi.Function
+    """
+    import hashlib
+
+    from wmr_symbolic.core.cache import (
+        build_cache_from_environment,
+        check_cache,
+        source_hash,
+    )
+    caches = [c for c in (check_cache(cache, "cache"), build_cache_from_environment())
+              if c is not None]
+    if not caches:
+        return codegen.fewer_operations(f)
+    inputs = {"function_sha256": hashlib.sha256(f.serialize().encode()).hexdigest(),
+              "source": source_hash(codegen), "casadi": ca.__version__}
+    missed = []
+    for c in caches:  # the given cache first, then the build cache; fill the ones that missed
+        stored = c.get("rewritten", inputs)
+        if stored is not None:
+            break
+        missed.append(c)
+    else:
+        stored = codegen.fewer_operations(f).serialize()
+    for c in missed:
+        c.put("rewritten", inputs, stored)
+    return ca.Function.deserialize(stored)
+
+
+def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = True,
+                    cache=None) -> dict:
     """The CasADi functions exported to C, keyed by C name, in file order.
 
     Parameters
@@ -478,6 +525,8 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
         Rewrite the :data:`REWRITTEN` functions with
         :func:`wmr_symbolic.engines.codegen.fewer_operations` (default; ``False`` exports the
         simulator's graph as it is, for comparison).
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep and reuse the rewritten graphs there (:func:`rewritten`).
 
     Returns
     -------
@@ -507,10 +556,10 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
         "wmr_observer": observer,
         "wmr_plant_rhs": _rename("wmr_plant_rhs", m.plant_rhs),
         "wmr_closed_loop_step": closed_loop_step_function(loop),
-        **_controller_functions(loop, PREFIX, rewrite),
+        **_controller_functions(loop, PREFIX, rewrite, cache),
     }
     for name, vloop in loops.items():
-        out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite))
+        out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite, cache))
     return {k: out[k] for k in function_names(loops)}
 
 

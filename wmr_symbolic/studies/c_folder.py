@@ -637,7 +637,8 @@ The result matches `WMRClosedLoop(BUILTIN["{cfg.name}"], jit=False).simulate()` 
 # ----------------------------------------------------------------------------------------------
 
 def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
-                  rewrite: bool = True, command: str = COMMAND, progress=None) -> dict:
+                  rewrite: bool = True, command: str = COMMAND, progress=None,
+                  cache=None) -> dict:
     """Write the generated C code, manifest, README and example into ``out_dir``.
 
     Files: ``wmr.c``, ``wmr.h``, ``wmr.json``, ``wmr_guard.c``, ``wmr_guard.h``, ``README.md``,
@@ -668,6 +669,9 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
         Command recorded in the headers.
     progress : callable, optional
         ``progress(message)`` for status messages.
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep and reuse the rewritten controller graphs there
+        (:func:`~wmr_symbolic.studies.c_export.rewritten`); the files do not depend on it.
 
     Returns
     -------
@@ -686,7 +690,7 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
     if variants is None:
         variants = default_variants(cfg)
     loops = variant_loops(variants)
-    funcs = build_functions(loop=loop, variants=loops, rewrite=rewrite)
+    funcs = build_functions(loop=loop, variants=loops, rewrite=rewrite, cache=cache)
     inputs = codegen_inputs(cfg, variants=loops, rewrite=rewrite)
     configs = {PREFIX: ("paper", cfg)}
     configs.update({VARIANT_PREFIXES[n]: (n, vl.config) for n, vl in loops.items()})
