@@ -66,7 +66,7 @@ def test_committed_compare_report_is_fresh(tmp_path, capfd):
 @pytest.mark.slow
 def test_committed_sweep_report_is_fresh(tmp_path):
     from wmr_symbolic.cli import main
-    assert main(["sweep", "--quiet", "--out", str(tmp_path)]) == 0
+    assert main(["sweep", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
     stale = _stale_files(tmp_path, ROOT / "reports" / "sweep")
     assert not stale, f"reports/sweep is stale, rerun `wmr sweep --out reports/sweep`: {stale}"
 

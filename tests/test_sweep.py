@@ -467,3 +467,35 @@ def test_dataframe_and_parquet(tmp_path):
     if (tmp_path / "runs.parquet").exists():
         back = pd.read_parquet(tmp_path / "runs.parquet")
         assert list(back.columns) == list(res.columns) and len(back) == len(res.rows)
+
+
+def test_worker_env_reaches_the_local_workers_and_is_checked(tmp_path):
+    """``worker_env`` is added to the LocalCluster workers' environment (``wmr sweep --cache``
+    gives them ``WMR_BUILD_CACHE`` this way); a bad one fails before anything is written."""
+    import os
+
+    from distributed import Client
+
+    from wmr_symbolic.engines.sweep import shared_scheduler
+    with shared_scheduler("local", 1, worker_env={"WMR_TEST_WORKER_ENV": "seen"}) as address:
+        with Client(address) as client:
+            seen = client.run(lambda: os.environ.get("WMR_TEST_WORKER_ENV"))
+    assert list(seen.values()) == ["seen"]
+    assert "WMR_TEST_WORKER_ENV" not in os.environ
+    spec = SweepSpec.from_mapping({"sweep": {"name": "env"}, "grid": {"x": [1.0]}},
+                                  allowed=TOY_KEYS)
+    for bad in ({"A": 1}, ["A"], {"": "x"}):
+        with pytest.raises(WMRTypeError, match="worker_env: expected a mapping of str to str"):
+            run_sweep(spec, toy_run, out_dir=tmp_path / "out", scheduler="serial",
+                      worker_env=bad)
+    assert not (tmp_path / "out").exists()
+
+
+def test_worker_build_env_names_the_cache_folder(tmp_path):
+    from wmr_symbolic.core.cache import ResultCache
+    from wmr_symbolic.studies.robustness import worker_build_env
+    assert worker_build_env(None) is None
+    env = worker_build_env(ResultCache(tmp_path / "c"))
+    assert env == {"WMR_BUILD_CACHE": str((tmp_path / "c").resolve())}
+    with pytest.raises(WMRTypeError, match="build_cache: expected a ResultCache"):
+        worker_build_env(str(tmp_path))

@@ -15,6 +15,8 @@ HELP = "region-of-attraction maps per controller and a Monte Carlo study (Sobol,
 
 
 def add_arguments(parser):
+    from wmr_symbolic.core.cache import add_cache_arguments
+    add_cache_arguments(parser, what="the workers' compiled closed loops and the derived model")
     parser.add_argument("--scheduler", metavar="ADDRESS", default="local",
                         help="'local' (start a LocalCluster, default), 'serial' (this process) "
                              "or the address of a running Dask scheduler, e.g. tcp://host:8786")
@@ -32,6 +34,7 @@ def run(args) -> int:
     if args.rerun is not None:
         rerun_report(out_dir=args.out, run_id=args.rerun, quiet=args.quiet)
         return 0
+    from wmr_symbolic.core.cache import cache_from_arguments
     write_roa_reports(out_dir=args.out, scheduler=args.scheduler, workers=args.workers,
-                      quiet=args.quiet)
+                      quiet=args.quiet, build_cache=cache_from_arguments(args))
     return 0

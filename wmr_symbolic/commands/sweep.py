@@ -17,6 +17,8 @@ HELP = "robustness/tuning sweep of the closed loop on Dask (default: the package
 
 
 def add_arguments(parser):
+    from wmr_symbolic.core.cache import add_cache_arguments
+    add_cache_arguments(parser, what="the workers' compiled closed loops and the derived model")
     parser.add_argument("--spec", metavar="FILE", default=None,
                         help="TOML sweep specification (default: the packaged "
                              "wmr_symbolic/data/sweep_default.toml)")
@@ -30,7 +32,9 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
+    from wmr_symbolic.core.cache import cache_from_arguments
     from wmr_symbolic.studies.robustness import write_sweep_reports
     write_sweep_reports(out_dir=args.out, spec_path=args.spec, scheduler=args.scheduler,
-                        workers=args.workers, quiet=args.quiet)
+                        workers=args.workers, quiet=args.quiet,
+                        build_cache=cache_from_arguments(args))
     return 0

@@ -442,13 +442,23 @@ def _batches(items, size):
     return [items[i:i + size] for i in range(0, len(items), size)]
 
 
-def _make_client(scheduler, n_workers):
+def _worker_env(worker_env) -> dict:
+    """``worker_env`` checked: a mapping of environment variable names to str values."""
+    if worker_env is None:
+        return {}
+    if not isinstance(worker_env, Mapping) or not all(
+            isinstance(k, str) and k and isinstance(v, str) for k, v in worker_env.items()):
+        raise WMRTypeError(f"worker_env: expected a mapping of str to str, found {worker_env!r}")
+    return dict(worker_env)
+
+
+def _make_client(scheduler, n_workers, worker_env=None):
     """(client, cluster-or-None): connect to an address or start a LocalCluster."""
     from distributed import Client, LocalCluster
     if scheduler == "local":
         n = n_workers if n_workers is not None else (os.cpu_count() or 1)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
+                               dashboard_address=":0", env=_worker_env(worker_env))
         return Client(cluster), cluster
     try:
         return Client(scheduler, timeout="10s"), None
@@ -458,12 +468,14 @@ def _make_client(scheduler, n_workers):
 
 
 @contextmanager
-def shared_scheduler(scheduler="local", n_workers: int | None = None):
+def shared_scheduler(scheduler="local", n_workers: int | None = None, *, worker_env=None):
     """A scheduler for several :func:`run_sweep` calls: one LocalCluster for all of them.
 
     ``"local"`` (or None) starts a LocalCluster (processes, one thread per worker) and yields
     its address, so that the workers and their per-process caches (compiled loops) are shared
     by the sweeps run inside the ``with`` block; ``"serial"`` and addresses are passed through.
+    ``worker_env`` (a mapping of str to str) is added to the environment of the LocalCluster's
+    worker processes (e.g. ``WMR_BUILD_CACHE``); it does not reach a running cluster's workers.
 
     Yields
     ------
@@ -479,14 +491,15 @@ def shared_scheduler(scheduler="local", n_workers: int | None = None):
     from distributed import LocalCluster
     n = n_workers if n_workers is not None else (os.cpu_count() or 1)
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=":0") as cluster:
+                      dashboard_address=":0", env=_worker_env(worker_env)) as cluster:
         yield cluster.scheduler_address
 
 
 def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, scheduler=None,
               n_workers: int | None = None, progress: bool = True,
               output_descriptions: Mapping[str, str] | None = None,
-              command: str = "wmr sweep", vectorized: bool = False) -> SweepResult:
+              command: str = "wmr sweep", vectorized: bool = False,
+              worker_env: Mapping[str, str] | None = None) -> SweepResult:
     """Run (or resume) a sweep and merge its results into ``runs.csv`` and ``runs.json``.
 
     Parameters
@@ -515,6 +528,9 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         ``run_fn`` takes a list of input dicts (one batch of ``spec.batch_size`` runs) and
         returns a list with one output dict per run, e.g. to simulate a batch in one compiled
         call.  A batch whose call raises is retried run by run, so failures stay per run.
+    worker_env : mapping of str to str, optional
+        Added to the environment of the LocalCluster's worker processes (only with
+        ``None``/``"local"``; e.g. ``{"WMR_BUILD_CACHE": folder}``).
 
     Returns
     -------
@@ -545,6 +561,7 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         if scheduler != "local":
             raise ConfigError(f"n_workers: only valid with a LocalCluster (scheduler None or "
                               f"'local'), found scheduler {scheduler!r}")
+    _worker_env(worker_env)  # checked before anything is written
     out = check_writable(out_dir)
     parts_dir = out / "parts"
     parts_dir.mkdir(exist_ok=True)
@@ -582,7 +599,7 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
                 store(rows)
     elif pending:
         from distributed import as_completed
-        client, cluster = _make_client(scheduler, n_workers)
+        client, cluster = _make_client(scheduler, n_workers, worker_env)
         futures, finished = [], set()
         try:
             futures = [client.submit(_run_batch, run_fn, b, vectorized, pure=False)

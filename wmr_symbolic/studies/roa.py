@@ -43,6 +43,7 @@ from wmr_symbolic.studies.robustness import (
     OUTPUT_KEYS,
     SWEEP_KEYS,
     run_closed_loop_batch,
+    worker_build_env,
 )
 
 __all__ = ["ROASettings", "MC_INPUTS", "roa_spec", "montecarlo_spec", "heading_grid",
@@ -173,7 +174,8 @@ def montecarlo_spec(settings: ROASettings) -> SweepSpec:
 
 
 def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler: str = "local",
-                      workers: int | None = None, quiet: bool = False, command: str = "wmr roa"):
+                      workers: int | None = None, quiet: bool = False, command: str = "wmr roa",
+                      build_cache=None):
     """Run (or resume) the region-of-attraction and Monte Carlo sweeps and write their reports.
 
     Parameters
@@ -190,6 +192,10 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
         No progress on stderr.
     command : str
         Command named in the headers.
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        The LocalCluster's workers keep their compiled loops and load the derived model there
+        (:func:`~wmr_symbolic.studies.robustness.worker_build_env`); the tables do not depend
+        on it.
 
     Returns
     -------
@@ -217,7 +223,7 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
         sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(settings.controllers)} "
                          f"controllers) + {specs[1].n_runs} Monte Carlo runs\n")
     results = []
-    with shared_scheduler(scheduler, workers) as sched:
+    with shared_scheduler(scheduler, workers, worker_env=worker_build_env(build_cache)) as sched:
         for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
             results.append(run_sweep(spec, run_closed_loop_batch, out_dir=out / sub,
                                      scheduler=sched, progress=not quiet,

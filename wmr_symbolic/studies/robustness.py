@@ -105,7 +105,7 @@ from wmr_symbolic.studies.robustness_report import write_failure_regions
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
            "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun", "bench_sweep",
-           "default_spec_path", "load_spec", "write_sweep_reports"]
+           "default_spec_path", "load_spec", "write_sweep_reports", "worker_build_env"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
@@ -660,8 +660,17 @@ def _check_scheduler(scheduler, workers):
                               f"{scheduler!r}")
 
 
+def worker_build_env(build_cache) -> dict | None:
+    """``{"WMR_BUILD_CACHE": folder}`` of ``build_cache`` for the workers of a LocalCluster, or
+    None without a cache (the workers then inherit this process's environment)."""
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, check_cache
+    if check_cache(build_cache, "build_cache") is None:
+        return None
+    return {BUILD_CACHE_ENV: str(build_cache.folder.resolve())}
+
+
 def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
-                        workers: int | None = None, quiet: bool = False):
+                        workers: int | None = None, quiet: bool = False, build_cache=None):
     """Run (or resume) a WMR sweep and write its tables and reports into ``out_dir``; ``wmr sweep``.
 
     Checks everything before writing: the spec (:func:`load_spec`), the scheduler / worker
@@ -686,6 +695,9 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
         Workers of the LocalCluster (default: number of cores); only with ``"local"``.
     quiet : bool
         No progress output on stderr.
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        The LocalCluster's workers keep their compiled loops and load the derived model there
+        (as their ``WMR_BUILD_CACHE``, :func:`worker_build_env`); the tables do not depend on it.
 
     Returns
     -------
@@ -712,7 +724,8 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     try:
         res = run_sweep(spec, run_closed_loop_batch, out_dir=out, scheduler=scheduler,
                         n_workers=workers, progress=not quiet,
-                        output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True)
+                        output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True,
+                        worker_env=worker_build_env(build_cache))
     except ConfigError:
         # e.g. an unreachable scheduler: remove the folder this call created if it holds no runs
         if not existed and out.is_dir() and not list((out / "parts").glob("part-*.json")):
