@@ -291,3 +291,34 @@ def test_rewritten_graph_is_stored_and_reused_with_the_same_c(tmp_path):
     g = ca.Function("toy", [x], [0.15 * x[0] + 0.5 * x[1]], ["x"], ["y"])
     rewritten(g, cache=cache)
     assert cache.misses == 2                                         # another graph misses
+
+
+_BUILD_ONE_MODEL = """
+import sys
+import wmr_symbolic.robot.model as M
+derive = M._derive_model
+def logged():
+    with open(sys.argv[1], "a") as fh:
+        fh.write("derive\\n")
+    return derive()
+M._derive_model = logged
+print(len(M.build_model().functions))
+"""
+
+
+def test_processes_that_start_together_derive_the_model_once(tmp_path):
+    """With ``WMR_BUILD_CACHE``, two processes that build the model at once: one derives it,
+    the other waits for the entry and loads it (the lock of ``build_model``)."""
+    import os
+    import subprocess
+    import sys
+    log = tmp_path / "derive.log"
+    script = tmp_path / "one.py"
+    script.write_text(_BUILD_ONE_MODEL)
+    env = {**os.environ, "WMR_BUILD_CACHE": str(tmp_path / "build")}
+    procs = [subprocess.Popen([sys.executable, str(script), str(log)], env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [o[1][-1000:] for o in outs]
+    assert outs[0][0] == outs[1][0] and int(outs[0][0]) > 10   # the same functions in both
+    assert log.read_text().count("derive") == 1

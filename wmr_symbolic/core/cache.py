@@ -29,6 +29,7 @@ its processes compile each library once.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -38,8 +39,8 @@ from pathlib import Path
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
 __all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
-           "BUILD_CACHE_ENV", "build_cache_from_environment", "add_cache_arguments",
-           "cache_from_arguments"]
+           "BUILD_CACHE_ENV", "build_cache_from_environment", "exclusive_lock",
+           "add_cache_arguments", "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
 DEFAULT_CACHE_DIR = ".wmr_cache"
@@ -79,6 +80,25 @@ def build_cache_from_environment():
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise CacheError(f"{BUILD_CACHE_ENV}: expected a folder, found the file {folder!r}")
     return ResultCache(folder)
+
+
+@contextlib.contextmanager
+def exclusive_lock(path):
+    """An exclusive ``flock`` on the file ``path`` (created) while the block runs, so that a
+    second process that builds the same entry waits for the first instead of repeating it.  No
+    lock where the platform has no ``fcntl`` (then parallel processes may build it twice; the
+    entries are written atomically either way)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX
+        yield
+        return
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def source_hash(*modules) -> str:

@@ -330,9 +330,10 @@ def _library_in(folder, *, src: str, key: str, stem: str, flags: tuple, compiler
     if shared is not None and Path(shared).resolve() != folder.resolve():
         _COMPILED[key] = _library_in(shared, src=src, key=key, stem=stem, flags=flags,
                                      compiler=compiler)
+    from wmr_symbolic.core.cache import exclusive_lock
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        lock = _exclusive_lock(folder / f".{lib.stem}.lock")
+        lock = exclusive_lock(folder / f".{lib.stem}.lock")
     except OSError as exc:
         from wmr_symbolic.core.cache import CacheError
         raise CacheError(f"cache folder {str(folder)!r}: cannot write a library "
@@ -359,23 +360,6 @@ def _compile_into(lib, src: str, key: str, *, stem: str, flags: tuple, compiler:
         os.replace(out, lib)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-
-
-@contextlib.contextmanager
-def _exclusive_lock(path):
-    """An exclusive ``flock`` on ``path`` (created) while the block runs; no lock where the
-    platform has no ``fcntl`` (then parallel processes may compile the same library twice)."""
-    try:
-        import fcntl
-    except ImportError:  # not POSIX
-        yield
-        return
-    with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _bounds_tuple(value, name):

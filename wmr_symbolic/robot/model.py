@@ -178,20 +178,37 @@ def build_model(*, cache=None) -> WMRModel:
     """
     if _MODEL:
         return _MODEL[0]
-    model, inputs = None, None
     from wmr_symbolic.core.cache import build_cache_from_environment, check_cache
     if check_cache(cache, "cache") is None:
         cache = build_cache_from_environment()
-    if cache is not None:
-        inputs = _cache_inputs()
-        value = cache.get("model", inputs)
-        if value is not None:
-            model = _model_from_json(value)
-    if model is None:
+    if cache is None:
         model = _derive_model()
-        if cache is not None:
-            cache.put("model", inputs, _model_to_json(model))
+    else:
+        model = _cached_model(cache)
     _MODEL.append(model)
+    return model
+
+
+def _cached_model(cache) -> WMRModel:
+    """The model of the cache entry, derived and stored first if there is none.  Processes that
+    start together (test workers, Dask workers) take turns: one derives, the others load."""
+    from wmr_symbolic.core.cache import CacheError, exclusive_lock
+    inputs = _cache_inputs()
+    value = cache.get("model", inputs)
+    if value is not None:
+        return _model_from_json(value)
+    try:
+        (cache.folder / "model").mkdir(parents=True, exist_ok=True)
+        lock = exclusive_lock(cache.folder / "model" / ".derive.lock")
+    except OSError as exc:
+        raise CacheError(f"cache folder {str(cache.folder)!r}: cannot write the model "
+                         f"({exc.strerror or exc})") from None
+    with lock:
+        value = cache.get("model", inputs)  # derived by another process meanwhile
+        if value is not None:
+            return _model_from_json(value)
+        model = _derive_model()
+        cache.put("model", inputs, _model_to_json(model))
     return model
 
 
