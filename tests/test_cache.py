@@ -161,13 +161,15 @@ def test_model_round_trips_through_the_cache_entry(model, rng):
     assert back.derivation.M == model.derivation.M and back.has_derivation
 
 
-def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path):
+@pytest.mark.parametrize("command", [["compare", "--scenarios", "line_nominal"], ["codegen"],
+                                     ["sweep"], ["roa"]])
+def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path, command):
     import subprocess
     import sys
     (tmp_path / "f").write_text("")
-    proc = subprocess.run([sys.executable, "-m", "wmr_symbolic", "compare", "--scenarios",
-                           "line_nominal", "--cache", str(tmp_path / "f"), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-m", "wmr_symbolic", *command, "--cache",
+                           str(tmp_path / "f"), "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "cache folder" in lines[0], proc.stderr
