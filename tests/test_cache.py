@@ -227,6 +227,20 @@ def test_build_cache_variable_unset_empty_folder_or_file(tmp_path, monkeypatch):
         build_cache_from_environment()
 
 
+def test_build_caches_lists_the_given_cache_first_and_the_shared_one_once(tmp_path, monkeypatch):
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, build_caches
+    given = ResultCache(tmp_path / "given")
+    monkeypatch.delenv(BUILD_CACHE_ENV, raising=False)
+    assert build_caches(None) == [] and build_caches(given) == [given]
+    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "b"))
+    assert [c.folder for c in build_caches(None)] == [tmp_path / "b"]
+    assert [c.folder for c in build_caches(given)] == [tmp_path / "given", tmp_path / "b"]
+    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "given"))
+    assert build_caches(given) == [given]                    # the same folder only once
+    with pytest.raises(WMRTypeError, match="store: expected a ResultCache"):
+        build_caches("folder", "store")
+
+
 _COMPILE_ONE = """
 import sys, casadi as ca
 from wmr_symbolic.engines.nmpc import compile_function

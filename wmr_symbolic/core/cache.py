@@ -39,7 +39,7 @@ from pathlib import Path
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
 __all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
-           "BUILD_CACHE_ENV", "build_cache_from_environment", "exclusive_lock",
+           "BUILD_CACHE_ENV", "build_cache_from_environment", "build_caches", "exclusive_lock",
            "add_cache_arguments", "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
@@ -80,6 +80,23 @@ def build_cache_from_environment():
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise CacheError(f"{BUILD_CACHE_ENV}: expected a folder, found the file {folder!r}")
     return ResultCache(folder)
+
+
+def build_caches(cache, name: str = "cache") -> list:
+    """Where a build product goes: ``[cache, build cache of the environment]`` without the
+    missing ones and without the second when it is the same folder as the first.
+
+    The first entry is where the caller looks it up and keeps it; a second one (only with both
+    a ``cache`` and ``$WMR_BUILD_CACHE``) is shared by every process that has the variable, so
+    the product is built there once and copied into the first.  ``name`` is the parameter
+    named when ``cache`` is not a :class:`ResultCache`."""
+    first = check_cache(cache, name)
+    env = build_cache_from_environment()
+    if first is None:
+        return [] if env is None else [env]
+    if env is None or env.folder.resolve() == first.folder.resolve():
+        return [first]
+    return [first, env]
 
 
 @contextlib.contextmanager

@@ -271,14 +271,13 @@ def _external(functions, *, stem: str, flags: tuple, cache, compiler: str) -> ca
     compiled first.  A missing compiler is an error even then."""
     if shutil.which(compiler) is None:  # the same error as a compilation would raise
         _run_compiler([compiler, "--version"], what=f"compiling {stem}.c", timeout=60.0)
-    from wmr_symbolic.core.cache import build_cache_from_environment
-    shared = build_cache_from_environment()
-    if cache is None:
-        cache, shared = shared, None
-    if cache is not None:
+    from wmr_symbolic.core.cache import build_caches
+    caches = build_caches(cache)
+    if caches:
         return ca.external(functions[0].name(), _cached_library(
-            functions, stem=stem, flags=flags, compiler=compiler, folder=cache.folder / "lib",
-            shared=None if shared is None else shared.folder / "lib"))
+            functions, stem=stem, flags=flags, compiler=compiler,
+            folder=caches[0].folder / "lib",
+            shared=caches[1].folder / "lib" if len(caches) > 1 else None))
     key = _library_key(_source(functions, stem), flags, compiler)
     if key in _LOADED:
         _LOADED.move_to_end(key)
@@ -327,7 +326,7 @@ def _library_in(folder, *, src: str, key: str, stem: str, flags: tuple, compiler
     if lib.is_file():
         _COMPILED.setdefault(key, str(lib))
         return str(lib)
-    if shared is not None and Path(shared).resolve() != folder.resolve():
+    if shared is not None:
         _COMPILED[key] = _library_in(shared, src=src, key=key, stem=stem, flags=flags,
                                      compiler=compiler)
     from wmr_symbolic.core.cache import exclusive_lock

@@ -178,13 +178,9 @@ def build_model(*, cache=None) -> WMRModel:
     """
     if _MODEL:
         return _MODEL[0]
-    from wmr_symbolic.core.cache import build_cache_from_environment, check_cache
-    if check_cache(cache, "cache") is None:
-        cache = build_cache_from_environment()
-    if cache is None:
-        model = _derive_model()
-    else:
-        model = _cached_model(cache)
+    from wmr_symbolic.core.cache import build_caches
+    caches = build_caches(cache)
+    model = _cached_model(caches[0]) if caches else _derive_model()
     _MODEL.append(model)
     return model
 

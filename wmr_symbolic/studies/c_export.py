@@ -482,13 +482,8 @@ def rewritten(f: ca.Function, *, cache=None) -> ca.Function:
     """
     import hashlib
 
-    from wmr_symbolic.core.cache import (
-        build_cache_from_environment,
-        check_cache,
-        source_hash,
-    )
-    caches = [c for c in (check_cache(cache, "cache"), build_cache_from_environment())
-              if c is not None]
+    from wmr_symbolic.core.cache import build_caches, source_hash
+    caches = build_caches(cache)
     if not caches:
         return codegen.fewer_operations(f)
     inputs = {"function_sha256": hashlib.sha256(f.serialize().encode()).hexdigest(),
