@@ -70,6 +70,30 @@ def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
     assert np.abs(np.array(x_raw).ravel() - s_pred[:4]).max() > 1e-3
 
 
+@pytest.mark.parametrize("name", ["circle_disturbed", "switch_nominal"])
+def test_the_compiled_sampled_plant_is_the_virtual_machine_one(name, rng):
+    """The RHC loop's plant (compile=True, chained calls to a compiled RK4 step) gives the
+    expanded virtual-machine sample's values to rounding, with and without a disturbance.
+
+    Tolerance 1e-12 relative to the state's size: 100 RK4 steps of an 8-state system whose
+    values agree operation by operation; a wrong time, step length or held control shows at
+    1e-3 and more.
+    """
+    cfg = _scored_config(BUILTIN[name])
+    vm, _, _ = hold_function(cfg, sample=0.1, dt_sim=cfg.dt)
+    compiled, _, _ = hold_function(cfg, sample=0.1, dt_sim=cfg.dt, compile=True)
+    assert vm.is_a("SXFunction") and not compiled.is_a("SXFunction")
+    for _ in range(5):
+        z = np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(2, 4, 2), rng.uniform(-1, 1, 2), 0.0]
+        u, t0 = rng.uniform(-20, 20, 2), float(rng.uniform(0, 20))
+        for a, b in zip(vm(z, u, t0), compiled(z, u, t0)):
+            a, b = np.array(a).ravel(), np.array(b).ravel()
+            assert np.all(np.isfinite(a))
+            assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(a).max()), (name, a, b)
+    # not blind: the sample from a later time differs
+    assert np.abs(np.array(compiled(z, u, t0 + 0.01)[0]) - np.array(vm(z, u, t0)[0])).max() > 1e-6
+
+
 def test_receding_horizon_on_the_nominal_plant_reproduces_j_star():
     """J_NMPC / J* = 1 within what separates the two, from above *and* from below.
 

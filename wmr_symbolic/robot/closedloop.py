@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import casadi as ca
 import numpy as np
 
 from wmr_symbolic.core.checks import as_array
+from wmr_symbolic.engines.evaluate import NumpyFunction
 from wmr_symbolic.robot.control import control_interface, controller_parts
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.results import SimulationResult
@@ -45,6 +46,8 @@ class StepFunctions:
     rhs: ca.Function        # (z, t) -> (z_dot, tau, u_r, x, d_hat, det_kappa, omega)
     step: ca.Function       # (z, t, dt) -> (z_next, monitor)
     signals: ca.Function    # t -> (ref, slip_rate, slip_acc, tau_d)
+    #: the step folded over n steps (``WMRClosedLoop._fold``), by n
+    folds: dict = field(default_factory=dict, compare=False, repr=False)
 
 
 def _rk4_step(rhs: ca.Function, sym) -> ca.Function:
@@ -238,6 +241,14 @@ class WMRClosedLoop:
         Z, MON, wall = self.trajectory(progress=progress)
         return SimulationResult.from_run(loop=self, Z=Z, MON=MON, wall_time=wall, method="rk4")
 
+    def _fold(self, n: int) -> NumpyFunction:
+        """The step folded over ``n`` steps, evaluated on numpy arrays (built once per ``n``;
+        shared with the loops of :meth:`with_initial_state`)."""
+        folds = self.fns.folds
+        if n not in folds:
+            folds[n] = NumpyFunction(self.fns.step.mapaccum(f"closed_loop_fold_{n}", n, [0], [0]))
+        return folds[n]
+
     def trajectory(self, *, progress=None) -> tuple[np.ndarray, np.ndarray, float]:
         """The raw fixed-step run of :meth:`simulate`, without its result object.
 
@@ -251,7 +262,6 @@ class WMRClosedLoop:
         cfg = self.config
         steps, dt = cfg.steps, cfg.dt
         chunk = min(steps, 5000)
-        fold = self.fns.step.mapaccum("closed_loop_chunk", chunk, [0], [0])
         z_init = self.z0()
         z = z_init
         zs, mons = [], []
@@ -259,10 +269,8 @@ class WMRClosedLoop:
         done = 0
         while done < steps:
             n = min(chunk, steps - done)
-            f = fold if n == chunk else self.fns.step.mapaccum("closed_loop_tail", n, [0], [0])
             tgrid = (done + np.arange(n)) * dt
-            zn, mon = f(z, ca.DM(tgrid).T, dt)
-            zn, mon = np.array(zn), np.array(mon)
+            zn, mon = self._fold(n)(z, tgrid, dt)
             zs.append(zn)
             mons.append(mon)
             z = zn[:, -1]

@@ -6,11 +6,11 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from wmr_symbolic.core.artifacts import read_result_files, result_files
 from wmr_symbolic.core.errors import NumericalFailure
+from wmr_symbolic.engines.evaluate import NumpyFunction
 
 CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
@@ -141,15 +141,20 @@ class SimulationResult:
         M = MON[:, :K]
         if M.shape[1] < K:   # controller output at the final sample: repeat the last one
             M = np.hstack([M, M[:, -1:]])
-        sig = loop.fns.signals.map(K)
-        ref, sr, sa, td = (np.array(a) for a in sig(ca.DM(t).T))
+        def mapped(f, shared=()):
+            # f over the K samples (the inputs at ``shared`` are the same for every sample),
+            # evaluated on numpy arrays
+            return NumpyFunction(f.map(K, [i in shared for i in range(f.n_in())],
+                                       [False] * f.n_out()))
+
+        ref, sr, sa, td = mapped(loop.fns.signals)(t)
         p_true = cfg.plant_params.vector()
         xp = Z[:5]
-        d = np.array(loop.model.d.map(K)(xp, ref, sr, sa, td, p_true))
+        d = mapped(loop.model.d, shared=(5,))(xp, ref, sr, sa, td, p_true)[0]
         if cfg.controller.compensate_nominal:
             # the observer estimates only what the model does not know: d − d_nominal
-            d = d - np.array(loop.model.d_nominal.map(K)(xp, ref, cfg.params.vector()))
-        pose_rate = np.array(loop.model.pose_rate.map(K)(xp, sr, p_true))
+            d = d - mapped(loop.model.d_nominal, shared=(2,))(xp, ref, cfg.params.vector())[0]
+        pose_rate = mapped(loop.model.pose_rate, shared=(2,))(xp, sr, p_true)[0]
         res = dict(t=t, xp=xp.T, W=Z[5:15].T, eta=Z[15:17].T, J=Z[17], x=M[4:8].T, tau=M[0:2].T,
                    u_r=M[2:4].T, d_hat=M[8:10].T, d=d.T, ref=ref.T, pose_rate=pose_rate.T)
         status = "ok" if failure is None else failure.cause

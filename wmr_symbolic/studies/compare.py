@@ -32,6 +32,7 @@ from wmr_symbolic.core.errors import (
     WMRTypeError,
 )
 from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.evaluate import NumpyFunction
 from wmr_symbolic.engines.nmpc import NMPCSettings
 from wmr_symbolic.engines.rhc import RecedingHorizonNMPC
 from wmr_symbolic.engines.rti import RealTimeNMPC, RTISettings
@@ -159,7 +160,14 @@ class RHCRun:
     statuses: tuple
 
 
-def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple:
+#: Compiler flags of the RK4 step of the sampled plant (:func:`hold_function` with
+#: ``compile=True``): one sample of 0.1 s (100 steps) takes 0.2 ms instead of 2.3 ms in the
+#: virtual machine; the values differ from it by rounding (1 ulp seen), not more.
+HOLD_FLAGS = ("-O1",)
+
+
+def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile: bool = False,
+                  build_cache=None) -> tuple:
     """``hold(z, u_r, t0) -> (z_next, x, tau_max)``: plant + observer + cost over one sample.
 
     ``z = (xp (5), eta (2), J (1))``; ``u_r`` is held over the sample while the measurement and
@@ -176,11 +184,17 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple
         Hold time [s], an integer multiple of ``dt_sim``.
     dt_sim : float
         RK4 step [s].
+    compile : bool
+        Chain calls to the RK4 step compiled to C (:data:`HOLD_FLAGS`, one library per
+        scenario: the step length and time are inputs) instead of expanding the sample into
+        one SX graph for the virtual machine.
+    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+        With ``compile``: where the compiled step is kept and found again.
 
     Returns
     -------
     (casadi.Function, casadi.Function, observer)
-        ``hold`` (expanded), ``meas_x(z, t) -> x`` (4,) and the observer of ``cfg``.
+        ``hold``, ``meas_x(z, t) -> x`` (4,) and the observer of ``cfg``.
     """
     m = build_model()
     _, obs = controller_parts(cfg)
@@ -201,7 +215,12 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple
     k2 = rhs(z + h / 2 * k1, ur, t + h / 2)[0]
     k3 = rhs(z + h / 2 * k2, ur, t + h / 2)[0]
     k4 = rhs(z + h * k3, ur, t + h)[0]
-    step = ca.Function("step", [z, ur, t, h], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tm])
+    step = ca.Function("step", [z, ur, t, h], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), tm],
+                       ["z", "u_r", "t", "h"], ["z_next", "tau_max"])
+    if compile:
+        from wmr_symbolic.engines.nmpc import compile_function
+        step = compile_function(step, name="wmr_rhc_hold_step", flags=HOLD_FLAGS,
+                                cache=build_cache)
     n = int(round(sample / dt_sim))
     Z = ca.MX.sym("z", 8)
     U = ca.MX.sym("u_r", 2)
@@ -212,8 +231,9 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float) -> tuple
         tmax = ca.fmax(tmax, tm)
     x_end = rhs(zz, U, T0 + n * dt_sim)[1]
     meas_x = ca.Function("meas_x", [z, t], [x])
-    return ca.Function("hold", [Z, U, T0], [zz, x_end, tmax], ["z", "u_r", "t0"],
-                       ["z_next", "x", "tau_max"]).expand(), meas_x, obs
+    hold = ca.Function("hold", [Z, U, T0], [zz, x_end, tmax], ["z", "u_r", "t0"],
+                       ["z_next", "x", "tau_max"])
+    return (hold if compile else hold.expand()), meas_x, obs
 
 
 def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
@@ -275,9 +295,11 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     ``settings.rhc_horizon`` (:func:`rhc_controller`: the real-time iteration, or IPOPT to
     convergence), warm started from the LQR closed loop at the first sample and by shifting
     after.  A failed solve ends the run with status ``solver_failed``; its control is never
-    applied.  ``store`` (a :class:`~wmr_symbolic.core.cache.ResultCache`) keeps the compiled
-    RTI stage for the next run; ``cache`` (a dict) keeps the controllers and the sampled
-    plants (:func:`hold_function`, per scenario and sample time) between calls.
+    applied.  ``compile`` compiles the RTI stage and the plant's RK4 step (``False``: both in
+    the virtual machine).  ``store`` (a :class:`~wmr_symbolic.core.cache.ResultCache`) keeps
+    the compiled RTI stage and plant step for the next run; ``cache`` (a dict) keeps the
+    controllers and the sampled plants (:func:`hold_function`, per scenario and sample time)
+    between calls.
 
     Returns
     -------
@@ -293,12 +315,14 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=settings, cache=cache,
                           compile=compile, store=store)
     memo = {} if cache is None else cache
-    hkey = ("hold", cfg, round(h, 12))  # the sampled plant of this scenario and sample time
+    hkey = ("hold", cfg, round(h, 12), compile)  # the sampled plant of this scenario and h
     if hkey not in memo:
-        memo[hkey] = hold_function(cfg, sample=h, dt_sim=cfg.dt)
+        hold_f, meas_f, obs = hold_function(cfg, sample=h, dt_sim=cfg.dt, compile=compile,
+                                            build_cache=store)
+        memo[hkey] = NumpyFunction(hold_f), NumpyFunction(meas_f), obs
     hold, meas_x, obs = memo[hkey]
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
-    x0 = np.array(meas_x(np.r_[xp0, 0, 0, 0], 0.0)).ravel()
+    x0 = meas_x(np.r_[xp0, 0, 0, 0], 0.0)[0].ravel()
     eta0 = np.ravel(obs.eta0_for(x0=x0, d_hat0=np.array(cfg.d_hat0)))
     z = np.r_[xp0, eta0, 0.0]
     xs, us = [x0], []
@@ -308,7 +332,7 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     solver_name = "RTI (hpipm)" if settings.rhc_mode == "rti" else settings.solver
     for k in range(steps):
         t = k * h
-        s = np.r_[np.array(meas_x(z, t)).ravel(), z[2], t]
+        s = np.r_[meas_x(z, t)[0].ravel(), z[2], t]
         if k == 0:  # warm start from the LQR closed loop on the prediction model
             X, U = lqr_guess(rollout, s, h=h, lower=lo)
             ctrl.initialize(x=X, u=U)
@@ -320,15 +344,15 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
                        f"iterations at t = {t:.3g} s")
             break
         zn, xe, tmax = hold(z, u, t)
-        zn = np.array(zn).ravel()
+        zn, tmax = zn.ravel(), float(tmax[0, 0])
         if not np.all(np.isfinite(zn)):
             status, failure = "non_finite_state", f"plant state non-finite at t = {t + h:.3g} s"
             break
-        if float(tmax) > cfg.controller.torque_bound:
-            status, failure = "torque_bound", f"|tau| = {float(tmax):.3g} N m at t ~ {t:.3g} s"
+        if tmax > cfg.controller.torque_bound:
+            status, failure = "torque_bound", f"|tau| = {tmax:.3g} N m at t ~ {t:.3g} s"
             break
         z = zn
-        xs.append(np.array(xe).ravel())
+        xs.append(xe.ravel())
         us.append(u)
         if progress is not None:
             progress(k + 1, steps)
