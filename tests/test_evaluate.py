@@ -102,3 +102,31 @@ def test_a_function_that_reports_failure_raises(tmp_path):
     with pytest.raises(NumericalFailure, match="wmr_fails returned 1") as info:
         g(1.0)
     assert info.value.cause == "evaluation_failed"
+
+
+def test_threads_do_not_share_buffers():
+    """Two threads calling one object concurrently each get the results of their own inputs."""
+    from concurrent.futures import ThreadPoolExecutor
+    z, t = ca.SX.sym("z", 2), ca.SX.sym("t")
+    step = ca.Function("step", [z, t], [z + 0.01 * ca.vertcat(z[1], -ca.sin(z[0]) + t)])
+    fold = step.mapaccum("fold", 2000, [0], [0])
+    g = NumpyFunction(fold)
+    tgrid = np.arange(2000) * 0.01
+    starts = [np.array([0.1 * k, -0.05 * k]) for k in range(16)]
+    want = [np.array(fold(s, ca.DM(tgrid).T)) for s in starts]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        got = list(pool.map(lambda s: g(s, tgrid)[0], starts * 4))
+    for k, a in enumerate(got):
+        assert np.array_equal(a, want[k % 16])
+
+
+def test_pickles_and_binds_new_buffers():
+    import pickle
+    f = _function()
+    g = NumpyFunction(f)
+    x, A, s = np.arange(3.0), np.ones((2, 3)), 0.5
+    first = g(x, A, s)
+    h = pickle.loads(pickle.dumps(g))
+    for a, b in zip(first, h(x, A, s)):
+        assert np.array_equal(a, b)
+    assert h(2 * x, A, s)[0][0, 0] != first[0][0, 0]

@@ -6,16 +6,17 @@ Python list.  For the long outputs of a simulation chunk (18 x 5000 states) the 
 costs about as much as the evaluation.  :class:`NumpyFunction` binds numpy buffers to the
 function once (:meth:`casadi.Function.buffer`) and copies values in and out with numpy: the
 same evaluation, so the same numbers bit for bit, at a fraction of the call overhead (a
-5000-step fold of an 18-state function: 2 ms instead of 27 ms).
+5000-step fold of an 18-state function: 2 ms instead of 27 ms).  Each thread gets its own
+buffers, and an unpickled object binds new ones.
 
 Only functions whose inputs are all dense are accepted (a buffer holds the nonzeros of a
 sparsity pattern; for a dense one they are the entries in column-major order); a sparse output
-comes back dense, with zeros at its structural zeros.  A
-:class:`NumpyFunction` owns one set of buffers, so one object must not be called from two
-threads at once.
+comes back dense, with zeros at its structural zeros.
 """
 
 from __future__ import annotations
+
+import threading
 
 import casadi as ca
 import numpy as np
@@ -63,40 +64,56 @@ class NumpyFunction:
         self.function = f
         self._shape_in = [f.size_in(i) for i in range(f.n_in())]
         self._shape_out = [f.size_out(i) for i in range(f.n_out())]
-        self._args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self._res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        self._buffer, self._eval = f.buffer()
-        for i, a in enumerate(self._args):
-            self._buffer.set_arg(i, memoryview(a))
-        for i, r in enumerate(self._res):
-            self._buffer.set_res(i, memoryview(r))
+        self._local = threading.local()
 
-    def _put(self, i: int, value) -> None:
+    def _bound(self):
+        """This thread's buffers, bound to the function on first use (each thread has its
+        own, so that two threads never write into each other's inputs)."""
+        state = getattr(self._local, "state", None)
+        if state is None:
+            f = self.function
+            args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+            res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+            buffer, evaluate = f.buffer()
+            for i, a in enumerate(args):
+                buffer.set_arg(i, memoryview(a))
+            for i, r in enumerate(res):
+                buffer.set_res(i, memoryview(r))
+            state = self._local.state = (args, res, buffer, evaluate)
+        return state
+
+    def __reduce__(self):
+        # buffers are bound anew where it is unpickled
+        return (NumpyFunction, (self.function,))
+
+    def _put(self, buf: np.ndarray, i: int, value) -> None:
         a = np.asarray(value, dtype=float)
         r, c = self._shape_in[i]
         if a.size == 1:
-            self._args[i].fill(a.reshape(-1)[0])
+            buf.fill(a.reshape(-1)[0])
         elif a.shape == (r, c):
-            self._args[i][:] = a.ravel(order="F")
+            buf[:] = a.ravel(order="F")
         elif a.ndim == 1 and (r == 1 or c == 1) and a.size == r * c:
-            self._args[i][:] = a
+            buf[:] = a
         else:
             raise ShapeError(f"{self.function.name()} input {self.function.name_in(i)!r}: "
                              f"expected shape ({r}, {c}), found {a.shape}")
 
     def __call__(self, *args) -> tuple[np.ndarray, ...]:
-        if len(args) != len(self._args):
-            raise ConfigError(f"{self.function.name()}: expected {len(self._args)} inputs "
+        n_in = len(self._shape_in)
+        if len(args) != n_in:
+            raise ConfigError(f"{self.function.name()}: expected {n_in} inputs "
                               f"{self.function.name_in()}, found {len(args)}")
+        bufs, results, buffer, evaluate = self._bound()
         for i, a in enumerate(args):
-            self._put(i, a)
-        self._eval()
-        ret = self._buffer.ret()
+            self._put(bufs[i], i, a)
+        evaluate()
+        ret = buffer.ret()
         if ret != 0:
             raise NumericalFailure("evaluation_failed", f"{self.function.name()} returned "
                                    f"{ret} (nonzero: the evaluation failed)", where="evaluate")
         out = []
-        for res, shape, where in zip(self._res, self._shape_out, self._scatter):
+        for res, shape, where in zip(results, self._shape_out, self._scatter):
             if where is not None:  # structural zeros are zeros, as numpy.array(DM) gives them
                 dense = np.zeros(shape[0] * shape[1])
                 dense[where] = res
