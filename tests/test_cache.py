@@ -139,6 +139,38 @@ def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     assert ResultCache.key(_study_inputs(cfg, bm, design, replace(st, tol=1e-6))) != key
 
 
+def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
+    """The NMPC closed loop of compare: reused = computed; a critic gain does not change its
+    key (it is not run again after one), the observer gain and the horizon do."""
+    from wmr_symbolic.studies.compare import _rhc_run, _rhc_to_json, rhc_closed_loop
+    cfg = replace(BUILTIN["line_nominal"], t_final=2.0)
+    st = CompareSettings()
+    bm, design = benchmark_model(cfg), lqr_design(cfg)
+    store = ResultCache(tmp_path)
+
+    def run(c, settings=st):
+        return _rhc_run(cfg=c, bm=bm, design=design, settings=settings, pose0=c.pose0,
+                        cache={}, store=store)
+    first = run(cfg)
+    assert first.status == "ok" and (store.hits, store.misses) == (0, 1)
+    from wmr_symbolic.robot.scenarios import with_preset
+    critic = with_preset(cfg, "learned")  # another update law and another gain
+    critic = replace(critic, controller=replace(critic.controller,
+                                                alpha1=2 * critic.controller.alpha1))
+    again = run(critic)
+    assert (store.hits, store.misses) == (1, 1)
+    assert json.dumps(_rhc_to_json(again)) == json.dumps(_rhc_to_json(first))
+    assert isinstance(again.x, np.ndarray) and again.x.shape == first.x.shape
+    fresh = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=st, pose0=cfg.pose0)
+    assert fresh.cost == first.cost and np.array_equal(fresh.x, first.x)
+    assert np.array_equal(fresh.u_r, first.u_r) and fresh.statuses == first.statuses
+    obs = replace(cfg, controller=replace(cfg.controller,
+                                          observer_gain=2 * cfg.controller.observer_gain))
+    run(obs)
+    run(cfg, replace(st, rhc_horizon=1.0))
+    assert (store.hits, store.misses) == (1, 3)
+
+
 def test_model_round_trips_through_the_cache_entry(model, rng):
     """A loaded model has the same functions (same serialisation, hence the same graphs built on
     them) and the same expressions as the derived one."""

@@ -18,8 +18,8 @@ def add_arguments(parser):
                         help="worker processes (default: the number of CPUs; the result does "
                              "not depend on it)")
     from wmr_symbolic.core.cache import add_cache_arguments
-    add_cache_arguments(parser, what="the derived model, the J* solutions, the horizon study and "
-                                     "the compiled closed loops")
+    add_cache_arguments(parser, what="the derived model, the J* solutions, the NMPC closed "
+                                     "loops, the horizon study and the compiled closed loops")
 
 
 def run(args) -> int:
@@ -51,7 +51,7 @@ def run(args) -> int:
     if not args.quiet:
         if cache is not None:
             reused, computed = result.cache_counts
-            sys.stderr.write(f"wmr compare: {reused} results (J* solutions, study) reused from "
-                             f"{args.cache}, {computed} computed and stored there\n")
+            sys.stderr.write(f"wmr compare: {reused} results (J* solutions, NMPC runs, study) "
+                             f"reused from {args.cache}, {computed} computed and stored there\n")
         sys.stderr.write(f"wmr compare: wrote {len(files)} files to {args.out}\n")
     return 0

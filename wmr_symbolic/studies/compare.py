@@ -372,6 +372,48 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
                   statuses=tuple(r.status for r in hist))
 
 
+def _rhc_to_json(run: RHCRun) -> dict:
+    out = {}
+    for k in RHCRun.__dataclass_fields__:
+        v = getattr(run, k)
+        out[k] = (np.asarray(v).tolist() if isinstance(v, np.ndarray)
+                  else list(v) if isinstance(v, tuple) else v)
+    return out
+
+
+def _rhc_from_json(d: dict) -> RHCRun:
+    arrays = {k: np.array(d[k], dtype=float) for k in ("t", "x", "u_r", "solve_times")}
+    arrays["x"] = arrays["x"].reshape(-1, 4)
+    arrays["u_r"] = arrays["u_r"].reshape(-1, 2)
+    return RHCRun(cost=d["cost"], running_cost=d["running_cost"],
+                  terminal_cost=d["terminal_cost"], status=d["status"], failure=d["failure"],
+                  iterations=np.array(d["iterations"], dtype=int),
+                  statuses=tuple(d["statuses"]), **arrays)
+
+
+def _rhc_run(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
+             settings: CompareSettings, pose0, cache: dict, store=None) -> RHCRun:
+    """:func:`rhc_closed_loop` from ``pose0``, kept in ``store`` (a
+    :class:`~wmr_symbolic.core.cache.ResultCache`) and reused from it.  Like the horizon
+    study it does not depend on the critic (its gains and update law), only on the plant, the
+    observer and compensation, the benchmark problem and the receding horizon's settings
+    (:func:`_study_inputs` with the fields of the receding horizon), so after a change of a
+    critic gain it is not run again.  The stored run is the computed one bit for bit (solve
+    times included: those of the run that stored it)."""
+    if store is None:
+        return rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose0,
+                               cache=cache)
+    inputs = _study_inputs(_scored_config(cfg, pose0=pose0), bm, design, settings,
+                           fields=_RHC_FIELDS, samples=(settings.interval,))
+    hit = store.get("rhc_closed_loop", inputs)
+    if hit is not None:
+        return _rhc_from_json(hit)
+    run = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose0,
+                          cache=cache, store=store)
+    store.put("rhc_closed_loop", inputs, _rhc_to_json(run))
+    return run
+
+
 def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
                   settings: CompareSettings, solver_cache: dict | None = None,
                   store=None) -> dict:
@@ -408,12 +450,19 @@ def horizon_study(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     return study
 
 
+_STUDY_FIELDS = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "study_horizons",
+                 "study_samples", "study_t_final", "compile_j_star")
+_RHC_FIELDS = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "rhc_horizon")
+
+
 def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
-                  settings: CompareSettings) -> dict:
+                  settings: CompareSettings, *, fields=_STUDY_FIELDS, samples=None) -> dict:
     """What the horizon study depends on (its cache key): the benchmark problem, the initial
     state, the serialised prediction model and sampled plants (plant, disturbance, observer,
     compensation), the LQR design, the settings of the study, and the source of the modules
-    that run it; not the critic's settings, which no run of the study uses."""
+    that run it; not the critic's settings, which no run of the study uses.  With ``fields``
+    and ``samples`` (sample times of the plants, default ``settings.study_samples``) the same
+    for another receding-horizon result (:func:`_rhc_run`)."""
     import hashlib
     import sys
 
@@ -424,8 +473,7 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     def digest(f):
         return hashlib.sha256(f.serialize().encode()).hexdigest()
 
-    fields = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "study_horizons",
-              "study_samples", "study_t_final", "compile_j_star")
+    samples = settings.study_samples if samples is None else samples
     d, ctrl = c.to_dict(), c.to_dict()["controller"]
     used = {"problem": problem_key(c), "t_final": d["t_final"], "dt": d["dt"],
             "pose0": d["pose0"], "wheel_speeds0": d["wheel_speeds0"], "d_hat0": d["d_hat0"],
@@ -435,7 +483,7 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
             "compensate_nominal": ctrl["compensate_nominal"]}
     return {"config": used, "model": digest(bm.F),
             "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt)[0])
-                       for h in settings.study_samples},
+                       for h in samples},
             "K": np.asarray(design.K).tolist(), "P": np.asarray(design.P).tolist(),
             "settings": {k: getattr(settings, k) for k in fields}, "casadi": ca.__version__,
             "source": source_hash(sys.modules[__name__], benchmark_problem, lqr, nmpc, observer,
@@ -642,8 +690,9 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         Run the horizon study here when ``cfg`` is ``settings.study_scenario`` (with the
         RHC); :func:`run_compare` runs it as a task of its own instead.
     store : wmr_symbolic.core.cache.ResultCache, optional
-        Reuse ``J*`` solutions of earlier runs and keep new ones, and keep the compiled closed
-        loops and RTI linearisation (the report is the same either way).
+        Reuse ``J*`` solutions and the NMPC closed loop of earlier runs and keep new ones, and
+        keep the compiled closed loops and RTI linearisation (the report is the same either
+        way).
     with_slices : bool
         Compute the value-function slices here (:func:`slice_costs`, :func:`slice_arrays`);
         :func:`run_compare` computes them as tasks of their own instead.
@@ -723,8 +772,8 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         tick("closed loops")
         rhc = None
         if with_rhc and own:
-            rhc = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose,
-                                  cache=shared, store=store)
+            rhc = _rhc_run(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose,
+                           cache=shared, store=store)
             tick("RHC")
         if own:
             W_own = Ws
@@ -1022,7 +1071,8 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         worker, number for number.
     cache : wmr_symbolic.core.cache.ResultCache, optional
         Reuse the derived model, the ``J*`` solutions (own state, ``2T``, ``h/2``, slices), the
-        horizon study and the compiled closed loops that an earlier run with exactly the same
+        NMPC closed loops (:func:`_rhc_run`), the horizon study and the compiled closed loops
+        that an earlier run with exactly the same
         inputs and code stored there, and store the new ones.  ``J*`` does not depend on the controllers compared, so after
         a change of an ADP or observer gain only the closed loops run again.  The result is
         the same with or without it, number for number; ``result.cache_counts`` gives
