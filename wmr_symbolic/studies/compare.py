@@ -1072,9 +1072,10 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
     cache : wmr_symbolic.core.cache.ResultCache, optional
         Reuse the derived model, the ``J*`` solutions (own state, ``2T``, ``h/2``, slices), the
         NMPC closed loops (:func:`_rhc_run`), the horizon study and the compiled closed loops
-        that an earlier run with exactly the same
-        inputs and code stored there, and store the new ones.  ``J*`` does not depend on the controllers compared, so after
-        a change of an ADP or observer gain only the closed loops run again.  The result is
+        that an earlier run with exactly the same inputs and code stored there, and store the
+        new ones.  None of them depends on the critic, so after a change of a critic gain only
+        the ADP and LQR closed loops run again (after an observer gain, also the NMPC loops
+        and the study; ``J*`` does not depend on any controller).  The result is
         the same with or without it, number for number; ``result.cache_counts`` gives
         ``(reused, computed)`` (with ``workers > 1``, the solutions a disturbed twin takes
         from its nominal scenario in the same run count as reused).
