@@ -194,7 +194,7 @@ def test_model_round_trips_through_the_cache_entry(model, rng):
 
 
 @pytest.mark.parametrize("command", [["compare", "--scenarios", "line_nominal"], ["codegen"],
-                                     ["sweep"], ["roa"]])
+                                     ["sweep"], ["roa"], ["derive"]])
 def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path, command):
     import subprocess
     import sys

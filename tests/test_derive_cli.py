@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_committed_derivations_are_fresh(tmp_path):
-    assert main(["derive", "--quiet", "--out", str(tmp_path)]) == 0
+    assert main(["derive", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
     for name in ("wmr_model.md", "model.json", "benchmark_problem.md"):
         committed = (ROOT / "derivations" / name).read_bytes()
         assert (tmp_path / name).read_bytes() == committed, (
@@ -21,7 +21,7 @@ def test_committed_derivations_are_fresh(tmp_path):
 
 
 def test_model_json_values(tmp_path):
-    main(["derive", "--quiet", "--out", str(tmp_path)])
+    main(["derive", "--quiet", "--no-cache", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "model.json").read_text())
     assert data["M"] == [[0.47455, -0.01455], [-0.01455, 0.47455]]
     assert data["det_kappa_at_origin"] == pytest.approx(-0.15 ** 2 * 0.3 / 1.5, rel=1e-15)
@@ -34,7 +34,8 @@ def test_params_file_changes_output(tmp_path):
     pfile = tmp_path / "p.toml"
     pfile.write_text("L = 0.0\nm_G = 40\n")
     out = tmp_path / "out"
-    assert main(["derive", "--quiet", "--params", str(pfile), "--out", str(out)]) == 0
+    assert main(["derive", "--quiet", "--no-cache", "--params", str(pfile), "--out",
+                 str(out)]) == 0
     data = json.loads((out / "model.json").read_text())
     assert data["det_kappa_at_origin"] == 0.0
     assert data["params"]["m_G"] == 40.0
@@ -56,7 +57,7 @@ def test_bad_parameter_file_exits_2(tmp_path, content, fragment):
     pfile = tmp_path / "bad.toml"
     pfile.write_text(content)
     out = tmp_path / "out"
-    res = _run_cli("derive", "--params", str(pfile), "--out", str(out))
+    res = _run_cli("derive", "--no-cache", "--params", str(pfile), "--out", str(out))
     assert res.returncode == 2
     assert fragment in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
@@ -85,5 +86,47 @@ def test_failure_leaves_no_partial_output(tmp_path, monkeypatch):
     def boom(params, digest):
         raise ValueError("injected failure")
     monkeypatch.setattr(derive_mod, "markdown", boom)
-    assert main(["derive", "--quiet", "--out", str(out)]) == 2
+    assert main(["derive", "--quiet", "--no-cache", "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_derivations_are_reused_from_the_cache_only_for_the_same_inputs(tmp_path):
+    """A cached derivation writes the same bytes; other parameters derive again."""
+    from wmr_symbolic.core.cache import ResultCache
+    from wmr_symbolic.robot.params import WMRParams
+    from wmr_symbolic.studies.derive import write_derivations
+    store = ResultCache(tmp_path / "cache")
+    names = write_derivations(out_dir=tmp_path / "a", cache=store)
+    assert (store.hits, store.misses) == (0, 1)
+    write_derivations(out_dir=tmp_path / "b", cache=store)
+    assert (store.hits, store.misses) == (1, 1)
+    for name in names:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+        assert (tmp_path / "b" / name).read_bytes() == (ROOT / "derivations" / name).read_bytes()
+    write_derivations(out_dir=tmp_path / "c", params=WMRParams(m_G=40.0), cache=store)
+    assert (store.hits, store.misses) == (1, 2)
+    data = json.loads((tmp_path / "c" / "model.json").read_text())
+    assert data["params"]["m_G"] == 40.0
+
+
+def test_tree_source_hash_sees_every_file(tmp_path):
+    import types
+
+    from wmr_symbolic.core.cache import tree_source_hash
+    from wmr_symbolic.core.errors import WMRTypeError
+    pkg = tmp_path / "pkg_for_hash"
+    (pkg / "sub").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "sub" / "m.py").write_text("x = 1\n")
+    mod = types.ModuleType("pkg_for_hash")
+    mod.__file__ = str(pkg / "__init__.py")
+    h0 = tree_source_hash(mod)
+    (pkg / "sub" / "m.py").write_text("x = 2\n")       # an edit
+    h1 = tree_source_hash(mod)
+    (pkg / "sub" / "n.py").write_text("")              # a new file
+    h2 = tree_source_hash(mod)
+    (pkg / "sub" / "n.py").rename(pkg / "sub" / "o.py")  # a rename
+    h3 = tree_source_hash(mod)
+    assert len({h0, h1, h2, h3}) == 4 and tree_source_hash(mod) == h3
+    with pytest.raises(WMRTypeError, match="expected a package module"):
+        tree_source_hash(types)  # a module, not a package

@@ -22,14 +22,15 @@ STEPS = (
 )
 
 #: the subcommands that get ``wmr all``'s ``--cache DIR`` / ``--no-cache``
-CACHED = ("compare", "codegen", "sweep", "roa")
+CACHED = ("derive", "compare", "codegen", "sweep", "roa")
 
 
 def add_arguments(parser):
     from wmr_symbolic.core.cache import add_cache_arguments
     parser.add_argument("--reports", metavar="DIR", default="reports",
                         help="folder of the closed-loop reports (default reports)")
-    add_cache_arguments(parser, what="the derived model, the compiled closed loops (also "
+    add_cache_arguments(parser, what="the derived model and documents, the compiled closed "
+                                     "loops (also "
                                      "those of the sweep workers), the rewritten controller "
                                      "graphs of wmr codegen and the "
                                      "results of wmr compare that do not depend on the "

@@ -129,6 +129,20 @@ def source_hash(*modules) -> str:
     return h.hexdigest()
 
 
+def tree_source_hash(package) -> str:
+    """SHA-256 of every ``.py`` file under the folder of ``package`` (a package module), with
+    their relative paths, in sorted order: changes with any edit of the package's code."""
+    path = getattr(package, "__file__", None)
+    if path is None or Path(path).name != "__init__.py":
+        raise WMRTypeError(f"package: expected a package module, found {package!r}")
+    root = Path(path).parent
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def _canonical(inputs) -> str:
     try:
         return json.dumps(inputs, sort_keys=True, separators=(",", ":"), allow_nan=False)

@@ -225,18 +225,54 @@ def load_params(path=None) -> WMRParams:
     return WMRParams.from_toml(path) if path else WMRParams()
 
 
-def write_derivations(*, out_dir, params: WMRParams | None = None) -> list[str]:
-    """Write ``wmr_model.md``, ``model.json``, ``benchmark_problem.md`` and ``critic_laws.md``
-    into ``out_dir`` (all or nothing)."""
-    params = params or WMRParams()
+def _derivation_texts(params: WMRParams) -> dict:
+    """File name -> content of the documents of :func:`write_derivations`."""
     digest = inputs_hash({"params": params.as_dict(), "command": COMMAND})
+    data = model_data(params)
+    data.update({"_keys": MODEL_JSON_KEYS, "_generated_by": COMMAND, "_inputs_sha256": digest})
+    return {"wmr_model.md": markdown(params, digest),
+            "model.json": json_text(data),
+            "benchmark_problem.md": commented_header(COMMAND, digest, "md")
+            + _benchmark_problem(params),
+            "critic_laws.md": commented_header(COMMAND, digest, "md")
+            + critic_laws_markdown(params)}
+
+
+def write_derivations(*, out_dir, params: WMRParams | None = None, cache=None) -> list[str]:
+    """Write ``wmr_model.md``, ``model.json``, ``benchmark_problem.md`` and ``critic_laws.md``
+    into ``out_dir`` (all or nothing).
+
+    Parameters
+    ----------
+    out_dir : path-like
+    params : WMRParams, optional
+        Default: Table 1.
+    cache : wmr_symbolic.core.cache.ResultCache, optional
+        Keep the documents there and write the stored ones when the parameters, the package's
+        source (every file: :func:`~wmr_symbolic.core.cache.tree_source_hash`) and the versions
+        of sympy, CasADi and NumPy are those they were derived with (the sympy derivation takes
+        seconds); the files are the same either way.
+    """
+    from wmr_symbolic.core.cache import check_cache
+    check_cache(cache, "cache")
+    params = params or WMRParams()
+    texts = None
+    if cache is not None:
+        import casadi as ca
+        import numpy as np
+
+        import wmr_symbolic
+        from wmr_symbolic.core.cache import tree_source_hash
+        inputs = {"params": params.as_dict(), "command": COMMAND,
+                  "source": tree_source_hash(wmr_symbolic),
+                  "versions": {"sympy": sp.__version__, "casadi": ca.__version__,
+                               "numpy": np.__version__}}
+        texts = cache.get("derivations", inputs)
+    if texts is None:
+        texts = _derivation_texts(params)
+        if cache is not None:
+            cache.put("derivations", inputs, texts)
     with staged_output(out_dir) as stage:
-        data = model_data(params)
-        data.update({"_keys": MODEL_JSON_KEYS, "_generated_by": COMMAND, "_inputs_sha256": digest})
-        stage.write_text("wmr_model.md", markdown(params, digest))
-        stage.write_text("benchmark_problem.md", commented_header(COMMAND, digest, "md")
-                         + _benchmark_problem(params))
-        stage.write_text("model.json", json_text(data))
-        stage.write_text("critic_laws.md", commented_header(COMMAND, digest, "md")
-                         + critic_laws_markdown(params))
+        for name in ("wmr_model.md", "benchmark_problem.md", "model.json", "critic_laws.md"):
+            stage.write_text(name, texts[name])
     return ["wmr_model.md", "model.json", "benchmark_problem.md", "critic_laws.md"]
