@@ -245,6 +245,24 @@ def test_parallel_compare_runs_a_twin_after_its_nominal_and_shares_its_results(
 
 
 # ------------------------------------------------------------------ WMR_BUILD_CACHE
+def test_lock_that_cannot_be_written_is_a_cache_error(tmp_path):
+    """The folder or the lock file of a build product cannot be written: a CacheError that
+    names the folder (an unwritable lock file once escaped as a bare OSError)."""
+    from wmr_symbolic.core.cache import exclusive_lock
+    (tmp_path / ".busy.lock").mkdir()            # the lock file's name is taken by a folder
+    with pytest.raises(CacheError, match=r"cache folder '.*': cannot write a library \(Is a "
+                                         r"directory\)"):
+        with exclusive_lock(tmp_path / ".busy.lock", what="a library"):
+            pass
+    (tmp_path / "file").write_text("")
+    with pytest.raises(CacheError, match=r"cache folder '.*file': cannot write the model"):
+        with exclusive_lock(tmp_path / "file" / "model" / ".derive.lock", what="the model",
+                            folder=tmp_path / "file"):
+            pass
+    with exclusive_lock(tmp_path / "new" / ".ok.lock", what="a library"):
+        assert (tmp_path / "new" / ".ok.lock").is_file()
+
+
 def test_build_cache_variable_unset_empty_folder_or_file(tmp_path, monkeypatch):
     from wmr_symbolic.core.cache import BUILD_CACHE_ENV, build_cache_from_environment
     monkeypatch.delenv(BUILD_CACHE_ENV, raising=False)

@@ -40,6 +40,7 @@ from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
 __all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
            "BUILD_CACHE_ENV", "build_cache_from_environment", "build_caches", "exclusive_lock",
+           "tree_source_hash",
            "add_cache_arguments", "cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
@@ -100,17 +101,32 @@ def build_caches(cache, name: str = "cache") -> list:
 
 
 @contextlib.contextmanager
-def exclusive_lock(path):
-    """An exclusive ``flock`` on the file ``path`` (created) while the block runs, so that a
-    second process that builds the same entry waits for the first instead of repeating it.  No
-    lock where the platform has no ``fcntl`` (then parallel processes may build it twice; the
-    entries are written atomically either way)."""
+def exclusive_lock(path, *, what: str, folder=None):
+    """An exclusive ``flock`` on the file ``path`` (created, with its folder) while the block
+    runs, so that a second process that builds the same entry waits for the first instead of
+    repeating it.  No lock where the platform has no ``fcntl`` (then parallel processes may
+    build it twice; the entries are written atomically either way).
+
+    Raises
+    ------
+    CacheError
+        The folder or the lock file cannot be written: names ``folder`` (default: the folder
+        of ``path``) and ``what`` was to be written there.
+    """
+    path = Path(path)
     try:
-        import fcntl
-    except ImportError:  # not POSIX
-        yield
-        return
-    with open(path, "a") as fh:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path, "a")
+    except OSError as exc:
+        where = path.parent if folder is None else folder
+        raise CacheError(f"cache folder {str(where)!r}: cannot write {what} "
+                         f"({exc.strerror or exc})") from None
+    with fh:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX
+            yield
+            return
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield

@@ -330,14 +330,7 @@ def _library_in(folder, *, src: str, key: str, stem: str, flags: tuple, compiler
         _COMPILED[key] = _library_in(shared, src=src, key=key, stem=stem, flags=flags,
                                      compiler=compiler)
     from wmr_symbolic.core.cache import exclusive_lock
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        lock = exclusive_lock(folder / f".{lib.stem}.lock")
-    except OSError as exc:
-        from wmr_symbolic.core.cache import CacheError
-        raise CacheError(f"cache folder {str(folder)!r}: cannot write a library "
-                         f"({exc.strerror or exc})") from None
-    with lock:
+    with exclusive_lock(folder / f".{lib.stem}.lock", what="a library"):
         if not lib.is_file():  # not compiled by another process meanwhile
             _compile_into(lib, src, key, stem=stem, flags=flags, compiler=compiler)
     _COMPILED[key] = str(lib)

@@ -188,18 +188,13 @@ def build_model(*, cache=None) -> WMRModel:
 def _cached_model(cache) -> WMRModel:
     """The model of the cache entry, derived and stored first if there is none.  Processes that
     start together (test workers, Dask workers) take turns: one derives, the others load."""
-    from wmr_symbolic.core.cache import CacheError, exclusive_lock
+    from wmr_symbolic.core.cache import exclusive_lock
     inputs = _cache_inputs()
     value = cache.get("model", inputs)
     if value is not None:
         return _model_from_json(value)
-    try:
-        (cache.folder / "model").mkdir(parents=True, exist_ok=True)
-        lock = exclusive_lock(cache.folder / "model" / ".derive.lock")
-    except OSError as exc:
-        raise CacheError(f"cache folder {str(cache.folder)!r}: cannot write the model "
-                         f"({exc.strerror or exc})") from None
-    with lock:
+    with exclusive_lock(cache.folder / "model" / ".derive.lock", what="the model",
+                        folder=cache.folder):
         value = cache.get("model", inputs)  # derived by another process meanwhile
         if value is not None:
             return _model_from_json(value)
