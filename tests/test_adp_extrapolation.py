@@ -147,6 +147,58 @@ def test_extrapolation_rate_is_the_documented_law(w_system, gain):
     assert adp.bellman_error.name_out() == ["sigma", "delta"]
 
 
+def _instructions(f, *args):
+    return ca.Function("count", list(args), f, {"cse": True}).n_instructions()
+
+
+def test_fixed_point_bellman_error_folds_an_affine_drift(w_system):
+    # f = (A + w A1) x / 3 is affine in w: at a fixed point it enters as f(x_i, 0) + f_w(x_i) w
+    # (two numbers per state), not as the model's expression with x_i's constants in it
+    s = w_system
+    x, w = s["system"].x, s["system"].w
+    sys3 = ControlAffineSystem(x=x, f=ca.mtimes(ca.DM(s["A"]) + w * ca.DM(s["A1"]), x) / 3.0,
+                               g=ca.DM(s["B"]), w=w)
+    adp = OnlineADP(system=sys3, basis=quadratic_basis(3),
+                    settings=ADPSettings(Q=s["Q"], R=s["R"], extrapolation=ExtrapolationSettings(
+                        n_points=4, radius=0.5)))
+    W = ca.SX.sym("W", 6)
+    xi = np.array([0.3, -0.2, 0.45])
+    folded = adp._bellman_error_at_point()(xi, W, w)
+    plain = adp.bellman_error(ca.DM(xi), W, w)
+    assert _instructions(folded, W, w) < _instructions(plain, W, w)
+    f = ca.Function("f", [W, w], [*folded, *plain])
+    rng = np.random.default_rng(4)
+    for Wv, wv in zip(rng.standard_normal((5, 6)), rng.standard_normal(5)):
+        om1, de1, om0, de0 = (np.array(v).ravel() for v in f(Wv, wv))
+        # the same terms summed in another order: rounding only
+        np.testing.assert_allclose(om1, om0, rtol=1e-13, atol=1e-13 * np.abs(om0).max())
+        np.testing.assert_allclose(de1, de0, rtol=1e-13, atol=1e-13 * abs(de0[0]))
+
+
+def test_extrapolation_rate_with_a_drift_not_affine_in_w(w_system):
+    # ẋ = (A + w² A1) x + B u: not affine in w, so the points keep the model's expression;
+    # the law is still the documented one (numpy, independent of the engine)
+    s = w_system
+    x, w = s["system"].x, s["system"].w
+    sys2 = ControlAffineSystem(x=x, f=ca.mtimes(ca.DM(s["A"]) + w ** 2 * ca.DM(s["A1"]), x),
+                               g=ca.DM(s["B"]), w=w)
+    ext = ExtrapolationSettings(region="box", radius=0.6, n_points=8, seed=5, rate=1.3,
+                                normalization=0.8, regularization=1e-4)
+    adp = OnlineADP(system=sys2, basis=quadratic_basis(3),
+                    settings=ADPSettings(Q=s["Q"], R=s["R"], extrapolation=ext))
+    rng = np.random.default_rng(6)
+    xv, W, wv = rng.standard_normal(3), rng.standard_normal(6), -0.7
+    oms, des = zip(*(numpy_point(s["A"], s["A1"], s["B"], s["Q"], s["R"], p, W, wv ** 2)
+                     for p in adp.extrapolation_points))
+    Om, De = np.array(oms).T, np.array(des)
+    rho = 1 + 0.8 * np.sum(Om ** 2, axis=0)
+    S = (Om / rho) @ Om.T
+    expected = -1.3 * np.linalg.solve(S + 1e-4 * np.trace(S) / 6 * np.eye(6), (Om / rho) @ De)
+    got = np.array(adp.extrapolation_rate(xv, W, wv)).ravel()
+    # as in test_extrapolation_rate_is_the_documented_law: SX Cholesky against LAPACK
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10 * np.abs(expected).max())
+
+
 def test_omega_is_the_exact_jacobian_of_the_bellman_error():
     # u_i minimises the Hamiltonian, so dδ/dW = ω although ω and u depend on W (nonlinear
     # system, by CasADi AD; exact up to rounding)

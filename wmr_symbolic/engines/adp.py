@@ -252,7 +252,7 @@ class ExtrapolationSettings:
         condition holds for points in general position (also with mirror pairs, 20 distinct
         ω_i for a linear system), while the symbolic update stays moderate: its size grows
         linearly with the number of points (4-state WMR model: ``weight_rate`` has 543 SX
-        instructions with law (18) alone and about 15 000 with 40 points).
+        instructions with law (18) alone and about 11 300 with 40 points).
     seed : int
         Seed of ``numpy.random.default_rng`` for the random set, >= 0.  Default 0.
     symmetric : bool
@@ -565,6 +565,27 @@ class ADPSimulation:
         return self
 
 
+def _lower_gram(A: ca.SX, B: ca.SX) -> ca.SX:
+    """A Bᵀ for A Bᵀ known to be symmetric: the lower triangle computed, mirrored above.
+
+    Parameters
+    ----------
+    A, B : casadi.SX, shape (n, P)
+
+    Returns
+    -------
+    casadi.SX, shape (n, n)
+        Entry (i, j), i >= j, is ``dot(A[i, :], B[j, :])`` (as in ``mtimes``), and (j, i) is
+        the same expression: about half the operations of ``mtimes(A, B.T)``.
+    """
+    n = A.size1()
+    rows = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            rows[i][j] = rows[j][i] = ca.dot(A[i, :], B[j, :])
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
 def _spd_solve(M: ca.SX, r: ca.SX) -> ca.SX:
     """Solve M y = r for a symmetric positive definite SX matrix M by an explicit Cholesky.
 
@@ -669,8 +690,14 @@ class OnlineADP:
         Phi_x = ca.jacobian(phi, x)                   # (N, n)
         u_r = -0.5 * ca.mtimes([Rinv, g.T, Phi_x.T, W])
         xdot_nom = f + ca.mtimes(g, u_r)
-        sigma = ca.mtimes(Phi_x, xdot_nom)
         cost = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
+        # σ̂ and δ with the drift as an input F (the extrapolation passes a folded f(x_i, w))
+        F = ca.SX.sym("f", n)
+        sigma_F = ca.mtimes(Phi_x, F + ca.mtimes(g, u_r))
+        self._bellman_error_f = ca.Function("bellman_error_f", [x, W, w, F],
+                                            [sigma_F, ca.dot(sigma_F, W) + cost],
+                                            ["x", "W", wn, "f"], ["sigma", "delta"])
+        sigma = ca.substitute(sigma_F, F, f)
         e_bellman = ca.dot(sigma, W) + cost
         term1 = -s.alpha1 * sigma / (ca.dot(sigma, sigma) + 1) ** 2 * e_bellman
         term2 = 0.5 * s.alpha2 * ca.mtimes([Phi_x, g, Rinv, g.T, x])
@@ -738,38 +765,65 @@ class OnlineADP:
         self._loops: dict[int, ca.Function] = {}
 
     def _extrapolation_terms(self, ext: ExtrapolationSettings, x, W, w):
-        """Extrapolation term Ẇ_ext (N×1) and Σ_i ω_iω_iᵀ/ρ_i² (N×N) as SX of (x, W, w)."""
+        """Extrapolation term Ẇ_ext (N×1) and Σ_i ω_iω_iᵀ/ρ_i² (N×N) as SX of (x, W, w).
+
+        At a fixed point x_i the drift f(x_i, w) is a function of w alone; where it is affine
+        in w (its Jacobian does not depend on w: the WMR model), it enters as
+        f(x_i, 0) + ∂f/∂w(x_i)·w with both coefficients evaluated once, instead of the
+        model's expression with every constant of x_i left in it (the same values to rounding,
+        about a quarter fewer operations in the step and two thirds fewer divisions).  Only the
+        lower triangle of the symmetric S is formed (all that the Cholesky solve reads).
+        """
         n, N = self.n, self.N
         fixed = ext.fixed_points(n)
         offsets = ext.moving_offsets(n)
         fixed.setflags(write=False)
         offsets.setflags(write=False)
         self.extrapolation_points, self.extrapolation_offsets = fixed, offsets
-        cols = []
-        if fixed.shape[0]:
-            cols.append(ca.SX(ca.DM(fixed.T)))
-        if offsets.shape[0]:
-            cols.append(ca.repmat(x, 1, offsets.shape[0]) + ca.DM(offsets.T))
-        X = ca.hcat(cols)                                           # (n, P)
-        P = X.size2()
         omegas, deltas = [], []
-        for i in range(P):                      # symbolic, once at construction
-            om_i, de_i = self.bellman_error(X[:, i], W, w)
+        at_point = self._bellman_error_at_point()
+        for xi in fixed:                        # symbolic, once at construction
+            om_i, de_i = at_point(xi, W, w)
+            omegas.append(om_i)
+            deltas.append(de_i)
+        for o in offsets:
+            om_i, de_i = self.bellman_error(x + ca.DM(o), W, w)
             omegas.append(om_i)
             deltas.append(de_i)
         Om = ca.hcat(omegas)                                        # (N, P)
         De = ca.hcat(deltas)                                        # (1, P)
+        P = Om.size2()
         rho = 1 + ext.normalization * ca.sum1(Om * Om)              # (1, P)
         info = ca.mtimes(Om / ca.repmat(rho ** 2, N, 1), Om.T)
         if ext.gain == "gauss_newton":
             Om_w = Om / ca.repmat(rho, N, 1)
-            S = ca.mtimes(Om_w, Om.T)
+            S = _lower_gram(Om_w, Om)
             b = ca.mtimes(Om_w, De.T)
             eps_s = ext.regularization * ca.fmax(ca.trace(S) / N, _TINY)
             W_ext = -ext.rate * _spd_solve(S + eps_s * ca.SX.eye(N), b)
         else:
             W_ext = -(ext.rate / P) * ca.mtimes(Om, (De / rho ** 2).T)
         return W_ext, info
+
+    def _bellman_error_at_point(self):
+        """``(x_i, W, w) -> (ω_i, δ_i)`` at a numeric state x_i (numpy, shape (n,)): the Bellman
+        error of :attr:`bellman_error` with f(x_i, w) folded to its affine form in w where it
+        is affine (see :meth:`_extrapolation_terms`)."""
+        sysm = self.system
+        w = sysm.w
+        with_f = self._bellman_error_f
+        drift = ca.Function("drift", [sysm.x, w], [sysm.f, ca.jacobian(sysm.f, w)])
+        w0 = ca.DM.zeros(w.sparsity())
+
+        def at_point(xi, W_, w_):               # w_: a symbol of w's shape
+            xi = ca.DM(xi)
+            f_i, J_i = drift(xi, w_)
+            if not ca.depends_on(J_i, w_):
+                f0, J0 = drift(xi, w0)
+                f_i = ca.DM(f0) + ca.mtimes(ca.DM(J0), w_)
+            return with_f(xi, W_, w_, f_i)
+
+        return at_point
 
     @property
     def law_markdown(self) -> str:
