@@ -101,6 +101,24 @@ def test_batched_runs_equal_closed_loop_runs(batched, reference):
     assert res.failure_time[4] == 0.0
 
 
+def test_packing_of_the_runs_still_going_changes_no_result(batched):
+    """After each chunk the stopped runs drop out and the rest are packed into fewer calls:
+    the five cases stop at different chunks (step 0, within 2 s, never), so the batch, the
+    batch in reverse order and each case alone are packed differently.  The columns of a call
+    are independent, so every number must be the same bit for bit."""
+    loop, res = batched
+    cfgs = list(CASES.values())
+    rev = loop.simulate(configs=cfgs[::-1])
+    alone = [loop.simulate(configs=[c]) for c in cfgs]
+    for i in range(len(cfgs)):
+        for other, j in ((rev, len(cfgs) - 1 - i), (alone[i], 0)):
+            assert other.status[j] == res.status[i]
+            np.testing.assert_array_equal(other.z_final[j], res.z_final[i])
+            for key in METRICS:
+                np.testing.assert_array_equal(other.metrics[key][j], res.metrics[key][i],
+                                              err_msg=key)
+
+
 def test_sweep_status_adds_not_converged(batched):
     _, res = batched
     st = res.sweep_status()

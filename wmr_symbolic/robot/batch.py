@@ -11,8 +11,9 @@ sweep varies is an *input* of one compiled function, and many runs are evaluated
 * folded over ``chunk`` steps (``Function.fold``), mapped over ``width`` runs
   (``Function.map``) and compiled to native code as one function
   (:func:`wmr_symbolic.engines.nmpc.compile_function`, :data:`COMPILE_FLAGS`).  Python calls
-  it once per chunk of steps
-  for a whole batch of runs, and stops early when every run of the batch has failed.
+  it once per chunk of steps for ``width`` runs at a time; after each chunk the runs still
+  going are packed into as few calls as they fill (a failed run costs nothing more), and it
+  stops when none is left.
 
 Run inputs (one value per run, :data:`RUN_INPUTS`)
     initial pose, wheel speeds, critic weights and d̂(0); the plant's parameter vector ``p``
@@ -66,6 +67,7 @@ from wmr_symbolic.core.errors import (
     ShapeError,
     WMRTypeError,
 )
+from wmr_symbolic.engines.evaluate import NumpyFunction
 from wmr_symbolic.robot.control import control_interface, controller_parts
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.params import PARAM_NAMES
@@ -345,7 +347,11 @@ class BatchedClosedLoop:
         Replaces the critic's policy, as in ``WMRClosedLoop`` (``(x)`` or ``(x, omega) ->
         u_r``); the critic is then frozen.
     width : int
-        Runs per compiled call (shorter batches are padded; default 32).
+        Runs per compiled call (a last, shorter call is padded).  Default 2: after each chunk
+        only the runs still going are evaluated, packed ``width`` to a call, so a small width
+        wastes few columns on stopped runs or padding (the ``wmr roa`` map of the learned
+        preset: 43 s on one core with 2, 47 s with 4, 64 s with 32 and no packing), while the
+        call overhead stays small against a chunk (1 gave the same times within noise).
     chunk : int
         Steps per compiled call (default 500); Python loops over chunks and stops when every
         run of the batch has stopped.
@@ -373,7 +379,7 @@ class BatchedClosedLoop:
     """
 
     def __init__(self, config: ScenarioConfig, *, policy: ca.Function | None = None,
-                 width: int = 32, chunk: int = 500, jit: bool = True,
+                 width: int = 2, chunk: int = 500, jit: bool = True,
                  observer_error: bool = True):
         if not isinstance(config, ScenarioConfig):
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
@@ -664,22 +670,25 @@ class BatchedClosedLoop:
         theta = np.hstack([inputs[k] for k in _THETA]).T           # (N_THETA, n)
         init = np.hstack([inputs[k] for k in _INITIAL]).T           # (N_INIT, n)
         s0, x0 = (np.array(a) for a in self.initial.map(n)(init, theta))
-        f = self.compiled()
+        f = NumpyFunction(self.compiled())
         t0 = time.perf_counter()
-        S = np.empty((NS, n))
+        S = np.vstack([s0, theta])
+        S[_A["k_end"]] = steps
         W = self.width
-        for b in range(0, n, W):
-            idx = np.arange(b, min(b + W, n))
-            pad = np.r_[idx, np.full(W - idx.size, idx[-1])]
-            s = np.vstack([s0[:, pad], theta[:, pad]])
-            s[_A["k_end"]] = steps
-            for _ in range(-(-steps // self.chunk)):
-                s = np.array(f(s))
-                if np.all(s[_A["status"]] != 0):
-                    break
-            S[:, idx] = s[:NS, :idx.size]
+        live = np.arange(n)
+        for _ in range(-(-steps // self.chunk)):
+            # the runs still going, packed into as few calls of W columns as they fill (a
+            # stopped run's state no longer changes, and the columns are independent, so
+            # packing changes no result; the last call is padded with copies of its last run)
+            for b in range(0, live.size, W):
+                idx = live[b:b + W]
+                pad = np.r_[idx, np.full(W - idx.size, idx[-1])]
+                S[:, idx] = f(S[:, pad])[0][:, :idx.size]
+            live = live[S[_A["status"], live] == 0]
+            if live.size == 0:
+                break
         wall = time.perf_counter() - t0
-        return self._result(S, x0.T, theta, steps, wall, inputs)
+        return self._result(S[:NS], x0.T, theta, steps, wall, inputs)
 
     def _result(self, S, x0, theta, steps, wall, inputs) -> BatchResult:
         dt = self.key.dt
@@ -751,7 +760,7 @@ def _diff(a, b) -> str:
     return "setting"
 
 
-def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 32,
+def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 2,
                 scenario: str = "circle_disturbed") -> dict:
     """Throughput of the batched loop in this process (one core).
 
