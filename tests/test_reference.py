@@ -34,6 +34,39 @@ def _rk4(F, s, u, h, n):
     return np.array(s).ravel()
 
 
+@pytest.mark.parametrize("kind", ["line", "circle", "switch"])
+def test_reference_as_a_switch_at_its_phase_times_is_the_reference(kind):
+    """The line, the circle and the switch written as one switch reference (symbolic phase
+    times) give each reference's own values at its phase times: bit for bit, at times around
+    the switch, before 0 and long after the horizon.  Another reference's phase times give
+    other values (the check is not blind)."""
+    ref = replace(BUILTIN["switch_nominal"].reference, kind=kind)
+    t, ph = ca.SX.sym("t"), ca.SX.sym("phases", 2)
+    own = ca.Function("own", [t], [ref.expression(t)])
+    shared = ca.Function("shared", [t, ph], [ref.expression(t, phases=(ph[0], ph[1]))])
+    times = [-0.05, 0.0, 0.013, 7.3, 14.999, 15.0, 15.001, 29.9, 61.7, 1e4]
+    for tv in times:
+        np.testing.assert_array_equal(np.array(shared(tv, ref.phase_times())),
+                                      np.array(own(tv)), err_msg=f"{kind} at t = {tv}")
+    other = {"line": "circle", "circle": "line", "switch": "line"}[kind]
+    wrong = replace(ref, kind=other).phase_times()
+    assert max(np.abs(np.array(shared(tv, wrong)) - np.array(own(tv))).max()
+               for tv in times[1:]) > 0.1
+
+
+def test_line_circle_and_switch_share_one_prediction_model(rng):
+    """One F_w (so one compiled shooting interval and one RTI stage) for the three references;
+    F is F_w at the scenario's phase times."""
+    bms = {k: benchmark_model(BUILTIN[f"{k}_nominal"]) for k in ("line", "circle", "switch")}
+    assert len({bm.F_w.serialize() for bm in bms.values()}) == 1
+    assert len({tuple(bm.w) for bm in bms.values()}) == 3
+    for bm in bms.values():
+        for _ in range(3):
+            s = np.r_[rng.uniform(-0.5, 0.5, 4), rng.uniform(-1, 1), rng.uniform(0, 30)]
+            u = rng.uniform(-5, 5, 2)
+            np.testing.assert_array_equal(np.array(bm.F(s, u)), np.array(bm.F_w(s, u, bm.w)))
+
+
 @pytest.mark.parametrize("name", ["line_nominal", "circle_nominal", "switch_nominal"])
 def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
     """Over one sample under a held u_r, plant + observer + compensation = system (9).
@@ -56,7 +89,8 @@ def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
         x0 = s0[:4]
         eta0 = np.ravel(obs.eta0_for(x0=x0, d_hat0=np.zeros(2)))
         _, x_plant, _ = hold(np.r_[xp0, eta0, 0.0], np.asarray(u), t0)
-        s_pred = _rk4(bm.F, s0, np.asarray(u), cfg.dt, n)
+        # the model the solvers get: F_w at the scenario's phase times
+        s_pred = _rk4(lambda s, u: bm.F_w(s, u, bm.w), s0, np.asarray(u), cfg.dt, n)
         err = np.abs(np.array(x_plant).ravel() - s_pred[:4]).max()
         assert err <= 1e-8, (name, pose, u, t0, err)
         # and the check is not blind: the uncompensated plant is far from the model

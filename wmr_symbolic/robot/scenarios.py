@@ -44,6 +44,12 @@ def _tuple(value, name, n):
     return tuple(float(v) for v in as_array(value, name, (n,)))
 
 
+#: The switch time that makes a switch reference a line for good (and its negative one that is a
+#: circle for good) [s]: beyond any time a run or an OCP reaches (the branch left unused stays
+#: finite there).
+LINE_ONLY_SWITCH_TIME = 1e9
+
+
 @dataclass(frozen=True, kw_only=True)
 class ReferenceSpec:
     """Desired trajectory of the tracked point.
@@ -75,8 +81,29 @@ class ReferenceSpec:
         object.__setattr__(self, "switch_time",
                            check_real(self.switch_time, "reference.switch_time", positive=True))
 
-    def expression(self, t):
-        """(x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T) as a CasADi expression of the time symbol ``t``."""
+    def phase_times(self) -> tuple:
+        """``(switch_time, circle_time)`` [s] of this reference written as a switch reference
+        (see :meth:`expression`): the line holds while ``t < switch_time``, and the circle
+        after it is tangent to the line at its point of time ``circle_time``.  A ``switch``:
+        ``(switch_time, switch_time)``; a ``circle``: ``(-T, 0)`` (the circle at every time
+        a run or an OCP reaches, also a little before 0); a ``line``: ``(T, 0)``, with
+        ``T =`` :data:`LINE_ONLY_SWITCH_TIME`."""
+        T = LINE_ONLY_SWITCH_TIME
+        return {"line": (T, 0.0), "circle": (-T, 0.0),
+                "switch": (float(self.switch_time), float(self.switch_time))}[self.kind]
+
+    def expression(self, t, *, phases=None):
+        """(x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T) as a CasADi expression of the time symbol ``t``.
+
+        With ``phases = (switch_time, circle_time)`` (CasADi symbols or numbers) every kind is
+        written as a switch reference: the line while ``t < switch_time``, then the circle
+        tangent to the line at its point of time ``circle_time``, at angle
+        ``v/R (t − circle_time)``.  Evaluated at :meth:`phase_times` it gives this reference's
+        values (the branch not taken is computed and discarded), so one expression serves the
+        line, the circle and the switch of the same speed, radius, heading and start (the
+        benchmark problem compiles its prediction model once for all three,
+        :func:`wmr_symbolic.studies.benchmark_problem.benchmark_model`).
+        """
         v, R, psi = self.speed, self.radius, self.heading
         x0, y0 = self.start
         e = np.array([np.cos(psi), np.sin(psi)])
@@ -92,7 +119,11 @@ class ReferenceSpec:
             return ca.vertcat(c[0] - R * (n[0] * ca.cos(ang) - e[0] * ca.sin(ang)),
                               c[1] - R * (n[1] * ca.cos(ang) - e[1] * ca.sin(ang)))
 
-        if self.kind == "line":
+        if phases is not None:
+            ts, tc = phases
+            origin = ca.vertcat(x0 + v * tc * e[0], y0 + v * tc * e[1])
+            pos = ca.if_else(t < ts, line(t), circle(t - tc, origin))
+        elif self.kind == "line":
             pos = line(t)
         elif self.kind == "circle":
             pos = circle(t, np.array([x0, y0]))

@@ -116,8 +116,8 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
             ctrl.initialize(x=X, u=U)
             s, J = s0.copy(), 0.0
             for _ in range(steps):
-                u = ctrl.step(x=s)
-                xf, q = ctrl_interval(ctrl)(s, u, np.zeros(0))
+                u = ctrl.step(x=s, w=bm.w)
+                xf, q = ctrl_interval(ctrl)(s, u, bm.w)
                 s, J = np.array(xf).ravel(), J + float(q)
         except (NumericalFailure, RuntimeError, ValueError) as exc:
             out[key] = {"error": " ".join(str(exc).split())}

@@ -112,10 +112,10 @@ class CompareSettings:
         Closed-loop horizon of the study runs [s].
     compile_j_star : bool
         Solve ``J*`` with the shooting interval and its derivatives compiled to C
-        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`, ~5 s once per prediction model,
-        kept in the cache) instead of CasADi's virtual machine: ~7x faster solves, so it pays
-        from about five solves of the 300-interval problem on (a full ``wmr compare`` makes
-        ~20 per model).  The values agree to rounding (1e-16 relative), not bit for bit, so the
+        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`, ~5 s once for the shared
+        prediction model ``BenchmarkModel.F_w`` of every built-in scenario, kept in the cache)
+        instead of CasADi's virtual machine: ~7x faster solves, so it pays from about five
+        solves of the 300-interval problem on (a full ``wmr compare`` makes ~60).  The values agree to rounding (1e-16 relative), not bit for bit, so the
         choice is part of the ``J*`` cache key.
     """
 
@@ -187,7 +187,15 @@ class BenchmarkModel:
     Attributes
     ----------
     F : casadi.Function
-        ``(x, u) -> xdot`` with ``x`` = ``s`` = (x (4), theta, t) (6,), ``u`` = ``u_r`` (2,).
+        ``(x, u) -> xdot`` with ``x`` = ``s`` = (x (4), theta, t) (6,), ``u`` = ``u_r`` (2,):
+        ``F_w`` at ``w``.
+    F_w : casadi.Function
+        ``(x, u, w) -> xdot`` with ``w`` = the reference's ``(switch_time, circle_time)`` [s]:
+        the same model for a line, a circle and a switch reference of the same speed, radius,
+        heading and start (``ReferenceSpec.expression`` with symbolic phase times), so that
+        the solvers compile one library for all three.  The solvers get ``F_w`` and ``w``.
+    w : numpy.ndarray, shape (2,)
+        ``ReferenceSpec.phase_times()`` of the scenario.
     state_from_plant : casadi.Function
         ``(xp, t) -> s``.
     plant_from_state : casadi.Function
@@ -201,6 +209,8 @@ class BenchmarkModel:
     """
 
     F: ca.Function
+    F_w: ca.Function
+    w: np.ndarray
     state_from_plant: ca.Function
     plant_from_state: ca.Function
     omega_of_state: ca.Function
@@ -231,7 +241,9 @@ def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel
     s = ca.SX.sym("s", 6)
     t = s[5]
     theta = s[4]
-    ref = cfg.reference.expression(t)
+    ts = ca.SX.sym("phases", 2)
+    w_value = np.array(cfg.reference.phase_times())
+    ref = cfg.reference.expression(t, phases=(ts[0], ts[1]))
     # e_p is affine in (x_M, y_M), x2 affine in (phi_R', phi_L'): invert both exactly
     pos, vel = ca.SX.sym("pos", 2), ca.SX.sym("vel", 2)
     xp_sym = ca.vertcat(pos, theta, vel)
@@ -249,9 +261,15 @@ def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel
     u = ca.SX.sym("u", 2)
     x = s[0:4]
     xdot = m.f(x, omega, p) + ca.mtimes(m.g_u(x, p), u)
-    F = dynamics_function(x=s, u=u, xdot=ca.vertcat(xdot, omega, 1), name="system9_closed")
-    plant_from_state = ca.Function("plant_from_state", [s], [xp_s], ["s"], ["xp"])
-    omega_of_state = ca.Function("omega_of_state", [s], [omega], ["s"], ["omega"])
+    F_w = dynamics_function(x=s, u=u, w=ts, xdot=ca.vertcat(xdot, omega, 1),
+                            name="system9_closed")
+    F = ca.Function("system9_closed", [s, u], [F_w(s, u, ca.DM(w_value))], ["x", "u"],
+                    ["xdot"])
+    w0 = ca.DM(w_value)
+    plant_from_state = ca.Function("plant_from_state", [s], [ca.substitute(xp_s, ts, w0)],
+                                   ["s"], ["xp"])
+    omega_of_state = ca.Function("omega_of_state", [s], [ca.substitute(omega, ts, w0)], ["s"],
+                                 ["omega"])
     xp, tt = ca.SX.sym("xp", 5), ca.SX.sym("t")
     ref_t = cfg.reference.expression(tt)
     state_from_plant = ca.Function("state_from_plant", [xp, tt],
@@ -276,8 +294,10 @@ def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel
         raise NumericalFailure("model_inconsistent", f"closed system (9) differs from the plant's "
                                f"error dynamics by {err:.3g}", where="compare.benchmark_model")
     Q_aug = np.diag(np.r_[cfg.controller.Q_diag, eps, eps])
-    return BenchmarkModel(F=F, state_from_plant=state_from_plant, plant_from_state=plant_from_state,
-                          omega_of_state=omega_of_state, Q_aug=Q_aug, consistency_error=err)
+    w_value.setflags(write=False)
+    return BenchmarkModel(F=F, F_w=F_w, w=w_value, state_from_plant=state_from_plant,
+                          plant_from_state=plant_from_state, omega_of_state=omega_of_state,
+                          Q_aug=Q_aug, consistency_error=err)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,7 +474,7 @@ class OptimalCostSolver:
         if self._built is None:
             N, dt = self.settings.intervals, self.settings.dt
             t0 = time.perf_counter()
-            ocp = MultipleShootingOCP(F=self.bm.F, Q=self.bm.Q_aug, R=self.R,
+            ocp = MultipleShootingOCP(F=self.bm.F_w, Q=self.bm.Q_aug, R=self.R,
                                       settings=self.settings, P_terminal=self.P_aug,
                                       build_cache=self.store)
             build_time = time.perf_counter() - t0
@@ -494,7 +514,8 @@ class OptimalCostSolver:
             from wmr_symbolic.engines import nmpc as nmpc_mod
             st = self.settings
             self._identity = {
-                "model": hashlib.sha256(self.bm.F.serialize().encode()).hexdigest(),
+                "model": hashlib.sha256(self.bm.F_w.serialize().encode()).hexdigest(),
+                "w": [float(v) for v in self.bm.w],
                 "Q_aug": self.bm.Q_aug.tolist(), "R": np.asarray(self.R).tolist(),
                 "P_aug": self.P_aug.tolist(), "K_guess": np.asarray(self.design.K).tolist(),
                 "intervals": st.intervals, "dt": st.dt, "substeps": st.substeps,
@@ -534,7 +555,7 @@ class OptimalCostSolver:
         if z0 is None:  # warm start from the LQR closed loop on the prediction model
             z0 = self.ocp.pack(*lqr_guess(self._build()[3], s0, h=self.settings.dt,
                                           lower=singularity_bound(self.cfg)[0]))
-        res, _ = self.ocp.solve(x0=s0, z0=z0, raise_on_failure=True)
+        res, _ = self.ocp.solve(x0=s0, w=self.bm.w, z0=z0, raise_on_failure=True)
         run, term = self.exact_parts(res)
         return OptimalCost(cost=run + term, running_cost=run, terminal_cost=term,
                            regularization=res.cost - run - term, horizon=self.settings.horizon,

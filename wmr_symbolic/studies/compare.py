@@ -244,7 +244,8 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
     ``"rti"``: :class:`~wmr_symbolic.engines.rti.RealTimeNMPC` (one Gauss-Newton QP per sample,
     HPIPM, compiled linearisation); ``"exact"``: IPOPT (``settings.solver``) converged at every
     sample, :class:`~wmr_symbolic.engines.rhc.RecedingHorizonNMPC`.  Both bound ``e_p1`` by
-    :func:`~wmr_symbolic.studies.benchmark_problem.singularity_bound`.
+    :func:`~wmr_symbolic.studies.benchmark_problem.singularity_bound`.  Their model is the
+    shared ``bm.F_w``: every ``step`` takes ``w=bm.w`` (the reference's phase times).
 
     Parameters
     ----------
@@ -254,9 +255,9 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
         Controllers by (mode, horizon, interval), reused (after ``reset()``) between runs of
         the same benchmark problem.
     compile : bool
-        RTI: compile the Gauss-Newton stage (3 s once per prediction model: its interval
-        length is an input, so every horizon and sample time of the model shares the library;
-        then a linearisation takes 0.23 ms instead of 2.4 ms at N = 20).
+        RTI: compile the Gauss-Newton stage (3 s once for the shared model ``bm.F_w``: its
+        interval length is an input, so every horizon and sample time of every scenario shares
+        the library; then a linearisation takes 0.23 ms instead of 2.4 ms at N = 20).
     store : wmr_symbolic.core.cache.ResultCache, optional
         Keep the compiled linearisation there (reused by the next run).
     """
@@ -273,11 +274,11 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
     nmpc = NMPCSettings(horizon=N * h, intervals=N, substeps=settings.substeps,
                         solver=settings.solver, tol=settings.tol, x_lb=singularity_bound(cfg))
     if settings.rhc_mode == "rti":
-        ctrl = RealTimeNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+        ctrl = RealTimeNMPC(F=bm.F_w, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
                             settings=RTISettings.from_nmpc(nmpc, compile=compile),
                             raise_on_failure=False, build_cache=store)
     else:
-        ctrl = RecedingHorizonNMPC(F=bm.F, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
+        ctrl = RecedingHorizonNMPC(F=bm.F_w, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
                                    settings=nmpc, raise_on_failure=False)
     if cache is not None:
         cache[key] = ctrl
@@ -336,7 +337,7 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
         if k == 0:  # warm start from the LQR closed loop on the prediction model
             X, U = lqr_guess(rollout, s, h=h, lower=lo)
             ctrl.initialize(x=X, u=U)
-        u = ctrl.step(x=s)
+        u = ctrl.step(x=s, w=bm.w)
         rec = ctrl.history[-1]
         if not rec.success:
             status = "solver_failed"
@@ -481,7 +482,7 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
             "torque_bound": ctrl["torque_bound"],
             "observer_gain": ctrl["observer_gain"],
             "compensate_nominal": ctrl["compensate_nominal"]}
-    return {"config": used, "model": digest(bm.F),
+    return {"config": used, "model": digest(bm.F_w), "w": [float(v) for v in bm.w],
             "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt)[0])
                        for h in samples},
             "K": np.asarray(design.K).tolist(), "P": np.asarray(design.P).tolist(),
@@ -951,6 +952,11 @@ def _run_group(names, settings, with_rhc, progress=None, store=None):
     def counts():
         return (0, 0) if store is None else (store.hits - hits0, store.misses - misses0)
 
+    if names[0] == "prepare_rti":  # compile the RTI linearisation into the store, no output
+        cfg = BUILTIN[names[1]]
+        rhc_controller(cfg=cfg, bm=benchmark_model(cfg, eps=settings.eps), design=lqr_design(cfg),
+                       settings=settings, compile=True, store=store)
+        return [], counts()
     if names[0] in ("study", "slices"):
         cfg = BUILTIN[names[1]]
         bm, design = benchmark_model(cfg, eps=settings.eps), lqr_design(cfg)
@@ -1020,8 +1026,14 @@ def _run_parallel(groups, other_tasks, settings, with_rhc, progress, cache, work
                                  initializer=_init_worker, initargs=(q,)) as pool:
             def submit(group):
                 return pool.submit(_run_group, group, settings, with_rhc, None, store)
-            # the longest tasks first: the problems' first scenarios, the slices, the study
-            futures = {submit([h]): h for h in heads}
+            # the longest tasks first: the problems' first scenarios, the slices, the study;
+            # before them the RTI linearisation, which every problem shares (one library for
+            # the line, circle and switch models): it compiles on one worker while the first
+            # problem compiles its shooting interval on the other, instead of after it
+            futures = {}
+            if with_rhc and settings.rhc_mode == "rti":
+                futures[submit(["prepare_rti", heads[0]])] = None
+            futures.update({submit([h]): h for h in heads})
             futures.update({submit(task): None for task in other_tasks})
             results, pending = [], set(futures)
             while pending:
