@@ -144,6 +144,21 @@ def test_rhc_cannot_beat_the_optimum(lq, solver):
     assert ctrl.history == [] and ctrl.last_result is None
 
 
+def test_exogenous_input_has_no_default():
+    """F with a w input: leaving w out is an error that names it, not a silent w = 0 (the
+    benchmark model's w selects its reference; w = 0 would be another one)."""
+    F = unicycle_error_model()
+    s = NMPCSettings(horizon=1.0, intervals=5, substeps=1)
+    ocp = MultipleShootingOCP(F=F, Q=np.eye(3), R=0.1 * np.eye(2), settings=s)
+    with pytest.raises(ShapeError, match=r"w: F has a 'w' input of size 2, .*found None"):
+        ocp.solve(x0=[0.5, -0.8, 1.0])
+    ctrl = RecedingHorizonNMPC(F=F, Q=np.eye(3), R=0.1 * np.eye(2), settings=s)
+    with pytest.raises(ShapeError, match="w: F has a 'w' input"):
+        ctrl.step(x=[0.5, -0.8, 1.0])
+    res, _ = ocp.solve(x0=[0.5, -0.8, 1.0], w=[1.0, 0.2])  # with it, it solves
+    assert res.success
+
+
 def test_rhc_nonlinear_with_time_varying_reference():
     F = unicycle_error_model()
     N = 20

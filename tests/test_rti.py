@@ -313,6 +313,8 @@ def test_exogenous_input_per_interval():
     assert np.all(np.abs(u_r) <= 2.0 + 1e-8)
     with pytest.raises(ShapeError, match=r"w: expected shape \(2,\) or \(20, 2\)"):
         rti.step(x=[0.0, 0.0, 0.0], w=np.zeros((3, 2)))
+    with pytest.raises(ShapeError, match="w: F has a 'w' input of size 2"):  # no w = 0 default
+        rti.step(x=[0.0, 0.0, 0.0])
 
 
 def test_mx_only_dynamics():

@@ -734,7 +734,8 @@ def _check_w_traj(dyn: Dynamics, w, N) -> np.ndarray:
             raise ShapeError(f"w: F has no 'w' input, expected None or empty, found size {np.size(w)}")
         return np.zeros((N, 0))
     if w is None:
-        return np.zeros((N, dyn.nw))
+        raise ShapeError(f"w: F has a 'w' input of size {dyn.nw}, expected its values (shape "
+                         f"({dyn.nw},) or ({N}, {dyn.nw})), found None")
     try:
         arr = np.array(w, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -922,8 +923,10 @@ class MultipleShootingOCP:
         ----------
         x0 : array_like, shape (n,)
             Initial state.
-        w : array_like, shape (nw,) or (N, nw), optional
+        w : array_like, shape (nw,) or (N, nw)
             Exogenous parameters, constant or per interval (zero-order hold).
+            Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
+            otherwise); leave it out when it has none.
         z0 : array_like, shape (nz,), optional
             Primal initial guess (default: ``x0`` at every node, zero controls).
         lam_g0, lam_x0 : array_like, optional
@@ -1005,8 +1008,10 @@ def solve_open_loop(*, F, x0, Q, R, settings: NMPCSettings, P_terminal=None, w=N
         Horizon ``T`` [s], intervals ``N``, RK4 substeps, solver, bounds.
     P_terminal : array_like, shape (n, n), optional
         Terminal weight ``x_N^T P x_N`` (e.g. the LQR ``P``); zero if omitted.
-    w : array_like, shape (nw,) or (N, nw), optional
+    w : array_like, shape (nw,) or (N, nw)
         Exogenous parameters (constant or per interval).
+        Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
+        otherwise); leave it out when it has none.
     raise_on_failure : bool
         If True (default) an unsuccessful solve raises ``NumericalFailure("solver_failed")``;
         if False it is returned with ``success=False``.

@@ -117,8 +117,10 @@ class RecedingHorizonNMPC:
         ----------
         x : array_like, shape (n,)
             Current state.
-        w : array_like, shape (nw,) or (N, nw), optional
+        w : array_like, shape (nw,) or (N, nw)
             Exogenous parameters over the horizon (constant or per interval).
+            Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
+            otherwise); leave it out when it has none.
 
         Returns
         -------
@@ -192,8 +194,9 @@ def benchmark_modes(*, F, Q, R, settings: NMPCSettings, x0, steps: int, P_termin
         Initial state.
     steps : int
         Closed-loop samples (>= 2).
-    w : array_like, shape (nw,), optional
-        Constant exogenous parameters.
+    w : array_like, shape (nw,)
+        Constant exogenous parameters; required when ``F`` has a ``w`` input (no default),
+        left out when it has none.
     rti_settings : RTISettings, optional
         Default ``RTISettings.from_nmpc(settings)``; horizon and intervals must match.
     plant : callable, optional

@@ -618,8 +618,10 @@ class RealTimeNMPC:
 
         Parameters
         ----------
-        w : array_like, shape (nw,) or (N, nw), optional
+        w : array_like, shape (nw,) or (N, nw)
             Exogenous parameters over the coming horizon (constant or per interval).
+            Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
+            otherwise); leave it out when it has none.
 
         Notes
         -----
@@ -723,8 +725,10 @@ class RealTimeNMPC:
         ----------
         x : array_like, shape (n,)
             Measured state.
-        w : array_like, shape (nw,) or (N, nw), optional
+        w : array_like, shape (nw,) or (N, nw)
             Exogenous parameters over the horizon (constant or per interval).
+            Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
+            otherwise); leave it out when it has none.
 
         Returns
         -------
