@@ -115,8 +115,9 @@ class CompareSettings:
         (:func:`wmr_symbolic.engines.nmpc.compiled_interval`, ~5 s once for the shared
         prediction model ``BenchmarkModel.F_w`` of every built-in scenario, kept in the cache)
         instead of CasADi's virtual machine: ~7x faster solves, so it pays from about five
-        solves of the 300-interval problem on (a full ``wmr compare`` makes ~60).  The values agree to rounding (1e-16 relative), not bit for bit, so the
-        choice is part of the ``J*`` cache key.
+        solves of the 300-interval problem on (a full ``wmr compare`` makes ~60).  The values
+        agree to rounding (1e-16 relative), not bit for bit, so the choice is part of the
+        ``J*`` cache key.
     """
 
     interval: float = 0.1
@@ -241,9 +242,10 @@ def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel
     s = ca.SX.sym("s", 6)
     t = s[5]
     theta = s[4]
-    ts = ca.SX.sym("phases", 2)
+    phases = ca.SX.sym("phases", 2)            # w of F_w: (switch_time, circle_time)
     w_value = np.array(cfg.reference.phase_times())
-    ref = cfg.reference.expression(t, phases=(ts[0], ts[1]))
+    w0 = ca.DM(w_value)
+    ref = cfg.reference.expression(t, phases=(phases[0], phases[1]))
     # e_p is affine in (x_M, y_M), x2 affine in (phi_R', phi_L'): invert both exactly
     pos, vel = ca.SX.sym("pos", 2), ca.SX.sym("vel", 2)
     xp_sym = ca.vertcat(pos, theta, vel)
@@ -261,15 +263,13 @@ def benchmark_model(cfg: ScenarioConfig, *, eps: float = 1e-9) -> BenchmarkModel
     u = ca.SX.sym("u", 2)
     x = s[0:4]
     xdot = m.f(x, omega, p) + ca.mtimes(m.g_u(x, p), u)
-    F_w = dynamics_function(x=s, u=u, w=ts, xdot=ca.vertcat(xdot, omega, 1),
+    F_w = dynamics_function(x=s, u=u, w=phases, xdot=ca.vertcat(xdot, omega, 1),
                             name="system9_closed")
-    F = ca.Function("system9_closed", [s, u], [F_w(s, u, ca.DM(w_value))], ["x", "u"],
-                    ["xdot"])
-    w0 = ca.DM(w_value)
-    plant_from_state = ca.Function("plant_from_state", [s], [ca.substitute(xp_s, ts, w0)],
+    F = ca.Function("system9_closed", [s, u], [F_w(s, u, w0)], ["x", "u"], ["xdot"])
+    plant_from_state = ca.Function("plant_from_state", [s], [ca.substitute(xp_s, phases, w0)],
                                    ["s"], ["xp"])
-    omega_of_state = ca.Function("omega_of_state", [s], [ca.substitute(omega, ts, w0)], ["s"],
-                                 ["omega"])
+    omega_of_state = ca.Function("omega_of_state", [s], [ca.substitute(omega, phases, w0)],
+                                 ["s"], ["omega"])
     xp, tt = ca.SX.sym("xp", 5), ca.SX.sym("t")
     ref_t = cfg.reference.expression(tt)
     state_from_plant = ca.Function("state_from_plant", [xp, tt],
