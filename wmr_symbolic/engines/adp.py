@@ -694,11 +694,10 @@ class OnlineADP:
         # σ̂ and δ with the drift as an input F (the extrapolation passes a folded f(x_i, w))
         F = ca.SX.sym("f", n)
         sigma_F = ca.mtimes(Phi_x, F + ca.mtimes(g, u_r))
-        self._bellman_error_f = ca.Function("bellman_error_f", [x, W, w, F],
-                                            [sigma_F, ca.dot(sigma_F, W) + cost],
+        delta_F = ca.dot(sigma_F, W) + cost
+        self._bellman_error_f = ca.Function("bellman_error_f", [x, W, w, F], [sigma_F, delta_F],
                                             ["x", "W", wn, "f"], ["sigma", "delta"])
-        sigma = ca.substitute(sigma_F, F, f)
-        e_bellman = ca.dot(sigma, W) + cost
+        sigma, e_bellman = ca.substitute([sigma_F, delta_F], [F], [f])
         term1 = -s.alpha1 * sigma / (ca.dot(sigma, sigma) + 1) ** 2 * e_bellman
         term2 = 0.5 * s.alpha2 * ca.mtimes([Phi_x, g, Rinv, g.T, x])
         if s.stabilizing_switch:
