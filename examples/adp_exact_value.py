@@ -28,13 +28,11 @@ Run: ``python examples/adp_exact_value.py``
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.engines.adp import (
-    ADPSettings,
-    ControlAffineSystem,
-    ExtrapolationSettings,
-    OnlineADP,
-    excitation_diagnostics,
-)
+from wmr_symbolic.engines.adp import OnlineADP
+from wmr_symbolic.engines.adp_settings import ADPSettings
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
+from wmr_symbolic.engines.excitation import excitation_diagnostics
+from wmr_symbolic.engines.extrapolation import ExtrapolationSettings
 from wmr_symbolic.engines.basis import quadratic_basis
 
 W_STAR = np.array([0.5, 0.0, 1.0])

@@ -4,8 +4,8 @@ Every controller is scored on the same problem: the nominal plant under exact co
 its known part, cost ``int_0^T x'Qx + u_r'R u_r dt + x(T)'P x(T)`` with the LQR ``P``
 (:mod:`wmr_symbolic.studies.benchmark_problem`).  ``J*`` is its optimum (IPOPT, multiple
 shooting), so no closed loop can cost less, up to the discretisation gap of ``J*``.
-:func:`~wmr_symbolic.studies.compare.run_compare` returns a
-:class:`~wmr_symbolic.studies.compare.CompareResult` that can be saved, loaded and written as
+:func:`~wmr_symbolic.studies.compare_run.run_compare` returns a
+:class:`~wmr_symbolic.studies.compare_result.CompareResult` that can be saved, loaded and written as
 the Markdown report of ``wmr compare``.
 
 Run: ``python examples/compare_adp_lqr.py [OUT_DIR]`` (writes OUT_DIR/compare.md if given)
@@ -13,16 +13,16 @@ Run: ``python examples/compare_adp_lqr.py [OUT_DIR]`` (writes OUT_DIR/compare.md
 
 import sys
 
-from wmr_symbolic.studies.benchmark_problem import CompareSettings
-from wmr_symbolic.studies.compare import run_compare
+from wmr_symbolic.studies.compare_run import run_compare
+from wmr_symbolic.studies.compare_settings import CompareSettings, ProblemSettings, StudyGrid
 from wmr_symbolic.studies.compare_report import write_compare
 
 
 def main(out_dir=None) -> None:
     # the scenario's own initial pose only, no receding-horizon NMPC, no value-function slices;
     # two J* solves (T and 2T) take less in CasADi's virtual machine than compiling the interval
-    settings = CompareSettings(extra_poses=(), slice_points=0, hjb_samples=100, gap_check=False,
-                               compile_j_star=False)
+    settings = CompareSettings(grid=StudyGrid(extra_poses=(), slice_points=0, hjb_samples=100),
+                               problem=ProblemSettings(gap_check=False, compile_j_star=False))
     result = run_compare(scenarios=["line_nominal"], settings=settings, with_rhc=False)
     entry = result.report["scenarios"]["line_nominal"]["initial_states"][0]
     costs = entry["costs"]

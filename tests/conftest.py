@@ -1,10 +1,20 @@
-"""Shared fixtures: the derivation and the CasADi model are built once per test session."""
+"""Shared fixtures: the derivation and the CasADi model are built once per test session.
 
-import wmr_symbolic  # noqa: F401, I001  first: pins the numerical kernels before NumPy loads
-import numpy as np
-import pytest
+The numerical kernels are pinned here, before NumPy loads (``wmr_symbolic.core.process``; the
+package itself no longer touches the environment): the test processes, the CLI subprocesses and
+the Dask workers then compute with the kernels the committed artifacts were made with.  The
+staleness tests compare numbers to a stated tolerance (``tests/staleness.py``), so they do not
+depend on it; the pins keep the suite's processes consistent with each other.
+"""
 
-from wmr_symbolic.robot.params import WMRParams
+from wmr_symbolic.core.process import pin_kernels
+
+pin_kernels()
+
+import numpy as np  # noqa: E402  (after the pins)
+import pytest  # noqa: E402
+
+from wmr_symbolic.robot.params import WMRParams  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Bellman-error extrapolation, the ``diverged`` status and the excitation diagnostics (issue 9).
+"""Bellman-error extrapolation, the ``diverged`` status and the excitation diagnostics.
 
 Systems with a known optimal value, so that "learned" is measured against the truth:
 
@@ -23,15 +23,11 @@ from wmr_symbolic.core.errors import (
     WMRInputError,
     WMRTypeError,
 )
-from wmr_symbolic.engines.adp import (
-    DEFAULT_DIVERGENCE_BOUND,
-    ADPSettings,
-    ControlAffineSystem,
-    ExcitationDiagnostics,
-    ExtrapolationSettings,
-    OnlineADP,
-    excitation_diagnostics,
-)
+from wmr_symbolic.engines.adp import OnlineADP
+from wmr_symbolic.engines.adp_settings import DEFAULT_DIVERGENCE_BOUND, ADPSettings
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
+from wmr_symbolic.engines.excitation import ExcitationDiagnostics, excitation_diagnostics
+from wmr_symbolic.engines.extrapolation import ExtrapolationSettings, bellman_error_at_point
 from wmr_symbolic.engines.basis import quadratic_basis
 from wmr_symbolic.engines.lqr import lqr
 
@@ -163,7 +159,7 @@ def test_fixed_point_bellman_error_folds_an_affine_drift(w_system):
                         n_points=4, radius=0.5)))
     W = ca.SX.sym("W", 6)
     xi = np.array([0.3, -0.2, 0.45])
-    folded = adp._bellman_error_at_point()(xi, W, w)
+    folded = bellman_error_at_point(adp.system, adp._bellman_error_f)(xi, W, w)
     plain = adp.bellman_error(ca.DM(xi), W, w)
     assert _instructions(folded, W, w) < _instructions(plain, W, w)
     f = ca.Function("f", [W, w], [*folded, *plain])
@@ -250,7 +246,7 @@ def test_vamvoudakis_lewis_weights_within_0p1_percent_in_10_s():
     assert sim.ok
     err = rel_error(sim.W, VL_W_STAR)
     t01 = stays_below_from(sim.t, err, 1e-3)
-    # the issue's target, and the error really starts above it (0.45 at t = 0, > 1 % at 1 s)
+    # the 0.1 % target, and the error really starts above it (0.45 at t = 0, > 1 % at 1 s)
     assert t01 is not None and t01 <= 10.0, err[-1]
     assert err[0] > 0.4 and err[100] > 1e-2
     # V* is in the basis, so the residual at 10 s is only the e^{-αt} decay (α = 2 1/s)
@@ -306,13 +302,13 @@ def test_gauss_newton_rate_does_not_vanish_near_the_origin_but_the_gradient_does
 
 # ------------------------------------------------------------------ diverged status
 def random_unstable_problem(**kw):
-    """The issue's case: a random 3-state linear-quadratic problem with alpha1 = 100."""
+    """A random 3-state linear-quadratic problem with alpha1 = 100 (law (18) diverges)."""
     rng = np.random.default_rng(2)
     A, Bm = rng.standard_normal((3, 3)), rng.standard_normal((3, 1))
     return linear_adp(A=A, Bm=Bm, alpha1=100.0, alpha2=0.0, **kw)
 
 
-def test_issue_case_ends_diverged_not_ok():
+def test_random_problem_with_large_alpha1_ends_diverged_not_ok():
     sim = random_unstable_problem().simulate(x0=[1.0, 0.5, -0.5], W0=np.zeros(6), t_final=20.0,
                                              dt=0.01)
     assert sim.status == "diverged" and not sim.ok

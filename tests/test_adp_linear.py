@@ -31,7 +31,9 @@ from wmr_symbolic.core.errors import (
     ShapeError,
     WMRInputError,
 )
-from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.engines.adp import OnlineADP
+from wmr_symbolic.engines.adp_settings import ADPSettings
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
 from wmr_symbolic.engines.basis import polynomial_basis, quadratic_basis
 
 A_STABLE = np.array([[-1.0, -2.0], [1.0, -4.0]])

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -19,10 +18,10 @@ from wmr_symbolic.robot.batch import (
     RUN_INPUTS,
     BatchedClosedLoop,
     compile_key,
-    disturbance_signals,
     run_inputs,
 )
-from wmr_symbolic.robot.closedloop import NZ, WMRClosedLoop
+from wmr_symbolic.robot.closedloop import WMRClosedLoop
+from wmr_symbolic.robot.plant import NZ
 from wmr_symbolic.robot.scenarios import BUILTIN, DisturbanceSpec
 
 BASE = replace(BUILTIN["circle_disturbed"], t_final=2.0)
@@ -142,22 +141,6 @@ def test_non_finite_state_is_detected_and_frozen():
     assert np.isnan(res.metrics["observer_error_rms"][0])   # switched off
 
 
-def test_disturbance_signals_equal_the_scenario_expression():
-    t = ca.SX.sym("t")
-    spec = DisturbanceSpec(tau_d=(0.7, -0.3), tau_d_frequency=1.7, slip_long=(0.03, 0.05),
-                           slip_lat=0.02, slip_frequency=0.9, onset=0.5)
-    c = replace(BASE, disturbance=spec)
-    inp = run_inputs([c])
-    from wmr_symbolic.robot.batch import _THETA
-    theta = np.hstack([inp[k] for k in _THETA]).ravel()
-    th = ca.SX.sym("th", theta.size)
-    f_ref = ca.Function("r", [t], list(spec.expression(t)))
-    f_par = ca.Function("p", [t, th], list(disturbance_signals(t, th)))
-    for tv in (0.0, 0.3, 0.5, 0.51, 1.0, 7.3):
-        for a, b in zip(f_ref(tv), f_par(tv, theta)):
-            np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-14, atol=1e-15)
-
-
 def test_compile_key_separates_compile_time_from_run_inputs():
     a = _cfg(alpha1=0.9, observer_gain=3.0, pose0=(0.1, 0.2, 0.3), scale=(("m_G", 1.3),))
     assert compile_key(a) == compile_key(BASE)
@@ -216,7 +199,7 @@ def test_fixed_policy_with_nominal_compensation_equals_closed_loop():
 
 def test_bench_batch_reports_its_figures():
     """Smoke test of the benchmark function (its timings are measured, never asserted)."""
-    from wmr_symbolic.robot.batch import bench_batch
+    from wmr_symbolic.studies.bench_loops import bench_batch
     out = bench_batch(n_runs=3, t_final=0.01, width=2)
     assert out["n_runs"] == 3 and out["steps"] == 10 and out["n_ok"] == 3
     assert out["runs_per_s"] > 0 and out["runs_per_cpu_s"] > 0 and out["compile_s"] >= 0

@@ -6,15 +6,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from wmr_symbolic.core.cache import CacheError, ResultCache
+from wmr_symbolic.core.cache import BuildCache, CacheError, CorruptEntryWarning, ResultCache
 from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.robot.scenarios import BUILTIN
-from wmr_symbolic.studies.benchmark_problem import (
+from wmr_symbolic.studies.benchmark_problem import benchmark_model, lqr_design
+from wmr_symbolic.studies.compare_settings import (
     CompareSettings,
-    OptimalCostSolver,
-    benchmark_model,
-    lqr_design,
+    ProblemSettings,
+    StudyGrid,
 )
+from wmr_symbolic.studies.optimal_cost import OptimalCostSolver
 
 
 def test_result_cache_round_trip_and_counts(tmp_path):
@@ -37,12 +38,14 @@ def test_result_cache_rejects_bad_entries_and_input(tmp_path):
     inputs = {"a": 1}
     path = c.put("thing", inputs, 1.0)
     path.write_text("{not json")
-    with pytest.raises(CacheError, match="delete it to recompute"):
-        c.get("thing", inputs)
-    entry = {"schema": 1, "kind": "thing", "inputs": {"a": 2}, "value": 1.0}
+    with pytest.warns(CorruptEntryWarning, match="truncated or malformed"):
+        assert c.get("thing", inputs) is None            # a miss, computed again
+    entry = json.loads(json.dumps({"schema": 2, "kind": "thing", "inputs": {"a": 2},
+                                   "value": 1.0}))
     path.write_text(json.dumps(entry))
-    with pytest.raises(CacheError, match="other inputs"):
-        c.get("thing", inputs)
+    with pytest.warns(CorruptEntryWarning, match="other inputs"):
+        assert c.get("thing", inputs) is None
+    assert c.misses == 2 and c.hits == 0
     with pytest.raises(WMRTypeError, match="finite"):
         c.put("thing", {"a": float("nan")}, 1.0)
     with pytest.raises(WMRTypeError, match="kind"):
@@ -86,18 +89,21 @@ def test_reused_j_star_is_the_computed_one_and_other_problems_miss(tmp_path):
 
 def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path):
     """The loop a user reruns: the second run takes every J* from the cache, same report."""
-    from wmr_symbolic.studies.compare import compare_scenario
+    from wmr_symbolic.studies.compare_scenario import compare_scenario
     cfg = replace(BUILTIN["line_nominal"], t_final=3.0)
-    st = CompareSettings(extra_poses=(), slice_points=2, hjb_samples=10, study_scenario=None,
-                         compile_j_star=False)
+    st = CompareSettings(grid=StudyGrid(extra_poses=(), slice_points=2, hjb_samples=10,
+                                        study_scenario=None),
+                         problem=ProblemSettings(compile_j_star=False))
     store = ResultCache(tmp_path)
-    first, arr1 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
+    res1 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
+    first, arr1 = res1.to_json(), res1.arrays()
     computed = store.misses
     assert computed == 3 + 2 * 2 and store.hits == 0  # J*, J*(2T), J*(h/2), two 2-point slices
-    second, arr2 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
+    res2 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
+    second, arr2 = res2.to_json(), res2.arrays()
     assert store.hits == computed and store.misses == computed
     assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
-    none, _ = compare_scenario(cfg=cfg, settings=st, with_rhc=False)
+    none = compare_scenario(cfg=cfg, settings=st, with_rhc=False).to_json()
     strip = ("solve_time_s", "build_time_s")
 
     def clean(rep):
@@ -116,19 +122,20 @@ def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path)
 
 def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     """Reused study = computed study; a critic gain does not change the key, the observer does."""
-    from wmr_symbolic.studies.compare import _study_inputs, horizon_study
+    from wmr_symbolic.studies.compare_study import _study_inputs, horizon_study
     cfg = BUILTIN["line_nominal"]
-    st = CompareSettings(study_horizons=(0.4,), study_samples=(0.2,), study_t_final=2.0,
-                         compile_j_star=False)
+    st = CompareSettings(grid=StudyGrid(study_horizons=(0.4,), study_samples=(0.2,),
+                                        study_t_final=2.0),
+                         problem=ProblemSettings(compile_j_star=False))
     bm, design = benchmark_model(cfg), lqr_design(cfg)
     store = ResultCache(tmp_path)
-    first = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store)
+    first = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store).to_json()
     hits = store.hits
-    second = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store)
+    second = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store).to_json()
     assert store.hits == hits + 1
     assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
     assert first["rows"] and first["rows"][0]["status"] == "ok"
-    fresh = horizon_study(cfg=cfg, bm=bm, design=design, settings=st)
+    fresh = horizon_study(cfg=cfg, bm=bm, design=design, settings=st).to_json()
     assert json.dumps(fresh, sort_keys=True) == json.dumps(first, sort_keys=True)
     key = ResultCache.key(_study_inputs(cfg, bm, design, st))
     critic = replace(cfg, controller=replace(cfg.controller, alpha1=2 * cfg.controller.alpha1))
@@ -136,20 +143,22 @@ def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     obs = replace(cfg, controller=replace(cfg.controller,
                                           observer_gain=2 * cfg.controller.observer_gain))
     assert ResultCache.key(_study_inputs(obs, bm, design, st)) != key
-    assert ResultCache.key(_study_inputs(cfg, bm, design, replace(st, tol=1e-6))) != key
+    tighter = replace(st, problem=replace(st.problem, tol=1e-6))
+    assert ResultCache.key(_study_inputs(cfg, bm, design, tighter)) != key
 
 
 def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     """The NMPC closed loop of compare: reused = computed; a critic gain does not change its
     key (it is not run again after one), the observer gain and the horizon do."""
-    from wmr_symbolic.studies.compare import _rhc_run, _rhc_to_json, rhc_closed_loop
+    from wmr_symbolic.studies.compare import rhc_closed_loop
+    from wmr_symbolic.studies.compare_study import cached_rhc_run
     cfg = replace(BUILTIN["line_nominal"], t_final=2.0)
     st = CompareSettings()
     bm, design = benchmark_model(cfg), lqr_design(cfg)
     store = ResultCache(tmp_path)
 
     def run(c, settings=st):
-        return _rhc_run(cfg=c, bm=bm, design=design, settings=settings, pose0=c.pose0,
+        return cached_rhc_run(cfg=c, bm=bm, design=design, settings=settings, pose0=c.pose0,
                         cache={}, store=store)
     first = run(cfg)
     assert first.status == "ok" and (store.hits, store.misses) == (0, 1)
@@ -159,7 +168,7 @@ def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path
                                                 alpha1=2 * critic.controller.alpha1))
     again = run(critic)
     assert (store.hits, store.misses) == (1, 1)
-    assert json.dumps(_rhc_to_json(again)) == json.dumps(_rhc_to_json(first))
+    assert json.dumps(again.to_json()) == json.dumps(first.to_json())
     assert isinstance(again.x, np.ndarray) and again.x.shape == first.x.shape
     fresh = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=st, pose0=cfg.pose0)
     assert fresh.cost == first.cost and np.array_equal(fresh.x, first.x)
@@ -167,7 +176,7 @@ def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path
     obs = replace(cfg, controller=replace(cfg.controller,
                                           observer_gain=2 * cfg.controller.observer_gain))
     run(obs)
-    run(cfg, replace(st, rhc_horizon=1.0))
+    run(cfg, replace(st, rhc=replace(st.rhc, horizon=1.0)))
     assert (store.hits, store.misses) == (1, 3)
 
 
@@ -208,8 +217,21 @@ def test_cli_cache_folder_that_is_a_file_exits_2(tmp_path, command):
     assert not (tmp_path / "out").exists()
 
 
+class _FakeComparison:
+    """Stands in for a ScenarioComparison: its report is ``rep``, no arrays."""
+
+    def __init__(self, rep):
+        self.rep = rep
+
+    def to_json(self):
+        return self.rep
+
+    def arrays(self):
+        return {}
+
+
 def _fake_group(names, settings, with_rhc, progress=None, store=None):
-    """Stands in for ``compare._run_group`` in a forked worker: the first scenario of a
+    """Stands in for ``compare_run._run_group`` in a forked worker: the first scenario of a
     problem stores a value, its twin reports whether it found it."""
     import time
     name = names[0]
@@ -219,7 +241,8 @@ def _fake_group(names, settings, with_rhc, progress=None, store=None):
         time.sleep(0.5 if name == "line_nominal" else 0.0)  # a free worker, a busy nominal
         store.put("J_star", key, {"by": name, "finished": time.time()})
     rep = {"notes": [], "found": found, "started": time.time()}
-    return [(name, rep, {})], (0, 0)
+    from wmr_symbolic.studies.compare_run import TaskOutput, TaskResult
+    return TaskResult(outputs=(TaskOutput("scenario", name, _FakeComparison(rep)),))
 
 
 @pytest.mark.parametrize("with_cache", [False, True])
@@ -227,9 +250,9 @@ def test_parallel_compare_runs_a_twin_after_its_nominal_and_shares_its_results(
         tmp_path, monkeypatch, with_cache):
     """workers > 1: each scenario is a task; the disturbed twin starts after its nominal has
     finished and finds what it stored, in the given cache or in a temporary one."""
-    from wmr_symbolic.studies import compare
+    from wmr_symbolic.studies import compare_run as compare
     monkeypatch.setattr(compare, "_run_group", _fake_group)
-    st = CompareSettings(slice_points=0, study_scenario=None)
+    st = CompareSettings(grid=StudyGrid(slice_points=0, study_scenario=None))
     names = ["line_nominal", "circle_nominal", "line_disturbed", "circle_disturbed"]
     cache = ResultCache(tmp_path / "c") if with_cache else None
     res = compare.run_compare(scenarios=names, settings=st, with_rhc=False, workers=2,
@@ -263,48 +286,105 @@ def test_lock_that_cannot_be_written_is_a_cache_error(tmp_path):
         assert (tmp_path / "new" / ".ok.lock").is_file()
 
 
-def test_build_cache_variable_unset_empty_folder_or_file(tmp_path, monkeypatch):
+def test_build_cache_variable_unset_empty_folder_or_file(tmp_path):
+    """The entry point's reading of ``$WMR_BUILD_CACHE`` (of a mapping: the library itself
+    never reads the environment)."""
     from wmr_symbolic.core.cache import BUILD_CACHE_ENV, build_cache_from_environment
-    monkeypatch.delenv(BUILD_CACHE_ENV, raising=False)
-    assert build_cache_from_environment() is None
-    monkeypatch.setenv(BUILD_CACHE_ENV, "")
-    assert build_cache_from_environment() is None
-    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "b"))
-    assert build_cache_from_environment().folder == tmp_path / "b"
+    assert build_cache_from_environment({}) is None
+    assert build_cache_from_environment({BUILD_CACHE_ENV: ""}) is None
+    assert build_cache_from_environment({BUILD_CACHE_ENV: str(tmp_path / "b")}).folder == \
+        tmp_path / "b"
     (tmp_path / "f").write_text("")
-    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "f"))
     with pytest.raises(CacheError, match="WMR_BUILD_CACHE: expected a folder, found the file"):
-        build_cache_from_environment()
+        build_cache_from_environment({BUILD_CACHE_ENV: str(tmp_path / "f")})
 
 
-def test_build_caches_lists_the_given_cache_first_and_the_shared_one_once(tmp_path, monkeypatch):
-    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, build_caches
+def test_result_cache_carries_its_build_cache_and_the_arguments_choose_it(tmp_path):
+    import argparse
+    import pickle
+
+    from wmr_symbolic.core.cache import (
+        as_build_cache,
+        build_cache_from_arguments,
+        cache_from_arguments,
+    )
     given = ResultCache(tmp_path / "given")
-    monkeypatch.delenv(BUILD_CACHE_ENV, raising=False)
-    assert build_caches(None) == [] and build_caches(given) == [given]
-    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "b"))
-    assert [c.folder for c in build_caches(None)] == [tmp_path / "b"]
-    assert [c.folder for c in build_caches(given)] == [tmp_path / "given", tmp_path / "b"]
-    monkeypatch.setenv(BUILD_CACHE_ENV, str(tmp_path / "given"))
-    assert build_caches(given) == [given]                    # the same folder only once
-    with pytest.raises(WMRTypeError, match="store: expected a ResultCache"):
-        build_caches("folder", "store")
+    assert given.build == BuildCache(tmp_path / "given")     # by default its own folder
+    shared = BuildCache(tmp_path / "shared")
+    both = ResultCache(tmp_path / "given", build=shared)
+    assert as_build_cache(both) is shared and as_build_cache(shared) is shared
+    back = pickle.loads(pickle.dumps(both))
+    assert back.folder == tmp_path / "given" and back.build == shared
+    assert pickle.loads(pickle.dumps(shared)) == shared
+    assert as_build_cache(None) is as_build_cache(None)      # one per process, its memo
+    assert as_build_cache(None).folder is None and as_build_cache(None) != BuildCache()
+    with pytest.raises(WMRTypeError, match="store: expected a BuildCache, a ResultCache or "
+                                           "None, found str"):
+        as_build_cache("folder", "store")
+    with pytest.raises(WMRTypeError, match="build: expected a BuildCache"):
+        ResultCache(tmp_path, build=str(tmp_path))
+
+    def args(**kw):
+        return argparse.Namespace(**{"cache": str(tmp_path / "c"), "no_cache": False, **kw})
+    assert cache_from_arguments(args()).build == BuildCache(tmp_path / "c")
+    assert cache_from_arguments(args(build_cache=shared)).build is shared
+    assert cache_from_arguments(args(no_cache=True, build_cache=shared)) is None
+    assert build_cache_from_arguments(args()) == BuildCache(tmp_path / "c")
+    assert build_cache_from_arguments(args(build_cache=shared)) is shared
+    assert build_cache_from_arguments(args(no_cache=True, build_cache=shared)) is shared
+    assert build_cache_from_arguments(args(no_cache=True)) is None
+    assert build_cache_from_arguments(argparse.Namespace()) is None
+
+
+def test_truncated_and_wrong_hash_json_entries_are_recomputed_with_one_warning(tmp_path):
+    """A JSON entry cut short (as a crash mid-write on another file system would leave it) or
+    edited (its value no longer has the hash it records) is a miss with one warning naming the
+    file; the value is computed again, and stored anew it is found again."""
+    import warnings
+    c = ResultCache(tmp_path / "c")
+    inputs = {"a": [0.1, 1 / 3]}
+    value = {"v": [2.0 / 7.0, 1e-300]}
+    path = c.put("thing", inputs, value)
+    good = path.read_text()
+    for broken, why in ((good[: len(good) // 2], "truncated or malformed"),
+                        (good.replace(repr(2.0 / 7.0), repr(3.0 / 7.0)), "content hash")):
+        assert broken != good
+        tmp = path.with_suffix(".new")
+        tmp.write_text(broken)
+        tmp.replace(path)
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            assert c.get("thing", inputs) is None
+        assert len(seen) == 1 and issubclass(seen[0].category, CorruptEntryWarning)
+        text = str(seen[0].message)
+        assert why in text and str(path) in text and "\n" not in text
+        c.put("thing", inputs, value)                 # recomputed, replaced atomically
+        assert c.get("thing", inputs) == value and path.read_text() == good
+    old = json.loads(good)
+    old["schema"] = 1                                 # an older layout: a quiet miss
+    path.write_text(json.dumps(old))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert c.get("thing", inputs) is None
+    assert not list(path.parent.glob(".tmp_*"))
 
 
 _COMPILE_ONE = """
 import sys, casadi as ca
-from wmr_symbolic.engines.nmpc import compile_function
+from wmr_symbolic.core.cache import BuildCache
+from wmr_symbolic.engines.build import compile_function
 x = ca.SX.sym("x")
 f = ca.Function("wmr_test_lock", [x], [ca.sin(x) * 3.0], ["x"], ["y"])
-g = compile_function(f, flags=("-O0",), compiler=sys.argv[1])
+cache = BuildCache(sys.argv[2]) if len(sys.argv) > 2 else None
+g = compile_function(f, flags=("-O0",), compiler=sys.argv[1], build_cache=cache)
 print(float(g(0.5)))
 """
 
 
-def test_build_cache_variable_shares_one_compilation_between_processes(tmp_path):
-    """Two processes that ask at once for the same library: one compiles, the other waits for
-    it and loads it (the lock); a third process later only loads it."""
-    import os
+def test_build_cache_shares_one_compilation_between_processes(tmp_path):
+    """Two processes that ask at once for the same library of one build cache folder: one
+    compiles, the other waits for it and loads it (the lock); a third process later only
+    loads it."""
     import subprocess
     import sys
     log = tmp_path / "compiles.log"
@@ -312,23 +392,22 @@ def test_build_cache_variable_shares_one_compilation_between_processes(tmp_path)
     cc.write_text('#!/bin/sh\ncase "$1" in --version) exec cc --version;; esac\n'
                   f'echo compile >> "{log}"\nsleep 1\nexec cc "$@"\n')
     cc.chmod(0o755)
-    env = {**os.environ, "WMR_BUILD_CACHE": str(tmp_path / "build")}
+    folder = str(tmp_path / "build")
     script = tmp_path / "one.py"
     script.write_text(_COMPILE_ONE)
-    procs = [subprocess.Popen([sys.executable, str(script), str(cc)], env=env, text=True,
+    procs = [subprocess.Popen([sys.executable, str(script), str(cc), folder], text=True,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[1][-1000:] for o in outs]
     assert {o[0].strip() for o in outs} == {repr(float(3.0 * np.sin(0.5)))}
     assert log.read_text().count("compile") == 1
     assert len(list((tmp_path / "build" / "lib").glob("wmr_test_lock_*.so"))) == 1
-    third = subprocess.run([sys.executable, str(script), str(cc)], env=env, text=True,
+    third = subprocess.run([sys.executable, str(script), str(cc), folder], text=True,
                            capture_output=True, timeout=300)
     assert third.returncode == 0, third.stderr[-1000:]
     assert log.read_text().count("compile") == 1
-    # without the variable the same process compiles again (the library is not found)
-    env.pop("WMR_BUILD_CACHE")
-    fourth = subprocess.run([sys.executable, str(script), str(cc)], env=env, text=True,
+    # without a build cache folder the same process compiles again (the library is not found)
+    fourth = subprocess.run([sys.executable, str(script), str(cc)], text=True,
                             capture_output=True, timeout=300)
     assert fourth.returncode == 0, fourth.stderr[-1000:]
     assert log.read_text().count("compile") == 2
@@ -337,7 +416,7 @@ def test_build_cache_variable_shares_one_compilation_between_processes(tmp_path)
 def test_rewritten_graph_is_stored_and_reused_with_the_same_c(tmp_path):
     import casadi as ca
 
-    from wmr_symbolic.engines import codegen
+    from wmr_symbolic.engines import sxrewrite
     from wmr_symbolic.studies.c_export import rewritten
 
     def c_text(f):
@@ -349,40 +428,40 @@ def test_rewritten_graph_is_stored_and_reused_with_the_same_c(tmp_path):
     f = ca.Function("toy", [x], [0.15 * x[0] + 0.5 * x[0] + 0.25 * x[1] * x[0]], ["x"], ["y"])
     cache = ResultCache(tmp_path / "c")
     first = rewritten(f, cache=cache)
-    assert (cache.hits, cache.misses) == (0, 1)
+    assert (cache.build.hits, cache.build.misses) == (0, 1)       # in its build cache
     again = rewritten(f, cache=cache)
-    assert (cache.hits, cache.misses) == (1, 1)
-    assert c_text(again) == c_text(first) == c_text(codegen.fewer_operations(f))
+    assert (cache.build.hits, cache.build.misses) == (1, 1)
+    assert c_text(again) == c_text(first) == c_text(sxrewrite.fewer_operations(f))
     assert first.n_instructions() < f.n_instructions()            # the rewrite did something
     g = ca.Function("toy", [x], [0.15 * x[0] + 0.5 * x[1]], ["x"], ["y"])
     rewritten(g, cache=cache)
-    assert cache.misses == 2                                         # another graph misses
+    assert cache.build.misses == 2                                   # another graph misses
 
 
 _BUILD_ONE_MODEL = """
 import sys
 import wmr_symbolic.robot.model as M
+from wmr_symbolic.core.cache import BuildCache
 derive = M._derive_model
 def logged():
     with open(sys.argv[1], "a") as fh:
         fh.write("derive\\n")
     return derive()
 M._derive_model = logged
-print(len(M.build_model().functions))
+print(len(M.build_model(cache=BuildCache(sys.argv[2])).functions))
 """
 
 
 def test_processes_that_start_together_derive_the_model_once(tmp_path):
-    """With ``WMR_BUILD_CACHE``, two processes that build the model at once: one derives it,
-    the other waits for the entry and loads it (the lock of ``build_model``)."""
-    import os
+    """With one build cache folder, two processes that build the model at once: one derives
+    it, the other waits for the entry and loads it (the lock of ``build_model``)."""
     import subprocess
     import sys
     log = tmp_path / "derive.log"
     script = tmp_path / "one.py"
     script.write_text(_BUILD_ONE_MODEL)
-    env = {**os.environ, "WMR_BUILD_CACHE": str(tmp_path / "build")}
-    procs = [subprocess.Popen([sys.executable, str(script), str(log)], env=env, text=True,
+    procs = [subprocess.Popen([sys.executable, str(script), str(log), str(tmp_path / "build")],
+                              text=True,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]
     outs = [p.communicate(timeout=300) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[1][-1000:] for o in outs]

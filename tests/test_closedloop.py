@@ -175,3 +175,101 @@ def test_plot_envelope_keeps_the_extremes_of_every_bucket():
     both = envelope_indices(y, -2 * y[::-1], buckets=100)   # every series' extremes
     assert set(k) <= set(both)
     np.testing.assert_array_equal(envelope_indices(np.arange(150.0), buckets=100), np.arange(150))
+
+
+def test_state_and_monitor_layout_cover_the_vectors_once():
+    """The layout of z and of the monitor is defined once (wmr_symbolic.robot.plant): its
+    blocks tile the vectors in order, and the loop's z0 and step follow it."""
+    from wmr_symbolic.robot import plant
+    for blocks, n in ((plant.STATE_BLOCKS, plant.NZ), (plant.MONITOR_BLOCKS, plant.N_MONITOR)):
+        stops = [0] + [b.stop for b in blocks.values()]
+        assert [b.start for b in blocks.values()] == stops[:-1] and stops[-1] == n
+    assert (plant.NZ, plant.N_MONITOR, plant.J_INDEX) == (18, 12, 17)
+    cfg = replace(BUILTIN["line_disturbed"], d_hat0=(0.3, -0.2))
+    loop = WMRClosedLoop(cfg, jit=False)
+    z0 = loop.z0()
+    assert z0.shape == (plant.NZ,) and z0[plant.J_INDEX] == 0.0
+    np.testing.assert_array_equal(z0[plant.XP], np.r_[cfg.pose0, cfg.wheel_speeds0])
+    np.testing.assert_array_equal(z0[plant.WEIGHTS], cfg.W0)
+    z1, mon = (np.array(v).ravel() for v in loop.fns.step(z0, 0.0, cfg.dt))
+    assert mon.size == plant.N_MONITOR
+    np.testing.assert_allclose(mon[plant.MONITOR_BLOCKS["d_hat"]], cfg.d_hat0, rtol=1e-12)
+
+
+def test_plant_side_is_the_model_plant_and_the_scored_cost():
+    """measurement and plant_rates are the model's pose rate and equation of motion with the
+    plant's parameters, and the cost rate x'Qx + u_r'R u_r (at a random point, numbers in)."""
+    import casadi as ca
+
+    from wmr_symbolic.robot.model import build_model
+    from wmr_symbolic.robot.plant import cost_rate, measurement, plant_rates
+    m = build_model()
+    rng = np.random.default_rng(3)
+    xp, tau, x, u_r = rng.standard_normal(5), rng.standard_normal(2), rng.standard_normal(4), \
+        rng.standard_normal(2)
+    sr, sa, td = rng.standard_normal(3) * 0.05, rng.standard_normal(3) * 0.1, rng.standard_normal(2)
+    p = BUILTIN["line_nominal"].params.replace(m_G=33.0).vector()
+    Q, R = np.diag([1.0, 2.0, 3.0, 4.0]), np.diag([0.1, 0.2])
+    meas = np.array(ca.DM(measurement(ca.DM(xp), ca.DM(sr), ca.DM(p)))).ravel()
+    np.testing.assert_array_equal(meas[0:3], xp[0:3])
+    np.testing.assert_array_equal(meas[6:8], xp[3:5])
+    np.testing.assert_allclose(meas[3:6], np.array(m.pose_rate(xp, sr, p)).ravel(), rtol=1e-15)
+    xp_dot, J_dot = plant_rates(ca.DM(xp), ca.DM(tau), x=ca.DM(x), u_r=ca.DM(u_r),
+                                signals=(ca.DM(sr), ca.DM(sa), ca.DM(td)), p_plant=ca.DM(p),
+                                Q=Q, R=R)
+    np.testing.assert_allclose(np.array(xp_dot).ravel(),
+                               np.array(m.plant_rhs(xp, tau, td, sr, sa, p)).ravel(), rtol=1e-15)
+    want = x @ Q @ x + u_r @ R @ u_r
+    assert float(J_dot) == pytest.approx(want, rel=1e-14)
+    assert float(cost_rate(ca.DM(x), ca.DM(u_r), Q=Q, R=R)) == float(J_dot)
+
+
+def test_controller_settings_give_the_critic_settings_by_name():
+    """ADPSettings is built from ControllerSettings by field name (no field-by-field copy): a
+    change of every shared setting reaches the critic; the critic's own settings keep their
+    defaults."""
+    from dataclasses import fields
+
+    from wmr_symbolic.engines.adp_settings import ADPSettings
+    from wmr_symbolic.robot.scenarios import ControllerSettings, LEARNED_EXTRAPOLATION
+    c = ControllerSettings(Q_diag=(1.0, 2.0, 3.0, 4.0), R_diag=(0.5, 0.25), alpha1=0.7,
+                           alpha2=0.03, probe_amplitude=0.2, probe_frequencies=(1.0, 3.0),
+                           probe_t_end=4.0, stabilizing_switch=True, weight_bound=9.0,
+                           extrapolation=LEARNED_EXTRAPOLATION)
+    a = c.adp_settings()
+    assert isinstance(a, ADPSettings)
+    np.testing.assert_array_equal(a.Q, c.Q)
+    np.testing.assert_array_equal(a.R, c.R)
+    shared = {f.name for f in fields(ADPSettings)} & {f.name for f in fields(ControllerSettings)}
+    assert shared == {"alpha1", "alpha2", "probe_amplitude", "probe_frequencies", "probe_t_end",
+                      "stabilizing_switch", "weight_bound", "extrapolation"}
+    for name in shared:
+        assert getattr(a, name) == getattr(c, name), name
+    own = {f.name for f in fields(ADPSettings)} - shared - {"Q", "R"}
+    assert own == {"divergence_bound"}
+    assert a.divergence_bound == ADPSettings(Q=c.Q, R=c.R).divergence_bound
+
+
+def test_unknown_keys_have_one_message_shape_with_a_near_miss():
+    """Every unknown-key check of the parameters and scenarios names the key, the nearest known
+    key and the known keys (wmr_symbolic.core.checks.check_keys)."""
+    from wmr_symbolic.core.errors import ConfigError
+    from wmr_symbolic.robot.params import WMRParams
+    from wmr_symbolic.robot.scenarios import ScenarioConfig, scenario_from_mapping
+    cases = [
+        (lambda: WMRParams.from_mapping({"m_GG": 1.0}, source="p.toml"),
+         "p.toml: unknown parameter key(s) 'm_GG'; did you mean 'm_G'?; expected some of "),
+        (lambda: WMRParams().replace(lamb=2.0), "parameters: unknown key(s) 'lamb'; did you mean 'lam'?"),
+        (lambda: ScenarioConfig(name="x", plant_scale=(("I_GG", 1.1),)),
+         "plant_scale: unknown parameter key(s) 'I_GG'; did you mean 'I_G'?"),
+        (lambda: scenario_from_mapping({"t_finale": 3.0}),
+         "config: unknown key(s) 't_finale'; did you mean 't_final'?"),
+        (lambda: scenario_from_mapping({"initial": {"poses": [0, 0, 0]}}),
+         "config: [initial]: unknown key(s) 'poses'; did you mean 'pose'?"),
+        (lambda: scenario_from_mapping({"disturbance": {"zzz": 1}}),
+         "config: [disturbance]: unknown key(s) 'zzz'; expected some of onset, slip_frequency"),
+    ]
+    for make, fragment in cases:
+        with pytest.raises(ConfigError) as err:
+            make()
+        assert fragment in str(err.value)

@@ -4,8 +4,8 @@ Checks the contract of :mod:`wmr_symbolic.engines.codegen` and
 :mod:`wmr_symbolic.engines.cverify`: strict C99 compile, external == in-memory on 1000 seeded
 random inputs to 1e-12, exactly the documented prefixed symbols, byte-identical regeneration
 (also in a fresh process), no dynamic allocation, and a sanitizer build/run; the graph rewrite
-:func:`~wmr_symbolic.engines.codegen.fewer_operations` (fewer instructions, same values to
-rounding, deterministic).
+:func:`~wmr_symbolic.engines.sxrewrite.fewer_operations` (fewer instructions, same values to
+rounding, deterministic) and the CasADi option it switches, restored on exit.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
-from wmr_symbolic.engines import codegen, cverify
+from wmr_symbolic.engines import codegen, cverify, sxrewrite
 from wmr_symbolic.engines.codegen import CodegenError, CompileError
 
 N_STEPS = 100
@@ -265,7 +265,7 @@ def test_fewer_operations_collects_linear_combinations():
     s = 0.15 * x + 0.50625 * x + 0.03375 * x - 0.55 + 0.25 * y - 0.75 * y
     f = ca.Function("wmr_lin", [x, y, d], [s, x / d + y / d, ca.sin(x) / d], ["x", "y", "d"],
                     ["s", "q", "r"], {"cse": True})
-    g = codegen.fewer_operations(f)
+    g = sxrewrite.fewer_operations(f)
     assert list(g.name_in()) == ["x", "y", "d"] and list(g.name_out()) == ["s", "q", "r"]
     assert g.n_instructions() < f.n_instructions()
     # s = 0.69 x - 0.5 y - 0.55: two products and two sums (was 5 products, 5 sums)
@@ -286,7 +286,7 @@ def test_fewer_operations_shares_factors_and_sub_sums():
                                                         for i in range(6)]
     f = ca.Function("wmr_share", [x, a, b, c, e], [ca.vertcat(*outs)], ["x", "a", "b", "c", "e"],
                     ["y"], {"cse": True})
-    g = codegen.fewer_operations(f)
+    g = sxrewrite.fewer_operations(f)
     # one product per output (12), the shared -0.25 * (e / den) (1) and q = a b - c e (2)
     assert _ops(g).count(ca.OP_MUL) <= 12 + 1 + 2
     assert _ops(f).count(ca.OP_MUL) > 30
@@ -297,33 +297,70 @@ def test_fewer_operations_shares_factors_and_sub_sums():
 def test_fewer_operations_keeps_values_io_and_is_deterministic(funcs):
     for name in ("wmr_poly", "wmr_lin", "wmr_sparse"):
         f = funcs[name]
-        g = codegen.fewer_operations(f)
+        g = sxrewrite.fewer_operations(f)
         assert g.name() == name and list(g.name_in()) == list(f.name_in())
         assert list(g.name_out()) == list(f.name_out())
         assert all(g.sparsity_out(j) == f.sparsity_out(j) for j in range(f.n_out()))
         assert g.n_instructions() <= ca.Function("c", f.sx_in(), f.call(f.sx_in()),
                                                  {"cse": True}).n_instructions()
         assert _max_rel(f, g) <= 1e-14, name          # rounding (sums reordered)
-        again = codegen.fewer_operations(f)
+        again = sxrewrite.fewer_operations(f)
         assert _ops(again) == _ops(g)
         assert [float(again.instruction_constant(k)) if again.instruction_id(k) == ca.OP_CONST
                 else 0.0 for k in range(again.n_instructions())] == [
             float(g.instruction_constant(k)) if g.instruction_id(k) == ca.OP_CONST else 0.0
             for k in range(g.n_instructions())]
-    assert codegen.fewer_operations(funcs["wmr_poly"], name="wmr_other").name() == "wmr_other"
+    assert sxrewrite.fewer_operations(funcs["wmr_poly"], name="wmr_other").name() == "wmr_other"
 
 
 def test_fewer_operations_rejects_other_functions(funcs):
     with pytest.raises(WMRInputError, match="SX function"):
-        codegen.fewer_operations(funcs["wmr_sim"])                   # an MX function
+        sxrewrite.fewer_operations(funcs["wmr_sim"])                   # an MX function
     x, p = ca.SX.sym("x"), ca.SX.sym("p")
     free = ca.Function("wmr_free", [x], [x * p], ["x"], ["y"], {"allow_free": True})
     with pytest.raises(WMRInputError, match="free"):
-        codegen.fewer_operations(free)
+        sxrewrite.fewer_operations(free)
     with pytest.raises(WMRTypeError):
-        codegen.fewer_operations("f")
+        sxrewrite.fewer_operations("f")
     with pytest.raises(WMRInputError, match="name"):
-        codegen.fewer_operations(funcs["wmr_poly"], name="1x")
+        sxrewrite.fewer_operations(funcs["wmr_poly"], name="1x")
+
+
+@pytest.mark.parametrize("outside", [True, False])
+def test_casadi_simplification_is_restored_also_after_an_exception(outside):
+    options = ca.GlobalOptions
+    before = options.getSimplificationOnTheFly()
+    try:
+        options.setSimplificationOnTheFly(outside)
+        with sxrewrite.casadi_simplification(not outside):
+            assert options.getSimplificationOnTheFly() is (not outside)
+        assert options.getSimplificationOnTheFly() is outside
+        with pytest.raises(ZeroDivisionError):
+            with sxrewrite.casadi_simplification(not outside):
+                assert options.getSimplificationOnTheFly() is (not outside)
+                1 / 0
+        assert options.getSimplificationOnTheFly() is outside
+    finally:
+        options.setSimplificationOnTheFly(before)
+    with pytest.raises(WMRTypeError, match="enabled"):
+        with sxrewrite.casadi_simplification(0):
+            pass
+
+
+@pytest.mark.parametrize("outside", [True, False])
+def test_fewer_operations_leaves_the_simplification_option_as_it_was(outside):
+    x, y, d = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("d")
+    s = 0.15 * x + 0.50625 * x - 0.55 + 0.25 * y
+    f = ca.Function("wmr_div", [x, y, d], [s, x / d + y / d, ca.sin(x) / d], ["x", "y", "d"],
+                    ["s", "q", "r"], {"cse": True})
+    before = ca.GlobalOptions.getSimplificationOnTheFly()
+    try:
+        ca.GlobalOptions.setSimplificationOnTheFly(outside)
+        g = sxrewrite.fewer_operations(f)             # the shared 1/d is built with it off
+        assert ca.GlobalOptions.getSimplificationOnTheFly() is outside
+    finally:
+        ca.GlobalOptions.setSimplificationOnTheFly(before)
+    assert _ops(g).count(ca.OP_DIV) == 1 and _ops(f).count(ca.OP_DIV) == 3   # one shared 1/d
 
 
 def test_count_c_statements_and_casadi_options(tmp_path, funcs, generated):

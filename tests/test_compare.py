@@ -1,6 +1,7 @@
 """Tests of the comparison: the benchmark problem, J*, the result object and the compare CLI.
 
-Modules: wmr_symbolic.studies.benchmark_problem, .compare, .compare_result, .compare_report.
+Modules: wmr_symbolic.studies.benchmark_problem, .optimal_cost, .compare, .compare_settings,
+.compare_run, .compare_result, .compare_report.
 """
 
 import subprocess
@@ -12,13 +13,16 @@ import pytest
 
 from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.engines.lqr import lqr
-from wmr_symbolic.engines.nmpc import NMPCSettings, example_lq_system, solve_open_loop
-from wmr_symbolic.studies.compare import (
-    COMPARE_KEYS,
-    CompareResult,
+from wmr_symbolic.engines.lq_example import example_lq_system
+from wmr_symbolic.engines.nmpc import NMPCSettings, solve_open_loop
+from wmr_symbolic.studies.compare_result import CompareResult
+from wmr_symbolic.studies.compare_run import check_scenarios, progress_steps
+from wmr_symbolic.studies.compare_scenario import COMPARE_KEYS
+from wmr_symbolic.studies.compare_settings import (
     CompareSettings,
-    check_scenarios,
-    progress_steps,
+    ProblemSettings,
+    RHCSettings,
+    StudyGrid,
 )
 
 
@@ -48,12 +52,9 @@ def test_cli_bad_scenario_exits_2_with_one_line():
 @pytest.mark.slow
 def test_wmr_no_closed_loop_below_j_star():
     from wmr_symbolic.robot.scenarios import BUILTIN
-    from wmr_symbolic.studies.benchmark_problem import (
-        benchmark_model,
-        lqr_design,
-        optimal_cost,
-    )
+    from wmr_symbolic.studies.benchmark_problem import benchmark_model, lqr_design
     from wmr_symbolic.studies.compare import _scored_config, closed_loop_cost
+    from wmr_symbolic.studies.optimal_cost import optimal_cost
     cfg = BUILTIN["line_nominal"]
     st = CompareSettings()
     bm = benchmark_model(cfg)
@@ -63,9 +64,11 @@ def test_wmr_no_closed_loop_below_j_star():
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
     np.testing.assert_allclose(np.array(bm.plant_from_state(s0)).ravel(), xp0, atol=1e-12)
-    js = optimal_cost(cfg=cfg, s0=s0, settings=st, bm=bm, design=design, check_doubling=False)
-    J = js["J_star"].cost
-    gap = J - js["J_star_half_h"].cost
+    js = optimal_cost(cfg=cfg, s0=s0, settings=st.problem, bm=bm, design=design,
+                      check_doubling=False)
+    J = js.j_star.cost
+    gap = J - js.j_star_half_h.cost
+    assert gap == js.discretization_gap
     assert gap >= -1e-6          # finer hold can only help
     tol = 1e-6 * J + 2 * abs(gap)  # solver tolerance + stated discretisation gap (x2 margin)
     for c in (closed_loop_cost(cfg=_scored_config(cfg, learning=False), design=design,
@@ -139,7 +142,7 @@ def small_result():
               1: {"a": a, "J_star": a ** 2, "ADP paper": a ** 2, "ADP learned": a ** 2,
                   "LQR": a ** 2}}
     settings = CompareSettings()
-    report = {"settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+    report = {"settings": settings.to_json(),
               "scenarios": {"line_nominal": _scenario_report("line_nominal", with_rhc=True),
                             "circle_disturbed": _scenario_report("circle_disturbed",
                                                                  with_rhc=False)},
@@ -232,12 +235,75 @@ def test_closed_loop_cost_scores_the_run_as_simulate_does():
 
 
 def test_compare_settings_reject_bad_nmpc_and_study_settings():
-    with pytest.raises(ParameterError, match="^rhc_mode: expected 'rti' or 'exact', found 'fast'$"):
-        CompareSettings(rhc_mode="fast")
+    with pytest.raises(ParameterError, match="^mode: expected 'rti' or 'exact', found 'fast'$"):
+        RHCSettings(mode="fast")
     with pytest.raises(ParameterError, match="study_samples: expected divisors of study_t_final"):
-        CompareSettings(study_samples=(0.3,))
+        StudyGrid(study_samples=(0.3,))
     with pytest.raises(ParameterError, match="study_horizons"):
-        CompareSettings(study_horizons=(-1.0,))
+        StudyGrid(study_horizons=(-1.0,))
     with pytest.raises(WMRTypeError, match="^compile_j_star: expected a bool, found 1$"):
-        CompareSettings(compile_j_star=1)
-    assert CompareSettings().rhc_mode == "rti" and CompareSettings().compile_j_star
+        ProblemSettings(compile_j_star=1)
+    with pytest.raises(ParameterError, match="^rhc.horizon: expected an integer multiple of "
+                                             "problem.interval = 0.3 s, found 2 s$"):
+        CompareSettings(problem=ProblemSettings(interval=0.3))
+    with pytest.raises(WMRTypeError, match="^grid: expected StudyGrid, found dict$"):
+        CompareSettings(grid={})
+    assert CompareSettings().rhc.mode == "rti" and CompareSettings().problem.compile_j_star
+
+
+def test_compare_settings_flat_names_round_trip():
+    """compare.json keeps the flat names of the settings; from_json inverts to_json."""
+    import json
+    st = CompareSettings(problem=ProblemSettings(interval=0.05, gap_check=False),
+                         rhc=RHCSettings(horizon=1.0, mode="exact"),
+                         grid=StudyGrid(extra_poses=((0.1, 0.2, 0.3),), study_scenario=None))
+    flat = st.to_json()
+    assert list(flat)[:5] == ["interval", "substeps", "rhc_horizon", "rhc_mode", "solver"]
+    assert (flat["interval"], flat["rhc_horizon"], flat["rhc_mode"]) == (0.05, 1.0, "exact")
+    assert CompareSettings.from_json(json.loads(json.dumps(flat))) == st
+    assert CompareSettings.from_json({"slice_points": 0}).grid.slice_points == 0
+    with pytest.raises(ConfigError, match="did you mean 'interval'"):
+        CompareSettings.from_json({"intervall": 0.1})
+
+
+def _report_twice(progress, name):
+    progress.update(1, f"{name} half")
+    progress.update(1, f"{name} done")
+    return name
+
+
+def test_progress_is_one_reporter_in_the_parent_and_in_forked_workers():
+    """A task in a worker reports through the reporter it is given (no module-level queue);
+    the parent's reporter gets every update; a bool or a bare function is no reporter."""
+    import io
+
+    from wmr_symbolic.core.parallel import ForkedPool, in_forked_processes
+    from wmr_symbolic.core.progress import Prefixed, Progress, check_progress
+
+    class Notes:
+        def __init__(self):
+            self.seen = []
+
+        def update(self, n=1, note=""):
+            self.seen.append((n, note))
+
+    notes = Notes()
+    with ForkedPool(workers=2, progress=Prefixed(notes, "run")) as pool:
+        futures = [pool.submit(_report_twice, pool.reporter, name) for name in ("a", "b")]
+        while not all(f.done() for f in futures):
+            pool.forward(timeout=0.05)
+    assert [f.result() for f in futures] == ["a", "b"]
+    assert sorted(notes.seen) == [(1, "run: a done"), (1, "run: a half"), (1, "run: b done"),
+                                  (1, "run: b half")]
+    counted = Notes()
+    assert in_forked_processes([(str, (i,), {}, f"call {i}") for i in range(3)], workers=2,
+                               progress=counted) == ["0", "1", "2"]
+    assert counted.seen == [(1, "call 0"), (1, "call 1"), (1, "call 2")]
+    for bad in (True, print):
+        with pytest.raises(WMRTypeError, match="progress: expected a reporter"):
+            check_progress(bad)
+    out = io.StringIO()
+    messages = Progress(None, "wmr x", stream=out)
+    messages.update(0, "first")
+    messages.update(0, "second")
+    assert out.getvalue() == "wmr x: first\nwmr x: second\n"

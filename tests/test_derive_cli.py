@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from staleness import compare_file
 
 from wmr_symbolic.cli import main
 
@@ -15,9 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_committed_derivations_are_fresh(tmp_path):
     assert main(["derive", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
     for name in ("wmr_model.md", "model.json", "benchmark_problem.md"):
-        committed = (ROOT / "derivations" / name).read_bytes()
-        assert (tmp_path / name).read_bytes() == committed, (
-            f"derivations/{name} is stale: rerun `wmr derive`")
+        bad = compare_file(tmp_path / name, ROOT / "derivations" / name)
+        assert bad is None, f"derivations/{name} is stale ({bad}): rerun `wmr derive`"
 
 
 def test_model_json_values(tmp_path):
@@ -83,8 +83,9 @@ def test_failure_leaves_no_partial_output(tmp_path, monkeypatch):
     import wmr_symbolic.studies.derive as derive_mod
     out = tmp_path / "o"
 
-    def boom(params, digest):
-        raise ValueError("injected failure")
+    def boom(params, digest):   # a failure of the toolkit's own (exit 2) in the middle of the work
+        from wmr_symbolic.core.errors import NumericalFailure
+        raise NumericalFailure("injected", "injected failure")
     monkeypatch.setattr(derive_mod, "markdown", boom)
     assert main(["derive", "--quiet", "--no-cache", "--out", str(out)]) == 2
     assert not out.exists()
@@ -102,7 +103,7 @@ def test_derivations_are_reused_from_the_cache_only_for_the_same_inputs(tmp_path
     assert (store.hits, store.misses) == (1, 1)
     for name in names:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
-        assert (tmp_path / "b" / name).read_bytes() == (ROOT / "derivations" / name).read_bytes()
+        assert compare_file(tmp_path / "b" / name, ROOT / "derivations" / name) is None
     write_derivations(out_dir=tmp_path / "c", params=WMRParams(m_G=40.0), cache=store)
     assert (store.hits, store.misses) == (1, 2)
     data = json.loads((tmp_path / "c" / "model.json").read_text())
@@ -130,3 +131,45 @@ def test_tree_source_hash_sees_every_file(tmp_path):
     assert len({h0, h1, h2, h3}) == 4 and tree_source_hash(mod) == h3
     with pytest.raises(WMRTypeError, match="expected a package module"):
         tree_source_hash(types)  # a module, not a package
+
+
+# ------------------------------------------------------------------ what the CLI reports as a bug
+@pytest.mark.parametrize("exc", [ValueError("a plain ValueError"), KeyError("no_such_key"),
+                                 TypeError("a plain TypeError")])
+def test_an_internal_error_is_a_bug_with_its_traceback_and_exit_1(tmp_path, monkeypatch, capsys,
+                                                                   exc):
+    """Only the toolkit's own errors are one line and exit 2; a plain ValueError, TypeError or
+    KeyError raised inside a study is a bug: traceback, exit 1, nothing written."""
+    import wmr_symbolic.studies.derive as derive
+
+    def broken(**kwargs):
+        raise exc
+    monkeypatch.setattr(derive, "write_derivations", broken)
+    assert main(["derive", "--quiet", "--no-cache", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback (most recent call last)" in err and type(exc).__name__ in err
+    assert "internal error" in err.splitlines()[-1]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_package_error_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    import wmr_symbolic.studies.derive as derive
+    from wmr_symbolic.core.errors import ConfigError
+
+    def bad_input(**kwargs):
+        raise ConfigError("my.toml: [x] unknown key(s) 'y'; expected some of z")
+    monkeypatch.setattr(derive, "write_derivations", bad_input)
+    assert main(["derive", "--quiet", "--no-cache", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err == "wmr derive: error: my.toml: [x] unknown key(s) 'y'; expected some of z\n"
+
+
+def test_the_package_errors_share_one_base_class():
+    from wmr_symbolic.core.artifacts import OutputError
+    from wmr_symbolic.core.errors import NumericalFailure, WMRError, WMRInputError, WMRTypeError
+    from wmr_symbolic.engines.codegen import CodegenError, CompileError
+    for cls in (WMRInputError, WMRTypeError, NumericalFailure, OutputError, CodegenError,
+                CompileError):
+        assert issubclass(cls, WMRError), cls
+    assert issubclass(WMRInputError, ValueError) and issubclass(WMRTypeError, TypeError)
+    assert not issubclass(KeyError, WMRError)

@@ -13,15 +13,13 @@ The checker is also run on small made-up trees, so that it is seen to fail.
 from __future__ import annotations
 
 import ast
-import importlib
+import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
 
 import wmr_symbolic
-from wmr_symbolic import _compat
 
 PACKAGE_ROOT = Path(wmr_symbolic.__file__).parent
 
@@ -34,8 +32,8 @@ ALLOWED = {
     "commands": {"core", "studies", "commands"},
     "cli": {"core", "commands"},
 }
-#: top-level modules outside the layers: the package itself, ``python -m`` and the 0.1 aliases
-UNLAYERED = {"__init__", "__main__", "_compat"}
+#: top-level modules outside the layers: the package itself and ``python -m``
+UNLAYERED = {"__init__", "__main__"}
 
 
 def _module_name(path: Path, root: Path) -> str:
@@ -75,7 +73,7 @@ def import_graph(root: Path) -> dict[str, set[str]]:
 
 
 def layer_of(module: str) -> str | None:
-    """``pkg.engines.adp`` -> ``engines``; ``pkg.cli`` -> ``cli``; ``pkg`` or ``pkg._compat`` -> None."""
+    """``pkg.engines.adp`` -> ``engines``; ``pkg.cli`` -> ``cli``; ``pkg`` or ``pkg.__main__`` -> None."""
     parts = module.split(".")
     if len(parts) == 1 or parts[1] in UNLAYERED:
         return None
@@ -197,24 +195,66 @@ def test_checker_resolves_relative_imports_and_sees_a_cycle(tmp_path):
                                    "(core, engines, robot, studies, commands, cli)"]
 
 
-# ------------------------------------------------------------------------- the 0.1 aliases
-@pytest.mark.parametrize("old", sorted(_compat.MOVED))
-def test_old_module_paths_warn_and_hand_out_the_new_objects(old):
-    targets = [importlib.import_module(f"wmr_symbolic.{t}") for t in _compat.MOVED[old]]
-    sys.modules.pop(f"wmr_symbolic.{old}", None)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        alias = importlib.import_module(f"wmr_symbolic.{old}")
-    assert [w.category for w in caught] == [DeprecationWarning]
-    assert f"import from wmr_symbolic.{_compat.MOVED[old][0]}" in str(caught[0].message)
-    assert caught[0].filename == __file__   # attributed to the importer, not to importlib
-    # every public name defined by a part is reachable through the alias, as the same object
-    for mod in targets:
-        names = getattr(mod, "__all__", None) or [
-            n for n in dir(mod) if not n.startswith("_")
-            and getattr(getattr(mod, n), "__module__", None) == mod.__name__]
-        assert names, mod.__name__
-        for name in names:
-            assert getattr(alias, name) is getattr(mod, name), (old, name)
-    with pytest.raises(AttributeError, match="deprecated alias"):
-        alias.no_such_name  # noqa: B018
+# ------------------------------------------------------------------------- the caller's process
+_IMPORT_PROBE = """
+import logging, os, sys
+env = dict(os.environ)
+level = logging.getLogger("distributed.nanny").level
+import wmr_symbolic, wmr_symbolic.cli
+assert dict(os.environ) == env, sorted(set(os.environ.items()) ^ set(env.items()))
+heavy = sorted(m for m in ("numpy", "casadi", "sympy", "matplotlib", "distributed")
+               if m in sys.modules)
+assert not heavy, heavy
+from wmr_symbolic.studies import robustness, roa, simulate  # noqa: F401
+assert dict(os.environ) == env, sorted(set(os.environ.items()) ^ set(env.items()))
+assert "matplotlib.pyplot" not in sys.modules
+assert logging.getLogger("distributed.nanny").level == level
+print("ok")
+"""
+
+
+def test_importing_the_package_leaves_the_process_alone():
+    """No environment variable, no heavy import, no pyplot and no logging level at import
+    (the kernel pins are the ``wmr`` entry point's and the test suite's, not the library's)."""
+    env = {k: v for k, v in __import__("os").environ.items()
+           if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}
+    proc = subprocess.run([sys.executable, "-c", _IMPORT_PROBE], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def test_the_wmr_entry_point_pins_the_kernels_before_numpy_loads():
+    probe = ("import os, sys\nfrom wmr_symbolic.cli import main\n"
+             "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+             "print(os.environ.get('OPENBLAS_CORETYPE'), 'numpy' in sys.modules)")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "OPENBLAS_CORETYPE"}
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert proc.stdout.split()[-2:] == ["Haswell", "True"], proc.stdout + proc.stderr[-2000:]
+
+
+def test_kernel_pins_are_set_only_where_absent_and_before_numpy():
+    from wmr_symbolic.core.process import KERNEL_PINS, pin_kernels
+    env = {"OPENBLAS_CORETYPE": "Zen"}
+    added = pin_kernels(env)
+    assert env["OPENBLAS_CORETYPE"] == "Zen" and set(added) == set(KERNEL_PINS) - {"OPENBLAS_CORETYPE"}
+    assert pin_kernels() == {}          # NumPy is loaded in this process: os.environ untouched
+
+
+def test_logger_level_is_restored():
+    import logging
+
+    from wmr_symbolic.core.process import logger_level
+    log = logging.getLogger("wmr-test-logger")
+    log.setLevel(logging.INFO)
+    with pytest.raises(RuntimeError):
+        with logger_level("wmr-test-logger", logging.ERROR):
+            assert log.level == logging.ERROR
+            raise RuntimeError
+    assert log.level == logging.INFO
+
+
+def test_no_module_of_the_first_layout_is_left():
+    assert not (PACKAGE_ROOT / "_compat.py").exists()
+    with pytest.raises(ModuleNotFoundError):
+        __import__("wmr_symbolic.model")

@@ -15,14 +15,13 @@ from wmr_symbolic.core.errors import (
     WMRTypeError,
 )
 from wmr_symbolic.engines.lqr import check_dynamics, dynamics_function, linearize, lqr
+from wmr_symbolic.engines.convergence import converged_cost
+from wmr_symbolic.engines.interval import compiled_interval, interval_function
+from wmr_symbolic.engines.lq_example import example_lq_system
 from wmr_symbolic.engines.nmpc import (
     AVAILABLE_SOLVERS,
     MultipleShootingOCP,
     NMPCSettings,
-    _interval_function,
-    compiled_interval,
-    converged_cost,
-    example_lq_system,
     solve_open_loop,
 )
 from wmr_symbolic.engines.rhc import RecedingHorizonNMPC, benchmark_nmpc
@@ -446,7 +445,7 @@ def test_compiled_interval_equals_the_virtual_machine_interval(tmp_path):
     for dt in (0.1, 0.037):
         comp = _interval_derivatives(compiled_interval(dyn, Q, R, dt=dt, substeps=2,
                                                        cache=store), 3, 2, 2)
-        vm = _interval_derivatives(_interval_function(dyn, Q, R, dt, 2), 3, 2, 2)
+        vm = _interval_derivatives(interval_function(dyn, Q, R, dt, 2), 3, 2, 2)
         for _ in range(10):
             args = [rng.normal(size=3), rng.normal(size=2), rng.normal(size=2),
                     rng.normal(size=3), rng.uniform(0.5, 2.0)]

@@ -11,7 +11,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from wmr_symbolic.core.errors import ParameterError, ShapeError, WMRInputError
-from wmr_symbolic.engines.adp import ControlAffineSystem
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
 from wmr_symbolic.engines.observer import (
     DisturbanceObserver,
     UnmatchedDisturbanceError,

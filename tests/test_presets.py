@@ -43,7 +43,7 @@ def test_presets_by_name_and_errors(tmp_path):
     assert cfg.preset == "learned" and cfg.controller.extrapolation.radius == 0.05
     with pytest.raises(ParameterError, match=r"\[controller.extrapolation\]: n_points"):
         scenario_from_mapping({"controller": {"extrapolation": {"n_points": 0}}})
-    with pytest.raises(ConfigError, match="unknown key.*'radious'"):
+    with pytest.raises(ConfigError, match=r"unknown key.*'radious'; did you mean 'radius'\?"):
         scenario_from_mapping({"controller": {"extrapolation": {"radious": 1.0}}})
     with pytest.raises(ParameterError, match="rows of 4 error-state values"):
         scenario_from_mapping({"controller": {"extrapolation": {"points": [[0.1, 0.2]]}}})

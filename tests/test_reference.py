@@ -2,7 +2,7 @@
 receding horizon on it reproduces J*.
 
 These are the checks that would have caught the missing ``-Z^{-1} d_nominal`` in the NMPC
-plant (issue 10): they test the loop that is actually simulated, not the vector fields at a
+plant: they test the loop that is actually simulated, not the vector fields at a
 few points, and they can fail in both directions (a cost too high as well as one below J*).
 """
 
@@ -14,13 +14,13 @@ import pytest
 
 from wmr_symbolic.robot.scenarios import BUILTIN
 from wmr_symbolic.studies.benchmark_problem import (
-    CompareSettings,
     benchmark_model,
     lqr_design,
-    optimal_cost,
     singularity_bound,
 )
 from wmr_symbolic.studies.compare import _scored_config, hold_function, rhc_closed_loop
+from wmr_symbolic.studies.compare_settings import CompareSettings, ProblemSettings
+from wmr_symbolic.studies.optimal_cost import optimal_cost
 
 
 def _rk4(F, s, u, h, n):
@@ -74,7 +74,7 @@ def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
     Both sides are RK4 at the plant's dt over the same 0.1 s, one in plant coordinates and
     one in the error coordinates of the prediction model; RK4 is not coordinate invariant, but
     at dt = 1 ms its local error (~dt^5) and rounding stay far below 1e-8, while the bug this
-    catches (no d_nominal compensation) made them differ by 3e-2 (issue 10).
+    catches (no d_nominal compensation) made them differ by 3e-2.
     """
     cfg = _scored_config(BUILTIN[name])
     bm = benchmark_model(cfg)
@@ -133,18 +133,19 @@ def test_receding_horizon_on_the_nominal_plant_reproduces_j_star():
 
     J* (h = 0.1 s, RK4 with 2 substeps per interval) and the closed loop (the same held
     controls, RK4 at 1 ms on the plant) differ by the prediction model's integration error;
-    a 2 s horizon with the LQR tail is long enough on the line (issue 10 measured 1.0000).
+    a 2 s horizon with the LQR tail is long enough on the line (J_NMPC / J* = 1.0000 was measured).
     Tolerance 1e-4 relative: 40x the integration error seen (~6e-7 at T = 30 s, scaled up
     for safety), and 1000x below the bug's 1.105.
     """
     cfg = replace(BUILTIN["line_nominal"], t_final=6.0)
-    st = CompareSettings(gap_check=False, compile_j_star=False)  # one short J*: the VM
+    # one short J*: the VM
+    st = CompareSettings(problem=ProblemSettings(gap_check=False, compile_j_star=False))
     bm = benchmark_model(cfg)
     design = lqr_design(cfg)
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
-    J = optimal_cost(cfg=cfg, s0=s0, settings=st, bm=bm, design=design,
-                     check_doubling=False)["J_star"].cost
+    J = optimal_cost(cfg=cfg, s0=s0, settings=st.problem, bm=bm, design=design,
+                     check_doubling=False).j_star.cost
     run = rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=st)
     assert run.status == "ok"
     assert abs(run.cost / J - 1.0) < 1e-4, run.cost / J

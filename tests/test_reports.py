@@ -1,8 +1,14 @@
-"""The committed closed-loop reports are what `wmr all` writes today (staleness test)."""
+"""The committed closed-loop reports are what `wmr all` writes today (staleness test).
+
+The regenerated files are compared with the committed ones by ``tests/staleness.py``: numbers
+to its default tolerance (1e-9 relative: the same code on another CPU differs in the last bits,
+and the JSON files round to ten digits), figures by their pixel size.
+"""
 
 from pathlib import Path
 
 import pytest
+from staleness import stale_files
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN_DEPENDENT = ("timing.json", "result.npz", "result.json",
@@ -13,12 +19,7 @@ RUN_DEPENDENT = ("timing.json", "result.npz", "result.json",
 def test_committed_simulation_reports_are_fresh(tmp_path):
     from wmr_symbolic.studies.simulate import write_simulation_reports
     write_simulation_reports(out_dir=tmp_path, quiet=True)
-    produced = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")
-                      if p.is_file() and p.name not in RUN_DEPENDENT)
-    assert produced, "nothing was generated"
-    stale = [str(rel) for rel in produced
-             if not (ROOT / "reports" / rel).is_file()
-             or (ROOT / "reports" / rel).read_bytes() != (tmp_path / rel).read_bytes()]
+    stale = stale_files(tmp_path, ROOT / "reports", skip=RUN_DEPENDENT)
     assert not stale, f"reports/ is stale, rerun `wmr all`: {stale}"
 
 
@@ -42,24 +43,15 @@ def test_reports_contain_no_nan():
     assert checked > 10
 
 
-def _stale_files(produced_root, committed_root):
-    produced = sorted(p.relative_to(produced_root) for p in produced_root.rglob("*")
-                      if p.is_file() and p.name not in RUN_DEPENDENT and "parts" not in p.parts)
-    assert produced, "nothing was generated"
-    return [str(rel) for rel in produced
-            if not (committed_root / rel).is_file()
-            or (committed_root / rel).read_bytes() != (produced_root / rel).read_bytes()]
-
-
 @pytest.mark.slow
 def test_committed_compare_report_is_fresh(tmp_path, capfd):
     from wmr_symbolic.cli import main
     assert main(["compare", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
     # no solver step evaluates the model at kappa's singularity (a state bound of every OCP):
-    # CasADi printed "NaN detected" warnings here before (issue 10); nothing else is printed
+    # CasADi printed "NaN detected" warnings here once; nothing else is printed
     err = capfd.readouterr().err
     assert "CasADi" not in err and "NaN" not in err, err[-2000:]
-    stale = _stale_files(tmp_path, ROOT / "reports" / "compare")
+    stale = stale_files(tmp_path, ROOT / "reports" / "compare", skip=RUN_DEPENDENT + ("parts",))
     assert not stale, f"reports/compare is stale, rerun `wmr compare --out reports/compare`: {stale}"
 
 
@@ -67,15 +59,40 @@ def test_committed_compare_report_is_fresh(tmp_path, capfd):
 def test_committed_sweep_report_is_fresh(tmp_path):
     from wmr_symbolic.cli import main
     assert main(["sweep", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
-    stale = _stale_files(tmp_path, ROOT / "reports" / "sweep")
+    stale = stale_files(tmp_path, ROOT / "reports" / "sweep", skip=RUN_DEPENDENT + ("parts",))
     assert not stale, f"reports/sweep is stale, rerun `wmr sweep --out reports/sweep`: {stale}"
 
 
 def test_numerical_kernels_are_pinned_in_the_test_process():
-    """The staleness tests compare bytes: the kernels must be the pinned ones (docs/design.md,
-    "Reproducible artifacts"); conftest imports wmr_symbolic before NumPy for that."""
+    """conftest pins the kernels before NumPy loads, so that the suite's processes (this one,
+    the CLI subprocesses, the Dask workers) compute alike (docs/design.md, "Reproducible
+    artifacts"); a variable the caller set is kept."""
     import os
 
-    import wmr_symbolic
-    for key, value in wmr_symbolic.KERNEL_PINS.items():
-        assert os.environ.get(key) == value, (key, os.environ.get(key))
+    from wmr_symbolic.core.process import KERNEL_PINS
+    for key in KERNEL_PINS:
+        assert os.environ.get(key), key
+
+
+def test_staleness_comparison_sees_a_changed_number_and_keeps_a_rounding(tmp_path):
+    """The shared comparison of the staleness tests fails on a real change and passes a
+    last-digit rounding of a printed figure."""
+    from staleness import compare_file
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "t.md").write_text("| ok | 93.8 % | 1024 | 0.1234 |\n")
+    (b / "t.md").write_text("| ok | 93.8 % | 1024 | 0.1235 |\n")
+    assert compare_file(a / "t.md", b / "t.md") is None              # one unit of the last digit
+    (b / "t.md").write_text("| ok | 93.8 % | 1023 | 0.1234 |\n")
+    assert "1024 != 1023" in compare_file(a / "t.md", b / "t.md")  # a count is exact
+    (b / "t.md").write_text("| ok | 93.8 % | 1024 | 0.1237 |\n")
+    assert compare_file(a / "t.md", b / "t.md")
+    (a / "r.json").write_text('{"x": 1.0000000001, "s": "a"}')
+    (b / "r.json").write_text('{"x": 1.0, "s": "a"}')
+    assert compare_file(a / "r.json", b / "r.json") is None
+    (b / "r.json").write_text('{"x": 1.00001, "s": "a"}')
+    assert "r.json.x" in compare_file(a / "r.json", b / "r.json")
+    (a / "r.csv").write_text("k,v\nx,0.5\n")
+    (b / "r.csv").write_text("k,v\nx,0.5000001\n")
+    assert "column 'v'" in compare_file(a / "r.csv", b / "r.csv")

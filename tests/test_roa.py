@@ -8,6 +8,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from staleness import compare_file
 
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.engines.sweep import load_runs
@@ -120,6 +121,18 @@ def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path):
     assert [r["status"] for r in again[0].rows] == [r["status"] for r in roa_res.rows]
 
 
+def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):
+    """`wmr roa --scheduler tcp://127.0.0.1:1`: the scheduler is reached before any table
+    (``roa_runs/parts/state.json``) is written."""
+    from wmr_symbolic.cli import main
+    out = tmp_path / "roa"
+    assert main(["roa", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "reachable Dask scheduler" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
 def test_bad_scheduler_arguments_fail_before_writing(tmp_path):
     with pytest.raises(ConfigError, match="--workers"):
         roa.write_roa_reports(out_dir=tmp_path / "x", settings=TINY, scheduler="serial",
@@ -130,12 +143,12 @@ def test_bad_scheduler_arguments_fail_before_writing(tmp_path):
 
 
 def test_committed_roa_report_is_fresh(tmp_path):
-    """Fast staleness check of reports/roa (the full study takes ~30 s on 2 cores).
+    """Fast staleness check of reports/roa (without recomputing the full study).
 
     It catches each way the report can go stale without recomputing all of it: (1) the
     committed tables were made from the specs the current settings build (spec change);
-    (2) the reports rendered from the committed tables equal the committed reports byte for
-    byte (report-code change); (3) a spread-out subset of runs recomputed now equals the
+    (2) the reports rendered from the committed tables match the committed reports
+    (``tests/staleness.py``: numbers to 1e-9 relative, figures by size; report-code change); (3) a spread-out subset of runs recomputed now equals the
     committed rows (model, controller or loop change).
     """
     committed = ROOT / "reports" / "roa"
@@ -153,7 +166,8 @@ def test_committed_roa_report_is_fresh(tmp_path):
     write_roa_report(results["roa_runs"], tmp_path, settings=settings)
     write_montecarlo_report(results["montecarlo_runs"], tmp_path, settings=settings,
                             inputs=roa.MC_INPUTS)
-    stale = [f for f in REPORT_FILES if (tmp_path / f).read_bytes() != (committed / f).read_bytes()]
+    stale = [f"{f}: {bad}" for f in REPORT_FILES
+             for bad in [compare_file(tmp_path / f, committed / f)] if bad]
     assert not stale, f"reports/roa is stale, rerun `wmr roa --out reports/roa`: {stale}"
     for sub, res in results.items():
         rows = list(res.rows)

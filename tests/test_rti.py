@@ -15,19 +15,13 @@ from wmr_symbolic.core.errors import (
 )
 from wmr_symbolic.engines.codegen import CompileError
 from wmr_symbolic.engines.lqr import check_dynamics, dynamics_function, lqr
-from wmr_symbolic.engines.nmpc import (
-    NMPCSettings,
-    _interval_function,
-    example_lq_system,
-    solve_open_loop,
-)
+from wmr_symbolic.engines.discretisation import Discretisation
+from wmr_symbolic.engines.gauss_newton import gauss_newton_stage
+from wmr_symbolic.engines.interval import interval_function
+from wmr_symbolic.engines.lq_example import example_lq_system
+from wmr_symbolic.engines.nmpc import NMPCSettings, solve_open_loop
 from wmr_symbolic.engines.rhc import RecedingHorizonNMPC, benchmark_modes
-from wmr_symbolic.engines.rti import (
-    RTI_QP_SOLVERS,
-    RealTimeNMPC,
-    RTISettings,
-    gauss_newton_stage,
-)
+from wmr_symbolic.engines.rti import RTI_QP_SOLVERS, RealTimeNMPC, RTISettings
 
 Q4, R2 = np.eye(4), np.eye(2)
 X0_LQ = np.array([2.0, -1.0, 1.0, 0.4])
@@ -93,7 +87,7 @@ def test_gauss_newton_residual_is_the_rk4_quadrature():
     dyn = check_dynamics(F)
     Q, R = np.array([[2.0, 0.3], [0.3, 1.0]]), np.array([[0.5]])
     stage = gauss_newton_stage(dyn, Q, R, dt=0.1, substeps=3)
-    interval = _interval_function(dyn, Q, R, 0.1, 3)
+    interval = interval_function(dyn, Q, R, 0.1, 3)
     rng = np.random.default_rng(3)
     for _ in range(5):
         x, u = rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 1)
@@ -122,7 +116,7 @@ def test_gauss_newton_hessian_is_exact_for_linear_dynamics(lq):
     F, _ = lq
     dyn = check_dynamics(F)
     stage = gauss_newton_stage(dyn, Q4, R2, dt=0.2, substeps=2)
-    interval = _interval_function(dyn, Q4, R2, 0.2, 2)
+    interval = interval_function(dyn, Q4, R2, 0.2, 2)
     xs, us = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
     H_ref = ca.Function("h", [xs, us], [ca.hessian(interval(xs, us, NO_W)[1],
                                                    ca.vertcat(xs, us))[0]])
@@ -137,7 +131,7 @@ def test_gauss_newton_of_a_nonlinear_system_differs_from_the_exact_hessian():
     F = vamvoudakis_lewis()
     dyn = check_dynamics(F)
     stage = gauss_newton_stage(dyn, np.eye(2), np.eye(1), dt=0.2, substeps=2)
-    interval = _interval_function(dyn, np.eye(2), np.eye(1), 0.2, 2)
+    interval = interval_function(dyn, np.eye(2), np.eye(1), 0.2, 2)
     xs, us = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
     H_ref = ca.Function("h", [xs, us], [ca.hessian(interval(xs, us, NO_W)[1],
                                                    ca.vertcat(xs, us))[0]])
@@ -429,6 +423,38 @@ def test_settings_frozen_keyword_only_and_from_nmpc():
         RTISettings.from_nmpc(NMPCSettings(horizon=1.0, intervals=5), tol=1e-3)
     with pytest.raises(WMRTypeError, match="settings: expected NMPCSettings"):
         RTISettings.from_nmpc({"horizon": 1.0})
+
+
+@pytest.mark.parametrize("kw", [
+    dict(horizon=-1.0, intervals=5), dict(horizon=1.0, intervals=0),
+    dict(horizon=1.0, intervals=5, substeps=1.5), dict(horizon=1.0, intervals=5, x_lb=(np.nan,)),
+    dict(horizon=1.0, intervals=5, u_lb=(1.0,), u_ub=(0.0,)),
+    dict(horizon=1.0, intervals=5, x_lb=(1.0,), x_ub=(2.0, 3.0)),
+    dict(horizon=1.0, intervals=5, u_lb="ab"),
+])
+def test_the_ocp_and_the_rti_check_one_discretisation_alike(kw):
+    found = []
+    for cls in (Discretisation, NMPCSettings, RTISettings):
+        with pytest.raises((WMRInputError, WMRTypeError)) as info:
+            cls(**kw)
+        found.append((type(info.value), str(info.value)))
+    assert found[0] == found[1] == found[2]
+
+
+def test_nmpc_and_rti_settings_share_the_discretisation_fields():
+    names = [f.name for f in dataclasses.fields(Discretisation)]
+    assert names == ["horizon", "intervals", "substeps", "u_lb", "u_ub", "x_lb", "x_ub"]
+    for cls in (NMPCSettings, RTISettings):
+        assert issubclass(cls, Discretisation)
+        assert [f.name for f in dataclasses.fields(cls)][:len(names)] == names
+    s = NMPCSettings(horizon=2, intervals=8, substeps=3, u_lb=[-1, -2], u_ub=(1, 2),
+                     x_lb=(-5,) * 4, x_ub=(5,) * 4)
+    r = RTISettings.from_nmpc(s)
+    assert [getattr(r, nm) for nm in names] == [getattr(s, nm) for nm in names]
+    assert isinstance(s.horizon, float) and s.u_lb == (-1.0, -2.0) and r.dt == s.dt == 0.25
+    with pytest.raises(ShapeError, match=r"settings.x_lb: expected length 3, found 4"):
+        s.check_bound_lengths(nx=3, nu=2)
+    r.check_bound_lengths(nx=4, nu=2)
 
 
 def test_bad_shapes(lq):

@@ -19,7 +19,7 @@ from sweep_toy import TOY_KEYS, inputs_digest, toy_run, toy_run_batch
 cloudpickle.register_pickle_by_value(sweep_toy)
 
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
-from wmr_symbolic.engines.sweep import benchmark_scaling, load_runs, run_sweep
+from wmr_symbolic.engines.sweep import load_runs, run_sweep
 from wmr_symbolic.engines.sweep_report import (
     binned_success,
     rank_sensitivity,
@@ -45,8 +45,11 @@ def calls(calls_dir) -> Counter:
 
 @pytest.fixture(scope="module")
 def cluster_address():
+    """A running Dask cluster of one worker process: the tests that use it are about running on
+    Dask (pickling, resume, merge order), not about parallelism, and run inside a worker of
+    pytest-xdist that shares the machine's cores."""
     from distributed import LocalCluster
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster:
         yield cluster.scheduler_address
 
@@ -93,8 +96,8 @@ def test_duplicate_inputs_get_distinct_ids():
 
 
 BAD_SPECS = [
-    ({"sweep": {"name": "t"}, "grid": {"speed": [1.0]}}, "unknown key 'speed'"),
-    ({"sweep": {"name": "t"}, "fixed": {"x": 1.0, "wheel": 2}}, "unknown key 'wheel'"),
+    ({"sweep": {"name": "t"}, "grid": {"speed": [1.0]}}, "[grid]: unknown key(s) 'speed'"),
+    ({"sweep": {"name": "t"}, "fixed": {"x": 1.0, "wheel": 2}}, "[fixed]: unknown key(s) 'wheel'"),
     ({"sweep": {"name": "t"}, "grid": {"x": []}}, "[grid] x: expected a non-empty list"),
     ({"sweep": {"name": "t"}, "grid": {}}, "nothing to sweep"),
     ({"sweep": {"name": "t"}, "grid": {"x": 1.0}}, "[grid] x: expected a list"),
@@ -117,7 +120,7 @@ BAD_SPECS = [
      "samples: expected an integer >= 1, found 0"),
     ({"sweep": {"name": "t"}, "grid": {"x": [1.0]}, "fixed": {"x": 2.0}}, "more than one of"),
     ({"sweep": {"name": "t", "batch_size": 0}, "grid": {"x": [1.0]}}, "batch_size: expected an integer >= 1"),
-    ({"sweep": {"name": "t", "workers": 3}, "grid": {"x": [1.0]}}, "[sweep] unknown key(s) 'workers'"),
+    ({"sweep": {"name": "t", "workers": 3}, "grid": {"x": [1.0]}}, "[sweep]: unknown key(s) 'workers'"),
     ({"sweep": {}, "grid": {"x": [1.0]}}, "name"),
     ({"sweep": {"name": "t"}, "grid": {"x": [1.0]}, "options": {}}, "unknown section(s) 'options'"),
 ]
@@ -296,13 +299,14 @@ def test_summarize_empty_table():
 
 @pytest.mark.slow
 def test_benchmark_scaling_smoke():
+    from wmr_symbolic.studies.bench_loops import benchmark_scaling
     out = benchmark_scaling(toy_run, [{"x": float(i)} for i in range(8)], workers=(1, 2))
     assert out["workers"] == [1, 2] and out["n_runs"] == 8 and out["n_failed"] == [0, 0]
     assert all(math.isfinite(r) and r > 0 for r in out["runs_per_s"])
     assert out["efficiency"][0] == 1.0 and len(out["efficiency"]) == 2
 
 
-# ------------------------------------------------------------------ sampling designs (issue 12)
+# ------------------------------------------------------------------ sampling designs
 def _design_spec(sampling="sobol", per_point=True, seed=5, samples=4):
     data = {"sweep": {"name": "qmc", "seed": seed, "sampling": sampling, "per_point": per_point},
             "grid": {"x": [-1.0, 0.5, 2.0]},
@@ -491,11 +495,20 @@ def test_worker_env_reaches_the_local_workers_and_is_checked(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_worker_build_env_names_the_cache_folder(tmp_path):
-    from wmr_symbolic.core.cache import ResultCache
-    from wmr_symbolic.studies.robustness import worker_build_env
-    assert worker_build_env(None) is None
-    env = worker_build_env(ResultCache(tmp_path / "c"))
-    assert env == {"WMR_BUILD_CACHE": str((tmp_path / "c").resolve())}
-    with pytest.raises(WMRTypeError, match="build_cache: expected a ResultCache"):
-        worker_build_env(str(tmp_path))
+def test_sweep_run_function_binds_the_build_cache_for_the_workers(tmp_path):
+    """The workers get the build cache with the run function (pickled as its folder), not
+    through their environment; the tables name the function either way."""
+    import pickle
+
+    from wmr_symbolic.core.cache import BuildCache, ResultCache
+    from wmr_symbolic.engines.sweep import _fn_name
+    from wmr_symbolic.studies.robustness import run_closed_loop_batch, sweep_run_function
+    assert sweep_run_function(None) is run_closed_loop_batch
+    fn = sweep_run_function(ResultCache(tmp_path / "c"))
+    assert fn.func is run_closed_loop_batch
+    assert fn.keywords["build_cache"] == BuildCache(tmp_path / "c")
+    back = pickle.loads(pickle.dumps(fn))
+    assert back.keywords["build_cache"].folder == tmp_path / "c"
+    assert _fn_name(fn) == _fn_name(run_closed_loop_batch)
+    with pytest.raises(WMRTypeError, match="build_cache: expected a BuildCache"):
+        sweep_run_function(str(tmp_path))

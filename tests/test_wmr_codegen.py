@@ -1,5 +1,6 @@
-"""Generated C code of the WMR controller (``wmr codegen``: :mod:`wmr_symbolic.studies.c_export`
-and :mod:`wmr_symbolic.studies.c_folder`).
+"""Generated C code of the WMR controller (``wmr codegen``: :mod:`wmr_symbolic.studies.c_export`,
+:mod:`wmr_symbolic.studies.c_folder`, :mod:`wmr_symbolic.studies.c_guard`; timing:
+:mod:`wmr_symbolic.studies.bench_c`).
 
 Strict C99 compile of every generated C file, sanitizer run, external == in-memory on 1000
 seeded random inputs to 1e-12, the pure-C closed loop == the Python fixed-step simulation to
@@ -23,7 +24,7 @@ import pytest
 from wmr_symbolic.cli import main as cli_main
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 from wmr_symbolic.engines import codegen, cverify
-from wmr_symbolic.studies import c_export, c_folder
+from wmr_symbolic.studies import bench_c, c_export, c_folder, c_guard
 
 #: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
 pytestmark = pytest.mark.xdist_group("codegen")
@@ -107,7 +108,7 @@ def test_manifest_lists_functions_parameters_options_and_hash(regenerated, funct
     assert m["parameters"]["guard"] == {"tau_bound": 100.0, "kappa_margin": 0.01,
                                         "det_kappa_margin": 0.15 ** 2 * 0.01 / (2 * 0.75)}
     assert m["guard"]["wmr_"]["function"] == "wmr_controller_guarded"
-    assert [m["status_codes"][c[0]]["value"] for c in c_export.GUARD_STATUS] == list(range(7))
+    assert [m["status_codes"][c[0]]["value"] for c in c_guard.GUARD_STATUS] == list(range(7))
     assert m["signal_stages"] == ["t", "t + dt/2", "t + dt"]
     digest = m["inputs_sha256"]
     assert len(digest) == 64
@@ -118,6 +119,24 @@ def test_manifest_lists_functions_parameters_options_and_hash(regenerated, funct
     step = m["functions"]["wmr_closed_loop_step"]
     assert [i["shape"] for i in step["inputs"]] == [[18, 1], [1, 1], [1, 1], [6, 3], [3, 3],
                                                     [3, 3], [2, 3]]
+
+
+def test_text_templates_are_package_data_filled_exactly():
+    """README, example and guard text come from ``wmr_symbolic/data/c/*.in`` (``@key@``)."""
+    import tomllib
+    mk = c_folder.fill_template("example_Makefile.in", header="# head\n")
+    assert mk.startswith("# head\n# Builds the pure-C") and "@header@" not in mk
+    assert "-o $@ main.c" in mk                        # make's own $@ is not a placeholder
+    with pytest.raises(WMRInputError, match="placeholders"):
+        c_folder.fill_template("example_Makefile.in")
+    with pytest.raises(WMRInputError, match="placeholders"):
+        c_folder.fill_template("example_Makefile.in", header="", scenario="x")
+    folder = REPO / "wmr_symbolic" / "data" / "c"
+    names = sorted(p.name for p in folder.iterdir())
+    assert names and all(n.endswith(".in") for n in names)
+    package_data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"]["wmr_symbolic"]
+    assert "data/c/*.in" in package_data               # a non-editable install has them
 
 
 def test_no_dynamic_allocation_and_stateless(regenerated):
@@ -310,7 +329,7 @@ def test_build_functions_rejects_a_jit_loop():
 
 
 def test_bench_codegen_reports_all_times(loop):
-    r = c_folder.bench_codegen(n_calls=20000, n_python_calls=200, repeats=3, loop=loop)
+    r = bench_c.bench_codegen(n_calls=20000, n_python_calls=200, repeats=3, loop=loop)
     for key in ("c_ns_per_call", "c_ns_min", "c_guarded_ns_per_call", "python_ns_per_call",
                 "python_external_ns_per_call", "codegen_s", "compile_s"):
         assert np.isfinite(r[key]) and r[key] > 0, key
@@ -323,7 +342,7 @@ def test_bench_codegen_reports_all_times(loop):
 
 def test_bench_codegen_options_table(loop):
     labels = ["cse, -O2 (previous default)", "rewritten, -O2 (default)"]
-    r = c_folder.bench_codegen_options(n_calls=2000, rounds=2, variants=labels, loop=loop)
+    r = bench_c.bench_codegen_options(n_calls=2000, rounds=2, variants=labels, loop=loop)
     assert list(r["rows"]) == labels
     old, new = (r["rows"][k] for k in labels)
     assert new["instructions"] < old["instructions"] == 596
@@ -332,7 +351,7 @@ def test_bench_codegen_options_table(loop):
         assert np.isfinite(row["ns_median"]) and 0 < row["ns_min"] <= row["ns_median"]
     assert r["checksums_equal"] is True
     with pytest.raises(WMRInputError, match="variants"):
-        c_folder.bench_codegen_options(variants=["nope"], loop=loop)
+        bench_c.bench_codegen_options(variants=["nope"], loop=loop)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -420,7 +439,7 @@ def test_operation_counts_reach_the_generated_code(regenerated, functions):
 # the guarded entry point
 # ---------------------------------------------------------------------------------------------
 
-GUARD = {c[0]: c[1] for c in c_export.GUARD_STATUS}
+GUARD = {c[0]: c[1] for c in c_guard.GUARD_STATUS}
 
 
 def _inputs(rng):
@@ -462,14 +481,14 @@ def _special_cases(loop):
 
 @pytest.fixture(scope="module")
 def guard_driver(tmp_path_factory, regenerated, functions):
-    return c_folder.build_guard_driver(generated_dir=regenerated,
-                                       update=functions["wmr_controller_update"],
-                                       out_dir=tmp_path_factory.mktemp("guard"))
+    return c_guard.build_guard_driver(generated_dir=regenerated,
+                                      update=functions["wmr_controller_update"],
+                                      out_dir=tmp_path_factory.mktemp("guard"))
 
 
 def _check_against_reference(results, cases, update, settings):
     for (label, inputs, dt), got in zip(cases, results):
-        want = c_export.guarded_reference(update, inputs=inputs, dt=dt, settings=settings)
+        want = c_guard.guarded_reference(update, inputs=inputs, dt=dt, settings=settings)
         assert got["status"] == want["status"], (label, got["status"], want["name"])
         assert np.all(np.isfinite(got["tau"])), label
         # same generated graph in C and in CasADi's virtual machine: rounding (measured 0)
@@ -482,11 +501,11 @@ def _check_against_reference(results, cases, update, settings):
 
 def test_guard_round_trip_on_random_inputs(guard_driver, functions, loop):
     update = functions["wmr_controller_update"]
-    settings = c_export.guard_settings(loop.config)
+    settings = c_guard.guard_settings(loop.config)
     rng = np.random.default_rng(21)
     cases = [(f"random {i}", _inputs(rng), rng.uniform(0, 0.01)) for i in range(400)]
-    run = c_folder.run_guard_cases(guard_driver, [(c, dt) for _, c, dt in cases],
-                                   update=update)
+    run = c_guard.run_guard_cases(guard_driver, [(c, dt) for _, c, dt in cases],
+                                  update=update)
     _check_against_reference(run["results"], cases, update, settings)
     statuses = {r["status"] for r in run["results"]}
     # the ranges give both plain and saturated samples, nothing rejected
@@ -499,9 +518,9 @@ def test_guard_round_trip_on_random_inputs(guard_driver, functions, loop):
 
 def test_guard_special_inputs(guard_driver, functions, loop):
     update = functions["wmr_controller_update"]
-    settings = c_export.guard_settings(loop.config)
+    settings = c_guard.guard_settings(loop.config)
     cases = _special_cases(loop)
-    run = c_folder.run_guard_cases(guard_driver, [(c, dt) for _, c, dt in cases], update=update)
+    run = c_guard.run_guard_cases(guard_driver, [(c, dt) for _, c, dt in cases], update=update)
     _check_against_reference(run["results"], cases, update, settings)
     by_label = {label: r for (label, _, _), r in zip(cases, run["results"])}
     want = {"ok": "WMR_GUARD_OK", "singular": "WMR_GUARD_SINGULAR_KAPPA",
@@ -528,20 +547,20 @@ def test_guard_special_inputs(guard_driver, functions, loop):
 def test_guard_under_the_sanitizers(tmp_path, regenerated, functions, loop):
     _need_sanitizers()
     update = functions["wmr_controller_update"]
-    exe = c_folder.build_guard_driver(generated_dir=regenerated, update=update,
-                                      out_dir=tmp_path, sanitize=True)
+    exe = c_guard.build_guard_driver(generated_dir=regenerated, update=update,
+                                     out_dir=tmp_path, sanitize=True)
     rng = np.random.default_rng(4)
     cases = _special_cases(loop) + [(f"random {i}", _inputs(rng), 1e-3) for i in range(20)]
-    run = c_folder.run_guard_cases(exe, [(c, dt) for _, c, dt in cases], update=update,
-                                   sanitized=True)
-    _check_against_reference(run["results"], cases, update, c_export.guard_settings(loop.config))
+    run = c_guard.run_guard_cases(exe, [(c, dt) for _, c, dt in cases], update=update,
+                                  sanitized=True)
+    _check_against_reference(run["results"], cases, update, c_guard.guard_settings(loop.config))
     assert run["null_tau"] == GUARD["WMR_GUARD_BAD_ARGUMENT"]
 
 
 def test_guard_documented(regenerated):
     readme = (regenerated / "README.md").read_text()
     assert "wmr_controller_guarded" in readme
-    for name, value, _ in c_export.GUARD_STATUS:
+    for name, value, _ in c_guard.GUARD_STATUS:
         assert f"| `{name}` | {value} |" in readme
     header = (regenerated / "wmr_guard.h").read_text()
     assert "#define WMR_TORQUE_BOUND 100.0" in header
@@ -610,15 +629,15 @@ def test_variant_round_trip(with_variant, tmp_path, learned_cfg):
     rep = c_export.verify_functions(so, var, n_samples=1000, seed=3, rtol=1e-12)
     assert rep["passed"] and set(rep["functions"]) == set(var)
     update = var["wmr_learned_controller_update"]
-    exe = c_folder.build_guard_driver(generated_dir=out, update=update, prefix="wmr_learned_",
-                                      out_dir=tmp_path)
+    exe = c_guard.build_guard_driver(generated_dir=out, update=update, prefix="wmr_learned_",
+                                     out_dir=tmp_path)
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     rng = np.random.default_rng(8)
     cases = _special_cases(WMRClosedLoop(learned_cfg, jit=False)) + [
         (f"random {i}", _inputs(rng), 1e-3) for i in range(100)]
-    run = c_folder.run_guard_cases(exe, [(c, dt) for _, c, dt in cases], update=update)
+    run = c_guard.run_guard_cases(exe, [(c, dt) for _, c, dt in cases], update=update)
     _check_against_reference(run["results"], cases, update,
-                             c_export.guard_settings(learned_cfg))
+                             c_guard.guard_settings(learned_cfg))
     assert {r["status"] for r in run["results"]} == set(range(6))   # all but EVAL_FAILED
 
 

@@ -97,15 +97,17 @@ def test_run_closed_loop_ok_and_failure_rows():
 # ------------------------------------------------------------------ serial vs Dask, resume
 @pytest.fixture(scope="module")
 def cluster_address():
-    """A running multi-process Dask cluster, as a user's existing deployment would be."""
+    """A running Dask cluster in its own processes, as a user's existing deployment would be
+    (one worker: the test is about where the runs are computed, not about parallelism, and it
+    runs inside a worker of pytest-xdist that shares the machine's cores)."""
     from distributed import LocalCluster
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster:
         yield cluster.scheduler_address
 
 
 def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address):
-    """`wmr sweep --scheduler tcp://...` against a running multi-process cluster: the same
+    """`wmr sweep --scheduler tcp://...` against a running cluster: the same
     bytes as the serial run (the batched loop is deterministic and a run's row does not depend
     on its batch or worker)."""
     spec = tmp_path / "small.toml"
@@ -201,6 +203,16 @@ def test_bad_spec_cli_exit_2_one_line_no_output(tmp_path, body):
     assert not (tmp_path / "out").exists() and proc.stdout == ""
 
 
+def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):
+    from wmr_symbolic.cli import main
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "reachable Dask scheduler" in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
 def test_cli_workers_without_local_cluster_is_rejected(tmp_path):
     proc = _cli("--scheduler", "serial", "--workers", "2", "--out", str(tmp_path / "out"),
                 cwd=tmp_path)
@@ -212,7 +224,7 @@ def test_default_spec_is_small_and_valid():
     spec = ws.load_spec(None)
     assert 50 <= spec.n_runs <= 100
     assert {"scenario", "slip_scale", "mass_scale", "pose_theta0"} <= set(spec.swept_keys)
-    # issue 12: no sample is reused across grid points (96 distinct poses and alpha1 values)
+    # no sample is reused across grid points (96 distinct poses and alpha1 values)
     runs = spec.runs()
     assert spec.per_point and spec.sampling == "sobol"
     assert len({(r.inputs["pose_theta0"], r.inputs["alpha1"]) for r in runs}) == spec.n_runs

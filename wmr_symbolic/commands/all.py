@@ -51,18 +51,20 @@ def run(args) -> int:
     for d in ("derivations", args.reports, "generated"):
         probe_writable(d)
     cache_args = ["--no-cache"] if args.no_cache else ["--cache", args.cache]
-    from wmr_symbolic.core.cache import cache_from_arguments
-    cache = cache_from_arguments(args)  # the simulate step loads the model from it first
+    from wmr_symbolic.core.cache import build_cache_from_arguments
+    build_cache = build_cache_from_arguments(args)  # the simulate step loads the model first
     start = time.perf_counter()
     for step, command, argv in STEPS:
         t0 = time.perf_counter()
         if not args.quiet:
             sys.stderr.write(f"wmr all: step {step}\n")
         if command is None:
-            write_simulation_reports(out_dir=args.reports, quiet=args.quiet, build_cache=cache)
+            write_simulation_reports(out_dir=args.reports, quiet=args.quiet,
+                                     build_cache=build_cache)
         else:
             mod, sub = _sub_args(command, argv + (cache_args if command in CACHED else []),
                                  args.quiet)
+            sub.build_cache = getattr(args, "build_cache", None)  # $WMR_BUILD_CACHE, read once
             rc = mod.run(sub)
             if rc:
                 sys.stderr.write(f"wmr all: step {step} failed with exit code {rc}\n")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 HELP = ("generate verified C99 code of the controller, observer, plant and closed-loop step "
         "(generated/: wmr.c, wmr.h, wmr.json, README.md, example/)")
 
@@ -22,11 +20,9 @@ def run(args) -> int:
     probe_writable(args.out)
     cache = cache_from_arguments(args)
 
-    def say(msg):
-        if not args.quiet:
-            sys.stderr.write(f"wmr codegen: {msg}\n")
-
+    from wmr_symbolic.core.progress import Progress
+    say = Progress(None, "wmr codegen", enabled=not args.quiet)   # one line per message
     manifest = write_codegen(out_dir=args.out, progress=say, cache=cache)
     files = sorted(manifest["files"].values())
-    say(f"wrote {', '.join(files)} to {args.out}")
+    say.update(0, f"wrote {', '.join(files)} to {args.out}")
     return 0

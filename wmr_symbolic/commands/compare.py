@@ -9,7 +9,7 @@ HELP = "compare ADP, frozen ADP, LQR and NMPC closed-loop costs with the optimal
 
 
 def add_arguments(parser):
-    from wmr_symbolic.studies.compare import DEFAULT_SCENARIOS
+    from wmr_symbolic.studies.compare_run import DEFAULT_SCENARIOS
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", default=list(DEFAULT_SCENARIOS),
                         help=f"built-in scenarios (default: {' '.join(DEFAULT_SCENARIOS)})")
     parser.add_argument("--out", metavar="DIR", default="reports/compare",
@@ -26,12 +26,8 @@ def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
     from wmr_symbolic.core.errors import ParameterError
     from wmr_symbolic.core.progress import Progress
-    from wmr_symbolic.studies.compare import (
-        CompareSettings,
-        check_scenarios,
-        progress_steps,
-        run_compare,
-    )
+    from wmr_symbolic.studies.compare_run import check_scenarios, progress_steps, run_compare
+    from wmr_symbolic.studies.compare_settings import CompareSettings
     from wmr_symbolic.studies.compare_report import write_compare
     names = check_scenarios(scenarios=args.scenarios, name="--scenarios")
     probe_writable(args.out)

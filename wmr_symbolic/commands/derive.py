@@ -24,8 +24,8 @@ def run(args) -> int:
     probe_writable(args.out)
     cache = cache_from_arguments(args)
     if not args.quiet:
-        sys.stderr.write("wmr derive: deriving the model (sympy, ~10 s; reused from the cache "
-                         "when the parameters and the code are unchanged) ...\n")
+        sys.stderr.write("wmr derive: deriving the model (sympy; reused from the cache when the "
+                         "parameters and the code are unchanged) ...\n")
     files = write_derivations(out_dir=args.out, params=params, cache=cache)
     if not args.quiet:
         sys.stderr.write(f"wmr derive: wrote {', '.join(files)} to {args.out}\n")

@@ -15,13 +15,8 @@ HELP = "region-of-attraction maps per controller and a Monte Carlo study (Sobol,
 
 
 def add_arguments(parser):
-    from wmr_symbolic.core.cache import add_cache_arguments
-    add_cache_arguments(parser, what="the workers' compiled closed loops and the derived model")
-    parser.add_argument("--scheduler", metavar="ADDRESS", default="local",
-                        help="'local' (start a LocalCluster, default), 'serial' (this process) "
-                             "or the address of a running Dask scheduler, e.g. tcp://host:8786")
-    parser.add_argument("--workers", metavar="N", type=int, default=None,
-                        help="workers of the LocalCluster (default: number of cores)")
+    from wmr_symbolic.commands.sweep import add_dask_arguments
+    add_dask_arguments(parser)
     parser.add_argument("--out", metavar="DIR", default="reports/roa",
                         help="output folder (default reports/roa); reusing it resumes")
     parser.add_argument("--rerun", metavar="RUN_ID", default=None,
@@ -34,7 +29,7 @@ def run(args) -> int:
     if args.rerun is not None:
         rerun_report(out_dir=args.out, run_id=args.rerun, quiet=args.quiet)
         return 0
-    from wmr_symbolic.core.cache import cache_from_arguments
+    from wmr_symbolic.core.cache import build_cache_from_arguments
     write_roa_reports(out_dir=args.out, scheduler=args.scheduler, workers=args.workers,
-                      quiet=args.quiet, build_cache=cache_from_arguments(args))
+                      quiet=args.quiet, build_cache=build_cache_from_arguments(args))
     return 0

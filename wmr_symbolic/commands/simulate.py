@@ -30,10 +30,11 @@ def run(args) -> int:
     cfg = load_config(config=args.config, scenario=args.scenario, preset=args.preset)
     probe_writable(args.out)
     if not args.quiet:
-        sys.stderr.write(f"wmr simulate: building {cfg.name} (model derivation ~10 s, JIT ~1 s)\n")
+        sys.stderr.write(f"wmr simulate: building {cfg.name} (model derivation and JIT compilation)\n")
     bar = Progress(cfg.steps, f"simulate {cfg.name}", enabled=not args.quiet)
     result = run_config(cfg, jit=not args.no_jit,
-                        progress=lambda done, total: bar.update(done - bar.count))
+                        progress=bar,
+                        build_cache=getattr(args, "build_cache", None))  # $WMR_BUILD_CACHE
     with staged_output(args.out) as stage:
         write_scenario(stage, result, prefix=f"{cfg.name}/", command="wmr simulate", cfg=cfg)
     m = result.metrics

@@ -16,25 +16,30 @@ from __future__ import annotations
 HELP = "robustness/tuning sweep of the closed loop on Dask (default: the packaged small sweep)"
 
 
-def add_arguments(parser):
+def add_dask_arguments(parser):
+    """``--cache``/``--no-cache``, ``--scheduler`` and ``--workers`` of ``wmr sweep`` and ``wmr roa``."""
     from wmr_symbolic.core.cache import add_cache_arguments
     add_cache_arguments(parser, what="the workers' compiled closed loops and the derived model")
-    parser.add_argument("--spec", metavar="FILE", default=None,
-                        help="TOML sweep specification (default: the packaged "
-                             "wmr_symbolic/data/sweep_default.toml)")
     parser.add_argument("--scheduler", metavar="ADDRESS", default="local",
                         help="'local' (start a LocalCluster, default), 'serial' (this process) "
                              "or the address of a running Dask scheduler, e.g. tcp://host:8786")
     parser.add_argument("--workers", metavar="N", type=int, default=None,
                         help="workers of the LocalCluster (default: number of cores)")
+
+
+def add_arguments(parser):
+    add_dask_arguments(parser)
+    parser.add_argument("--spec", metavar="FILE", default=None,
+                        help="TOML sweep specification (default: the packaged "
+                             "wmr_symbolic/data/sweep_default.toml)")
     parser.add_argument("--out", metavar="DIR", default="reports/sweep",
                         help="output folder (default reports/sweep); reusing it resumes")
 
 
 def run(args) -> int:
-    from wmr_symbolic.core.cache import cache_from_arguments
+    from wmr_symbolic.core.cache import build_cache_from_arguments
     from wmr_symbolic.studies.robustness import write_sweep_reports
     write_sweep_reports(out_dir=args.out, spec_path=args.spec, scheduler=args.scheduler,
                         workers=args.workers, quiet=args.quiet,
-                        build_cache=cache_from_arguments(args))
+                        build_cache=build_cache_from_arguments(args))
     return 0

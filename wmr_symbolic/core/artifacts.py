@@ -1,9 +1,12 @@
-"""Deterministic generated artifacts: headers, input hashes and all-or-nothing output folders.
+"""Deterministic generated artifacts: headers, input hashes, figures and all-or-nothing output.
 
 Every generated file names the command that wrote it and a SHA-256 hash of its inputs (parameters,
 options and the versions of the tools whose printers produce the text).  Nothing time-dependent
 is written.  Output goes to a staging folder first and is moved into place only when every file
-was produced, so a failing command leaves no partial output.
+was produced, so a failing command leaves no partial output; a folder that cannot be written
+raises :class:`OutputError`.  Figures are :class:`matplotlib.figure.Figure` objects on their own
+Agg canvas (:func:`new_figure`, :func:`save_png`): no pyplot, so no global backend and no
+figure registry of the caller's process is touched.
 """
 
 from __future__ import annotations
@@ -64,7 +67,7 @@ def commented_header(command: str, digest: str, style: str) -> str:
         return "/* " + "\n   ".join(lines) + " */\n"
     if style == "hash":
         return "".join(f"# {line}\n" for line in lines)
-    raise ValueError(f"style: expected 'md', 'c' or 'hash', found {style!r}")
+    raise WMRInputError(f"style: expected 'md', 'c' or 'hash', found {style!r}")
 
 
 def round_floats(obj, digits: int = 10):
@@ -104,14 +107,46 @@ class Stage:
 
     def write_text(self, relpath: str, text: str) -> Path:
         p = self.path(relpath)
-        with open(p, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
+        with _writing(p):
+            with open(p, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
         return p
 
     def write_bytes(self, relpath: str, data: bytes) -> Path:
         p = self.path(relpath)
-        p.write_bytes(data)
+        with _writing(p):
+            p.write_bytes(data)
         return p
+
+
+@contextmanager
+def _writing(path):
+    """An :class:`OSError` while writing ``path`` as :class:`OutputError` (a package error)."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(f"output file {str(path)!r}: expected to be written, found "
+                          f"{exc.strerror or exc}") from exc
+
+
+def new_figure(**kwargs):
+    """A :class:`matplotlib.figure.Figure` on its own Agg canvas (``kwargs`` as ``Figure``).
+
+    Unlike ``pyplot.subplots`` it neither selects a backend nor registers the figure with
+    pyplot: the caller's backend (a notebook's inline one, say) and open figures stay as they
+    are, and the figure is freed with its last reference.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_png(fig, path, *, dpi: int) -> None:
+    """Write ``fig`` as a PNG without the metadata that changes between installations."""
+    with _writing(path):
+        fig.savefig(path, dpi=dpi, metadata={"Software": None})
 
 
 def check_writable(out_dir) -> Path:
@@ -178,8 +213,9 @@ def staged_output(out_dir):
     try:
         for rel in stage.files:
             dest = out / rel
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp / rel, dest)
+            with _writing(dest):
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(tmp / rel, dest)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -1,61 +1,93 @@
-"""A folder of computed results, keyed by a hash of everything that determines them.
+"""Folders of computed results and of build products, keyed by a hash of what determines them.
 
-Long, deterministic computations whose inputs rarely change between runs of a design loop (the
-optimal cost ``J*`` of a benchmark problem does not depend on the ADP gains being tuned) are
-stored in a :class:`ResultCache` and reused when exactly the same computation is asked for
-again.  The key of an entry is the SHA-256 of a canonical JSON text of its *inputs*, which the
-caller makes complete: the serialised CasADi model, every numerical setting, the initial state
-to the last bit, the CasADi version and a hash of the source files of the code that computes
-the result (:func:`source_hash`), so that editing that code invalidates its entries.
+Two objects, passed explicitly (there is no global cache):
 
-An entry is one JSON file ``<folder>/<kind>/<key>.json`` holding the inputs and the value.  It
-is written to a temporary file in the same folder and renamed into place, so a reader never sees
-a partial entry, and parallel workers that compute the same entry write the same content.  A
-reused value is the stored one bit for bit (floats round-trip exactly through JSON), so a run
-that reuses an entry writes the same reports as a run that computes it.
+* :class:`ResultCache` -- long, deterministic computations whose inputs rarely change between
+  runs of a design loop (the optimal cost ``J*`` of a benchmark problem does not depend on the
+  ADP gains being tuned) are stored there and reused when exactly the same computation is asked
+  for again.  The CLI creates one for ``--cache DIR`` (default ``.wmr_cache``).
+* :class:`BuildCache` -- build products: compiled libraries
+  (:mod:`wmr_symbolic.engines.build` compiles, loads and memoises them through it), the derived
+  model and the rewritten controller graphs.  It owns the folder, the lock that makes a second
+  process wait for the first one's build, the content check of every entry and the in-process
+  memo of loaded libraries.  ``BuildCache()`` (no folder) keeps nothing on disk: libraries are
+  compiled in a temporary folder, removed at once, and remembered in this process only.
 
-The cache is explicit: a :class:`ResultCache` is passed to the functions that use it (the CLI
-creates one for ``--cache DIR``, default ``.wmr_cache``); there is no global cache of results.
-Delete the folder to empty it.
+A result cache carries the build cache its computations use (:attr:`ResultCache.build`: by
+default the build cache of the same folder), so the ``cache=`` parameter of a study also decides
+where its libraries go; a function that only builds takes ``build_cache=`` (a
+:class:`BuildCache`, or a :class:`ResultCache`, meaning its build cache;
+:func:`as_build_cache`).  Without either, the process's temporary build cache is used.
 
-Build products are the one exception (:data:`BUILD_CACHE_ENV`): when the environment variable
-``WMR_BUILD_CACHE`` names a folder, the compiled libraries and the derived model that a function
-would otherwise build in a temporary folder are kept there and shared by every process that has
-the variable, like ``ccache``'s ``CCACHE_DIR``.  Both are content-addressed (a library by the
-SHA-256 of its C, flags and compiler; the model by the source that derives it), so a result
-never depends on whether the variable is set; the test suite sets it for its session so that
-its processes compile each library once.
+The environment variable ``WMR_BUILD_CACHE`` (:data:`BUILD_CACHE_ENV`) names a build cache
+shared by every process that has it, like ``ccache``'s ``CCACHE_DIR``.  Only the ``wmr`` entry
+point reads it, once (:func:`build_cache_from_environment` of ``os.environ`` in
+:mod:`wmr_symbolic.cli`); the commands pass the object down (:func:`cache_from_arguments`,
+:func:`build_cache_from_arguments`) and worker processes receive it pickled (a build cache
+pickles as its folder).  Library code never reads the variable.  Every build product is
+content-addressed (a library by the SHA-256 of its C, flags and compiler; the model by the
+source that derives it), so a result never depends on where it was built.
+
+Entries
+-------
+A result is one JSON file ``<folder>/<kind>/<key>.json`` holding its inputs, its value and the
+SHA-256 of both; the key is the SHA-256 of a canonical JSON text of the *inputs*, which the
+caller makes complete (the serialised CasADi model, every numerical setting, the initial state
+to the last bit, the CasADi version and a hash of the source of the code that computes it,
+:func:`source_hash`).  A library ``<folder>/lib/<stem>_<key>.so`` has the SHA-256 of its bytes
+beside it (``.so.sha256``).  Every entry is written to a temporary file in the same folder and
+renamed into place (``os.replace``), so a reader never sees a partial entry, and is checked
+before it is used: an entry that does not parse, whose hash does not match or that was stored
+for other inputs is a miss -- one :class:`CorruptEntryWarning` naming the file, the value is
+computed again and the entry replaced.  (A truncated library loaded with ``casadi.external``
+would crash the process with a bus error.)  A reused value is the stored one bit for bit (floats
+round-trip exactly through JSON), so a run that reuses an entry writes the same reports as a run
+that computes it.  Delete a folder to empty it.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import hashlib
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
-__all__ = ["CacheError", "ResultCache", "check_cache", "source_hash", "DEFAULT_CACHE_DIR",
-           "BUILD_CACHE_ENV", "build_cache_from_environment", "build_caches", "exclusive_lock",
-           "tree_source_hash",
-           "add_cache_arguments", "cache_from_arguments"]
+__all__ = ["CacheError", "CorruptEntryWarning", "ResultCache", "BuildCache", "as_build_cache",
+           "check_cache", "source_hash", "DEFAULT_CACHE_DIR", "BUILD_CACHE_ENV",
+           "build_cache_from_environment", "exclusive_lock", "tree_source_hash",
+           "add_cache_arguments", "cache_from_arguments", "build_cache_from_arguments"]
 
 #: Folder of the CLI's cache, relative to the working directory (git-ignored).
 DEFAULT_CACHE_DIR = ".wmr_cache"
 
-#: Environment variable naming a folder for build products (compiled libraries, the derived
-#: model) shared by processes; used only where no :class:`ResultCache` is passed.
+#: Environment variable naming a build cache folder shared by processes; read by the ``wmr``
+#: entry point only (:func:`build_cache_from_environment`).
 BUILD_CACHE_ENV = "WMR_BUILD_CACHE"
 
-#: Version of the entry layout; part of every key.
-SCHEMA = 1
+#: Version of the entry layout: an entry of another layout is a miss (without a warning).
+SCHEMA = 2
+
+#: Loaded libraries a build cache remembers (a long sweep of distinct loops keeps the latest).
+MEMO_SIZE = 64
 
 
 class CacheError(WMRInputError):
-    """A cache folder or entry cannot be used (not a folder, not writable, or malformed)."""
+    """A cache folder cannot be used (not a folder, not writable)."""
+
+
+class CorruptEntryWarning(RuntimeWarning):
+    """A cache entry was truncated, edited or stored for other inputs; it is computed again."""
+
+
+def _corrupt(path, why: str) -> None:
+    warnings.warn(f"cache entry {str(path)!r}: {why}; computing it again and replacing it",
+                  CorruptEntryWarning, stacklevel=4)
 
 
 def check_cache(value, name: str):
@@ -66,38 +98,46 @@ def check_cache(value, name: str):
     return value
 
 
-def build_cache_from_environment():
-    """The :class:`ResultCache` of the folder named by ``$WMR_BUILD_CACHE``, or None when the
-    variable is unset or empty.
+_TEMPORARY: list = []  # the build cache without a folder of this process (its memo)
+
+
+def as_build_cache(value, name: str = "build_cache") -> "BuildCache":
+    """The :class:`BuildCache` that ``value`` means: itself, the build cache of a
+    :class:`ResultCache` (:attr:`ResultCache.build`), or for None this process's build cache
+    without a folder (compiles in temporary folders, remembers in memory).
+
+    Raises
+    ------
+    WMRTypeError
+        ``value`` is none of these; names ``name`` (the parameter).
+    """
+    if isinstance(value, BuildCache):
+        return value
+    if isinstance(value, ResultCache):
+        return value.build
+    if value is None:
+        if not _TEMPORARY:
+            _TEMPORARY.append(BuildCache())
+        return _TEMPORARY[0]
+    raise WMRTypeError(f"{name}: expected a BuildCache, a ResultCache or None, found "
+                       f"{type(value).__name__}")
+
+
+def build_cache_from_environment(environ) -> "BuildCache | None":
+    """The :class:`BuildCache` of the folder named by ``environ[WMR_BUILD_CACHE]``, or None when
+    the variable is unset or empty.  Called once by the ``wmr`` entry point with ``os.environ``.
 
     Raises
     ------
     CacheError
         The variable names a file, not a folder.
     """
-    folder = os.environ.get(BUILD_CACHE_ENV, "")
+    folder = environ.get(BUILD_CACHE_ENV, "")
     if not folder:
         return None
     if os.path.exists(folder) and not os.path.isdir(folder):
         raise CacheError(f"{BUILD_CACHE_ENV}: expected a folder, found the file {folder!r}")
-    return ResultCache(folder)
-
-
-def build_caches(cache, name: str = "cache") -> list:
-    """Where a build product goes: ``[cache, build cache of the environment]`` without the
-    missing ones and without the second when it is the same folder as the first.
-
-    The first entry is where the caller looks it up and keeps it; a second one (only with both
-    a ``cache`` and ``$WMR_BUILD_CACHE``) is shared by every process that has the variable, so
-    the product is built there once and copied into the first.  ``name`` is the parameter
-    named when ``cache`` is not a :class:`ResultCache`."""
-    first = check_cache(cache, name)
-    env = build_cache_from_environment()
-    if first is None:
-        return [] if env is None else [env]
-    if env is None or env.folder.resolve() == first.folder.resolve():
-        return [first]
-    return [first, env]
+    return BuildCache(folder)
 
 
 @contextlib.contextmanager
@@ -167,90 +207,271 @@ def _canonical(inputs) -> str:
                            f"{exc}") from None
 
 
-class ResultCache:
-    """Results stored as JSON files in ``folder``, keyed by the hash of their inputs.
+def _check_folder(folder, what: str = "cache folder") -> Path:
+    if not isinstance(folder, (str, os.PathLike)):
+        raise WMRTypeError(f"folder: expected a path, found {type(folder).__name__}")
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise CacheError(f"{what} {str(folder)!r}: expected a folder, found a file")
+    return folder
 
-    Parameters
-    ----------
-    folder : str or os.PathLike
-        Created if missing (with its parents).
 
-    Attributes
-    ----------
-    hits, misses : int
-        Entries reused and entries not found, counted by :meth:`get` (this object only).
-    """
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
 
-    def __init__(self, folder):
-        if not isinstance(folder, (str, os.PathLike)):
-            raise WMRTypeError(f"folder: expected a path, found {type(folder).__name__}")
-        self.folder = Path(folder)
-        if self.folder.exists() and not self.folder.is_dir():
-            raise CacheError(f"cache folder {str(self.folder)!r}: expected a folder, found a file")
-        self.hits = 0
-        self.misses = 0
 
-    def __repr__(self):
-        return f"ResultCache({str(self.folder)!r})"
+def _replace_text(path: Path, body: str, *, folder: Path) -> None:
+    """Write ``body`` to ``path`` through a temporary file of its folder and ``os.replace``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=path.suffix)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(body)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except OSError as exc:
+        raise CacheError(f"cache folder {str(folder)!r}: cannot write an entry "
+                         f"({exc.strerror or exc})") from None
 
-    def __reduce__(self):  # workers get a cache of the same folder with fresh counters
-        return (ResultCache, (str(self.folder),))
+
+class _Entries:
+    """JSON entries ``<folder>/<kind>/<key>.json`` with their content hash (the common part of
+    :class:`ResultCache` and :class:`BuildCache`)."""
+
+    folder: Path | None
 
     @staticmethod
     def key(inputs: dict) -> str:
         """SHA-256 (hex) of the canonical JSON of ``inputs``."""
-        return hashlib.sha256(_canonical(inputs).encode()).hexdigest()
+        return _sha256(_canonical(inputs))
 
     def _path(self, kind: str, key: str) -> Path:
         if not (isinstance(kind, str) and kind.isidentifier()):
             raise WMRTypeError(f"kind: expected an identifier, found {kind!r}")
         return self.folder / kind / f"{key}.json"
 
-    def get(self, kind: str, inputs: dict):
+    def get(self, kind: str, inputs: dict, *, warn: bool = True):
         """The stored value for ``inputs``, or None (counted as a hit or a miss).
 
-        Raises
-        ------
-        CacheError
-            The entry exists but is not valid JSON of this layout, or was stored for other
-            inputs (delete it, or the folder, to recompute).
+        An entry that is not valid JSON, whose content hash does not match or that was stored
+        for other inputs than its name says is a miss, with one :class:`CorruptEntryWarning`
+        naming the file unless not ``warn`` (the caller computes the value again and
+        :meth:`put` replaces it); an entry of an older layout is a miss without a warning.
         """
         text = _canonical(inputs)
-        path = self._path(kind, hashlib.sha256(text.encode()).hexdigest())
+        if self.folder is None:
+            self.misses += 1
+            return None
+        path = self._path(kind, _sha256(text))
         try:
             raw = path.read_text(encoding="utf-8")
         except FileNotFoundError:
             self.misses += 1
             return None
+        value = self._checked(path, raw, text, warn)
+        if value is None:
+            self.misses += 1
+            return None
+        self.hits += 1
+        return value[0]
+
+    @staticmethod
+    def _checked(path, raw: str, text: str, warn: bool):
+        """``(value,)`` of a sound entry, else None (with a warning unless an older layout)."""
+        def corrupt(why):
+            if warn:
+                _corrupt(path, why)
+
         try:
             entry = json.loads(raw)
-            ok = isinstance(entry, dict) and entry.get("schema") == SCHEMA and "value" in entry
-        except json.JSONDecodeError:
-            ok = False
-        if not ok:
-            raise CacheError(f"cache entry {str(path)!r}: expected a JSON entry of schema "
-                             f"{SCHEMA}, found something else; delete it to recompute")
-        if _canonical(entry.get("inputs")) != text:
-            raise CacheError(f"cache entry {str(path)!r}: stored for other inputs than its name "
-                             "says; delete it to recompute")
-        self.hits += 1
-        return entry["value"]
-
-    def put(self, kind: str, inputs: dict, value) -> Path:
-        """Store ``value`` (JSON-serialisable, finite) for ``inputs``; returns the file."""
-        path = self._path(kind, self.key(inputs))
-        body = json.dumps({"schema": SCHEMA, "kind": kind, "inputs": inputs, "value": value},
-                          sort_keys=True, indent=1, allow_nan=False)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            entry = None
+        if not (isinstance(entry, dict) and "value" in entry and "inputs" in entry):
+            corrupt("expected a JSON entry, found a truncated or malformed file")
+            return None
+        if entry.get("schema") != SCHEMA:
+            return None
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(body)
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise CacheError(f"cache folder {str(self.folder)!r}: cannot write an entry "
-                             f"({exc.strerror or exc})") from None
+            stored = _canonical(entry["inputs"])
+            digest = _sha256(_canonical({"inputs": entry["inputs"], "value": entry["value"]}))
+        except WMRTypeError:
+            stored, digest = None, None
+        if stored != text:
+            corrupt("expected the inputs its name says, found other inputs")
+            return None
+        if digest != entry.get("sha256"):
+            corrupt("expected the content hash it records, found another")
+            return None
+        return (entry["value"],)
+
+    def put(self, kind: str, inputs: dict, value):
+        """Store ``value`` (JSON-serialisable, finite) for ``inputs`` (replacing an entry there
+        atomically); returns the file (None without a folder: nothing is stored)."""
+        digest = _sha256(_canonical({"inputs": inputs, "value": value}))
+        if self.folder is None:
+            return None
+        path = self._path(kind, self.key(inputs))
+        body = json.dumps({"schema": SCHEMA, "kind": kind, "inputs": inputs, "value": value,
+                           "sha256": digest}, sort_keys=True, indent=1, allow_nan=False)
+        _replace_text(path, body, folder=self.folder)
         return path
+
+
+class ResultCache(_Entries):
+    """Results stored as JSON files in ``folder``, keyed by the hash of their inputs.
+
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        Created if missing (with its parents).
+    build : BuildCache, optional
+        Where the computations given this cache keep their build products (default: the build
+        cache of ``folder``; the CLI gives the one of ``$WMR_BUILD_CACHE`` when that is set).
+
+    Attributes
+    ----------
+    hits, misses : int
+        Entries reused and entries not found, counted by :meth:`get` (this object only).
+    build : BuildCache
+    """
+
+    def __init__(self, folder, *, build=None):
+        self.folder = _check_folder(folder)
+        if build is not None and not isinstance(build, BuildCache):
+            raise WMRTypeError(f"build: expected a BuildCache or None, found "
+                               f"{type(build).__name__}")
+        self._build = build
+        self.hits = 0
+        self.misses = 0
+
+    @property
+    def build(self) -> "BuildCache":
+        """The build cache of this cache's computations."""
+        if self._build is None:
+            self._build = BuildCache(self.folder)
+        return self._build
+
+    def __repr__(self):
+        return f"ResultCache({str(self.folder)!r})"
+
+    def __reduce__(self):  # workers get a cache of the same folders with fresh counters
+        return (_result_cache, (str(self.folder), self._build))
+
+
+def _result_cache(folder, build):
+    return ResultCache(folder, build=build)
+
+
+class BuildCache(_Entries):
+    """Build products (compiled libraries, the derived model, rewritten graphs) in ``folder``.
+
+    It owns where a product is kept, the lock that makes a second process wait for the first
+    one's build (:meth:`lock`), the check of every entry before it is used (:meth:`get` for
+    JSON entries, :meth:`checked_file` for files) and the in-process memo of loaded libraries
+    (:meth:`recall`, :meth:`remember`).  :mod:`wmr_symbolic.engines.build` compiles and loads
+    through it.  It pickles as its folder (a worker gets an empty memo).
+
+    Parameters
+    ----------
+    folder : str or os.PathLike, optional
+        Created when the first product is stored.  Without one nothing is kept on disk
+        (:meth:`get` misses, :meth:`put` stores nothing, libraries are compiled in temporary
+        folders); only the memo remembers.
+
+    Attributes
+    ----------
+    folder : pathlib.Path or None
+    hits, misses : int
+        JSON entries reused and not found (this object only).
+    """
+
+    def __init__(self, folder=None):
+        self.folder = None if folder is None else _check_folder(folder, "build cache folder")
+        self.hits = 0
+        self.misses = 0
+        self._memo = collections.OrderedDict()
+
+    def __repr__(self):
+        return f"BuildCache({None if self.folder is None else str(self.folder)!r})"
+
+    def __reduce__(self):
+        return (BuildCache, (None if self.folder is None else str(self.folder),))
+
+    def _id(self):
+        return None if self.folder is None else os.path.abspath(self.folder)
+
+    def __eq__(self, other):
+        if not isinstance(other, BuildCache):
+            return NotImplemented
+        return self._id() == other._id() and (self.folder is not None or self is other)
+
+    def __hash__(self):
+        return hash(self._id())
+
+    # --------------------------------------------------------------------- files and locks
+    def path(self, kind: str, name: str) -> Path:
+        """``<folder>/<kind>/<name>`` (only with a folder)."""
+        if self.folder is None:
+            raise WMRTypeError("path: expected a BuildCache with a folder, found one without")
+        return self.folder / kind / name
+
+    @contextlib.contextmanager
+    def lock(self, kind: str, name: str, *, what: str):
+        """An exclusive lock ``<folder>/<kind>/.<name>.lock`` while the block runs
+        (:func:`exclusive_lock`); nothing without a folder."""
+        if self.folder is None:
+            yield
+            return
+        with exclusive_lock(self.folder / kind / f".{name}.lock", what=what,
+                            folder=self.folder):
+            yield
+
+    def checked_file(self, path, *, warn: bool = True) -> bool:
+        """Whether ``path`` exists and its bytes have the SHA-256 recorded beside it
+        (``<path>.sha256``).  A file that is there but does not match (truncated, edited, or
+        without its hash) is not used: one :class:`CorruptEntryWarning` naming it (unless not
+        ``warn``), and the caller builds it again and stores it (:meth:`store_file`)."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            return False
+        try:
+            recorded = Path(str(path) + ".sha256").read_text(encoding="utf-8").strip()
+        except (FileNotFoundError, UnicodeDecodeError):
+            recorded = None
+        if recorded == hashlib.sha256(data).hexdigest():
+            return True
+        if warn:
+            _corrupt(path, "expected the SHA-256 recorded beside it, found "
+                           + ("none" if recorded is None else "another (truncated or edited)"))
+        return False
+
+    def store_file(self, built, path) -> None:
+        """Move the file ``built`` to ``path`` (same file system), its SHA-256 first beside it;
+        both by ``os.replace``, so a reader sees the old or the new file, never a partial one."""
+        path = Path(path)
+        digest = hashlib.sha256(Path(built).read_bytes()).hexdigest()
+        _replace_text(Path(str(path) + ".sha256"), digest + "\n", folder=self.folder)
+        os.replace(built, path)
+
+    # --------------------------------------------------------------------- in-process memo
+    def recall(self, key: str):
+        """The object remembered for ``key`` in this process (a loaded library), or None."""
+        if key in self._memo:
+            self._memo.move_to_end(key)
+            return self._memo[key]
+        return None
+
+    def remember(self, key: str, value) -> None:
+        """Remember ``value`` for ``key`` (the latest :data:`MEMO_SIZE` are kept)."""
+        self._memo[key] = value
+        self._memo.move_to_end(key)
+        if len(self._memo) > MEMO_SIZE:
+            self._memo.popitem(last=False)
 
 
 def add_cache_arguments(parser, *, what: str) -> None:
@@ -266,10 +487,21 @@ def add_cache_arguments(parser, *, what: str) -> None:
 
 def cache_from_arguments(args):
     """The :class:`ResultCache` of ``--cache`` (checked: a folder that can be written), or None
-    with ``--no-cache``."""
+    with ``--no-cache``.  Its build cache is ``args.build_cache`` (the one of
+    ``$WMR_BUILD_CACHE``, set by the ``wmr`` entry point) when that is set, else its own."""
     if args.no_cache:
         return None
     from wmr_symbolic.core.artifacts import probe_writable
-    cache = ResultCache(args.cache)  # a file there: CacheError naming the cache folder
+    cache = ResultCache(args.cache, build=getattr(args, "build_cache", None))
     probe_writable(args.cache)
     return cache
+
+
+def build_cache_from_arguments(args):
+    """The :class:`BuildCache` of a command: ``args.build_cache`` (``$WMR_BUILD_CACHE``, set by
+    the ``wmr`` entry point) if set, else the one of ``--cache``, else None (``--no-cache``).
+    ``--cache`` is checked like :func:`cache_from_arguments` either way."""
+    cache = None if getattr(args, "no_cache", True) else cache_from_arguments(args)
+    if cache is not None:
+        return cache.build
+    return getattr(args, "build_cache", None)

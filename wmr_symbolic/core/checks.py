@@ -6,12 +6,15 @@ Every message says the quantity, what was expected and what was found, in the st
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Iterable, Mapping
 from numbers import Real
 
 import numpy as np
 
 from wmr_symbolic.core.errors import (
+    ConfigError,
     ParameterError,
     ShapeError,
     WMRInputError,
@@ -112,3 +115,44 @@ def check_depends_only(expr, allowed, what: str, allowed_names: str) -> None:
         if not any(ca.is_equal(s, a) for a in allowed_syms):
             raise WMRInputError(f"{what}: expected to depend only on {allowed_names}, found free "
                                 f"symbol {s}")
+
+
+def check_keys(table, allowed: Iterable[str], where: str, *, what: str = "key") -> Mapping:
+    """Check that a mapping (a TOML table, keyword arguments) has only known keys.
+
+    One message shape for every unknown-key error of the toolkit::
+
+        <where>: unknown key(s) 'radious'; did you mean 'radius'?; expected some of a, b, c
+
+    Parameters
+    ----------
+    table : Mapping
+        The mapping to check.
+    allowed : iterable of str
+        The keys it may have.
+    where : str
+        Where the mapping comes from (``"my_run.toml: [controller]"``), for the message.
+    what : str
+        What a key is called in the message (``"key"``, ``"section"``, ``"parameter key"``).
+
+    Returns
+    -------
+    Mapping
+        ``table`` itself.
+
+    Raises
+    ------
+    ConfigError
+        ``table`` is not a mapping, or has a key that is not in ``allowed``; the message names the
+        unknown keys, the nearest known key of each (when one is close) and the known keys.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: expected a table, found {type(table).__name__}")
+    allowed = sorted(set(allowed))
+    unknown = sorted(set(table) - set(allowed), key=str)
+    if unknown:
+        near = [m for k in unknown for m in difflib.get_close_matches(str(k), allowed, n=1)]
+        hint = f"; did you mean {', '.join(map(repr, near))}?" if near else ""
+        raise ConfigError(f"{where}: unknown {what}(s) {', '.join(map(repr, unknown))}{hint}; "
+                          f"expected some of {', '.join(allowed)}")
+    return table

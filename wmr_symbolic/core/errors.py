@@ -1,15 +1,28 @@
 """Exception types of the toolkit.
 
-Bad input raises a subclass of :class:`ValueError` or :class:`TypeError` whose message names the
-quantity, what was expected and what was found.  Numerical failure during a computation (singular
-matrix, non-finite state, solver that did not converge) raises :class:`NumericalFailure`, which
-carries *when*, *where* and *why*.
+Every error the toolkit raises on purpose is a :class:`WMRError`:
+
+- bad input raises :class:`WMRInputError` (a :class:`ValueError`; its subclasses
+  :class:`ShapeError`, :class:`ParameterError`, :class:`ConfigError`, and the unwritable output
+  folder of :mod:`wmr_symbolic.core.artifacts`, ``OutputError``) or :class:`WMRTypeError` (a
+  :class:`TypeError`), whose message names the quantity, what was expected and what was found;
+- numerical failure during a computation (singular matrix, non-finite state, solver that did not
+  converge) raises :class:`NumericalFailure`, which carries *when*, *where* and *why*;
+- generated or compiled code that breaks its contract, or a compiler that fails, raises
+  ``wmr_symbolic.engines.codegen.CodegenError`` (``CompileError``).
+
+The ``wmr`` command reports a :class:`WMRError` as one line with exit code 2.  Any other
+exception is a bug of the toolkit: the command shows its traceback and exits with code 1.
 """
 
 from __future__ import annotations
 
 
-class WMRInputError(ValueError):
+class WMRError(Exception):
+    """Base class of the toolkit's own errors (see the module docstring)."""
+
+
+class WMRInputError(WMRError, ValueError):
     """A value given to the toolkit is not acceptable (base class of all input errors)."""
 
 
@@ -25,11 +38,11 @@ class ConfigError(WMRInputError):
     """A TOML configuration or specification file is malformed or has unknown keys."""
 
 
-class WMRTypeError(TypeError):
+class WMRTypeError(WMRError, TypeError):
     """A value of the wrong type was given."""
 
 
-class NumericalFailure(RuntimeError):
+class NumericalFailure(WMRError, RuntimeError):
     """A computation failed numerically.
 
     Parameters

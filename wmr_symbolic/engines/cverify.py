@@ -24,17 +24,15 @@ import numpy as np
 
 from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
-from wmr_symbolic.engines.codegen import (
-    CASADI_INT,
-    CASADI_REAL,
+from wmr_symbolic.engines.build import (
     DEFAULT_FLAGS,
     SANITIZE_FLAGS,
     CodegenError,
     CompileError,
     exported_symbols,
-    normalize_functions,
-    run_tool,
+    run_compiler,
 )
+from wmr_symbolic.engines.codegen import CASADI_INT, CASADI_REAL, normalize_functions
 
 __all__ = ["compare_external", "verify_external", "sanitizer_available", "sanitizer_check",
            "build_program", "run_program"]
@@ -290,13 +288,13 @@ def sanitizer_available(*, compiler: str = "cc") -> tuple[bool, str]:
         src.write_text("int main(void) { return 0; }\n")
         exe = Path(tmp, "probe")
         try:
-            r = run_tool([compiler, *SANITIZE_FLAGS, "-o", exe, src], what="sanitizer probe",
-                     timeout=120)
+            run_compiler([compiler, *SANITIZE_FLAGS, "-o", exe, src], what="sanitizer probe",
+                         timeout=120)
         except CompileError as exc:
-            return False, str(exc)
-        if r.returncode != 0:
+            if exc.returncode is None:  # no compiler, or it timed out
+                return False, str(exc)
             return False, ("the compiler cannot link -fsanitize=address,undefined programs "
-                           "(sanitizer runtime missing?): " + r.stderr.strip()[-500:])
+                           "(sanitizer runtime missing?): " + exc.stderr.strip()[-500:])
         env = dict(os.environ, ASAN_OPTIONS="detect_leaks=0")
         try:
             run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60, env=env)
@@ -357,10 +355,7 @@ def build_program(sources, *, out_dir, name: str, include_dirs=(), sanitize: boo
     cmd = [compiler, *flags, *([optimize] if optimize else []),
            *(SANITIZE_FLAGS if sanitize else ()),
            *(f"-I{d}" for d in include_dirs), "-o", exe, *srcs, "-lm"]
-    r = run_tool(cmd, what=f"compiling {name}", timeout=timeout)
-    if r.returncode != 0:
-        raise CompileError(f"compiling {name}: expected exit status 0, found {r.returncode}",
-                           command=cmd, returncode=r.returncode, stderr=r.stderr)
+    run_compiler(cmd, what=f"compiling {name}", timeout=timeout)
     return exe
 
 

@@ -5,9 +5,9 @@ output back with ``numpy.array(dm)``, which in CasADi 3.8.2 goes element by elem
 Python list.  For the long outputs of a simulation chunk (18 x 5000 states) the conversion
 costs about as much as the evaluation.  :class:`NumpyFunction` binds numpy buffers to the
 function once (:meth:`casadi.Function.buffer`) and copies values in and out with numpy: the
-same evaluation, so the same numbers bit for bit, at a fraction of the call overhead (a
-5000-step fold of an 18-state function: 2 ms instead of 27 ms).  Each thread gets its own
-buffers, and an unpickled object binds new ones.
+same evaluation, so the same numbers bit for bit, at a fraction of the call overhead (for a
+long fold of an 18-state function, about a tenth of the time of the plain call).  Each thread
+gets its own buffers, and an unpickled object binds new ones.
 
 Only functions whose inputs are all dense are accepted (a buffer holds the nonzeros of a
 sparsity pattern; for a dense one they are the entries in column-major order); a sparse output

@@ -219,7 +219,8 @@ def is_detectable(A, C, *, tol: float = 1e-9) -> bool:
     return _pbh_rank_ok(A.T, C.T, unstable_only=True, tol=tol)[0]
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
+def readonly_copy(a) -> np.ndarray:
+    """A read-only copy of ``a`` (the arrays of the engines' result objects)."""
     a = np.array(a)
     a.flags.writeable = False
     return a
@@ -319,5 +320,6 @@ def lqr(A, B, Q, R) -> LQRResult:
     res = terms[0] + terms[1] - terms[2] + terms[3]
     res_norm = float(np.linalg.norm(res))
     scale = float(sum(np.linalg.norm(t) for t in terms))
-    return LQRResult(K=_readonly(K), P=_readonly(P), closed_loop_eigenvalues=_readonly(eig),
-                     riccati_residual=res_norm, riccati_residual_relative=res_norm / scale)
+    return LQRResult(K=readonly_copy(K), P=readonly_copy(P),
+                     closed_loop_eigenvalues=readonly_copy(eig), riccati_residual=res_norm,
+                     riccati_residual_relative=res_norm / scale)

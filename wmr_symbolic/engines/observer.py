@@ -35,7 +35,7 @@ from wmr_symbolic.core.errors import (
     WMRInputError,
     WMRTypeError,
 )
-from wmr_symbolic.engines.adp import ControlAffineSystem
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
 
 __all__ = ["DisturbanceObserver", "UnmatchedDisturbanceError", "linear_rho"]
 

@@ -10,8 +10,8 @@ From the second step on, the previous solution shifted by one interval (and, if
 never used as a warm start.  Every solve is recorded as a :class:`StepRecord` in ``history``.
 
 The real-time alternative, one QP per sample instead of a converged NLP, is
-:class:`wmr_symbolic.engines.rti.RealTimeNMPC`; both record :class:`StepRecord` (defined in
-:mod:`wmr_symbolic.engines.nmpc`, re-exported here).
+:class:`wmr_symbolic.engines.rti.RealTimeNMPC`; both record
+:class:`~wmr_symbolic.engines.ocp_result.StepRecord`.
 
 Timing
 ------
@@ -19,7 +19,7 @@ Timing
 problem in one run and reports the median and p95 step time of each, the ratio to the IPOPT
 step and the closed-loop cost of each.  :func:`benchmark_nmpc` times cold and warm-started
 solves of every NLP solver on the linear test system
-:func:`wmr_symbolic.engines.nmpc.example_lq_system` and adds :func:`benchmark_modes` on it (the
+:func:`wmr_symbolic.engines.lq_example.example_lq_system` and adds :func:`benchmark_modes` on it (the
 WMR benchmark problem is timed by :func:`wmr_symbolic.studies.bench.bench_compare`).
 """
 
@@ -36,18 +36,13 @@ from wmr_symbolic.core.errors import (
     WMRInputError,
     WMRTypeError,
 )
+from wmr_symbolic.engines.lq_example import example_lq_system
 from wmr_symbolic.engines.lqr import check_dynamics, lqr
-from wmr_symbolic.engines.nmpc import (
-    AVAILABLE_SOLVERS,
-    MultipleShootingOCP,
-    NMPCSettings,
-    OptimalControlResult,
-    StepRecord,
-    example_lq_system,
-)
+from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS, MultipleShootingOCP, NMPCSettings
+from wmr_symbolic.engines.ocp_result import OptimalControlResult, StepRecord
 from wmr_symbolic.engines.rti import RealTimeNMPC, RTISettings
 
-__all__ = ["StepRecord", "RecedingHorizonNMPC", "benchmark_nmpc", "benchmark_modes"]
+__all__ = ["RecedingHorizonNMPC", "benchmark_nmpc", "benchmark_modes"]
 
 
 class RecedingHorizonNMPC:
@@ -307,7 +302,7 @@ def benchmark_nmpc(*, horizon: float = 10.0, intervals: int = 50, substeps: int 
                    solvers: tuple | None = None, modes: bool = True) -> dict:
     """Time NMPC solves on ``example_lq_system`` (Q = I4, R = I2, LQR terminal cost).
 
-    The system is :func:`wmr_symbolic.engines.nmpc.example_lq_system`.
+    The system is :func:`wmr_symbolic.engines.lq_example.example_lq_system`.
 
     Parameters
     ----------

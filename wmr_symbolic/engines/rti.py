@@ -5,8 +5,8 @@ Problem
 The same discrete problem as :class:`wmr_symbolic.engines.nmpc.MultipleShootingOCP`: dynamics
 ``F(x, u[, w])``, ``N`` intervals of ``h = T / N`` with ``substeps`` RK4 steps each (``Phi``),
 the running cost ``q_k`` integrated by the same RK4 steps
-(:func:`wmr_symbolic.engines.nmpc.rk4_quadrature`), the terminal cost ``x_N^T P x_N``, control
-bounds on ``u_0..u_{N-1}`` and state bounds on ``x_1..x_N``; the decision vector is
+(:func:`wmr_symbolic.engines.integrate.rk4_quadrature`), the terminal cost ``x_N^T P x_N``,
+control bounds on ``u_0..u_{N-1}`` and state bounds on ``x_1..x_N``; the decision vector is
 ``z = [x_0, u_0, x_1, ..., u_{N-1}, x_N]``.
 
 Real-time iteration
@@ -31,40 +31,14 @@ A sample without an iterate (the first one, unless :meth:`RealTimeNMPC.initializ
 starts from the measured state at every node and zero controls and takes up to
 ``cold_start_iterations`` (default 10) full steps, so that the first plan is converged.
 
-Gauss-Newton Hessian
---------------------
-In :func:`~wmr_symbolic.engines.nmpc.rk4_quadrature` the running cost of an interval is
-``q = sum_s c_s l(X_s, u)`` over the RK4 stage states ``X_s`` (``x``, ``x + h/2 k1``,
-``x + h/2 k2``, ``x + h k3`` of every substep) with weights ``c_s = h_sub/6 * (1, 2, 2, 1)``
-and ``l(x, u) = x^T Q x + u^T R u``.  With ``Q = L_Q L_Q^T`` and ``R = L_R L_R^T``
-(Cholesky) this is a sum of squares ``q = ||r||^2`` of the residual
-``r = (sqrt(c_s) L_Q^T X_s, sqrt(c_s) L_R^T u)_s``, because every ``c_s > 0``.  The Gauss-Newton
-Hessian ``2 J^T J`` (``J = dr/d(x, u)``) is therefore positive semidefinite, is exact when
-``F`` is linear, and needs only first derivatives.  The code does not assume the weights: it
-reads ``c_s`` and ``X_s`` off ``rk4_quadrature`` itself, and checks at construction that the
-weights are positive and that ``||r||^2`` equals the quadrature ``q`` at a test point.  The
-terminal block is ``2 P``.
-
 QP solver
 ---------
 ``qp_solver`` is ``"hpipm"`` (default), ``"osqp"``, ``"daqp"`` or ``"qrqp"``
 (:data:`RTI_QP_SOLVERS`), all through ``casadi.conic`` on the sparse multiple-shooting QP.
 For HPIPM the OCP structure is given explicitly (options ``N``, ``nx``, ``nu``, ``ng``; ``nu``
-has ``N + 1`` entries, the last 0): it then solves the QP by a Riccati recursion.  Measured on
-random QPs of this shape (6 states, 2 controls, control bounds, tolerance 1e-8, 2 cores, median
-of repeated calls), and as the feedback phase of the RTI on the WMR receding-horizon problem
-(6 states, 2 controls, ``N = 20``, 300 samples of ``line_nominal``):
-
-============  ==============  ===============  =========================
-solver        QP, N = 20      QP, N = 300      RTI feedback, WMR N = 20
-============  ==============  ===============  =========================
-hpipm         0.36 ms         29 ms            0.26 ms
-osqp          0.77 ms         630 ms           0.68 ms
-qrqp          2.3 ms          (minutes)        0.49 ms
-daqp          2.7 ms          --               --
-============  ==============  ===============  =========================
-
-HPIPM is the fastest, by 2x at ``N = 20`` and 20x at ``N = 300`` (it is linear in ``N``);
+has ``N + 1`` entries, the last 0): it then solves the QP by a Riccati recursion, in a time
+linear in ``N``.  Measured on random QPs of this shape and as the feedback phase of the RTI on
+the WMR receding-horizon problem, HPIPM is the fastest, by a factor that grows with ``N``;
 OSQP needs many ADMM iterations to reach the accuracy of an interior point; qrqp and DAQP
 are general active-set methods (qrqp does well on the warm, nearly unchanged QPs of the RTI,
 but scales badly with ``N``).  HPIPM needs finite bounds: infinite bounds of the step are
@@ -76,33 +50,22 @@ The node states of the new iterate satisfy the box bounds ``x_lb``/``x_ub`` (up 
 tolerance), so the model is next evaluated inside them; the RK4 stage states inside an interval
 are not bounded.
 
-Compilation
------------
-With ``compile=True`` (default) the per-interval Gauss-Newton stage
-(:func:`gauss_newton_stage_with_length`: ``xf, A_k, B_k``, Gauss-Newton block and gradient,
-with the interval length ``h`` as an input) is generated as C and compiled with ``cc``
-(:data:`COMPILE_FLAGS`, :func:`wmr_symbolic.engines.nmpc.compile_function`); a missing
-compiler raises :class:`wmr_symbolic.engines.codegen.CompileError`.  The linearisation (the
-stage mapped over ``N`` with ``.map(N)``, the stacked QP matrices, the defects) is an MX
-Function around it.  Because ``h`` is an input and ``N`` only maps the stage, one library
-serves every horizon and sampling time of a model (the horizon study runs 12 of them on one).
-On the WMR prediction model (25k operations per interval after one joint Jacobian sweep and
-common-subexpression elimination) a linearisation at ``N = 20`` takes 0.23 ms against 2.4 ms
-in the virtual machine (0.22 ms when the whole linearisation was compiled, per ``N`` and
-``h``), and compiling the stage 3.3 s.  The linearisation hands its QP data to the
-QP solver as CasADi matrices (no NumPy round trip), so a sample costs two calls and a
-few vector operations in Python.  (CasADi's buffer interface, ``Function.buffer``, would save
-the remaining call overhead, but with HPIPM in CasADi 3.8.2 it returns stale solutions from
-the second call on, and calling the HPIPM conic inside an MX Function crashes; both are
-avoided.)
+Linearisation
+-------------
+The QP data come from the Gauss-Newton stage of :mod:`wmr_symbolic.engines.gauss_newton`
+(compiled by default, one library per model), mapped over the horizon.  The linearisation
+hands its QP data to the QP solver as CasADi matrices (no NumPy round trip), so a sample costs
+two calls and a few vector operations in Python.  (CasADi's buffer interface,
+``Function.buffer``, would save the remaining call overhead, but with HPIPM in CasADi 3.8.2 it
+returns stale solutions from the second call on, and calling the HPIPM conic inside an MX
+Function crashes; both are avoided.)
 
 Timing
 ------
-Measured by :func:`wmr_symbolic.engines.rhc.benchmark_modes` on the WMR receding-horizon
-problem (6 states, 2 controls, ``N = 20``, 2 substeps, ``line_nominal``, 300 samples on the
-prediction model, 2 cores, one run): RTI step 0.53-0.66 ms median, 0.80-0.86 ms p95
-(preparation 0.18-0.23 ms, feedback 0.33-0.40 ms), against 16.8 ms median, 26.6 ms p95 for the
-warm-started IPOPT receding horizon (25-32x), with the same closed-loop cost to 1e-12.
+:func:`wmr_symbolic.engines.rhc.benchmark_modes` times the RTI step (preparation and
+feedback) against the warm-started IPOPT receding horizon on the same problem, with the
+closed-loop cost of each; on the WMR receding-horizon problem the RTI step is more than an
+order of magnitude faster for the same closed-loop cost to rounding.
 
 Failure
 -------
@@ -117,44 +80,37 @@ is returned, so the caller must check ``history[-1].success``.
 from __future__ import annotations
 
 import math
-import shutil
 import time
 from dataclasses import dataclass, fields
 
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.checks import as_array, check_real, check_spd
-from wmr_symbolic.core.errors import (
-    NumericalFailure,
-    ParameterError,
-    WMRTypeError,
-)
-from wmr_symbolic.engines.lqr import Dynamics, _eval_dyn, check_dynamics
-from wmr_symbolic.engines.nmpc import (
-    NMPCSettings,
-    StepRecord,
-    _as_weights,
-    _check_bound_lengths,
-    _check_w_traj,
-    _interval_function,
-    _symbol_type,
-    _validate_bounds,
-    compile_function,
+from wmr_symbolic.core.cache import as_build_cache
+from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.errors import NumericalFailure, ParameterError, WMRTypeError
+from wmr_symbolic.engines.discretisation import (
+    Discretisation,
     decision_bounds,
-    rk4_quadrature,
+    positive_integer,
+    w_trajectory,
 )
+from wmr_symbolic.engines.gauss_newton import (
+    check_stage,
+    compiled_stage,
+    gauss_newton_stage_with_length,
+    stage_at_length,
+)
+from wmr_symbolic.engines.interval import interval_function, ocp_weights
+from wmr_symbolic.engines.lqr import check_dynamics
+from wmr_symbolic.engines.nmpc import NMPCSettings
+from wmr_symbolic.engines.ocp_result import StepRecord
 
-__all__ = ["RTI_QP_SOLVERS", "COMPILE_FLAGS", "RTISettings", "RealTimeNMPC",
-           "gauss_newton_stage", "gauss_newton_stage_with_length"]
+__all__ = ["RTI_QP_SOLVERS", "RTISettings", "RealTimeNMPC"]
 
 RTI_QP_SOLVERS: tuple[str, ...] = tuple(
     s for s in ("hpipm", "osqp", "daqp", "qrqp") if ca.has_conic(s))
 """QP solvers usable as ``RTISettings.qp_solver`` in this CasADi build."""
-
-#: Compiler flags of the stage: on the WMR prediction model (25k operations per interval) -O1
-#: runs as fast as -O2 and compiles in 2.8-3.3 s, not 4.6 s.
-COMPILE_FLAGS = ("-O1",)
 
 _QP_MAX_ITER = {"hpipm": 100, "osqp": 10000, "qrqp": 1000}
 
@@ -163,24 +119,16 @@ _HPIPM_STATUS = {1: "maximum iterations", 2: "minimum step length", 3: "NaN in t
 
 
 @dataclass(frozen=True, kw_only=True)
-class RTISettings:
+class RTISettings(Discretisation):
     """Settings of :class:`RealTimeNMPC` (validated at construction).
 
-    The discretisation and bound fields have the names and meaning of
-    :class:`wmr_symbolic.engines.nmpc.NMPCSettings`; :meth:`from_nmpc` copies them.
+    The discretisation fields ``horizon``, ``intervals`` (``dt = T / N`` is the sampling
+    period), ``substeps``, ``u_lb``, ``u_ub``, ``x_lb``, ``x_ub`` are those of
+    :class:`~wmr_symbolic.engines.discretisation.Discretisation`, shared with
+    :class:`~wmr_symbolic.engines.nmpc.NMPCSettings`; :meth:`from_nmpc` copies them.
 
     Attributes
     ----------
-    horizon : float
-        Prediction horizon ``T`` [s], > 0.
-    intervals : int
-        Number of shooting intervals ``N`` >= 1; ``dt = T / N`` is the sampling period.
-    substeps : int
-        RK4 steps per interval (>= 1).
-    u_lb, u_ub : tuple of float, optional
-        Control bounds, length ``m`` (``+-inf`` allowed).
-    x_lb, x_ub : tuple of float, optional
-        State bounds on ``x_1..x_N``, length ``n``.
     qp_solver : str
         One of :data:`RTI_QP_SOLVERS` (default ``"hpipm"``, see the module docstring).
     qp_tol : float
@@ -202,13 +150,6 @@ class RTISettings:
         Compile the linearisation to C (default True).
     """
 
-    horizon: float
-    intervals: int
-    substeps: int = 4
-    u_lb: tuple | None = None
-    u_ub: tuple | None = None
-    x_lb: tuple | None = None
-    x_ub: tuple | None = None
     qp_solver: str = "hpipm"
     qp_tol: float = 1e-8
     qp_max_iter: int | None = None
@@ -218,30 +159,22 @@ class RTISettings:
     compile: bool = True
 
     def __post_init__(self):
-        check_real(self.horizon, "horizon", positive=True)
-        object.__setattr__(self, "horizon", float(self.horizon))
+        super().__post_init__()
         if not isinstance(self.qp_solver, str) or self.qp_solver not in RTI_QP_SOLVERS:
             raise ParameterError(f"qp_solver: expected one of {RTI_QP_SOLVERS}, found "
                                  f"{self.qp_solver!r}")
-        for nm in ("intervals", "substeps", "iterations_per_sample", "cold_start_iterations") + (
+        for nm in ("iterations_per_sample", "cold_start_iterations") + (
                 ("qp_max_iter",) if self.qp_max_iter is not None else ()):
-            if check_real(getattr(self, nm), nm, positive=True, integer=True) < 1:
-                raise ParameterError(f"{nm}: expected an integer >= 1, found {getattr(self, nm)!r}")
-            object.__setattr__(self, nm, int(getattr(self, nm)))
+            object.__setattr__(self, nm, positive_integer(getattr(self, nm), nm))
         for nm in ("qp_tol", "qp_inf"):
             object.__setattr__(self, nm, check_real(getattr(self, nm), nm, positive=True))
         if not isinstance(self.compile, bool):
             raise WMRTypeError(f"compile: expected a bool, found {self.compile!r}")
-        _validate_bounds(self)
-
-    @property
-    def dt(self) -> float:
-        """Interval length and sampling period ``h = T / N`` [s]."""
-        return self.horizon / self.intervals
 
     @classmethod
     def from_nmpc(cls, settings: NMPCSettings, **changes) -> "RTISettings":
-        """RTI settings with the horizon, intervals, substeps and bounds of ``settings``.
+        """RTI settings with the discretisation (horizon, intervals, substeps, bounds) of
+        ``settings``.
 
         Parameters
         ----------
@@ -255,165 +188,8 @@ class RTISettings:
         unknown = sorted(set(changes) - names)
         if unknown:
             raise ParameterError(f"changes: expected RTISettings fields, found {unknown}")
-        base = {nm: getattr(settings, nm) for nm in
-                ("horizon", "intervals", "substeps", "u_lb", "u_ub", "x_lb", "x_ub")}
+        base = {f.name: getattr(settings, f.name) for f in fields(Discretisation)}
         return cls(**{**base, **changes})
-
-
-def gauss_newton_stage(dyn: Dynamics, Q, R, *, dt: float, substeps: int) -> ca.Function:
-    """Linearisation of one shooting interval with its Gauss-Newton cost blocks.
-
-    Parameters
-    ----------
-    dyn : Dynamics
-        Validated dynamics (:func:`wmr_symbolic.engines.lqr.check_dynamics`).
-    Q : numpy.ndarray, shape (n, n)
-        Running state weight (SPD).
-    R : numpy.ndarray, shape (m, m)
-        Running control weight (SPD).
-    dt : float
-        Interval length [s].
-    substeps : int
-        RK4 steps per interval.
-
-    Returns
-    -------
-    casadi.Function
-        ``stage(x (n), u (m), w (nw)) -> (xf (n), A (n, n), B (n, m), H (n+m, n+m),
-        g (n+m), q)``: ``xf = Phi(x, u, w)``, ``A = dxf/dx``, ``B = dxf/du``, the Gauss-Newton
-        Hessian ``H = 2 J^T J`` and gradient ``g = 2 J^T r`` of the running cost
-        ``q = ||r||^2`` with respect to ``(x, u)`` (see the module docstring).  All outputs are
-        dense.  It evaluates :func:`gauss_newton_stage_with_length` at ``h = dt``.
-
-    Raises
-    ------
-    NumericalFailure
-        ``"not_sum_of_squares"`` if the quadrature of ``rk4_quadrature`` is not a positively
-        weighted sum of stage costs (then the Gauss-Newton form would be wrong).
-    """
-    return _at_length(gauss_newton_stage_with_length(dyn, Q, R, dt=dt, substeps=substeps), dt)
-
-
-def _at_length(stage_h: ca.Function, dt: float) -> ca.Function:
-    """``(x, u, w) -> outputs`` of a stage Function ``(x, u, w, h)`` at ``h = dt``."""
-    ins = [ca.MX.sym(nm, stage_h.sparsity_in(i)) for i, nm in enumerate(stage_h.name_in()[:3])]
-    return ca.Function("rti_stage", ins, stage_h.call(ins + [ca.MX(float(dt))]),
-                       stage_h.name_in()[:3], stage_h.name_out())
-
-
-def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
-                                   substeps: int) -> ca.Function:
-    """:func:`gauss_newton_stage` with the interval length ``h`` as a fourth input.
-
-    ``stage(x, u, w, h) -> (xf, A, B, H, g, q)``: one Function, so one compiled library, for
-    every horizon and sampling time of a model.  The quadrature weights are checked at
-    ``h = dt`` (they are ``h / substeps / 6 * (1, 2, 2, 1)``, positive for every ``h > 0``).
-    """
-    if not isinstance(dyn, Dynamics):
-        raise WMRTypeError(f"dyn: expected Dynamics (from check_dynamics), found "
-                           f"{type(dyn).__name__}")
-    n, m = dyn.nx, dyn.nu
-    Q, R = check_spd(Q, "Q", n), check_spd(R, "R", m)
-    dt = check_real(dt, "dt", positive=True)
-    substeps = int(check_real(substeps, "substeps", positive=True, integer=True))
-    try:  # built once per model and weights in a process (a study builds it for every (H, h))
-        import hashlib
-        key = (hashlib.sha256(dyn.F.serialize().encode()).hexdigest(), Q.tobytes(),
-               R.tobytes(), substeps)
-    except RuntimeError:  # a Function that cannot be serialised is built every time
-        key = None
-    if key is None or key not in _GN_STAGES:
-        built = _build_gauss_newton_stage(dyn, Q, R, substeps)
-        if key is None:
-            return _checked(built, dt)
-        _GN_STAGES[key] = built
-    return _checked(_GN_STAGES[key], dt)
-
-
-_GN_STAGES: dict = {}  # (model, Q, R, substeps) -> (stage, quadrature weights of h)
-_COMPILED_STAGES: dict = {}  # (id of a stage kept in _GN_STAGES, cache folder) -> compiled
-
-
-def _compiled_stage(stage_h: ca.Function, build_cache) -> ca.Function:
-    """The compiled stage (:func:`~wmr_symbolic.engines.nmpc.compile_function`), once per
-    memoised stage and cache folder in a process (a study asks for it for every (H, h))."""
-    kept = any(stage_h is built[0] for built in _GN_STAGES.values())
-    key = (id(stage_h), None if build_cache is None else str(build_cache.folder))
-    if kept and key in _COMPILED_STAGES and shutil.which("cc") is not None:  # else: its error
-        if build_cache is None or (build_cache.folder / "lib").is_dir():
-            return _COMPILED_STAGES[key]
-    ext = compile_function(stage_h, name="wmr_rti_stage", flags=COMPILE_FLAGS, cache=build_cache)
-    if kept:
-        _COMPILED_STAGES[key] = ext
-    return ext
-
-
-def _checked(built, dt: float) -> ca.Function:
-    """The stage of ``built = (stage, weights)`` after checking its quadrature weights at dt."""
-    stage, weights = built
-    c = np.array(weights(dt), dtype=float).reshape(-1)
-    if np.any(c <= 0) or abs(c.sum() - dt) > 1e-12 * dt:
-        raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected positive stage "
-                               f"weights summing to dt = {dt:g}, found {c.tolist()}", where="rti")
-    return stage
-
-
-def _build_gauss_newton_stage(dyn: Dynamics, Q, R, substeps: int) -> tuple:
-    n, m, nw = dyn.nx, dyn.nu, dyn.nw
-    sym = _symbol_type(dyn)
-    x, u, w, h = sym.sym("x", n), sym.sym("u", m), sym.sym("w", nw), sym.sym("h")
-    stage_states, stage_costs = [], []
-
-    def rhs(xx):  # record what rk4_quadrature evaluates the running cost at, and how it weighs it
-        out = _eval_dyn(dyn, xx, u, w)
-        stage_states.append(xx)
-        stage_costs.append(sym.sym(f"l{len(stage_costs)}"))
-        return out, stage_costs[-1]
-
-    xf, q_lin = rk4_quadrature(rhs, x, dt=h, substeps=substeps)
-    lsym = ca.vertcat(*stage_costs)
-    weights_expr = ca.jacobian(q_lin, lsym)
-    if ca.depends_on(weights_expr, ca.vertcat(x, u, w, lsym)):
-        raise NumericalFailure("not_sum_of_squares", "rk4_quadrature: expected the running cost "
-                               "to be a constant-weighted sum of stage costs, found weights that "
-                               "depend on the state", where="rti")
-    weights = ca.Function("weights", [h], [weights_expr])
-    LQ = np.linalg.cholesky(Q)
-    LR = np.linalg.cholesky(R)
-    res = []
-    for i, xs in enumerate(stage_states):
-        root = ca.sqrt(weights_expr[i])
-        res.append(root * ca.mtimes(ca.DM(LQ.T), xs))
-        res.append(root * ca.mtimes(ca.DM(LR.T), u))
-    r = ca.vertcat(*res)
-    xu = ca.vertcat(x, u)
-    # one Jacobian of (xf, r): the stage states are intermediate values of xf, so a joint
-    # sweep shares their derivatives (half the operations of two separate Jacobians)
-    Jall = ca.densify(ca.jacobian(ca.vertcat(xf, r), xu))
-    A, B, J = Jall[:n, :n], Jall[:n, n:], Jall[n:, :]
-    H = 2 * ca.mtimes(J.T, J)
-    g = 2 * ca.mtimes(J.T, r)
-    q = ca.dot(r, r)
-    outs = [ca.densify(e) for e in (xf, A, B, H, g, q)]
-    if sym is ca.SX:
-        outs = ca.cse(outs)
-    return ca.Function("wmr_rti_stage", [x, u, w, h], outs,
-                       ["x", "u", "w", "h"], ["xf", "A", "B", "H", "g", "q"]), weights
-
-
-def _self_check(stage: ca.Function, interval: ca.Function, n, m, nw) -> None:
-    """``||r||^2`` of the Gauss-Newton stage equals the quadrature of the interval function."""
-    rng = np.random.default_rng(0)
-    # a small state: near the origin, where a model is usually regular
-    x, u, w = 0.1 * rng.standard_normal(n), rng.standard_normal(m), rng.standard_normal(nw)
-    xf_a, *_, q_a = stage(x, u, w)
-    xf_b, q_b = interval(x, u, w)
-    q_a, q_b = float(q_a), float(q_b)
-    # 1e-10 relative: both are the same few hundred floating-point operations, reordered
-    if abs(q_a - q_b) > 1e-10 * max(1.0, abs(q_b)) or \
-            float(ca.norm_inf(xf_a - xf_b)) > 1e-10 * max(1.0, float(ca.norm_inf(xf_b))):
-        raise NumericalFailure("not_sum_of_squares", f"Gauss-Newton residual: ||r||^2 = {q_a!r}, "
-                               f"expected the RK4 quadrature q = {q_b!r}", where="rti")
 
 
 class RealTimeNMPC:
@@ -434,7 +210,7 @@ class RealTimeNMPC:
         Terminal weight (symmetric PSD); zero if omitted.
     build_cache : wmr_symbolic.core.cache.ResultCache, optional
         Keep the compiled stage there and reuse it when the same one is compiled again
-        (:func:`~wmr_symbolic.engines.nmpc.compile_function`; without it, once per process).
+        (:func:`~wmr_symbolic.engines.build.compile_function`; without it, once per process).
     raise_on_failure : bool
         If True (default) a failed QP raises ``NumericalFailure("solver_failed")`` naming the
         step; if False the failure is recorded in :attr:`history` and the first control of the
@@ -448,11 +224,12 @@ class RealTimeNMPC:
         ``(x, u, w) -> (xf, q)``: the prediction model over one interval with its running cost,
         the same as ``MultipleShootingOCP.interval`` (to simulate the nominal closed loop).
     stage : casadi.Function
-        The per-interval linearisation (:func:`gauss_newton_stage`).
+        The per-interval linearisation
+        (:func:`~wmr_symbolic.engines.gauss_newton.gauss_newton_stage`).
     stage_function : casadi.Function
         ``(x, u, w, h) -> ...``: the same with the interval length as an input
-        (:func:`gauss_newton_stage_with_length`; compiled, ``External``, if
-        ``settings.compile``).
+        (:func:`~wmr_symbolic.engines.gauss_newton.gauss_newton_stage_with_length`; compiled,
+        ``External``, if ``settings.compile``).
     linearization : casadi.Function
         ``(z, w) -> (h, a, g, b, f)``: QP data at ``z`` (an MX Function mapping
         :attr:`stage_function`).
@@ -463,8 +240,7 @@ class RealTimeNMPC:
     def __init__(self, *, F, Q, R, settings, P_terminal=None, raise_on_failure: bool = True,
                  build_cache=None):
         t_build = time.perf_counter()
-        from wmr_symbolic.core.cache import check_cache
-        check_cache(build_cache, "build_cache")
+        as_build_cache(build_cache, "build_cache")
         if isinstance(settings, NMPCSettings):
             settings = RTISettings.from_nmpc(settings)
         if not isinstance(settings, RTISettings):
@@ -476,17 +252,17 @@ class RealTimeNMPC:
         self.raise_on_failure = raise_on_failure
         self.dyn = check_dynamics(F)
         n, m, nw, N = self.dyn.nx, self.dyn.nu, self.dyn.nw, settings.intervals
-        self.Q, self.R, self.P = _as_weights(Q, R, P_terminal, n, m)
-        _check_bound_lengths(settings, n, m)
+        self.Q, self.R, self.P = ocp_weights(Q, R, P_terminal, n, m)
+        settings.check_bound_lengths(nx=n, nu=m)
         self.nz = N * (n + m) + n
-        self.interval = _interval_function(self.dyn, self.Q, self.R, settings.dt, settings.substeps)
+        self.interval = interval_function(self.dyn, self.Q, self.R, settings.dt, settings.substeps)
         stage_h = gauss_newton_stage_with_length(self.dyn, self.Q, self.R, dt=settings.dt,
                                                  substeps=settings.substeps)
         if settings.compile:  # one library per model: h is an input, N only maps it
-            stage_h = _compiled_stage(stage_h, build_cache)
+            stage_h = compiled_stage(stage_h, build_cache)
         self.stage_function = stage_h
-        self.stage = _at_length(stage_h, settings.dt)
-        _self_check(self.stage, self.interval, n, m, nw)
+        self.stage = stage_at_length(stage_h, settings.dt)
+        check_stage(self.stage, self.interval, n, m, nw)
         self._lb_abs, self._ub_abs = decision_bounds(self.settings, nx=self.dyn.nx, nu=self.dyn.nu)
         self.linearization = self._linearization_function()
         self.qp = self._qp_solver(self.linearization.sparsity_out("h"),
@@ -530,8 +306,8 @@ class RealTimeNMPC:
                            ["z", "w"], ["h", "a", "g", "b", "f"])
 
     def _small_functions(self) -> None:
-        """Shift, QP bounds and update as (uncompiled) CasADi Functions: a call costs a few
-        microseconds, a NumPy <-> DM conversion of the iterate several times more."""
+        """Shift, QP bounds and update as (uncompiled) CasADi Functions: a call costs less than
+        a NumPy <-> DM conversion of the iterate."""
         n, m, N = self.dyn.nx, self.dyn.nu, self.settings.intervals
         z, dz, x, k = (ca.MX.sym("z", self.nz), ca.MX.sym("dz", self.nz), ca.MX.sym("x", n),
                        n + m)
@@ -630,7 +406,7 @@ class RealTimeNMPC:
         """
         t0 = time.perf_counter()
         if w is not None or self.dyn.nw:
-            self._w = ca.DM(_check_w_traj(self.dyn, w, self.settings.intervals).reshape(-1))
+            self._w = ca.DM(w_trajectory(self.dyn, w, self.settings.intervals).reshape(-1))
         if not self._have_iterate:
             self._prepared = False
             self._prepare_time = time.perf_counter() - t0
@@ -719,21 +495,18 @@ class RealTimeNMPC:
         return True, "qp_solved", dz, float(sol["cost"])
 
     def step(self, *, x, w=None) -> np.ndarray:
-        """One sample: :meth:`prepare` then :meth:`feedback`.
+        """One sample: :meth:`prepare` (with ``w``) then :meth:`feedback` (with ``x``).
 
         Parameters
         ----------
-        x : array_like, shape (n,)
-            Measured state.
-        w : array_like, shape (nw,) or (N, nw)
-            Exogenous parameters over the horizon (constant or per interval).
-            Required when ``F`` has a ``w`` input (no default: a ``ShapeError``
-            otherwise); leave it out when it has none.
+        x, w
+            The measured state of :meth:`feedback` and the exogenous parameters of
+            :meth:`prepare`.
 
         Returns
         -------
         numpy.ndarray, shape (m,)
-            Control to apply during the next ``dt`` seconds.
+            The control of :meth:`feedback`.
         """
         as_array(x, "x", (self.dyn.nx,))
         self.prepare(w=w)

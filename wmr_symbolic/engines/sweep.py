@@ -20,8 +20,8 @@ Result table
     DataFrame, and ``runs.parquet`` (the same table, typed) is written too when pyarrow is
     installed.  CSV stays the reference format.
 
-Throughput
-    :func:`benchmark_scaling` times the same runs on LocalClusters of different sizes.
+The throughput of a sweep on LocalClusters of different sizes is measured by
+:func:`wmr_symbolic.studies.bench_loops.benchmark_scaling`.
 """
 
 from __future__ import annotations
@@ -33,12 +33,11 @@ import json
 import math
 import os
 import tempfile
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from numbers import Integral, Real
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -47,6 +46,7 @@ from wmr_symbolic.core.artifacts import (
     header_text,
     inputs_hash,
     json_text,
+    probe_writable,
     staged_output,
 )
 from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
@@ -54,7 +54,7 @@ from wmr_symbolic.core.progress import Progress
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS, RunItem, SweepSpec
 
 __all__ = ["SweepResult", "run_sweep", "shared_scheduler", "load_runs", "load_dataframe",
-           "benchmark_scaling"]
+]
 
 
 # ====================================================================== running one batch
@@ -156,13 +156,6 @@ def _run_batch(run_fn, items: list, vectorized: bool = False) -> list[dict]:
     return [_run_one(run_fn, item) for item in items]
 
 
-def _warmup(run_fn, inputs, vectorized: bool = False) -> bool:
-    """Run one run on a worker so imports and caches are warm before timing (result ignored)."""
-    _run_batch(run_fn, [RunItem(index=0, run_id="warmup", sample=None, inputs=dict(inputs))],
-               vectorized)
-    return True
-
-
 # ====================================================================== part files
 def _write_part(parts_dir: Path, rows: list[dict]) -> Path:
     """Atomically write one part file (temp file + os.replace); the name hashes its run ids."""
@@ -202,6 +195,7 @@ def _read_parts(parts_dir: Path) -> dict[str, dict]:
 
 
 def _check_state(out: Path, run_fn_name: str) -> None:
+    """Raise ConfigError if ``out`` holds the parts of another run function (reads only)."""
     state = out / "parts" / "state.json"
     if state.exists():
         try:
@@ -211,11 +205,20 @@ def _check_state(out: Path, run_fn_name: str) -> None:
         if old is not None and old != run_fn_name:
             raise ConfigError(f"output folder {str(out)!r}: holds results of run_fn {old!r}, found "
                               f"run_fn {run_fn_name!r}; use a fresh folder or delete it")
-    else:
+
+
+def _write_state(out: Path, run_fn_name: str) -> Path:
+    """Create ``out/parts`` and record the run function there (once)."""
+    parts_dir = check_writable(out) / "parts"
+    parts_dir.mkdir(exist_ok=True)
+    state = parts_dir / "state.json"
+    if not state.exists():
         state.write_text(json_text({"run_fn": run_fn_name}), encoding="utf-8")
+    return parts_dir
 
 
 def _fn_name(fn) -> str:
+    fn = getattr(fn, "func", fn)  # a functools.partial is named by its function
     return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
 
 
@@ -467,6 +470,13 @@ def _make_client(scheduler, n_workers, worker_env=None):
                           f"{scheduler!r} ({exc})") from None
 
 
+def _close_client(client, cluster) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
+
+
 @contextmanager
 def shared_scheduler(scheduler="local", n_workers: int | None = None, *, worker_env=None):
     """A scheduler for several :func:`run_sweep` calls: one LocalCluster for all of them.
@@ -561,16 +571,27 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         if scheduler != "local":
             raise ConfigError(f"n_workers: only valid with a LocalCluster (scheduler None or "
                               f"'local'), found scheduler {scheduler!r}")
-    _worker_env(worker_env)  # checked before anything is written
-    out = check_writable(out_dir)
+    _worker_env(worker_env)
+    if not isinstance(vectorized, bool):
+        raise WMRTypeError(f"vectorized: expected true or false, found {vectorized!r}")
+    # nothing is written before the arguments, the folder and the scheduler are known good
+    probe_writable(out_dir)
+    out = Path(out_dir)
     parts_dir = out / "parts"
-    parts_dir.mkdir(exist_ok=True)
     name = _fn_name(run_fn)
     _check_state(out, name)
 
     items = spec.runs()
     done = _read_parts(parts_dir)
     pending = [it for it in items if it.run_id not in done]
+    client = cluster = None
+    if pending and scheduler != "serial":
+        client, cluster = _make_client(scheduler, n_workers, worker_env)
+    try:
+        _write_state(out, name)
+    except BaseException:
+        _close_client(client, cluster)
+        raise
     n_skipped = len(items) - len(pending)
     batches = _batches(pending, spec.batch_size)
     crashed: dict[str, dict] = {}
@@ -582,8 +603,6 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
             _write_part(parts_dir, rows)
             done.update((r["run_id"], r) for r in rows)
 
-    if not isinstance(vectorized, bool):
-        raise WMRTypeError(f"vectorized: expected true or false, found {vectorized!r}")
     if pending and scheduler == "serial":
         for batch in batches:
             rows = []
@@ -599,7 +618,6 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
                 store(rows)
     elif pending:
         from distributed import as_completed
-        client, cluster = _make_client(scheduler, n_workers, worker_env)
         futures, finished = [], set()
         try:
             futures = [client.submit(_run_batch, run_fn, b, vectorized, pure=False)
@@ -622,71 +640,8 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
             unfinished = [f for f in futures if f.key not in finished]
             if unfinished:
                 client.cancel(unfinished)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            _close_client(client, cluster)
     return _merge(spec, items, done, crashed, out=out, run_fn_name=name,
                   output_descriptions=dict(output_descriptions or {}), command=command,
                   counts_extra={"n_executed": len(pending) - len(crashed), "n_skipped": n_skipped,
                                 "n_crashed": len(crashed)})
-
-
-# ====================================================================== scaling benchmark
-def benchmark_scaling(run_fn: Callable[[dict], dict], inputs_list: Sequence[dict], *,
-                      workers: Sequence[int] = (1, 2), batch_size: int = 1,
-                      vectorized: bool = False) -> dict:
-    """Measure sweep throughput on LocalClusters of different sizes.
-
-    For each worker count a LocalCluster (processes, one thread per worker) is started, every
-    worker runs one warm-up run, then all ``inputs_list`` runs are timed (wall clock, from submit
-    to the last result).
-
-    Parameters
-    ----------
-    run_fn : callable
-        Top-level ``run_fn(inputs) -> dict``.
-    inputs_list : sequence of dict
-        Inputs of the timed runs (non-empty).
-    workers : sequence of int
-        Worker counts to measure.
-    batch_size : int
-        Runs per task.
-    vectorized : bool
-        ``run_fn`` takes a batch (see :func:`run_sweep`).
-
-    Returns
-    -------
-    dict
-        ``workers``, ``runs_per_s`` (per worker count), ``speedup`` (relative to the first worker
-        count), ``efficiency`` (speedup divided by the worker ratio, 1.0 = perfect scaling),
-        ``n_runs``, ``n_failed`` (runs whose status was not ok, per worker count), ``n_cores``.
-    """
-    from distributed import Client, LocalCluster
-    inputs_list = [dict(x) for x in inputs_list]
-    if not inputs_list:
-        raise ConfigError("inputs_list: expected at least one run, found none")
-    ws = list(workers)
-    if not ws or any(isinstance(w, bool) or not isinstance(w, Integral) or w < 1 for w in ws):
-        raise ConfigError(f"workers: expected a non-empty list of integers >= 1, found {workers!r}")
-    if isinstance(batch_size, bool) or not isinstance(batch_size, Integral) or batch_size < 1:
-        raise ConfigError(f"batch_size: expected an integer >= 1, found {batch_size!r}")
-    items = [RunItem(index=i, run_id=f"bench{i}", sample=None, inputs=x)
-             for i, x in enumerate(inputs_list)]
-    rates, failed = [], []
-    for w in ws:
-        with LocalCluster(n_workers=w, threads_per_worker=1, processes=True,
-                          dashboard_address=":0") as cluster, Client(cluster) as client:
-            client.wait_for_workers(w)
-            client.run(_warmup, run_fn, inputs_list[0], vectorized)
-            t0 = time.perf_counter()
-            bs = _batches(items, batch_size)
-            futs = client.map(_run_batch, [run_fn] * len(bs), bs, [vectorized] * len(bs),
-                              pure=False)
-            rows = [r for batch in client.gather(futs) for r in batch]
-            dt = time.perf_counter() - t0
-        rates.append(len(items) / dt if dt > 0 else float(len(items)))
-        failed.append(sum(r["status"] != "ok" for r in rows))
-    speedup = [r / rates[0] for r in rates]
-    efficiency = [s / (w / ws[0]) for s, w in zip(speedup, ws)]
-    return {"workers": ws, "runs_per_s": rates, "speedup": speedup, "efficiency": efficiency,
-            "n_runs": len(items), "n_failed": failed, "n_cores": os.cpu_count()}

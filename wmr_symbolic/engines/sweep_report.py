@@ -22,6 +22,8 @@ from wmr_symbolic.core.artifacts import (
     canonical_json,
     commented_header,
     inputs_hash,
+    new_figure,
+    save_png,
     staged_output,
 )
 from wmr_symbolic.core.errors import WMRTypeError
@@ -258,15 +260,12 @@ def summarize(table, *, success_key: str = "status", metrics: Sequence[str] | No
 
 
 def _fmt(v) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "true" if v else "false"
+    """A value as a report shows it: numbers to 6 digits, "–" for a missing or non-finite one."""
+    if v is None or isinstance(v, bool):
+        return {None: "–", True: "true", False: "false"}[v]
     if isinstance(v, Real):
         x = float(v)
-        if not math.isfinite(x):
-            return "–"
-        return str(int(v)) if isinstance(v, Integral) else f"{x:.6g}"
+        return "–" if not math.isfinite(x) else str(int(v)) if isinstance(v, Integral) else f"{x:.6g}"
     return str(v)
 
 
@@ -316,10 +315,6 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
     list of pathlib.Path
         The files written.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows, swept, _ = _as_rows(table)
     summ = summarize(table, success_key=success_key, metrics=metrics)
     metric_names = list(summ["metrics"])
@@ -328,7 +323,6 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
     digest = inputs_hash({"rows": rows, "options": {
         "metrics": metric_names, "worst_key": worst_key, "higher_is_worse": higher_is_worse,
         "worst_n": worst_n, "success_key": success_key, "title": title}})
-    png_meta = {"Software": None}
     lines = [commented_header(command, digest, "md"), f"# {title or 'Sweep report'}", ""]
     rate = summ["success_rate"]
     lines += [f"- runs: {summ['n_runs']}", f"- successful (`{success_key}` = ok): {summ['n_ok']}",
@@ -340,7 +334,8 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
     written: list[str] = []
     with staged_output(out_dir) as stage:
         # ---- status / success rate
-        fig, ax = plt.subplots(figsize=(6, 3.5))
+        fig = new_figure(figsize=(6, 3.5))
+        ax = fig.subplots()
         names = list(summ["status_counts"]) or ["(no runs)"]
         counts = list(summ["status_counts"].values()) or [0]
         ax.bar(range(len(names)), counts,
@@ -350,8 +345,7 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
         ax.set_title("runs per status, success rate "
                      + ("–" if rate is None else f"{100 * rate:.1f} %"))
         fig.tight_layout()
-        fig.savefig(stage.path("status.png"), dpi=100, metadata=png_meta)
-        plt.close(fig)
+        save_png(fig, stage.path("status.png"), dpi=100)
         written.append("status.png")
         lines += ["![runs per status](status.png)", "", "## Metrics (successful runs)", ""]
         if metric_names:
@@ -372,7 +366,8 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
             if not x.size:
                 lines.append(f"- `{m}`: no finite value among successful runs, no histogram.")
                 continue
-            fig, ax = plt.subplots(figsize=(6, 3.5))
+            fig = new_figure(figsize=(6, 3.5))
+            ax = fig.subplots()
             ax.hist(x, bins=min(30, max(5, int(np.sqrt(x.size)))), color="tab:blue")
             ax.set_xlabel(m)
             ax.set_ylabel("runs")
@@ -380,8 +375,7 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
                          + (f" ({missing + nonfin} dropped: missing/non-finite)" if missing + nonfin else ""))
             fig.tight_layout()
             fname = f"hist_{_safe(m)}.png"
-            fig.savefig(stage.path(fname), dpi=100, metadata=png_meta)
-            plt.close(fig)
+            save_png(fig, stage.path(fname), dpi=100)
             written.append(fname)
             lines.append(f"![{m}]({fname})")
             lines.append(f"<br>`{m}`: {x.size} values plotted, {missing} missing and {nonfin} "
@@ -394,7 +388,8 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
             if not groups:
                 lines.append(f"- `{key}`: no values.")
                 continue
-            fig, ax = plt.subplots(figsize=(6, 3.5))
+            fig = new_figure(figsize=(6, 3.5))
+            ax = fig.subplots()
             ax.bar(range(len(groups)), [100 * g["success_rate"] for g in groups], color="tab:green")
             ax.set_xticks(range(len(groups)), [g["label"] for g in groups], rotation=30, ha="right")
             ax.set_ylim(0, 105)
@@ -403,8 +398,7 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
             ax.set_title(f"success rate vs {key}")
             fig.tight_layout()
             fname = f"success_vs_{_safe(key)}.png"
-            fig.savefig(stage.path(fname), dpi=100, metadata=png_meta)
-            plt.close(fig)
+            save_png(fig, stage.path(fname), dpi=100)
             written.append(fname)
             lines += [f"![success vs {key}]({fname})", "", f"| {key} | runs | ok | success rate |",
                       "|---|---|---|---|"]

@@ -63,6 +63,7 @@ from typing import Mapping
 import numpy as np
 
 from wmr_symbolic.core.artifacts import canonical_json
+from wmr_symbolic.core.checks import check_keys
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
 
@@ -258,25 +259,15 @@ class SweepSpec:
         SweepSpec
         """
         types = _parse_allowed(allowed)
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{source}: expected a table, found {type(data).__name__}")
-        unknown = sorted(set(data) - {"sweep", "grid", "random", "fixed"})
-        if unknown:
-            raise ConfigError(f"{source}: unknown section(s) {', '.join(map(repr, unknown))}; "
-                              f"expected some of 'sweep', 'grid', 'random', 'fixed'")
+        check_keys(data, ("sweep", "grid", "random", "fixed"), source, what="section")
         sweep = _table(data, "sweep", source)
-        bad = sorted(set(sweep) - {"name", "seed", "batch_size", "sampling", "per_point"})
-        if bad:
-            raise ConfigError(f"{source}: [sweep] unknown key(s) {', '.join(map(repr, bad))}; "
-                              f"expected some of 'name', 'seed', 'batch_size', 'sampling', "
-                              f"'per_point'")
+        check_keys(sweep, ("name", "seed", "batch_size", "sampling", "per_point"),
+                   f"{source}: [sweep]")
         if "name" not in sweep:
             raise ConfigError(f"{source}: [sweep] name: expected a string, found no name")
 
         def check_key(section, key):
-            if key not in types:
-                raise ConfigError(f"{source}: [{section}] unknown key {key!r}; expected some of "
-                                  f"{', '.join(sorted(types))}")
+            check_keys({key: None}, types, f"{source}: [{section}]")
             return types[key][0]
 
         grid = []
@@ -470,12 +461,11 @@ def _parse_dist(dist, typ, where) -> Distribution:
     if kind not in _DISTS:
         raise ConfigError(f"{where}: dist: expected one of {', '.join(map(repr, _DISTS))}, found {kind!r}")
     expected = {"uniform": {"dist", "low", "high"}, "choice": {"dist", "values"}}[kind]
-    extra, missing = sorted(set(dist) - expected), sorted(expected - set(dist))
-    if extra or missing:
+    check_keys(dist, expected, f"{where}: dist {kind!r}")
+    missing = sorted(expected - set(dist))
+    if missing:
         raise ConfigError(f"{where}: dist {kind!r} expects keys {', '.join(sorted(expected))}; "
-                          + (f"unknown {', '.join(map(repr, extra))}" if extra else "")
-                          + ("; " if extra and missing else "")
-                          + (f"missing {', '.join(map(repr, missing))}" if missing else ""))
+                          f"missing {', '.join(map(repr, missing))}")
     try:
         if kind == "uniform":
             if typ is not float:

@@ -36,16 +36,16 @@ from scipy.integrate import solve_ivp
 from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import ParameterError, WMRTypeError
 from wmr_symbolic.robot import derivation as D
+from wmr_symbolic.robot.params import PARAM_NAMES
+from wmr_symbolic.robot.plant import ETA, J_INDEX, WEIGHTS, XP
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
-__all__ = ["simulate_baseline", "bench_baseline", "numeric_model", "signals", "BaselineRHS"]
+__all__ = ["simulate_baseline", "numeric_model", "signals", "BaselineRHS"]
 
-NZ = 18
 _XP = [D.x_M, D.y_M, D.theta, D.dphi_R, D.dphi_L]
 _EP = [D.e_p1, D.e_p2]
 _P = list(D.PARAMS)
-_IDX = {name: i for i, name in enumerate(("m_G", "m_w", "I_G", "I_w", "I_D", "a", "b", "r",
-                                          "lam", "L"))}
+_IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
 
 
 @lru_cache(maxsize=1)
@@ -217,7 +217,7 @@ class BaselineRHS:
     def __call__(self, t, z):
         self.nfev += 1
         fn = self.fn
-        xp, W, eta = z[0:5], z[5:15], z[15:17]
+        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
         ref, sr, sa, td = signals(self.config, t)
         x, omega, prate = self.measure(xp, ref, sr)
         e_p, x2 = x[0:2], x[2:4]
@@ -340,7 +340,7 @@ def simulate_baseline(config: ScenarioConfig, *, method: str = "RK45", rtol: flo
     wall = time.perf_counter() - t0
     t = np.concatenate(ts)
     Zt = np.hstack(zs).T
-    return dict(t=t, z=Zt, xp=Zt[:, 0:5], W=Zt[:, 5:15], eta=Zt[:, 15:17], J=Zt[:, 17],
+    return dict(t=t, z=Zt, xp=Zt[:, XP], W=Zt[:, WEIGHTS], eta=Zt[:, ETA], J=Zt[:, J_INDEX],
                 wall_time=wall, build_time=build, nfev=rhs.nfev, status=status, message=message,
                 method=method, rtol=rtol, atol=atol)
 
@@ -351,49 +351,3 @@ def _end_state(rhs, sol, a, b, z, method, rtol, atol):
     # t_eval missed the segment end: integrate again to b without output points (rare path)
     again = solve_ivp(rhs, (a, b), z, method=method, rtol=rtol, atol=atol)
     return again.y[:, -1]
-
-
-def bench_baseline(config: ScenarioConfig, *, method: str = "RK45", rtol: float = 1e-8,
-                   atol: float = 1e-10) -> dict:
-    """Wall time of the CasADi JIT closed loop vs the numpy/scipy baseline, one run each.
-
-    Parameters
-    ----------
-    config : ScenarioConfig
-        Scenario (default controller options); its ``t_final`` is used as given (30 s for the
-        built-in scenarios).
-    method, rtol, atol
-        Passed to :func:`simulate_baseline`.
-
-    Returns
-    -------
-    dict
-        ``scenario``, ``t_final``, ``dt``; ``casadi_wall_time`` (the JIT RK4 loop,
-        ``SimulationResult.metrics["wall_time"]``, build and compilation excluded),
-        ``casadi_build_time`` (construction incl. JIT compilation), ``casadi_status``;
-        ``baseline_wall_time`` (``solve_ivp`` only), ``baseline_build_time``, ``baseline_nfev``,
-        ``baseline_status``; ``ratio`` = baseline / CasADi wall time; ``max_abs_diff`` (over all
-        18 states) and ``max_abs_diff_blocks`` ({xp, W, eta, J}) at the common sample times;
-        ``common_samples``.
-    """
-    from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    _check_supported(config)
-    tb = time.perf_counter()
-    loop = WMRClosedLoop(config, jit=True)
-    _ = loop.fns.step   # built (and JIT-compiled) in the constructor
-    casadi_build = time.perf_counter() - tb
-    res = loop.simulate()
-    base = simulate_baseline(config, method=method, rtol=rtol, atol=atol, t_eval=res.t)
-    K = min(len(res.t), len(base["t"]))
-    Zc = np.hstack([res.xp[:K], res.W[:K], res.eta[:K], res.J[:K, None]])
-    diff = np.abs(Zc - base["z"][:K])
-    blocks = {"xp": slice(0, 5), "W": slice(5, 15), "eta": slice(15, 17), "J": slice(17, 18)}
-    cw, bw = float(res.metrics["wall_time"]), float(base["wall_time"])
-    return dict(scenario=config.name, t_final=config.t_final, dt=config.dt,
-                casadi_wall_time=cw, casadi_build_time=casadi_build, casadi_status=res.status,
-                baseline_wall_time=bw, baseline_build_time=base["build_time"],
-                baseline_nfev=base["nfev"], baseline_status=base["status"],
-                baseline_method=method, ratio=bw / cw if cw > 0 else float("inf"),
-                max_abs_diff=float(diff.max()) if K else None,
-                max_abs_diff_blocks={k: float(diff[:, s].max()) for k, s in blocks.items()},
-                common_samples=int(K))

@@ -10,7 +10,7 @@ sweep varies is an *input* of one compiled function, and many runs are evaluated
   stops — its state is frozen — at its first failure;
 * folded over ``chunk`` steps (``Function.fold``), mapped over ``width`` runs
   (``Function.map``) and compiled to native code as one function
-  (:func:`wmr_symbolic.engines.nmpc.compile_function`, :data:`COMPILE_FLAGS`).  Python calls
+  (:func:`wmr_symbolic.engines.build.compile_function`, :data:`COMPILE_FLAGS`).  Python calls
   it once per chunk of steps for ``width`` runs at a time; after each chunk the runs still
   going are packed into as few calls as they fill (a failed run costs nothing more), and it
   stops when none is left.
@@ -60,68 +60,50 @@ from numbers import Integral
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.checks import as_array
-from wmr_symbolic.core.errors import (
-    ConfigError,
-    ParameterError,
-    ShapeError,
-    WMRTypeError,
-)
+from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.engines.evaluate import NumpyFunction
-from wmr_symbolic.robot.control import control_interface, controller_parts
-from wmr_symbolic.robot.model import build_model
-from wmr_symbolic.robot.params import PARAM_NAMES
-from wmr_symbolic.robot.results import CONVERGENCE_RADIUS
-from wmr_symbolic.robot.scenarios import (
-    ControllerSettings,
-    DisturbanceSpec,
-    ScenarioConfig,
+from wmr_symbolic.engines.integrate import rk4_step
+from wmr_symbolic.robot.control import (
+    check_policy,
+    control_interface,
+    controller_parts,
+    policy_control,
 )
+from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.plant import (
+    ETA,
+    J_INDEX,
+    MONITOR_BLOCKS,
+    N_MONITOR,
+    NZ,
+    WEIGHTS,
+    XP,
+    join_state,
+    measurement,
+    monitor,
+    plant_rates,
+)
+from wmr_symbolic.robot.batch_inputs import (
+    INIT_SLICES,
+    INITIAL_KEYS,
+    N_INIT,
+    N_THETA,
+    RUN_INPUTS,
+    THETA_KEYS,
+    THETA_SLICES,
+    check_inputs,
+    compile_key,
+    inputs_for_key,
+    run_inputs,
+)
+from wmr_symbolic.robot.results import CONVERGENCE_RADIUS
+from wmr_symbolic.robot.scenarios import DisturbanceSpec, ScenarioConfig, disturbance_signals
 
 __all__ = ["RUN_INPUTS", "STATUS", "BatchedClosedLoop", "BatchResult", "run_inputs",
-           "compile_key", "disturbance_signals", "bench_batch"]
+           "compile_key"]
 
-NZ = 18
 #: Status codes of the batched runs (index = code).
 STATUS = ("ok", "non_finite_state", "singular_kappa", "torque_bound")
-
-#: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
-RUN_INPUTS: dict = {
-    "pose0": (3, "m, m, rad", "initial pose (x_M, y_M, theta)"),
-    "wheel_speeds0": (2, "rad/s", "initial wheel speeds"),
-    "W0": (10, "-", "initial critic weights"),
-    "d_hat0": (2, "N m", "initial disturbance estimate"),
-    "p_plant": (10, "SI", "the plant's true parameter vector WMRParams.vector() (model error)"),
-    "tau_d": (2, "N m", "amplitudes (A_R, A_L) of the torque disturbance"),
-    "tau_d_frequency": (1, "rad/s", "angular frequency of the torque disturbance"),
-    "slip_long": (2, "m/s", "amplitudes of the longitudinal slip rates"),
-    "slip_lat": (1, "m/s", "amplitude of the lateral slip rate"),
-    "slip_frequency": (1, "rad/s", "angular frequency of the slip"),
-    "onset": (1, "s", "onset time of the disturbance"),
-    "observer_gain": (1, "1/s", "observer gain k (rho(x) = k x2)"),
-    "alpha1": (1, "-", "critic learning rate alpha1 of (18)"),
-    "alpha2": (1, "-", "stabilizing gain alpha2 of (18)"),
-    "torque_bound": (1, "N m", "a run stops when max |tau_i| exceeds it"),
-    "kappa_margin": (1, "m", "a run stops when |e_p1 + L| is below it"),
-}
-_INITIAL = ("pose0", "wheel_speeds0", "W0", "d_hat0")
-_THETA = tuple(k for k in RUN_INPUTS if k not in _INITIAL)
-_POSITIVE = ("tau_d_frequency", "slip_frequency", "observer_gain", "alpha1", "torque_bound",
-             "kappa_margin")
-_NONNEGATIVE = ("onset", "alpha2")
-
-
-def _offsets(keys):
-    out, i = {}, 0
-    for k in keys:
-        n = RUN_INPUTS[k][0]
-        out[k] = slice(i, i + n)
-        i += n
-    return out, i
-
-
-_TH, N_THETA = _offsets(_THETA)
-_IN, N_INIT = _offsets(_INITIAL)
 
 # augmented state: z (18), then the run's bookkeeping
 _AUX = ("k", "k_end", "status", "k_fail", "J_valid", "peak_tau", "err_sq", "last_out", "err_sq_out",
@@ -130,123 +112,15 @@ _A = {name: NZ + i for i, name in enumerate(_AUX)}
 NS = NZ + len(_AUX)
 
 
-# ====================================================================== inputs
-def compile_key(config: ScenarioConfig) -> ScenarioConfig:
-    """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values.
-
-    Two configurations can share one :class:`BatchedClosedLoop` exactly when their keys are
-    equal (any setting not listed in :data:`RUN_INPUTS` is compile-time, also settings added
-    to :class:`ScenarioConfig` later).
-    """
-    if not isinstance(config, ScenarioConfig):
-        raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
-    c0 = ControllerSettings()
-    ctrl = replace(config.controller, alpha1=c0.alpha1, alpha2=c0.alpha2,
-                   observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
-                   kappa_margin=c0.kappa_margin)
-    return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
-                   wheel_speeds0=(0.0, 0.0), W0=(0.0,) * 10, d_hat0=(0.0, 0.0),
-                   disturbance=DisturbanceSpec(), plant_scale=(), controller=ctrl)
-
-
-def run_inputs(configs) -> dict:
-    """The :data:`RUN_INPUTS` of a sequence of configurations, as arrays.
-
-    Parameters
-    ----------
-    configs : sequence of ScenarioConfig
-        Non-empty.
-
-    Returns
-    -------
-    dict
-        name -> ``numpy.ndarray`` of shape ``(n_runs, size)``.
-    """
-    configs = list(configs)
-    if not configs or not all(isinstance(c, ScenarioConfig) for c in configs):
-        raise WMRTypeError("configs: expected a non-empty sequence of ScenarioConfig, found "
-                           f"{[type(c).__name__ for c in configs[:3]]}")
-    rows = {k: [] for k in RUN_INPUTS}
-    for c in configs:
-        d, ct = c.disturbance, c.controller
-        vals = {"pose0": c.pose0, "wheel_speeds0": c.wheel_speeds0, "W0": c.W0,
-                "d_hat0": c.d_hat0, "p_plant": c.plant_params.vector(), "tau_d": d.tau_d,
-                "tau_d_frequency": d.tau_d_frequency, "slip_long": d.slip_long,
-                "slip_lat": d.slip_lat, "slip_frequency": d.slip_frequency, "onset": d.onset,
-                "observer_gain": ct.observer_gain, "alpha1": ct.alpha1, "alpha2": ct.alpha2,
-                "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin}
-        for k, v in vals.items():
-            rows[k].append(np.ravel(np.asarray(v, dtype=float)))
-    return {k: np.vstack(v) for k, v in rows.items()}
-
-
-def _check_inputs(inputs) -> tuple[dict, int]:
-    if not isinstance(inputs, dict):
-        raise WMRTypeError(f"inputs: expected a dict name -> array, found {type(inputs).__name__}")
-    unknown = sorted(set(inputs) - set(RUN_INPUTS))
-    missing = [k for k in RUN_INPUTS if k not in inputs]
-    if unknown or missing:
-        raise ConfigError("inputs: expected the keys of RUN_INPUTS, found "
-                          + (f"unknown {', '.join(map(repr, unknown))}" if unknown else "")
-                          + ("; " if unknown and missing else "")
-                          + (f"missing {', '.join(map(repr, missing))}" if missing else ""))
-    n = -1   # the first input fixes the number of runs
-    out = {}
-    for k, (size, unit, _) in RUN_INPUTS.items():
-        a = inputs[k]
-        if size == 1 and np.ndim(a) == 1:
-            a = np.reshape(a, (-1, 1))
-        a = as_array(a, f"inputs[{k!r}]", (n, size))
-        n = a.shape[0]
-        if n < 1:
-            raise ShapeError(f"inputs[{k!r}]: expected at least one run, found shape {a.shape}")
-        bad = ~np.isfinite(a).all(axis=1)
-        if k in _POSITIVE:
-            bad |= ~(a > 0).all(axis=1)
-        if k in _NONNEGATIVE:
-            bad |= ~(a >= 0).all(axis=1)
-        if k == "p_plant":
-            pos = np.array([nm != "L" for nm in PARAM_NAMES])
-            bad |= ~((a[:, pos] > 0).all(axis=1) & (a[:, ~pos] >= 0).all(axis=1))
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            rule = ("> 0" if k in _POSITIVE else ">= 0" if k in _NONNEGATIVE else
-                    "> 0 (L >= 0)" if k == "p_plant" else "finite")
-            raise ParameterError(f"inputs[{k!r}] [{unit}]: expected finite values {rule}, found "
-                                 f"{a[i].tolist()} in run {i}")
-        out[k] = a
-    return out, n
-
-
 # ====================================================================== signals
-def disturbance_signals(t, theta):
-    """Slip rate, slip acceleration and τ_d of :class:`DisturbanceSpec` with symbolic settings.
+#: The run inputs that are the settings of :class:`DisturbanceSpec`.
+_DISTURBANCE = tuple(f.name for f in fields(DisturbanceSpec))
 
-    Parameters
-    ----------
-    t : casadi.SX
-        Time [s].
-    theta : casadi.SX, shape (N_THETA, 1)
-        Run parameters (layout of :data:`RUN_INPUTS` without the initial state).
 
-    Returns
-    -------
-    (slip_rate (3), slip_acc (3), tau_d (2)) : casadi.SX
-        The same expressions as ``DisturbanceSpec.expression`` (tested for equality).
-    """
-    A = theta[_TH["tau_d"]]
-    wd = theta[_TH["tau_d_frequency"]]
-    B = theta[_TH["slip_long"]]
-    C = theta[_TH["slip_lat"]]
-    ws = theta[_TH["slip_frequency"]]
-    onset = theta[_TH["onset"]]
-    dt_on = t - onset
-    s = ca.if_else(dt_on > 0, 1 - ca.exp(-dt_on ** 2), 0)
-    tau_d = s * ca.vertcat(A[0] * ca.sin(wd * t), A[1] * ca.cos(wd * t))
-    slip_rate = s * ca.vertcat(B[0] * ca.sin(ws * t), B[1] * ca.sin(ws * t + 1),
-                               C * ca.sin(0.5 * ws * t))
-    slip_acc = ca.jacobian(slip_rate, t)
-    return slip_rate, slip_acc, tau_d
+def _disturbance(t, theta):
+    """(slip_rate, slip_acc, tau_d) of :func:`~wmr_symbolic.robot.scenarios.disturbance_signals`
+    with the run's settings taken from ``theta`` (symbols)."""
+    return disturbance_signals(t, **{k: theta[THETA_SLICES[k]] for k in _DISTURBANCE})
 
 
 def _all_finite(v):
@@ -361,6 +235,10 @@ class BatchedClosedLoop:
         Accumulate ``observer_error_rms`` (default).  The true lumped disturbance ``d`` costs
         more operations than the rest of a step's monitor, so ``False`` (e.g. for
         region-of-attraction maps) makes a step about a quarter cheaper; the metric is then NaN.
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        Where the compiled fold is kept and found again, and the derived model loaded from
+        (:func:`wmr_symbolic.engines.build.compile_function`); default: compiled once per
+        process.
 
     Attributes (casadi.Function)
     ----------
@@ -380,7 +258,9 @@ class BatchedClosedLoop:
 
     def __init__(self, config: ScenarioConfig, *, policy: ca.Function | None = None,
                  width: int = 2, chunk: int = 500, jit: bool = True,
-                 observer_error: bool = True):
+                 observer_error: bool = True, build_cache=None):
+        from wmr_symbolic.core.cache import as_build_cache
+        self.build_cache = as_build_cache(build_cache, "build_cache")
         if not isinstance(config, ScenarioConfig):
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
         for name, v in (("width", width), ("chunk", chunk)):
@@ -390,18 +270,14 @@ class BatchedClosedLoop:
             raise ConfigError("controller.weight_bound: expected None for the batched loop (the "
                               "projection is nonlinear in alpha1, alpha2), found "
                               f"{config.controller.weight_bound!r}")
-        if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
-                                   or policy.size_out(0) != (2, 1)):
-            raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
-                               f"found {policy!r}")
         self.key = compile_key(config)
         self.config = config
-        self.policy = policy
+        self.policy = check_policy(policy)
         self.width, self.chunk, self.jit = int(width), int(chunk), bool(jit)
         if not isinstance(observer_error, bool):
             raise WMRTypeError(f"observer_error: expected true or false, found {observer_error!r}")
         self.observer_error = observer_error
-        self.model = build_model()
+        self.model = build_model(cache=self.build_cache)
         unit = replace(self.key, controller=replace(self.key.controller, alpha1=1.0, alpha2=0.0,
                                                      observer_gain=1.0))
         self._adp1, self.observer1 = controller_parts(unit)             # T1 + E
@@ -452,12 +328,12 @@ class BatchedClosedLoop:
         z = ca.SX.sym("z", NZ)
         t = ca.SX.sym("t")
         th = ca.SX.sym("theta", N_THETA)
-        p_true = th[_TH["p_plant"]]
-        k_obs, a1, a2 = th[_TH["observer_gain"]], th[_TH["alpha1"]], th[_TH["alpha2"]]
+        p_true = th[THETA_SLICES["p_plant"]]
+        k_obs, a1, a2 = th[THETA_SLICES["observer_gain"]], th[THETA_SLICES["alpha1"]], th[THETA_SLICES["alpha2"]]
         ref = key.reference.expression(t)
-        sr, sa, td = disturbance_signals(t, th)
-        xp, W, eta = z[0:5], z[5:15], z[15:17]
-        meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
+        sr, sa, td = _disturbance(t, th)
+        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+        meas = measurement(xp, sr, p_true)
         x_pre = self.interface(meas, ref, ca.DM.zeros(2))[0]
         rho1 = self.observer1.rho_function(x_pre)
         eta_in = eta + (k_obs - 1) * rho1
@@ -465,7 +341,7 @@ class BatchedClosedLoop:
         if self.policy is None:
             u_r = self._adp1.policy(x, W, omega)
         else:
-            u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
+            u_r = policy_control(self.policy, x, omega)
         tau = u_r + u_d + self._adp1.probe(t)
         if key.controller.learning and self.policy is None:
             A = self._adp1.weight_rate(x, W, omega)
@@ -475,14 +351,14 @@ class BatchedClosedLoop:
         else:
             W_dot = ca.SX.zeros(10)
         eta_dot = k_obs * self.observer1.eta_rate(x, tau, eta_in, w_obs)
-        xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
-        Q, R = ca.DM(key.controller.Q), ca.DM(key.controller.R)
-        J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
+        xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
+                                    Q=key.controller.Q, R=key.controller.R)
         d_true = m.d(xp, ref, sr, sa, td, p_true)
         if key.controller.compensate_nominal:
             d_true = d_true - m.d_nominal(xp, ref, p_nom)
-        mon = ca.vertcat(tau, u_r, x, d_hat, m.det_kappa(x, p_nom), omega, d_true)
-        return ca.Function("batch_rhs", [z, t, th], [ca.vertcat(xp_dot, W_dot, eta_dot, J_dot), mon],
+        mon = ca.vertcat(monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat,
+                                 det_kappa=m.det_kappa(x, p_nom), omega=omega), d_true)
+        return ca.Function("batch_rhs", [z, t, th], [join_state(xp_dot, W_dot, eta_dot, J_dot), mon],
                            ["z", "t", "theta"], ["z_dot", "monitor"])
 
     def _step(self) -> ca.Function:
@@ -502,11 +378,8 @@ class BatchedClosedLoop:
         dt = self.key.dt
         z = s[0:NZ]
         t = s[_A["k"]] * dt
-        k1, mon = rhs(z, t, th)
-        k2, _ = rhs(z + dt / 2 * k1, t + dt / 2, th)
-        k3, _ = rhs(z + dt / 2 * k2, t + dt / 2, th)
-        k4, _ = rhs(z + dt * k3, t + dt, th)
-        return z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), mon
+        z_next, (mon,) = rk4_step(rhs, z, dt, t=t, args=(th,))
+        return z_next, mon
 
     def _compiled_step(self) -> ca.Function:
         """:attr:`step` as an MX graph of four calls to the right-hand side (with common
@@ -530,12 +403,13 @@ class BatchedClosedLoop:
         mon = ca.SX.sym("monitor", self.rhs.size1_out(1))
         z = s[0:NZ]
         kk = s[_A["k"]]
-        tau, x, d_hat, d_true = mon[0:2], mon[4:8], mon[8:10], mon[12:14]
+        tau, x, d_hat = (mon[MONITOR_BLOCKS[k]] for k in ("tau", "x", "d_hat"))
+        d_true = mon[N_MONITOR:N_MONITOR + 2]
         alive = ca.logic_and(s[_A["status"]] == 0, kk < s[_A["k_end"]])
-        fin = _all_finite(ca.vertcat(z, mon[0:12]))
-        sing = ca.fabs(x[0] + L) < th[_TH["kappa_margin"]]
+        fin = _all_finite(ca.vertcat(z, mon[0:N_MONITOR]))
+        sing = ca.fabs(x[0] + L) < th[THETA_SLICES["kappa_margin"]]
         tmax = ca.fmax(ca.fabs(tau[0]), ca.fabs(tau[1]))
-        over = tmax > th[_TH["torque_bound"]]
+        over = tmax > th[THETA_SLICES["torque_bound"]]
         event = ca.logic_or(ca.logic_not(fin), ca.logic_or(sing, over))
         cause = ca.if_else(ca.logic_not(fin), 1, ca.if_else(sing, 2, 3))
         next_fin = _all_finite(z_next)
@@ -559,7 +433,7 @@ class BatchedClosedLoop:
             "k_end": s[_A["k_end"]],
             "status": sel(fail_now, cause, sel(fail_next, 1, s[_A["status"]])),
             "k_fail": sel(fail_now, kk, sel(fail_next, kk + 1, s[_A["k_fail"]])),
-            "J_valid": sel(record, z[17], s[_A["J_valid"]]),
+            "J_valid": sel(record, z[J_INDEX], s[_A["J_valid"]]),
             "peak_tau": sel(record, ca.fmax(s[_A["peak_tau"]], tmax), s[_A["peak_tau"]]),
             "err_sq": sel(record, S + e2, S),
             "last_out": sel(ca.logic_and(record, outside), kk, s[_A["last_out"]]),
@@ -585,15 +459,15 @@ class BatchedClosedLoop:
         t0 = ca.SX(0.0)
         tt = ca.SX.sym("t")
         ref_f = ca.Function("ref", [tt], [key.reference.expression(tt)])
-        sr_f = ca.Function("sr", [tt, th], [disturbance_signals(tt, th)[0]])
+        sr_f = ca.Function("sr", [tt, th], [_disturbance(tt, th)[0]])
         ref0, sr0 = ref_f(t0), sr_f(t0, th)
-        xp0 = ca.vertcat(ini[_IN["pose0"]], ini[_IN["wheel_speeds0"]])
-        prate0 = m.pose_rate(xp0, sr0, th[_TH["p_plant"]])
+        xp0 = ca.vertcat(ini[INIT_SLICES["pose0"]], ini[INIT_SLICES["wheel_speeds0"]])
+        prate0 = m.pose_rate(xp0, sr0, th[THETA_SLICES["p_plant"]])
         x0 = m.error_state_from_pose(xp0[0:3], prate0, ref0, ca.DM(key.params.vector()))
-        eta0 = ini[_IN["d_hat0"]] - th[_TH["observer_gain"]] * self.observer1.rho_function(x0)
+        eta0 = ini[INIT_SLICES["d_hat0"]] - th[THETA_SLICES["observer_gain"]] * self.observer1.rho_function(x0)
         aux = {a: 0.0 for a in _AUX}
         aux.update(k_fail=-1.0, last_out=-1.0)
-        s0 = ca.vertcat(xp0, ini[_IN["W0"]], eta0, 0.0, *[aux[a] for a in _AUX])
+        s0 = ca.vertcat(join_state(xp0, ini[INIT_SLICES["W0"]], eta0, 0.0), *[aux[a] for a in _AUX])
         return ca.Function("batch_initial", [ini, th], [s0, x0], ["init", "theta"], ["s0", "x0"])
 
     def compiled(self) -> ca.Function:
@@ -607,8 +481,9 @@ class BatchedClosedLoop:
             s = ca.MX.sym("s", NS + N_THETA, self.width)
             chunk = ca.Function("batch_chunk", [s], [mapped(s)], ["s"], ["s_next"])
             if self.jit:
-                from wmr_symbolic.engines.nmpc import compile_function
-                chunk = compile_function(chunk, name="wmr_closed_loop_batch", flags=COMPILE_FLAGS)
+                from wmr_symbolic.engines.build import compile_function
+                chunk = compile_function(chunk, name="wmr_closed_loop_batch", flags=COMPILE_FLAGS,
+                                         build_cache=self.build_cache)
             self._compiled["chunk"] = chunk
         return self._compiled["chunk"]
 
@@ -621,15 +496,7 @@ class BatchedClosedLoop:
     # ------------------------------------------------------------------ simulation
     def inputs_for(self, configs) -> dict:
         """:func:`run_inputs` of ``configs`` after checking that they share this loop's key."""
-        configs = list(configs)
-        for i, c in enumerate(configs):
-            if not isinstance(c, ScenarioConfig):
-                raise WMRTypeError(f"configs[{i}]: expected ScenarioConfig, found {type(c).__name__}")
-            if compile_key(c) != self.key:
-                diff = _diff(compile_key(c), self.key)
-                raise ConfigError(f"configs[{i}] ({c.name}): expected the compile-time settings of "
-                                  f"this batched loop, found a different {diff}")
-        return run_inputs(configs)
+        return inputs_for_key(configs, self.key)
 
     def simulate(self, *, inputs=None, configs=None, t_final: float | None = None) -> BatchResult:
         """Run every run to ``t_final`` (or its first failure).
@@ -658,7 +525,7 @@ class BatchedClosedLoop:
                                   f"{sorted({c.t_final for c in configs})}")
             if t_final is None:
                 t_final = configs[0].t_final
-        inputs, n = _check_inputs(inputs)
+        inputs, n = check_inputs(inputs)
         t_final = self.config.t_final if t_final is None else t_final
         dt = self.key.dt
         if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not t_final > 0:
@@ -667,8 +534,8 @@ class BatchedClosedLoop:
         if steps < 1 or abs(steps * dt - t_final) > 1e-9 * t_final:
             raise ParameterError(f"t_final [s]: expected an integer multiple of dt = {dt:g}, "
                                  f"found {t_final:g}")
-        theta = np.hstack([inputs[k] for k in _THETA]).T           # (N_THETA, n)
-        init = np.hstack([inputs[k] for k in _INITIAL]).T           # (N_INIT, n)
+        theta = np.hstack([inputs[k] for k in THETA_KEYS]).T           # (N_THETA, n)
+        init = np.hstack([inputs[k] for k in INITIAL_KEYS]).T           # (N_INIT, n)
         s0, x0 = (np.array(a) for a in self.initial.map(n)(init, theta))
         f = NumpyFunction(self.compiled())
         t0 = time.perf_counter()
@@ -719,7 +586,7 @@ class BatchedClosedLoop:
             d_fin = np.array(self._d_final().map(S.shape[1])(z_fin, steps * dt, theta))
             dh = np.vstack([S[_A["d_hat_last1"]], S[_A["d_hat_last2"]]])
             obs_sq = obs_sq + np.where(ok, np.sum((dh - d_fin) ** 2, axis=0), 0.0)
-        cost = np.where(ok, S[17], S[_A["J_valid"]])
+        cost = np.where(ok, S[J_INDEX], S[_A["J_valid"]])
         metrics = {
             "t_end": t_end, "convergence_time": tc, "final_error": last_err,
             "rms_error_after_convergence": rms_after, "max_error_after_convergence": max_after,
@@ -738,7 +605,7 @@ class BatchedClosedLoop:
             t = ca.SX.sym("t")
             th = ca.SX.sym("theta", N_THETA)
             self._compiled["d_final"] = ca.Function(
-                "batch_d_final", [z, t, th], [self.rhs(z, t, th)[1][12:14]],
+                "batch_d_final", [z, t, th], [self.rhs(z, t, th)[1][N_MONITOR:N_MONITOR + 2]],
                 ["z", "t", "theta"], ["d"])
         return self._compiled["d_final"]
 
@@ -746,48 +613,3 @@ class BatchedClosedLoop:
 #: Compiler flags of the batched fold (``-O3``: it is compiled once per process, or once per
 #: build cache, and runs for every run of a sweep).
 COMPILE_FLAGS = ("-O3",)
-
-
-def _diff(a, b) -> str:
-    for f in fields(a):
-        va, vb = getattr(a, f.name), getattr(b, f.name)
-        if va != vb:
-            if hasattr(va, "__dataclass_fields__"):
-                for g in fields(va):
-                    if getattr(va, g.name) != getattr(vb, g.name):
-                        return f"{f.name}.{g.name} ({getattr(va, g.name)!r} vs {getattr(vb, g.name)!r})"
-            return f"{f.name} ({va!r} vs {vb!r})"
-    return "setting"
-
-
-def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 2,
-                scenario: str = "circle_disturbed") -> dict:
-    """Throughput of the batched loop in this process (one core).
-
-    Builds the loop of the built-in ``scenario`` and compiles it (timed apart), then simulates
-    ``n_runs`` distinct runs (mass error 0.8 ... 1.2, headings ±0.5 rad: all finish) of
-    ``t_final`` seconds at the scenario's ``dt``.
-
-    Returns
-    -------
-    dict
-        ``runs_per_s`` (wall clock), ``runs_per_cpu_s`` (per core: CPU time of this process,
-        insensitive to other load on the machine), ``compile_s``, ``n_runs``, ``t_final``,
-        ``steps``, ``n_ok``.
-    """
-    from wmr_symbolic.robot.scenarios import BUILTIN
-    if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
-        raise ParameterError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
-    base = replace(BUILTIN[scenario], t_final=float(t_final))
-    loop = BatchedClosedLoop(base, width=width)
-    compile_s = loop.warm_up()
-    u = np.linspace(0.0, 1.0, n_runs)
-    cfgs = [replace(base, plant_scale=(("m_G", 0.8 + 0.4 * a),),
-                    pose0=(base.pose0[0], base.pose0[1], base.pose0[2] - 0.5 + a)) for a in u]
-    inputs = loop.inputs_for(cfgs)
-    c0, w0 = time.process_time(), time.perf_counter()
-    res = loop.simulate(inputs=inputs, t_final=float(t_final))
-    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    return {"runs_per_s": n_runs / wall, "runs_per_cpu_s": n_runs / cpu, "compile_s": compile_s,
-            "n_runs": n_runs, "t_final": float(t_final), "steps": int(round(t_final / base.dt)),
-            "n_ok": int(np.sum(res.status == "ok"))}

@@ -5,9 +5,10 @@ state x = (e_p, ė_p + λ e_p) and the yaw rate ω exactly (a measurement, so wi
 true kinematics).  Its *model* f(x, ω), g_u(x) uses the nominal parameters.  The applied torque
 is τ = u_r + u_d (+ probing, if enabled), u_r from the critic (19), u_d = −Z⁻¹ d̂ (21).
 
-Simulation state ``z = (xp (5), W (10), eta (2), J (1))``; J accumulates
-∫ xᵀQx + u_rᵀRu_r dt.  The time loop is a CasADi RK4 step folded with ``mapaccum`` over the
-horizon (:meth:`WMRClosedLoop.simulate`); an adaptive CVODES mode
+Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` (:mod:`wmr_symbolic.robot.plant`,
+whose measurement and plant rates the loop is built from); J accumulates ∫ xᵀQx + u_rᵀRu_r dt.
+The time loop is a CasADi RK4 step (:func:`wmr_symbolic.engines.integrate.rk4_step`) folded
+with ``mapaccum`` over the horizon (:meth:`WMRClosedLoop.simulate`); an adaptive CVODES mode
 (:meth:`WMRClosedLoop.simulate_cvodes`) is used to show that the fixed-step result is converged.
 """
 
@@ -23,12 +24,27 @@ import numpy as np
 
 from wmr_symbolic.core.checks import as_array
 from wmr_symbolic.engines.evaluate import NumpyFunction
-from wmr_symbolic.robot.control import control_interface, controller_parts
+from wmr_symbolic.engines.integrate import rk4_step
+from wmr_symbolic.robot.control import (
+    check_policy,
+    control_interface,
+    controller_parts,
+    policy_control,
+)
 from wmr_symbolic.robot.model import build_model
+from wmr_symbolic.robot.plant import (
+    ETA,
+    NZ,
+    WEIGHTS,
+    XP,
+    join_state,
+    measurement,
+    monitor,
+    plant_rates,
+)
 from wmr_symbolic.robot.results import SimulationResult
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
-NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
 #: Compiler flags of the step.  The step is generated as an MX graph of four calls to the SX
 #: right-hand side, so its C holds the right-hand side once: on ``line_disturbed`` the
 #: ``learned`` preset (10,282 instructions in the right-hand side, 37,327 in the flattened
@@ -36,7 +52,6 @@ NZ = 18  # 5 plant + 10 weights + 2 observer + 1 cost
 #: for the flattened step at -O0 (at -O1 it took 14 s to compile); the ``paper`` preset
 #: compiles in 0.20 s instead of 0.46 s and runs in 0.07 s.  Same results bit for bit.
 COMPILE_FLAGS = ("-O1",)
-MONITOR = ("tau", "u_r", "x", "d_hat", "det_kappa", "omega")
 
 
 @dataclass(frozen=True)
@@ -55,12 +70,8 @@ def _rk4_step(rhs: ca.Function, sym) -> ca.Function:
     flattened into one SX graph (``sym = casadi.SX``) or as four calls to ``rhs`` (``casadi.MX``);
     ``monitor`` is taken at the start of the step."""
     z, t, dt = sym.sym("z", NZ), sym.sym("t"), sym.sym("dt")
-    k1, mon0 = rhs(z, t)
-    k2, _ = rhs(z + dt / 2 * k1, t + dt / 2)
-    k3, _ = rhs(z + dt / 2 * k2, t + dt / 2)
-    k4, _ = rhs(z + dt * k3, t + dt)
-    return ca.Function("closed_loop_step", [z, t, dt], [z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4),
-                                                         mon0],
+    z_next, (mon0,) = rk4_step(rhs, z, dt, t=t)
+    return ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0],
                        ["z", "t", "dt"], ["z_next", "monitor"])
 
 
@@ -75,32 +86,29 @@ class WMRClosedLoop:
         or NMPC law); the critic is then frozen.
     jit : bool
         Compile the RK4 step to native code with the system C compiler ``cc``
-        (:func:`wmr_symbolic.engines.nmpc.compile_function`: CasADi's C code generation of
+        (:func:`wmr_symbolic.engines.build.compile_function`: CasADi's C code generation of
         the step as four calls to the right-hand side, :data:`COMPILE_FLAGS`; then ~10-20x
         faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A missing
         compiler is an error, not a silent fallback.
-    build_cache : wmr_symbolic.core.cache.ResultCache, optional
-        Keep the compiled step in the cache folder and load it from there when the same step
-        is compiled again; without it the library is compiled in a temporary folder.  Nothing
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        Keep the compiled step in the build cache's folder (a result cache: its build cache)
+        and load it from there when the same step is compiled again; without it the library is
+        compiled in a temporary folder (once per process).  Nothing
         is written to the working directory either way.
     """
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None,
                  build_cache=None):
-        from wmr_symbolic.core.cache import check_cache
-        self.build_cache = check_cache(build_cache, "build_cache")
+        from wmr_symbolic.core.cache import as_build_cache
+        as_build_cache(build_cache, "build_cache")
+        self.build_cache = build_cache
         if not isinstance(config, ScenarioConfig):
             from wmr_symbolic.core.errors import WMRTypeError
             raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
         self.config = config
         self.jit = bool(jit)
-        if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
-                                   or policy.size_out(0) != (2, 1)):
-            from wmr_symbolic.core.errors import WMRTypeError
-            raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
-                               f"found {policy!r}")
-        self.policy = policy
-        self.model = build_model()
+        self.policy = check_policy(policy)
+        self.model = build_model(cache=build_cache)
         self.adp, self.observer = controller_parts(config)
         #: measurement and compensation, shared with every other closed loop of the toolkit
         self.interface = control_interface(config, self.observer)
@@ -123,7 +131,7 @@ class WMRClosedLoop:
         if self.policy is None:
             u_r = self.adp.policy(x, W, omega)
         else:
-            u_r = self.policy(x, omega) if self.policy.n_in() == 2 else self.policy(x)
+            u_r = policy_control(self.policy, x, omega)
         tau = u_r + u_d + self.adp.probe(t)
         learning = cfg.controller.learning and self.policy is None
         W_dot = self.adp.weight_rate(x, W, omega) if learning else ca.SX.zeros(10)
@@ -149,15 +157,14 @@ class WMRClosedLoop:
         sr = ca.SX.sym("slip_rate", 3)
         sa = ca.SX.sym("slip_acc", 3)
         td = ca.SX.sym("tau_d", 2)
-        xp, W, eta = z[0:5], z[5:15], z[15:17]
-        meas = ca.vertcat(xp[0:3], m.pose_rate(xp, sr, p_true), xp[3:5])
+        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+        meas = measurement(xp, sr, p_true)
         tau, W_dot, eta_dot, u_r, d_hat, x = self.controller(meas, ref, W, eta, t)
-        xp_dot = m.plant_rhs(xp, tau, td, sr, sa, p_true)
-        Q, R = ca.DM(cfg.controller.Q), ca.DM(cfg.controller.R)
-        J_dot = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
-        z_dot = ca.vertcat(xp_dot, W_dot, eta_dot, J_dot)
-        det_k = m.det_kappa(x, p_nom)
-        mon = ca.vertcat(tau, u_r, x, d_hat, det_k, meas[5])
+        xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
+                                    Q=cfg.controller.Q, R=cfg.controller.R)
+        z_dot = join_state(xp_dot, W_dot, eta_dot, J_dot)
+        mon = monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat, det_kappa=m.det_kappa(x, p_nom),
+                      omega=meas[5])
         return ca.Function("closed_loop_rhs_signals", [z, t, ref, sr, sa, td], [z_dot, mon],
                            ["z", "t", "ref", "slip_rate", "slip_acc", "tau_d"],
                            ["z_dot", "monitor"])
@@ -178,9 +185,9 @@ class WMRClosedLoop:
             # the RK4 step as an MX graph of four calls to the SX right-hand side: its C holds
             # the right-hand side once, so gcc -O1 compiles it in a fraction of the time of the
             # flattened step (bit for bit the same results)
-            from wmr_symbolic.engines.nmpc import compile_function
+            from wmr_symbolic.engines.build import compile_function
             step = compile_function(_rk4_step(rhs, ca.MX), name="wmr_closed_loop_step",
-                                    flags=COMPILE_FLAGS, cache=self.build_cache)
+                                    flags=COMPILE_FLAGS, build_cache=self.build_cache)
         else:
             step = _rk4_step(rhs, ca.SX)
         return StepFunctions(rhs=rhs, step=step, signals=signals)
@@ -235,7 +242,8 @@ class WMRClosedLoop:
         """Run the fixed-step closed loop; returns a :class:`~wmr_symbolic.robot.results.SimulationResult`.
 
         The horizon is evaluated in chunks of at most 5000 steps (one compiled ``mapaccum`` per
-        chunk length) so that a progress callback can be called; failure checks run on every
+        chunk length) so that ``progress`` (a :class:`~wmr_symbolic.core.progress.Reporter`) gets
+        the steps of each chunk as they are done; failure checks run on every
         sample afterwards.
         """
         Z, MON, wall = self.trajectory(progress=progress)
@@ -275,8 +283,8 @@ class WMRClosedLoop:
             mons.append(mon)
             z = zn[:, -1]
             done += n
-            if progress is not None:
-                progress(done, steps)
+            if progress is not None:   # a core.progress.Reporter: n steps done
+                progress.update(n)
             if not np.all(np.isfinite(z)):
                 break
         wall = time.perf_counter() - t0

@@ -3,7 +3,9 @@
 Every closed loop of the toolkit applies its control through the functions here, so that the
 ADP and LQR loops (:class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop`), the receding-horizon
 NMPC loop and the sampled plant that ``J*``'s prediction model must reproduce
-(:func:`wmr_symbolic.studies.compare.hold_function`) cannot drift apart.
+(:func:`wmr_symbolic.studies.compare.hold_function`) cannot drift apart.  The other half of
+every loop (what the controller measures of the plant, what the plant does with the torque) is
+:mod:`wmr_symbolic.robot.plant`.
 
 What the controller does with a measurement
 -------------------------------------------
@@ -25,13 +27,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.engines.adp import ADPSettings, ControlAffineSystem, OnlineADP
+from wmr_symbolic.core.errors import WMRTypeError
+from wmr_symbolic.engines.adp import OnlineADP
 from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.control_affine import ControlAffineSystem
 from wmr_symbolic.engines.observer import DisturbanceObserver
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
-__all__ = ["controller_parts", "control_interface"]
+__all__ = ["controller_parts", "control_interface", "check_policy", "policy_control"]
 
 
 def controller_parts(cfg: ScenarioConfig):
@@ -52,11 +56,7 @@ def controller_parts(cfg: ScenarioConfig):
     g_u = model.g_u(x, p_nom)
     system = ControlAffineSystem(x=x, f=f, g=g_u, w=omega, w_name="omega")
     c = cfg.controller
-    settings = ADPSettings(Q=c.Q, R=c.R, alpha1=c.alpha1, alpha2=c.alpha2,
-                           probe_amplitude=c.probe_amplitude, probe_frequencies=c.probe_frequencies,
-                           probe_t_end=c.probe_t_end, stabilizing_switch=c.stabilizing_switch,
-                           weight_bound=c.weight_bound, extrapolation=c.extrapolation)
-    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=settings)
+    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=c.adp_settings())
     g_d = np.vstack([np.zeros((2, 2)), np.eye(2)])
     if c.compensate_nominal:
         w_obs = ca.SX.sym("w_obs", 3)
@@ -103,3 +103,25 @@ def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver) -> ca.
     u_d = observer.compensation(x, d_comp, w_obs)
     return ca.Function("control_interface", [meas, ref, eta], [x, omega, u_d, d_hat, w_obs],
                        ["meas", "ref", "eta"], ["x", "omega", "u_d", "d_hat", "w_obs"])
+
+
+def check_policy(policy):
+    """A replacement of the critic's policy (19), checked: None, or a ``casadi.Function``
+    ``(x) -> u_r`` or ``(x, omega) -> u_r`` with ``u_r`` of shape (2, 1) (e.g. an LQR law).
+
+    Raises
+    ------
+    WMRTypeError
+        ``policy`` is something else.
+    """
+    if policy is not None and (not isinstance(policy, ca.Function) or policy.n_in() not in (1, 2)
+                               or policy.size_out(0) != (2, 1)):
+        raise WMRTypeError("policy: expected a casadi.Function (x) or (x, omega) -> u_r (2x1), "
+                           f"found {policy!r}")
+    return policy
+
+
+def policy_control(policy: ca.Function, x, omega):
+    """``u_r`` of a replacement policy (:func:`check_policy`) at the error state ``x`` and yaw
+    rate ``omega`` (a policy of ``x`` alone ignores ``omega``)."""
+    return policy(x, omega) if policy.n_in() == 2 else policy(x)

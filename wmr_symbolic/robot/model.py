@@ -162,40 +162,39 @@ def build_model(*, cache=None) -> WMRModel:
 
     Parameters
     ----------
-    cache : wmr_symbolic.core.cache.ResultCache, optional
-        Load the CasADi functions and expressions from the cache folder instead of deriving
-        them (the sympy derivation takes about 5 s), and store them there after deriving.  The
-        entry is keyed by the source of :mod:`wmr_symbolic.robot.derivation` and of this
-        module and by the sympy and CasADi versions; the loaded functions are the serialised
-        ones, so everything built on them is the same graph.  Only the first call of a process
-        can load: later calls return the model already built.  Without a cache, the folder
-        of ``$WMR_BUILD_CACHE`` is used if that variable is set
-        (:func:`wmr_symbolic.core.cache.build_cache_from_environment`).
+    cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        Load the CasADi functions and expressions from the build cache (of a result cache: its
+        :attr:`~wmr_symbolic.core.cache.ResultCache.build`) instead of deriving them (the sympy
+        derivation takes about 5 s), and store them there after deriving.  The entry is keyed
+        by the source of :mod:`wmr_symbolic.robot.derivation` and of this module and by the
+        sympy and CasADi versions and checked before it is loaded (a corrupt entry is derived
+        again and replaced); the loaded functions are the serialised ones, so everything built
+        on them is the same graph.  Only the first call of a process can load: later calls
+        return the model already built.  Without a cache the model is derived.
 
     Returns
     -------
     WMRModel
     """
+    from wmr_symbolic.core.cache import as_build_cache
+    build = as_build_cache(cache, "cache")
     if _MODEL:
         return _MODEL[0]
-    from wmr_symbolic.core.cache import build_caches
-    caches = build_caches(cache)
-    model = _cached_model(caches[0]) if caches else _derive_model()
+    model = _derive_model() if build.folder is None else _cached_model(build)
     _MODEL.append(model)
     return model
 
 
 def _cached_model(cache) -> WMRModel:
-    """The model of the cache entry, derived and stored first if there is none.  Processes that
-    start together (test workers, Dask workers) take turns: one derives, the others load."""
-    from wmr_symbolic.core.cache import exclusive_lock
+    """The model of the build cache's entry, derived and stored first if there is none.
+    Processes that start together (test workers, Dask workers) take turns: one derives, the
+    others load."""
     inputs = _cache_inputs()
     value = cache.get("model", inputs)
     if value is not None:
         return _model_from_json(value)
-    with exclusive_lock(cache.folder / "model" / ".derive.lock", what="the model",
-                        folder=cache.folder):
-        value = cache.get("model", inputs)  # derived by another process meanwhile
+    with cache.lock("model", "derive", what="the model"):
+        value = cache.get("model", inputs, warn=False)  # derived by another process meanwhile
         if value is not None:
             return _model_from_json(value)
         model = _derive_model()

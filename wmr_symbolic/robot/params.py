@@ -12,7 +12,8 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
+from wmr_symbolic.core.checks import check_keys
+from wmr_symbolic.core.errors import ParameterError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
 
 
@@ -92,21 +93,13 @@ class WMRParams:
 
     def replace(self, **changes) -> "WMRParams":
         """A copy with some fields changed (validated again)."""
-        unknown = sorted(set(changes) - set(PARAM_NAMES))
-        if unknown:
-            raise ConfigError(f"parameters: unknown key(s) {', '.join(unknown)}; expected some of "
-                              f"{', '.join(PARAM_NAMES)}")
+        check_keys(changes, PARAM_NAMES, "parameters")
         return replace(self, **changes)
 
     @classmethod
     def from_mapping(cls, data, *, source: str = "parameters") -> "WMRParams":
         """Build from a mapping of field names to numbers; unknown keys are rejected by name."""
-        if not isinstance(data, dict):
-            raise ConfigError(f"{source}: expected a table of parameters, found {type(data).__name__}")
-        unknown = sorted(set(data) - set(PARAM_NAMES))
-        if unknown:
-            raise ConfigError(f"{source}: unknown parameter key(s) {', '.join(map(repr, unknown))}; "
-                              f"expected some of {', '.join(PARAM_NAMES)}")
+        check_keys(data, PARAM_NAMES, source, what="parameter key")
         return cls(**data)
 
     @classmethod

@@ -11,6 +11,7 @@ import numpy as np
 from wmr_symbolic.core.artifacts import read_result_files, result_files
 from wmr_symbolic.core.errors import NumericalFailure
 from wmr_symbolic.engines.evaluate import NumpyFunction
+from wmr_symbolic.robot.plant import ETA, J_INDEX, MONITOR_BLOCKS, WEIGHTS, XP
 
 CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
@@ -149,14 +150,16 @@ class SimulationResult:
 
         ref, sr, sa, td = mapped(loop.fns.signals)(t)
         p_true = cfg.plant_params.vector()
-        xp = Z[:5]
+        xp = Z[XP]
         d = mapped(loop.model.d, shared=(5,))(xp, ref, sr, sa, td, p_true)[0]
         if cfg.controller.compensate_nominal:
             # the observer estimates only what the model does not know: d − d_nominal
             d = d - mapped(loop.model.d_nominal, shared=(2,))(xp, ref, cfg.params.vector())[0]
         pose_rate = mapped(loop.model.pose_rate, shared=(2,))(xp, sr, p_true)[0]
-        res = dict(t=t, xp=xp.T, W=Z[5:15].T, eta=Z[15:17].T, J=Z[17], x=M[4:8].T, tau=M[0:2].T,
-                   u_r=M[2:4].T, d_hat=M[8:10].T, d=d.T, ref=ref.T, pose_rate=pose_rate.T)
+        mb = MONITOR_BLOCKS
+        res = dict(t=t, xp=xp.T, W=Z[WEIGHTS].T, eta=Z[ETA].T, J=Z[J_INDEX], x=M[mb["x"]].T,
+                   tau=M[mb["tau"]].T, u_r=M[mb["u_r"]].T, d_hat=M[mb["d_hat"]].T, d=d.T,
+                   ref=ref.T, pose_rate=pose_rate.T)
         status = "ok" if failure is None else failure.cause
         metrics = compute_metrics(res, status=status, failure=failure, wall_time=wall_time,
                                   method=method, dt=cfg.dt)
@@ -183,9 +186,13 @@ class SimulationResult:
 
     # ------------------------------------------------------------------ plots
     def plot_trajectory(self, ax=None):
-        """xy trajectory of the tracked point and of M against the reference (Figures 3/5)."""
-        import matplotlib.pyplot as plt
-        ax = ax or plt.subplots(figsize=(5.5, 5))[1]
+        """xy trajectory of the tracked point and of M against the reference (Figures 3/5).
+
+        Draws into ``ax``, or into a new :class:`matplotlib.figure.Figure` (``ax.figure``; not
+        registered with pyplot: save it, or show it as the last expression of a notebook cell).
+        """
+        from wmr_symbolic.core.artifacts import new_figure
+        ax = ax or new_figure(figsize=(5.5, 5)).subplots()
         L = self.config["params"]["L"]
         th = self.xp[:, 2]
         px, py = self.xp[:, 0] + L * np.cos(th), self.xp[:, 1] + L * np.sin(th)
@@ -207,8 +214,9 @@ class SimulationResult:
         return ax
 
     def _axes(self, n, title):
-        import matplotlib.pyplot as plt
-        fig, axs = plt.subplots(n, 1, figsize=(7, 1.8 * n + 0.6), sharex=True, squeeze=False)
+        from wmr_symbolic.core.artifacts import new_figure
+        fig = new_figure(figsize=(7, 1.8 * n + 0.6))
+        axs = fig.subplots(n, 1, sharex=True, squeeze=False)
         axs = axs[:, 0]
         axs[0].set_title(title)
         axs[-1].set_xlabel("t [s]")
@@ -351,8 +359,9 @@ def check_failures(*, t, Z, MON, config):
     c = config.controller
     finite = np.all(np.isfinite(Z), axis=0)
     mon_finite = np.r_[np.all(np.isfinite(MON), axis=0), True]
-    e_p1 = np.r_[MON[4, :], np.nan]
-    tau = np.r_[np.abs(MON[0:2, :]).max(axis=0), 0.0] if MON.size else np.zeros(K)
+    e_p1 = np.r_[MON[MONITOR_BLOCKS["x"].start, :], np.nan]
+    tau = (np.r_[np.abs(MON[MONITOR_BLOCKS["tau"], :]).max(axis=0), 0.0] if MON.size
+           else np.zeros(K))
     events = []
     bad = np.flatnonzero(~(finite & mon_finite))
     if bad.size:
@@ -370,7 +379,7 @@ def check_failures(*, t, Z, MON, config):
         return K, None
     k, cause, why = min(events, key=lambda e: e[0])
     k_valid = max(int(k), 1)
-    state = Z[:5, max(k_valid - 1, 0)]
+    state = Z[XP, max(k_valid - 1, 0)]
     where = "plant" if cause == "non_finite_state" else "controller"
     return k_valid, NumericalFailure(cause, why, time=float(t[k]), where=where,
                                      state=state if np.all(np.isfinite(state)) else None)

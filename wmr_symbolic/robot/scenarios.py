@@ -33,10 +33,11 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.checks import as_array, check_real
+from wmr_symbolic.core.checks import as_array, check_keys, check_real
 from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
-from wmr_symbolic.engines.adp import ExtrapolationSettings
+from wmr_symbolic.engines.adp_settings import ADPSettings
+from wmr_symbolic.engines.extrapolation import ExtrapolationSettings
 from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 
@@ -168,21 +169,45 @@ class DisturbanceSpec:
         return any(self.tau_d) or any(self.slip_long) or self.slip_lat != 0
 
     def expression(self, t):
-        """(slip_rate (3), slip_acc (3), tau_d (2)) as CasADi expressions of ``t``."""
-        dt_on = t - self.onset
-        s = ca.if_else(dt_on > 0, 1 - ca.exp(-dt_on ** 2), 0)
-        wd, ws = self.tau_d_frequency, self.slip_frequency
-        tau_d = s * ca.vertcat(self.tau_d[0] * ca.sin(wd * t), self.tau_d[1] * ca.cos(wd * t))
-        slip_rate = s * ca.vertcat(self.slip_long[0] * ca.sin(ws * t),
-                                   self.slip_long[1] * ca.sin(ws * t + 1),
-                                   self.slip_lat * ca.sin(0.5 * ws * t))
-        slip_acc = ca.jacobian(slip_rate, t)
-        return slip_rate, slip_acc, tau_d
+        """(slip_rate (3), slip_acc (3), tau_d (2)) as CasADi expressions of ``t``
+        (:func:`disturbance_signals` of these settings)."""
+        return disturbance_signals(t, **{f.name: getattr(self, f.name) for f in fields(self)})
+
+
+def disturbance_signals(t, *, tau_d, tau_d_frequency, slip_long, slip_lat, slip_frequency,
+                        onset):
+    """The signals of :class:`DisturbanceSpec` for settings given as numbers or CasADi symbols.
+
+    One expression for the closed loops whose disturbance settings are constants
+    (:meth:`DisturbanceSpec.expression`) and for the batched loop, where they are run inputs
+    (:class:`~wmr_symbolic.robot.batch.BatchedClosedLoop`).
+
+    Parameters
+    ----------
+    t : casadi.SX
+        Time [s] (a symbol: the slip acceleration is the derivative with respect to it).
+    tau_d, slip_long : pair of floats, or casadi.SX of shape (2, 1)
+        Amplitudes (A_R, A_L) [N m] and (B_R, B_L) [m/s].
+    tau_d_frequency, slip_lat, slip_frequency, onset : float or casadi.SX
+        ω_d [rad/s], C [m/s], ω_s [rad/s] and the onset [s].
+
+    Returns
+    -------
+    (slip_rate (3), slip_acc (3), tau_d (2)) : casadi.SX
+    """
+    dt_on = t - onset
+    s = ca.if_else(dt_on > 0, 1 - ca.exp(-dt_on ** 2), 0)
+    wd, ws = tau_d_frequency, slip_frequency
+    tau_d = s * ca.vertcat(tau_d[0] * ca.sin(wd * t), tau_d[1] * ca.cos(wd * t))
+    slip_rate = s * ca.vertcat(slip_long[0] * ca.sin(ws * t), slip_long[1] * ca.sin(ws * t + 1),
+                               slip_lat * ca.sin(0.5 * ws * t))
+    slip_acc = ca.jacobian(slip_rate, t)
+    return slip_rate, slip_acc, tau_d
 
 
 def extrapolation_from_mapping(table, *, where: str) -> ExtrapolationSettings:
     """``ExtrapolationSettings`` from a TOML table; unknown keys are rejected by name."""
-    _check_keys(table, {f.name for f in fields(ExtrapolationSettings)}, where)
+    check_keys(table, {f.name for f in fields(ExtrapolationSettings)}, where)
     try:
         return ExtrapolationSettings(**table)
     except (ParameterError, WMRTypeError) as exc:
@@ -297,6 +322,16 @@ class ControllerSettings:
     def R(self) -> np.ndarray:
         return np.diag(self.R_diag)
 
+    def adp_settings(self) -> ADPSettings:
+        """The settings of the critic engine (:class:`~wmr_symbolic.engines.adp.ADPSettings`).
+
+        Every field of ``ADPSettings`` that these settings have by name (``Q`` and ``R`` from
+        the diagonals); the others (e.g. ``divergence_bound``) keep their defaults.
+        """
+        mine = {f.name for f in fields(self)} | {"Q", "R"}
+        return ADPSettings(**{f.name: getattr(self, f.name) for f in fields(ADPSettings)
+                              if f.name in mine})
+
 
 #: Default initial critic weights (quadratic basis of x, see wmr_symbolic.engines.basis): V0 = xᵀP0x with
 #: P0 = diag(1, 1, 1, 1), i.e. W0 = 1 on the squares, 0 on the cross terms.  A deliberately
@@ -338,9 +373,7 @@ class ScenarioConfig:
         object.__setattr__(self, "W0", _tuple(self.W0, "initial.weights", 10))
         object.__setattr__(self, "d_hat0", _tuple(self.d_hat0, "initial.d_hat", 2))
         scale = dict(self.plant_scale)
-        unknown = sorted(set(scale) - set(PARAM_NAMES))
-        if unknown:
-            raise ConfigError(f"plant_scale: unknown parameter key(s) {', '.join(map(repr, unknown))}")
+        check_keys(scale, PARAM_NAMES, "plant_scale", what="parameter key")
         for k, v in scale.items():
             check_real(v, f"plant_scale.{k}", positive=True)
         object.__setattr__(self, "plant_scale", tuple(sorted((k, float(v)) for k, v in scale.items())))
@@ -443,18 +476,9 @@ _INITIAL_KEYS = {"pose": "pose0", "wheel_speeds": "wheel_speeds0", "weights": "W
                  "d_hat": "d_hat0"}
 
 
-def _check_keys(table, allowed, where):
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: expected a table, found {type(table).__name__}")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; expected some "
-                          f"of {', '.join(sorted(allowed))}")
-
-
 def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConfig:
     """Build a scenario from a parsed TOML mapping (see the module docstring)."""
-    _check_keys(data, _TOP_KEYS, source)
+    check_keys(data, _TOP_KEYS, source)
     base_name = data.get("base", "line_nominal")
     if base_name not in BUILTIN:
         raise ConfigError(f"{source}: base: expected one of {', '.join(BUILTIN)}, found {base_name!r}")
@@ -469,7 +493,7 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
            "disturbance": DisturbanceSpec}
     for key, cls in sub.items():
         if key in data:
-            _check_keys(data[key], {f.name for f in fields(cls)}, f"{source}: [{key}]")
+            check_keys(data[key], {f.name for f in fields(cls)}, f"{source}: [{key}]")
             table = dict(data[key])
             if key == "controller" and isinstance(table.get("extrapolation"), dict):
                 table["extrapolation"] = extrapolation_from_mapping(
@@ -479,13 +503,13 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
             except TypeError as exc:
                 raise ConfigError(f"{source}: [{key}]: {exc}") from None
     if "initial" in data:
-        _check_keys(data["initial"], _INITIAL_KEYS, f"{source}: [initial]")
+        check_keys(data["initial"], _INITIAL_KEYS, f"{source}: [initial]")
         for k, v in data["initial"].items():
             changes[_INITIAL_KEYS[k]] = v
     if "params" in data:
         changes["params"] = WMRParams.from_mapping(data["params"], source=f"{source}: [params]")
     if "plant_scale" in data:
-        _check_keys(data["plant_scale"], set(PARAM_NAMES), f"{source}: [plant_scale]")
+        check_keys(data["plant_scale"], set(PARAM_NAMES), f"{source}: [plant_scale]")
         changes["plant_scale"] = tuple(data["plant_scale"].items())
     if "name" not in changes:
         changes["name"] = cfg.name if not (set(data) - {"base", "preset"}) else f"{cfg.name}_custom"

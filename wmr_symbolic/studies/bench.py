@@ -71,8 +71,6 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
     from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS
     from wmr_symbolic.robot.scenarios import BUILTIN
     from wmr_symbolic.studies.benchmark_problem import (
-        CompareSettings,
-        OptimalCostSolver,
         benchmark_model,
         lqr_design,
         lqr_guess,
@@ -80,10 +78,13 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
         singularity_bound,
     )
     from wmr_symbolic.studies.compare import rhc_controller
+    from wmr_symbolic.studies.compare_settings import CompareSettings
+    from wmr_symbolic.studies.optimal_cost import OptimalCostSolver
     if scenario not in BUILTIN:
         raise ConfigError(f"scenario: expected one of {', '.join(BUILTIN)}, found {scenario!r}")
     cfg = BUILTIN[scenario]
-    st = CompareSettings()
+    full = CompareSettings()
+    st = full.problem
     bm = benchmark_model(cfg, eps=st.eps)
     design = lqr_design(cfg)
     s0 = np.array(bm.state_from_plant(np.r_[cfg.pose0, cfg.wheel_speeds0], 0.0)).ravel()
@@ -99,13 +100,14 @@ def bench_compare(*, scenario: str = "line_nominal", steps: int = 100) -> dict:
            "J_star_iterations": oc.iterations, "J_star": oc.cost,
            "J_star_vm_build_time_s": vm.build_time, "J_star_vm_solve_time_s": oc_vm.solve_time,
            "J_star_vm": oc_vm.cost,
-           "rhc_horizon_s": st.rhc_horizon, "rhc_sample_s": st.interval, "rhc_steps": steps}
-    N = int(round(st.rhc_horizon / st.interval))
+           "rhc_horizon_s": full.rhc.horizon, "rhc_sample_s": st.interval, "rhc_steps": steps}
+    N = int(round(full.rhc.horizon / st.interval))
     rollout = lqr_rollout_function(bm, design, N=N, h=st.interval, substeps=st.substeps)
-    modes = [(f"exact_{solver}", replace(st, rhc_mode="exact", solver=solver), True)
+    modes = [(f"exact_{solver}",
+              replace(full, rhc=replace(full.rhc, mode="exact", solver=solver)), True)
              for solver in AVAILABLE_SOLVERS]
-    modes += [("rti_compiled", replace(st, rhc_mode="rti"), True),
-              ("rti_vm", replace(st, rhc_mode="rti"), False)]
+    rti = replace(full, rhc=replace(full.rhc, mode="rti"))
+    modes += [("rti_compiled", rti, True), ("rti_vm", rti, False)]
     for label, mst, compiled in modes:
         key = f"rhc_{label}"
         try:
@@ -144,11 +146,9 @@ def ctrl_interval(ctrl):
 def run_all(*, quiet: bool = False) -> dict:
     import sys
 
-    from wmr_symbolic.robot.baseline import bench_baseline
     from wmr_symbolic.robot.scenarios import BUILTIN
-    from wmr_symbolic.studies.c_folder import bench_codegen, bench_codegen_options
-    from wmr_symbolic.studies.roa import bench_roa
-    from wmr_symbolic.studies.robustness import bench_sweep
+    from wmr_symbolic.studies.bench_loops import bench_baseline, bench_roa, bench_sweep
+    from wmr_symbolic.studies.bench_c import bench_codegen, bench_codegen_options
 
     def say(msg):
         if not quiet:

@@ -2,10 +2,12 @@
 
 :func:`build_functions` assembles the CasADi functions that are exported to C (nominal
 parameters and controller settings of a scenario baked in as numbers, CasADi's virtual machine,
-``jit=False``), :func:`codegen_inputs` records what they are built from, and
-:func:`verify_functions` compares the compiled code with the in-memory functions.  Writing them
-as ``wmr.c`` / ``wmr.h`` / ``wmr.json`` with the C API description and the pure-C example,
-building that example and timing the code is :mod:`wmr_symbolic.studies.c_folder`.
+``jit=False``) and :func:`verify_functions` compares the compiled code with the in-memory
+functions.  Writing them as ``wmr.c`` / ``wmr.h`` / ``wmr.json`` with the C API description and
+the pure-C example (and recording what they are built from) is
+:mod:`wmr_symbolic.studies.c_folder`, the guarded entry point's settings, Python reference and C
+test driver :mod:`wmr_symbolic.studies.c_guard`, timing the code
+:mod:`wmr_symbolic.studies.bench_c`.
 
 Exported functions (C name: inputs -> outputs, shapes in brackets)
 -----------------------------------------------------------------
@@ -35,7 +37,7 @@ Exported functions (C name: inputs -> outputs, shapes in brackets)
     ``±tau_bound``, the controller state
     advanced by one explicit Euler step of length ``dt`` with the observer fed the *applied*
     (saturated) torque, the unsaturated torque and det κ.  The guarded C entry point
-    ``wmr_controller_guarded`` (``wmr_guard.c``, :mod:`wmr_symbolic.studies.c_folder`) wraps it.
+    ``wmr_controller_guarded`` (``wmr_guard.c``, :mod:`wmr_symbolic.studies.c_guard`) wraps it.
 
 Controller variants
 -------------------
@@ -49,11 +51,11 @@ parameters and controller settings baked in.  The primary configuration is the `
 Fewer operations
 ----------------
 The controller functions (:data:`REWRITTEN`, the hot path of an embedded controller) are
-rewritten with :func:`wmr_symbolic.engines.codegen.fewer_operations` before generation (596 ->
-372 instructions for ``wmr_controller_step`` of ``line_nominal``, 86 -> about 52 ns per call in
-C); their values equal the simulator's controller to rounding (a few 1e-13 relative on the
-sampling ranges below, the size of the rounding error of the simulator's graph itself against a
-40-digit evaluation; see ``tests/test_wmr_codegen.py``).  The other functions are the
+rewritten with :func:`wmr_symbolic.engines.sxrewrite.fewer_operations` before generation (596 ->
+372 instructions for ``wmr_controller_step`` of ``line_nominal``); their values equal the
+simulator's controller to rounding (a few 1e-13 relative on the sampling ranges below, the size
+of the rounding error of the simulator's graph itself against a 40-digit evaluation; see
+``tests/test_wmr_codegen.py``).  The other functions are the
 simulator's functions as they are (bitwise equal in memory).
 
 Signals of the closed-loop step
@@ -73,25 +75,19 @@ rounding (holding the signals over a step would be a first-order hold error of o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.checks import as_array, check_real
-from wmr_symbolic.core.errors import (
-    NumericalFailure,
-    ShapeError,
-    WMRInputError,
-    WMRTypeError,
-)
-from wmr_symbolic.engines import codegen, cverify
+from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
+from wmr_symbolic.engines import codegen, cverify, sxrewrite
+from wmr_symbolic.robot import plant
+from wmr_symbolic.robot.params import WMRParams
 
 __all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "NZ", "N_MONITOR",
            "INPUT_RANGES", "FUNCTION_OPTIONS", "VARIANT_PREFIXES", "VARIANT_FUNCTIONS",
-           "REWRITTEN", "GUARD_STATUS", "GuardSettings", "guard_settings", "function_names",
-           "variant_loops", "default_variants", "controller_update_function", "guarded_reference",
-           "build_functions", "rewritten", "codegen_inputs", "verify_functions"]
+           "REWRITTEN", "export_config", "export_loop", "function_names", "variant_configs",
+           "variant_loops", "default_variants", "controller_update_function", "build_functions",
+           "rewritten", "verify_functions"]
 
 #: Base name of the generated files (``wmr.c``, ``wmr.h``, ``wmr.json``).
 BASENAME = "wmr"
@@ -108,36 +104,18 @@ VARIANT_PREFIXES = {"paper": "wmr_", "learned": "wmr_learned_"}
 #: What a further variant exports (after its prefix), in file order.
 VARIANT_FUNCTIONS = ("controller_step", "controller_update")
 #: Functions (after the prefix) rewritten with
-#: :func:`wmr_symbolic.engines.codegen.fewer_operations`.
+#: :func:`wmr_symbolic.engines.sxrewrite.fewer_operations`.
 REWRITTEN = ("controller_step", "controller_update")
-#: Status codes of the guarded entry point ``<prefix>controller_guarded`` (C macro, value,
-#: meaning).  Codes >= 2 reject the sample: the torque is the safe torque 0 and the controller
-#: state (W, eta) is left unchanged.
-GUARD_STATUS = (
-    ("WMR_GUARD_OK", 0, "torque applied as computed; W, eta advanced by dt"),
-    ("WMR_GUARD_SATURATED", 1, "torque clipped to +-torque_bound (an entry exceeded it); W, eta "
-                               "advanced by dt with the observer fed the clipped torque"),
-    ("WMR_GUARD_NONFINITE_INPUT", 2, "NaN or +-Inf in meas, ref, W, eta, t or dt; tau = 0, state "
-                                     "unchanged"),
-    ("WMR_GUARD_SINGULAR_KAPPA", 3, "abs(det kappa) < det_kappa_margin (e_p1 + L near 0); "
-                                    "tau = 0, state unchanged"),
-    ("WMR_GUARD_NONFINITE_OUTPUT", 4, "the computed torque or next state is not finite; tau = 0, "
-                                      "state unchanged"),
-    ("WMR_GUARD_BAD_ARGUMENT", 5, "a null pointer or dt < 0; tau = 0 (if tau is not null), state "
-                                  "unchanged"),
-    ("WMR_GUARD_EVAL_FAILED", 6, "the generated function returned an error (does not happen for "
-                                 "the stateless code generated here); tau = 0, state unchanged"),
-)
 #: Columns of the signal inputs of ``wmr_closed_loop_step``: signals at t, t + dt/2, t + dt.
 SIGNAL_STAGES = 3
 #: Size of the closed-loop state z = (xp 5, W 10, eta 2, J 1).
-NZ = 18
+NZ = plant.NZ
 #: Size of the monitor output (tau 2, u_r 2, x 4, d_hat 2, det_kappa 1, omega 1).
-N_MONITOR = 12
+N_MONITOR = plant.N_MONITOR
 #: Default scenario of ``wmr codegen`` and of the example.
 DEFAULT_SCENARIO = "line_nominal"
 
-_P_NOM = np.array([30.0, 1.0, 15.625, 0.1, 0.0025, 0.3, 0.75, 0.15, 1.0, 0.3])
+_P_NOM = WMRParams().vector()   # Table 1
 
 #: Per-entry sampling ranges ``(low, high)`` of the verification inputs (one pair per row of the
 #: input, or one pair for all rows); a variant's functions use the ranges of the ``wmr_`` function
@@ -188,7 +166,8 @@ FUNCTION_OPTIONS = {"cse": True}
 # functions
 # ----------------------------------------------------------------------------------------------
 
-def _config(config):
+def export_config(config):
+    """The scenario of the export: ``config`` (type checked), default ``line_nominal``."""
     from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
     if config is None:
         return BUILTIN[DEFAULT_SCENARIO]
@@ -205,14 +184,14 @@ def default_variants(config=None) -> dict:
     ``paper`` applied to ``config`` (default ``line_nominal``): ``{"learned": cfg_learned}``.
     """
     from wmr_symbolic.robot.scenarios import PRESETS, with_preset
-    cfg = with_preset(_config(config), "paper")
+    cfg = with_preset(export_config(config), "paper")
     return {name: with_preset(cfg, name) for name in PRESETS if name != "paper"}
 
 
 def export_loop(config):
     """The closed loop whose controller is exported: ``config`` (default ``line_nominal``), no JIT."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    return WMRClosedLoop(_config(config), jit=False)
+    return WMRClosedLoop(export_config(config), jit=False)
 
 
 def closed_loop_step_function(loop) -> ca.Function:
@@ -245,11 +224,8 @@ def closed_loop_step_function(loop) -> ca.Function:
     def sig(j):
         return REF[:, j], SR[:, j], SA[:, j], TD[:, j]
 
-    k1, mon0 = rhs(z, t, *sig(0))
-    k2, _ = rhs(z + dt / 2 * k1, t + dt / 2, *sig(1))
-    k3, _ = rhs(z + dt / 2 * k2, t + dt / 2, *sig(1))
-    k4, _ = rhs(z + dt * k3, t + dt, *sig(2))
-    z_next = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    from wmr_symbolic.engines.integrate import rk4_step
+    z_next, (mon0,) = rk4_step(rhs, z, dt, t=t, stage_args=(sig(0), sig(1), sig(2)))
     return ca.Function("wmr_closed_loop_step", [z, t, dt, REF, SR, SA, TD], [z_next, mon0],
                        ["z", "t", "dt", "ref", "slip_rate", "slip_acc", "tau_d"],
                        ["z_next", "monitor"], dict(FUNCTION_OPTIONS))
@@ -258,48 +234,6 @@ def closed_loop_step_function(loop) -> ca.Function:
 def _rename(name, f):
     ins = f.sx_in()
     return ca.Function(name, ins, f.call(ins), f.name_in(), f.name_out(), dict(FUNCTION_OPTIONS))
-
-
-@dataclass(frozen=True, kw_only=True)
-class GuardSettings:
-    """The constants of a guarded entry point, generated into ``wmr_guard.h``.
-
-    Parameters
-    ----------
-    tau_bound : float
-        Saturation bound of each wheel torque [N m] (``controller.torque_bound``).
-    kappa_margin : float
-        Margin on ``|e_p1 + L|`` [m] (``controller.kappa_margin``).
-    det_kappa_margin : float
-        Margin on ``|det κ|`` [m²/rad²; κ maps wheel speeds to error rates] below which a
-        sample is rejected: ``r² · kappa_margin / (2 b)`` with the nominal ``r``, ``b``, since
-        ``det κ = −r² (e_p1 + L) / (2 b)``.
-    """
-
-    tau_bound: float
-    kappa_margin: float
-    det_kappa_margin: float
-
-    def __post_init__(self):
-        for name in ("tau_bound", "kappa_margin", "det_kappa_margin"):
-            object.__setattr__(self, name, check_real(getattr(self, name), name, positive=True))
-
-
-def guard_settings(config) -> GuardSettings:
-    """:class:`GuardSettings` of a scenario: its torque bound and κ margin, nothing else.
-
-    Parameters
-    ----------
-    config : wmr_symbolic.robot.scenarios.ScenarioConfig
-
-    Returns
-    -------
-    GuardSettings
-    """
-    cfg = _config(config)
-    c, p = cfg.controller, cfg.params
-    return GuardSettings(tau_bound=c.torque_bound, kappa_margin=c.kappa_margin,
-                         det_kappa_margin=p.r ** 2 * c.kappa_margin / (2.0 * p.b))
 
 
 def function_names(variants=()) -> tuple:
@@ -419,7 +353,7 @@ def _variant_loop(name, value):
                        f"{type(value).__name__}")
 
 
-def _variant_configs(variants) -> dict:
+def variant_configs(variants) -> dict:
     """``{name: ScenarioConfig}`` of the variants (names and types checked, nothing built)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     from wmr_symbolic.robot.scenarios import ScenarioConfig
@@ -447,7 +381,7 @@ def variant_loops(variants) -> dict:
     ----------
     variants : mapping of str to ScenarioConfig or WMRClosedLoop, or None
     """
-    _variant_configs(variants)                  # all names and types before building any
+    variant_configs(variants)                   # all names and types before building any
     return {name: _variant_loop(name, value) for name, value in (variants or {}).items()}
 
 
@@ -461,20 +395,20 @@ def _controller_functions(loop, prefix: str, rewrite: bool, cache) -> dict:
 
 
 def rewritten(f: ca.Function, *, cache=None) -> ca.Function:
-    """:func:`wmr_symbolic.engines.codegen.fewer_operations` of ``f``, kept in a cache.
+    """:func:`wmr_symbolic.engines.sxrewrite.fewer_operations` of ``f``, kept in a cache.
 
-    The rewrite is a deterministic function of ``f``'s graph that takes seconds in Python (the
-    learned controller's update: ~12 s), so with a ``cache`` and/or ``$WMR_BUILD_CACHE``
-    (:func:`wmr_symbolic.core.cache.build_cache_from_environment`) its result is stored in
-    them as the serialised Function, keyed by the SHA-256 of ``f``'s serialisation, the source of
-    :mod:`wmr_symbolic.engines.codegen` and the CasADi version.  A stored result generates the
+    The rewrite is a deterministic function of ``f``'s graph that takes seconds in Python, so
+    with a ``cache`` its result is stored in that build cache (of a result cache: its
+    :attr:`~wmr_symbolic.core.cache.ResultCache.build`) as the serialised Function, keyed by the
+    SHA-256 of ``f``'s serialisation, the source of :mod:`wmr_symbolic.engines.sxrewrite` and
+    the CasADi version.  A stored result generates the
     same C as a computed one (the staleness test of ``generated/`` runs on either).
 
     Parameters
     ----------
     f : casadi.Function
         An SX function.
-    cache : wmr_symbolic.core.cache.ResultCache, optional
+    cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
 
     Returns
     -------
@@ -482,22 +416,16 @@ def rewritten(f: ca.Function, *, cache=None) -> ca.Function:
     """
     import hashlib
 
-    from wmr_symbolic.core.cache import build_caches, source_hash
-    caches = build_caches(cache)
-    if not caches:
-        return codegen.fewer_operations(f)
+    from wmr_symbolic.core.cache import as_build_cache, source_hash
+    build = as_build_cache(cache, "cache")
+    if build.folder is None:
+        return sxrewrite.fewer_operations(f)
     inputs = {"function_sha256": hashlib.sha256(f.serialize().encode()).hexdigest(),
-              "source": source_hash(codegen), "casadi": ca.__version__}
-    missed = []
-    for c in caches:  # the given cache first, then the build cache; fill the ones that missed
-        stored = c.get("rewritten", inputs)
-        if stored is not None:
-            break
-        missed.append(c)
-    else:
-        stored = codegen.fewer_operations(f).serialize()
-    for c in missed:
-        c.put("rewritten", inputs, stored)
+              "source": source_hash(sxrewrite), "casadi": ca.__version__}
+    stored = build.get("rewritten", inputs)
+    if stored is None:
+        stored = sxrewrite.fewer_operations(f).serialize()
+        build.put("rewritten", inputs, stored)
     return ca.Function.deserialize(stored)
 
 
@@ -511,14 +439,14 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
         Scenario whose nominal parameters and controller settings are baked in (default
         ``line_nominal``).  Ignored if ``loop`` is given.
     loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
-        An existing closed loop built with ``jit=False`` (saves the ~10 s build).
+        An existing closed loop built with ``jit=False`` (saves building one).
     variants : dict of str to ScenarioConfig or WMRClosedLoop, optional
         Further controller configurations, e.g. ``{"learned": cfg}``; names from
         :data:`VARIANT_PREFIXES`.  Each adds ``<prefix>controller_step`` and
         ``<prefix>controller_update``.
     rewrite : bool
         Rewrite the :data:`REWRITTEN` functions with
-        :func:`wmr_symbolic.engines.codegen.fewer_operations` (default; ``False`` exports the
+        :func:`wmr_symbolic.engines.sxrewrite.fewer_operations` (default; ``False`` exports the
         simulator's graph as it is, for comparison).
     cache : wmr_symbolic.core.cache.ResultCache, optional
         Keep and reuse the rewritten graphs there (:func:`rewritten`).
@@ -556,128 +484,6 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
     for name, vloop in loops.items():
         out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite, cache))
     return {k: out[k] for k in function_names(loops)}
-
-
-def codegen_inputs(config, *, variants=None, rewrite: bool = True) -> dict:
-    """What the generated code is built from (recorded in the manifest and hashed).
-
-    Parameters
-    ----------
-    config : wmr_symbolic.robot.scenarios.ScenarioConfig
-    variants : dict of str to ScenarioConfig or WMRClosedLoop, optional
-        As in :func:`build_functions`.
-    rewrite : bool
-        As in :func:`build_functions`.
-
-    Returns
-    -------
-    dict
-        ``scenario`` (name), ``nominal_params``, ``plant_params`` (dicts of numbers),
-        ``controller`` (settings), ``signal_stages``, and the initial state / step of the
-        scenario used by the example (``pose0``, ``wheel_speeds0``, ``W0``, ``d_hat0``, ``dt``,
-        ``t_final``, ``reference``), ``guard`` (:class:`GuardSettings` as a dict),
-        ``rewritten`` (functions rewritten with ``fewer_operations``) and, with variants,
-        ``variants`` (per variant: ``prefix``, ``scenario``, ``nominal_params``, ``controller``,
-        ``guard``).
-    """
-    cfg = _config(config)
-    d = cfg.to_dict()
-    configs = _variant_configs(variants)
-    prefixes = [PREFIX] + [VARIANT_PREFIXES[n] for n in configs]
-    out = {"scenario": cfg.name, "nominal_params": cfg.params.as_dict(),
-           "plant_params": cfg.plant_params.as_dict(), "controller": d["controller"],
-           "reference": d["reference"], "disturbance": d["disturbance"],
-           "pose0": list(cfg.pose0), "wheel_speeds0": list(cfg.wheel_speeds0),
-           "W0": list(cfg.W0), "d_hat0": list(cfg.d_hat0), "dt": cfg.dt,
-           "t_final": cfg.t_final, "signal_stages": ["t", "t + dt/2", "t + dt"],
-           "jit": False, "function_options": dict(FUNCTION_OPTIONS),
-           "guard": vars(guard_settings(cfg)).copy(),
-           "rewritten": [p + f for p in prefixes for f in REWRITTEN] if rewrite else []}
-    if configs:
-        out["variants"] = {
-            name: {"prefix": VARIANT_PREFIXES[name], "scenario": vc.name,
-                   "nominal_params": vc.params.as_dict(), "controller": vc.to_dict()["controller"],
-                   "guard": vars(guard_settings(vc)).copy()}
-            for name, vc in configs.items()}
-    return out
-
-
-def guarded_reference(update, *, inputs, dt, settings) -> dict:
-    """Python reference of the guarded C entry point ``<prefix>controller_guarded``.
-
-    The same checks in the same order as the C code (``wmr_guard.c``), with the in-memory
-    ``<prefix>controller_update`` function for the numbers:
-
-    1. a non-finite entry in any input or in ``dt`` -> ``WMR_GUARD_NONFINITE_INPUT``;
-    2. ``dt < 0`` -> ``WMR_GUARD_BAD_ARGUMENT``;
-    3. evaluate ``update``; ``det_kappa`` not finite -> ``WMR_GUARD_NONFINITE_OUTPUT``;
-       ``|det_kappa| < settings.det_kappa_margin`` -> ``WMR_GUARD_SINGULAR_KAPPA``; the torque
-       or a next state not finite -> ``WMR_GUARD_NONFINITE_OUTPUT``;
-    4. ``|tau_raw_i| > settings.tau_bound`` for some ``i`` -> ``WMR_GUARD_SATURATED``, else
-       ``WMR_GUARD_OK``.
-
-    (The C code first returns ``WMR_GUARD_BAD_ARGUMENT`` for a null pointer, which has no
-    counterpart here.)  A rejected sample (status >= 2) gives ``tau = 0`` and the states
-    unchanged.
-
-    Parameters
-    ----------
-    update : casadi.Function
-        ``<prefix>controller_update`` of :func:`build_functions`.
-    inputs : mapping of str to array_like
-        The controller inputs by name (``meas``, ``ref``, ``W``, ``eta``, ``t``); non-finite
-        entries are allowed (that is what the guard is for).
-    dt : float
-        Step length [s].
-    settings : GuardSettings
-
-    Returns
-    -------
-    dict
-        ``status`` (int), ``name`` (its macro), ``tau`` (2,) [N m] and ``states`` (``{name:
-        array}``, the values after the sample).
-    """
-    if not isinstance(settings, GuardSettings):
-        raise WMRTypeError(f"settings: expected GuardSettings, found {type(settings).__name__}")
-    names = list(update.name_in())[:-2]
-    missing = sorted(set(names) - set(inputs))
-    if missing:
-        raise WMRInputError(f"inputs: expected values for {names}, found none for {missing}")
-    args = []
-    for i, n in enumerate(names):
-        a = as_array(inputs[n], f"inputs[{n!r}]", finite=False).reshape(-1)
-        if a.size != update.nnz_in(i):
-            raise ShapeError(f"inputs[{n!r}]: expected {update.nnz_in(i)} entries, found "
-                             f"{a.size}")
-        args.append(a)
-    dt = float(dt)
-    states = [n[:-5] for n in update.name_out() if n.endswith("_next")]
-    before = {n: args[names.index(n)].copy() for n in states}
-    code = {c[0]: c[1] for c in GUARD_STATUS}
-
-    def result(status, tau=None, after=None):
-        name = next(c[0] for c in GUARD_STATUS if c[1] == status)
-        return {"status": status, "name": name,
-                "tau": np.zeros(2) if tau is None else tau, "states": after or before}
-
-    finite = all(np.all(np.isfinite(a)) for a in args) and np.isfinite(dt)
-    if not finite:
-        return result(code["WMR_GUARD_NONFINITE_INPUT"])
-    if dt < 0:
-        return result(code["WMR_GUARD_BAD_ARGUMENT"])
-    out = dict(zip(update.name_out(), update.call(args + [dt, settings.tau_bound])))
-    out = {k: np.array(v, dtype=float).ravel() for k, v in out.items()}
-    det = float(out["det_kappa"][0])
-    values = [out["tau"], out["tau_raw"]] + [out[n + "_next"] for n in states]
-    if not np.isfinite(det):
-        return result(code["WMR_GUARD_NONFINITE_OUTPUT"])
-    if abs(det) < settings.det_kappa_margin:
-        return result(code["WMR_GUARD_SINGULAR_KAPPA"])
-    if not all(np.all(np.isfinite(v)) for v in values):
-        return result(code["WMR_GUARD_NONFINITE_OUTPUT"])
-    saturated = bool(np.any(np.abs(out["tau_raw"]) > settings.tau_bound))
-    return result(code["WMR_GUARD_SATURATED" if saturated else "WMR_GUARD_OK"], out["tau"],
-                  {n: out[n + "_next"] for n in states})
 
 
 # ----------------------------------------------------------------------------------------------

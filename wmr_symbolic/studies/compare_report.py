@@ -2,7 +2,7 @@
 
 Nothing here solves anything: :func:`write_compare` turns the
 :class:`~wmr_symbolic.studies.compare_result.CompareResult` of
-:func:`wmr_symbolic.studies.compare.run_compare` into ``compare.md``, ``compare.json`` (the
+:func:`wmr_symbolic.studies.compare_run.run_compare` into ``compare.md``, ``compare.json`` (the
 deterministic part), ``timing.json`` (the wall-clock timings, see :func:`split_timing`) and the
 per-scenario plots; :func:`benchmark_problem_markdown` describes the benchmark problem of
 :mod:`wmr_symbolic.studies.benchmark_problem` for ``derivations/benchmark_problem.md``.
@@ -134,31 +134,34 @@ def _study_markdown(st: dict) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 # plots
 # ---------------------------------------------------------------------------------------------
-def _pyplot():
-    """``matplotlib.pyplot`` on the non-interactive Agg backend."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+def _figure(figsize) -> "matplotlib.figure.Figure":
+    """A figure of its own (no pyplot, no global backend: saving a PNG uses Agg)."""
+    from matplotlib.figure import Figure
+    return Figure(figsize=figsize)
 
 
-def _plot_costs(plt, path, *, name: str, own: dict) -> None:
+def _save(fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def _plot_costs(path, *, name: str, own: dict) -> None:
     """Bar plot of cost / J* of each controller from the scenario's own initial state."""
-    fig, ax = plt.subplots(figsize=(6, 3))
+    fig = _figure((6, 3))
+    ax = fig.subplots()
     keys = list(_PLOT_KEYS)
     vals = [own["ratios"][k] if own["ratios"][k] is not None else 0.0 for k in keys]
     ax.bar(keys, vals)
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_ylabel("cost / J*")
     ax.set_title(f"{name}: own x0")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
-def _plot_value_slices(plt, path, *, slices: dict) -> None:
+def _plot_value_slices(path, *, slices: dict) -> None:
     """J*, the ADP critic and x'Px along each slice ``x[i] = a`` (one panel per slice)."""
-    fig, axs = plt.subplots(1, len(slices), figsize=(9, 3))
+    fig = _figure((9, 3))
+    axs = fig.subplots(1, len(slices))
     for axx, (idx, d) in zip(np.atleast_1d(axs), slices.items()):
         ok = np.isfinite(d["J_star"])   # a failed J* solve is a gap, not a point
         axx.plot(d["a"][ok], d["J_star"][ok], "o-", label="J* (NMPC)")
@@ -167,14 +170,13 @@ def _plot_value_slices(plt, path, *, slices: dict) -> None:
         axx.plot(d["a"], d["LQR"], ":", label="x'Px (LQR)")
         axx.set_xlabel(f"x[{idx}] (other x = 0, theta = heading, t = 0)")
         axx.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
-def _plot_horizon_study(plt, path, *, study: dict) -> None:
+def _plot_horizon_study(path, *, study: dict) -> None:
     """J_NMPC / J* against the horizon, one line per sample time."""
-    fig, ax = plt.subplots(figsize=(6, 3))
+    fig = _figure((6, 3))
+    ax = fig.subplots()
     for h in sorted({r["sample_s"] for r in study["rows"]}):
         rows = [r for r in study["rows"] if r["sample_s"] == h and r["ratio"] is not None]
         ax.plot([r["horizon_s"] for r in rows], [r["ratio"] for r in rows], "o-",
@@ -184,35 +186,29 @@ def _plot_horizon_study(plt, path, *, study: dict) -> None:
     ax.set_xlabel("horizon H [s]")
     ax.set_ylabel("J_NMPC / J*")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
-def _plot_hjb_residual(plt, path, *, hjb: dict) -> None:
+def _plot_hjb_residual(path, *, hjb: dict) -> None:
     """Histograms of the relative HJB residuals (clipped to [-5, 5]) per weight set."""
-    fig, ax = plt.subplots(figsize=(6, 3))
+    fig = _figure((6, 3))
+    ax = fig.subplots()
     for lab, r in hjb.items():
         ax.hist(np.clip(r, -5, 5), bins=40, alpha=0.6, label=lab)
     ax.set_xlabel("HJB residual / (x'Qx + u'Ru), clipped to [-5, 5]")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path)
 
 
 # ---------------------------------------------------------------------------------------------
 # the files
 # ---------------------------------------------------------------------------------------------
-def _render_one(fn, path, kwargs) -> None:
-    fn(_pyplot(), path, **kwargs)
-
-
 def _render(jobs, workers: int) -> None:
     """Draw the figures ``jobs = [(plot function, path, kwargs)]``, in forked processes if
     ``workers > 1`` (each figure is independent; the files are the same either way)."""
     from wmr_symbolic.core.parallel import in_forked_processes
-    in_forked_processes([(_render_one, job, {}, str(job[1])) for job in jobs], workers=workers)
+    in_forked_processes([(fn, (path,), kwargs, str(path)) for fn, path, kwargs in jobs],
+                        workers=workers)
 
 
 def write_compare(*, out_dir, result: CompareResult, command: str, workers: int = 1) -> list[str]:
@@ -223,11 +219,11 @@ def write_compare(*, out_dir, result: CompareResult, command: str, workers: int 
     out_dir : str or os.PathLike
         Output folder (replaced only if everything was written).
     result : CompareResult
-        From :func:`wmr_symbolic.studies.compare.run_compare` (or :meth:`CompareResult.load`).
+        From :func:`wmr_symbolic.studies.compare_run.run_compare` (or :meth:`CompareResult.load`).
     command : str
         Command line for the header.
     workers : int
-        Processes that draw the figures (16 for the six scenarios, ~0.3 s each; forked, POSIX).
+        Processes that draw the figures (forked, POSIX).
 
     Returns
     -------

@@ -1,6 +1,6 @@
 """The result of ``wmr compare``: :class:`CompareResult`, with save/load (JSON + NPZ, no pickle).
 
-:func:`wmr_symbolic.studies.compare.run_compare` returns it and
+:func:`wmr_symbolic.studies.compare_run.run_compare` returns it and
 :func:`wmr_symbolic.studies.compare_report.write_compare` writes it; :meth:`CompareResult.save`
 and :meth:`CompareResult.load` keep it between the two (as
 :class:`wmr_symbolic.robot.results.SimulationResult` does for one closed loop).
@@ -82,7 +82,7 @@ def _from_layout(node, data, where: str):
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class CompareResult:
-    """What :func:`~wmr_symbolic.studies.compare.run_compare` computed: report and plot arrays.
+    """What :func:`~wmr_symbolic.studies.compare_run.run_compare` computed: report and plot arrays.
 
     Both are copied at construction (the report to JSON values: tuples become lists; the order
     of the keys is kept, it is the order of the Markdown sections).
@@ -90,9 +90,9 @@ class CompareResult:
     Attributes
     ----------
     report : dict
-        ``{"settings": {field: value} of CompareSettings, "scenarios": {name: report},
+        ``{"settings": CompareSettings.to_json(), "scenarios": {name: report},
         "keys": COMPARE_KEYS}``; each scenario report is described by
-        :data:`wmr_symbolic.studies.compare.COMPARE_KEYS`.
+        :data:`wmr_symbolic.studies.compare_scenario.COMPARE_KEYS`.
         Wall-clock timings are its ``*time*_s`` keys
         (:func:`wmr_symbolic.studies.compare_report.split_timing`).
     arrays : dict

@@ -1,4 +1,4 @@
-"""Where does the controller work?  Region-of-attraction maps and a Monte Carlo study (issue 12).
+"""Where does the controller work?  Region-of-attraction maps and a Monte Carlo study.
 
 :func:`write_roa_reports` (what ``wmr roa`` does) runs two sweeps of
 :func:`~wmr_symbolic.studies.robustness.run_closed_loop_batch` with the resumable Dask engine
@@ -36,18 +36,19 @@ from pathlib import Path
 from wmr_symbolic.core.artifacts import probe_writable
 from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
+from wmr_symbolic.core.process import logger_level
 from wmr_symbolic.engines.sweep import run_sweep, shared_scheduler
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.robustness import (
     CONTROLLERS,
     OUTPUT_KEYS,
     SWEEP_KEYS,
-    run_closed_loop_batch,
-    worker_build_env,
+    check_scheduler,
+    sweep_run_function,
 )
 
 __all__ = ["ROASettings", "MC_INPUTS", "roa_spec", "montecarlo_spec", "heading_grid",
-           "lateral_grid", "write_roa_reports", "rerun_report", "bench_roa"]
+           "lateral_grid", "write_roa_reports", "rerun_report"]
 
 #: Monte Carlo inputs: sweep key -> (low, high, meaning of the range).
 MC_INPUTS: dict = {
@@ -194,7 +195,7 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
         Command named in the headers.
     build_cache : wmr_symbolic.core.cache.ResultCache, optional
         The LocalCluster's workers keep their compiled loops and load the derived model there
-        (:func:`~wmr_symbolic.studies.robustness.worker_build_env`); the tables do not depend
+        (:func:`~wmr_symbolic.studies.robustness.sweep_run_function`); the tables do not depend
         on it.
 
     Returns
@@ -209,23 +210,21 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     settings = settings or ROASettings()
     if not isinstance(settings, ROASettings):
         raise WMRTypeError(f"settings: expected ROASettings, found {type(settings).__name__}")
-    if not isinstance(scheduler, str) or not scheduler:
-        raise ConfigError(f"--scheduler: expected 'local', 'serial' or an address, found "
-                          f"{scheduler!r}")
-    if workers is not None and (workers < 1 or scheduler != "local"):
-        raise ConfigError(f"--workers: expected an integer >= 1 with --scheduler local, found "
-                          f"{workers} with --scheduler {scheduler!r}")
+    check_scheduler(scheduler, workers)
     specs = (roa_spec(settings), montecarlo_spec(settings))
     probe_writable(out_dir)
     out = Path(out_dir)
-    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
     if not quiet:
         sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(settings.controllers)} "
                          f"controllers) + {specs[1].n_runs} Monte Carlo runs\n")
     results = []
-    with shared_scheduler(scheduler, workers, worker_env=worker_build_env(build_cache)) as sched:
+    # a running scheduler is reached before anything is written (run_sweep); the nanny's
+    # "worker still alive after 4 s, killing" at cluster shutdown is benign
+    run_fn = sweep_run_function(build_cache)
+    with logger_level("distributed.nanny", logging.ERROR), shared_scheduler(
+            scheduler, workers) as sched:
         for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
-            results.append(run_sweep(spec, run_closed_loop_batch, out_dir=out / sub,
+            results.append(run_sweep(spec, run_fn, out_dir=out / sub,
                                      scheduler=sched, progress=not quiet,
                                      output_descriptions=OUTPUT_KEYS, command=command,
                                      vectorized=True))
@@ -282,26 +281,3 @@ def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "w
         return out / "rerun" / run_id
     raise ConfigError(f"--rerun: expected the id of a run in {str(out)!r}, found {run_id!r} "
                       f"({'; '.join(errors)})")
-
-
-def bench_roa(*, workers: int = 2, settings: ROASettings | None = None) -> dict:
-    """Wall time of the whole ``wmr roa`` study (the ``wmr all`` step) into a temporary folder.
-
-    Includes starting a LocalCluster of ``workers`` workers, the model build and the compiles
-    on every worker, both sweeps and the reports (target: <= 60 s on 2 cores).
-
-    Returns
-    -------
-    dict
-        ``wall_s``, ``workers``, ``n_map_runs``, ``n_montecarlo_runs``, ``runs_per_s``.
-    """
-    import tempfile
-    import time
-    settings = settings or ROASettings()
-    with tempfile.TemporaryDirectory(prefix="wmr-bench-roa-") as tmp:
-        t0 = time.perf_counter()
-        roa, mc = write_roa_reports(out_dir=tmp, settings=settings, workers=workers, quiet=True)
-        wall = time.perf_counter() - t0
-    n = roa.counts["n_runs"] + mc.counts["n_runs"]
-    return {"wall_s": wall, "workers": workers, "n_map_runs": roa.counts["n_runs"],
-            "n_montecarlo_runs": mc.counts["n_runs"], "runs_per_s": n / wall}

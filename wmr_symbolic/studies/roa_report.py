@@ -17,7 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-from wmr_symbolic.core.artifacts import commented_header, inputs_hash, staged_output
+from wmr_symbolic.core.artifacts import (
+    commented_header,
+    inputs_hash,
+    new_figure,
+    save_png,
+    staged_output,
+)
 from wmr_symbolic.engines.sweep_report import (
     binned_success,
     rank_sensitivity,
@@ -33,10 +39,6 @@ STATUS_ORDER = ("ok", "not_converged", "singular_kappa", "torque_bound", "non_fi
 _COLORS = ("#2ca02c", "#f2c84b", "#d62728", "#9467bd", "#222222", "#aaaaaa")
 _MC_METRICS = ("convergence_time", "cost_ratio_lqr", "final_error", "rms_error_after_convergence",
                "peak_torque", "observer_error_rms")
-
-
-def _png(fig, path):
-    fig.savefig(path, dpi=100, metadata={"Software": None})
 
 
 def roa_grid(res, controller: str):
@@ -107,9 +109,6 @@ def write_roa_report(res, out_dir, *, settings, command: str = "wmr roa") -> lis
     -------
     list of pathlib.Path
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
     from matplotlib.patches import Patch
 
@@ -147,7 +146,8 @@ def write_roa_report(res, out_dir, *, settings, command: str = "wmr roa") -> lis
     extent = [hs[0] - dh / 2, hs[-1] + dh / 2, ls[0] - dl / 2, ls[-1] + dl / 2]
     n = len(maps)
     with staged_output(out_dir) as stage:
-        fig, axs = plt.subplots(1, n, figsize=(4.8 * n, 4.4), squeeze=False, sharey=True)
+        fig = new_figure(figsize=(4.8 * n, 4.4))
+        axs = fig.subplots(1, n, squeeze=False, sharey=True)
         for ax, (c, (codes, _, _)) in zip(axs[0], maps.items()):
             ax.imshow(codes.T, origin="lower", extent=extent, cmap=cmap, vmin=-0.5,
                       vmax=len(STATUS_ORDER) - 0.5, aspect="auto", interpolation="nearest")
@@ -166,8 +166,7 @@ def write_roa_report(res, out_dir, *, settings, command: str = "wmr roa") -> lis
         handles = [Patch(color=col, label=st) for st, col in zip(STATUS_ORDER, _COLORS)]
         fig.legend(handles=handles, loc="lower center", ncol=len(STATUS_ORDER), fontsize=8)
         fig.tight_layout(rect=(0, 0.07, 1, 1))
-        _png(fig, stage.path("roa_maps.png"))
-        plt.close(fig)
+        save_png(fig, stage.path("roa_maps.png"), dpi=100)
         stage.write_text("roa.md", "\n".join(lines) + "\n")
     return [Path(out_dir) / "roa.md", Path(out_dir) / "roa_maps.png"]
 
@@ -199,10 +198,6 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
     -------
     list of pathlib.Path
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     s = settings
     rows = list(res.rows)
     n = len(rows)
@@ -268,7 +263,8 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
     lines += [row_line(r) for r in worst_ok[:5]]
     lines += ["", "![sensitivities](montecarlo_sensitivity.png)", ""]
     with staged_output(out_dir) as stage:
-        fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 2.5, 0.5 * len(inputs) + 1.8))
+        fig = new_figure(figsize=(1.1 * len(cols) + 2.5, 0.5 * len(inputs) + 1.8))
+        ax = fig.subplots()
         im = ax.imshow(np.nan_to_num(R, nan=0.0), cmap="coolwarm", vmin=-1, vmax=1,
                        aspect="auto")
         for i in range(R.shape[0]):
@@ -280,7 +276,6 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
         ax.set_title("Spearman rank correlation: metric vs input", fontsize=10)
         fig.colorbar(im, ax=ax, shrink=0.8)
         fig.tight_layout()
-        _png(fig, stage.path("montecarlo_sensitivity.png"))
-        plt.close(fig)
+        save_png(fig, stage.path("montecarlo_sensitivity.png"), dpi=100)
         stage.write_text("montecarlo.md", "\n".join(lines) + "\n")
     return [Path(out_dir) / "montecarlo.md", Path(out_dir) / "montecarlo_sensitivity.png"]

@@ -1,4 +1,4 @@
-"""Robustness and tuning sweeps of the WMR closed loop on Dask (issues 6 and 12).
+"""Robustness and tuning sweeps of the WMR closed loop on Dask.
 
 :func:`run_closed_loop_batch` is the vectorized run function that
 :func:`wmr_symbolic.engines.sweep.run_sweep` calls once per batch of runs (serially or on Dask
@@ -68,12 +68,12 @@ Compile once
     ``dt``, Q, R, λ and L of the controller, controller kind; see
     :mod:`wmr_symbolic.robot.batch`).  ``q_scale``, ``r_scale``, ``lam`` and ``scenario``
     values with another reference are compile-time: each distinct value costs one compile
-    (about 1-2 s) per worker.  ``jit = false`` uses CasADi's virtual machine (no C compiler
-    needed on the workers, about 10x slower per run).
+    per worker.  ``jit = false`` uses CasADi's virtual machine (no C compiler needed on the
+    workers, slower per run).
 
 Caches
-    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`, ~5 s
-    once), the batched loops (:func:`batched_loop`, keyed by compile key, controller and JIT
+    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`,
+    built once), the batched loops (:func:`batched_loop`, keyed by compile key, controller and JIT
     flag), the per-configuration loops used to rerun one run with its full trajectory
     (:func:`closed_loop`, :func:`rerun`) and the LQR reference (:func:`lqr_reference`).  Runs
     share no other state, and a run's row does not depend on the other runs of its batch.
@@ -83,9 +83,7 @@ from __future__ import annotations
 
 import logging
 import math
-import shutil
 import sys
-import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from numbers import Integral, Real
@@ -95,17 +93,19 @@ from typing import Callable
 import numpy as np
 
 from wmr_symbolic.core.artifacts import probe_writable
-from wmr_symbolic.core.checks import check_real
-from wmr_symbolic.core.errors import ConfigError, WMRTypeError
-from wmr_symbolic.engines.sweep import benchmark_scaling, run_sweep
+from wmr_symbolic.core.checks import check_keys, check_real
+from wmr_symbolic.core.errors import ConfigError, WMRInputError, WMRTypeError
+from wmr_symbolic.core.process import logger_level
+from wmr_symbolic.engines.sweep import run_sweep
 from wmr_symbolic.engines.sweep_report import write_report
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.robustness_report import write_failure_regions
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
-           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun", "bench_sweep",
-           "default_spec_path", "load_spec", "write_sweep_reports", "worker_build_env"]
+           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun",
+           "default_spec_path", "load_spec", "check_scheduler", "write_sweep_reports",
+           "sweep_run_function"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
@@ -248,10 +248,7 @@ def scenario_config(inputs: dict):
     from wmr_symbolic.robot.scenarios import BUILTIN
     if not isinstance(inputs, dict):
         raise WMRTypeError(f"inputs: expected a dict of sweep keys, found {type(inputs).__name__}")
-    unknown = sorted(set(inputs) - set(SWEEP_KEYS))
-    if unknown:
-        raise ConfigError(f"sweep inputs: unknown key(s) {', '.join(map(repr, unknown))}; expected "
-                          f"some of {', '.join(SWEEP_KEYS)}")
+    check_keys(inputs, SWEEP_KEYS, "sweep inputs")
     name = inputs.get("scenario", DEFAULT_SCENARIO)
     if name not in BUILTIN:
         raise ConfigError(f"sweep key scenario: expected one of {', '.join(BUILTIN)}, "
@@ -375,7 +372,7 @@ def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
 
 
 @lru_cache(maxsize=8)
-def batched_loop(key, controller: str = "paper", jit: bool = True):
+def batched_loop(key, controller: str = "paper", jit: bool = True, build_cache=None):
     """The :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` of a compile key (cached).
 
     Parameters
@@ -387,13 +384,17 @@ def batched_loop(key, controller: str = "paper", jit: bool = True):
         Name in :data:`CONTROLLERS` (its fixed policy, if any, is compile-time).
     jit : bool
         JIT-compile the fold.
+    build_cache : wmr_symbolic.core.cache.BuildCache, optional
+        Where the compiled fold is kept (hashable: a build cache is equal to one of the same
+        folder).
 
     Returns
     -------
     BatchedClosedLoop
     """
     from wmr_symbolic.robot.batch import BatchedClosedLoop
-    return BatchedClosedLoop(key, policy=CONTROLLERS[controller].policy(key), jit=jit)
+    return BatchedClosedLoop(key, policy=CONTROLLERS[controller].policy(key), jit=jit,
+                             build_cache=build_cache)
 
 
 @lru_cache(maxsize=32)
@@ -441,7 +442,7 @@ def _finite_or_none(v):
     return v
 
 
-def run_closed_loop_batch(inputs_list: list) -> list:
+def run_closed_loop_batch(inputs_list: list, *, build_cache=None) -> list:
     """Simulate a batch of sweep runs; the (vectorized) run function of ``wmr sweep``.
 
     Top-level and picklable, so Dask workers import it.  Runs are grouped by compile key,
@@ -452,6 +453,8 @@ def run_closed_loop_batch(inputs_list: list) -> list:
     ----------
     inputs_list : list of dict
         Sweep keys of :data:`SWEEP_KEYS` per run (all optional).
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        Where the compiled loops are kept (bound by :func:`sweep_run_function`).
 
     Returns
     -------
@@ -466,7 +469,9 @@ def run_closed_loop_batch(inputs_list: list) -> list:
         Bad inputs of any run (the sweep engine then retries run by run, so only the bad runs
         become rows with status ``error``).
     """
+    from wmr_symbolic.core.cache import as_build_cache
     from wmr_symbolic.robot.batch import compile_key
+    build_cache = as_build_cache(build_cache, "build_cache")
     if not isinstance(inputs_list, (list, tuple)):
         raise WMRTypeError(f"inputs_list: expected a list of dicts, found "
                            f"{type(inputs_list).__name__}")
@@ -480,7 +485,7 @@ def run_closed_loop_batch(inputs_list: list) -> list:
     rows: list = [None] * len(setups)
     for (key, ctrl, jit, t_final), idx in groups.items():
         cfgs = [setups[i][0] for i in idx]
-        res = batched_loop(key, ctrl, jit).simulate(configs=cfgs, t_final=t_final)
+        res = batched_loop(key, ctrl, jit, build_cache).simulate(configs=cfgs, t_final=t_final)
         status = res.sweep_status()
         P = lqr_reference(cfgs[0])           # Q, R and the nominal parameters are compile-time
         for j, i in enumerate(idx):
@@ -509,20 +514,18 @@ def run_closed_loop_batch(inputs_list: list) -> list:
 
 
 def run_closed_loop(inputs: dict) -> dict:
-    """Simulate one sweep run: :func:`run_closed_loop_batch` of ``[inputs]``.
-
-    Parameters
-    ----------
-    inputs : dict
-        Sweep keys of :data:`SWEEP_KEYS` (all optional).
+    """Simulate one sweep run (``inputs`` as for :func:`scenario_config`).
 
     Returns
     -------
     dict
-        The row of the run (see :func:`run_closed_loop_batch`).
+        The row of the run: :func:`run_closed_loop_batch` of ``[inputs]``.
+
+    Raises
+    ------
+    ConfigError, ParameterError, WMRTypeError
+        As :func:`scenario_config`.
     """
-    if not isinstance(inputs, dict):
-        raise WMRTypeError(f"inputs: expected a dict of sweep keys, found {type(inputs).__name__}")
     return run_closed_loop_batch([inputs])[0]
 
 
@@ -558,62 +561,6 @@ def rerun(out_dir, run_id: str):
     raise ConfigError(f"run_id: expected the id of a run in {str(out_dir)!r}, found {run_id!r}")
 
 
-# ====================================================================== benchmark
-def _bench_inputs(n_runs: int, t_final: float, jit: bool) -> list[dict]:
-    """Distinct configurations (like a real sweep: no cache hits)."""
-    return [{"scenario": "circle_disturbed", "mass_scale": 0.8 + 0.4 * i / max(n_runs - 1, 1),
-             "t_final": float(t_final), "jit": jit} for i in range(n_runs)]
-
-
-def _closed_loop_per_config(inputs: dict) -> float:
-    """Seconds of the pre-batch path for one run: build a WMRClosedLoop, simulate, metrics."""
-    from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    cfg, jit = scenario_config(inputs)
-    t0 = time.perf_counter()
-    WMRClosedLoop(cfg, jit=jit).simulate()
-    return time.perf_counter() - t0
-
-
-def bench_sweep(*, n_runs: int = 256, t_final: float = 10.0, workers=(1, 2),
-                batch_size: int = 64, before: bool = True) -> dict:
-    """Sweep throughput: batched runs per core, 1 -> 2 worker scaling, and the per-config path.
-
-    * ``per_core``: :func:`~wmr_symbolic.robot.batch.bench_batch` in this process (runs per
-      CPU second = per core, and per wall second; compile time apart).
-    * scaling: :func:`wmr_symbolic.engines.sweep.benchmark_scaling` of
-      :func:`run_closed_loop_batch` with ``n_runs`` distinct configurations
-      (``circle_disturbed``, mass model error 0.8 ... 1.2, ``t_final`` seconds each, JIT) in
-      batches of ``batch_size`` on LocalClusters of ``workers`` workers, after one warm-up run
-      per worker (model build and compile excluded).
-    * ``before`` (optional): seconds per run of the pre-batch path (one ``WMRClosedLoop`` built,
-      compiled and simulated per configuration), JIT and VM, two distinct runs each.
-
-    Returns
-    -------
-    dict
-        ``workers``, ``runs_per_s``, ``speedup``, ``efficiency`` (speedup / worker ratio),
-        ``n_runs``, ``n_failed``, ``n_cores``, ``t_final``, ``batch_size``, ``per_core`` and
-        ``per_run_s`` (``jit``, ``vm``: the per-config path; empty without ``before``).
-    """
-    from wmr_symbolic.robot.batch import bench_batch
-    if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
-        raise ConfigError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
-    t_final = check_real(t_final, "t_final", positive=True)
-    out = benchmark_scaling(run_closed_loop_batch, _bench_inputs(n_runs, t_final, True),
-                            workers=workers, batch_size=batch_size, vectorized=True)
-    out["t_final"] = t_final
-    out["batch_size"] = batch_size
-    out["per_core"] = bench_batch(n_runs=min(n_runs, 128), t_final=t_final)
-    per_run = {}
-    if before:
-        for label, jit in (("jit", True), ("vm", False)):
-            items = [dict(x, mass_scale=x["mass_scale"] + 0.01 * (1 + jit))
-                     for x in _bench_inputs(2, t_final, jit)]
-            per_run[label] = sum(_closed_loop_per_config(x) for x in items) / len(items)
-    out["per_run_s"] = per_run
-    return out
-
-
 # ====================================================================== the sweep study
 def load_spec(path=None) -> SweepSpec:
     """Read a WMR sweep spec and check, before anything runs, that every run builds a scenario.
@@ -641,17 +588,24 @@ def load_spec(path=None) -> SweepSpec:
     for item in spec.runs():
         try:
             scenario_config(item.inputs)
-        except (ValueError, TypeError) as exc:
+        except (WMRInputError, WMRTypeError) as exc:
             raise ConfigError(f"sweep spec {str(path)!r}: run {item.index} "
                               f"({', '.join(f'{k} = {v!r}' for k, v in item.inputs.items())}): "
                               f"{exc}") from None
     return spec
 
 
-def _check_scheduler(scheduler, workers):
-    """Check the ``--scheduler`` / ``--workers`` pair of ``wmr sweep`` (ConfigError otherwise)."""
-    if not scheduler:
-        raise ConfigError("--scheduler: expected 'local', 'serial' or an address, found ''")
+def check_scheduler(scheduler, workers) -> None:
+    """Check the ``--scheduler`` / ``--workers`` pair of ``wmr sweep`` and ``wmr roa``.
+
+    Raises
+    ------
+    ConfigError
+        An empty scheduler, fewer than one worker, or workers without ``--scheduler local``.
+    """
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ConfigError(f"--scheduler: expected 'local', 'serial' or an address, found "
+                          f"{scheduler!r}")
     if workers is not None:
         if workers < 1:
             raise ConfigError(f"--workers: expected an integer >= 1, found {workers}")
@@ -660,13 +614,24 @@ def _check_scheduler(scheduler, workers):
                               f"{scheduler!r}")
 
 
-def worker_build_env(build_cache) -> dict | None:
-    """``{"WMR_BUILD_CACHE": folder}`` of ``build_cache`` for the workers of a LocalCluster, or
-    None without a cache (the workers then inherit this process's environment)."""
-    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, check_cache
-    if check_cache(build_cache, "build_cache") is None:
-        return None
-    return {BUILD_CACHE_ENV: str(build_cache.folder.resolve())}
+def sweep_run_function(build_cache=None):
+    """The run function of the sweeps: :func:`run_closed_loop_batch`, with ``build_cache`` bound
+    when one is given (a ``functools.partial``, named as the function in the tables; the build
+    cache reaches the Dask workers pickled as its folder, so they keep their compiled loops and
+    load the derived model there).
+
+    Raises
+    ------
+    WMRTypeError
+        ``build_cache`` is not a BuildCache, a ResultCache or None.
+    """
+    import functools
+
+    from wmr_symbolic.core.cache import as_build_cache
+    if build_cache is None:
+        return run_closed_loop_batch
+    return functools.partial(run_closed_loop_batch,
+                             build_cache=as_build_cache(build_cache, "build_cache"))
 
 
 def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
@@ -695,9 +660,9 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
         Workers of the LocalCluster (default: number of cores); only with ``"local"``.
     quiet : bool
         No progress output on stderr.
-    build_cache : wmr_symbolic.core.cache.ResultCache, optional
-        The LocalCluster's workers keep their compiled loops and load the derived model there
-        (as their ``WMR_BUILD_CACHE``, :func:`worker_build_env`); the tables do not depend on it.
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        The runs (in this process or the workers) keep their compiled loops and load the
+        derived model there (:func:`sweep_run_function`); the tables do not depend on it.
 
     Returns
     -------
@@ -707,30 +672,22 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     Raises
     ------
     ConfigError
-        Bad spec, bad scheduler / worker pair or an unreachable scheduler (then the output
-        folder is removed again if this call created it and it holds no finished runs).
+        Bad spec, bad scheduler / worker pair or an unreachable scheduler (found before
+        anything is written).
     """
     spec = load_spec(spec_path)
-    _check_scheduler(scheduler, workers)
+    check_scheduler(scheduler, workers)
     probe_writable(out_dir)
     out = Path(out_dir)
-    existed = out.exists()
     if not quiet:
         where = {"local": f"a local Dask cluster ({workers or 'one worker per core'})",
                  "serial": "this process"}.get(scheduler, f"scheduler {scheduler}")
         sys.stderr.write(f"wmr sweep: {spec.n_runs} runs of sweep {spec.name!r} on {where}\n")
     # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
-    logging.getLogger("distributed.nanny").setLevel(logging.ERROR)
-    try:
-        res = run_sweep(spec, run_closed_loop_batch, out_dir=out, scheduler=scheduler,
-                        n_workers=workers, progress=not quiet,
-                        output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True,
-                        worker_env=worker_build_env(build_cache))
-    except ConfigError:
-        # e.g. an unreachable scheduler: remove the folder this call created if it holds no runs
-        if not existed and out.is_dir() and not list((out / "parts").glob("part-*.json")):
-            shutil.rmtree(out, ignore_errors=True)
-        raise
+    with logger_level("distributed.nanny", logging.ERROR):
+        res = run_sweep(spec, sweep_run_function(build_cache), out_dir=out,
+                        scheduler=scheduler, n_workers=workers, progress=not quiet,
+                        output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True)
     metrics = [m for m in REPORT_METRICS if m in res.output_keys]
     files = write_report(res, out, metrics=metrics, worst_key="cost_ratio_lqr",
                          title=f"Sweep {spec.name}: robustness of the ADP + observer closed loop",

@@ -13,7 +13,13 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
-from wmr_symbolic.core.artifacts import commented_header, inputs_hash, staged_output
+from wmr_symbolic.core.artifacts import (
+    commented_header,
+    inputs_hash,
+    new_figure,
+    save_png,
+    staged_output,
+)
 from wmr_symbolic.engines.sweep_report import summarize
 
 __all__ = ["write_failure_regions"]
@@ -57,10 +63,6 @@ def write_failure_regions(res, out_dir) -> list:
     list of pathlib.Path
         The files written (``failure_map.png`` only when a numeric parameter varies).
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = list(res.rows)
     summ = summarize(res, metrics=[])
     spread = []
@@ -130,7 +132,8 @@ def write_failure_regions(res, out_dir) -> list:
     written = ["failure_regions.md"]
     with staged_output(out_dir) as stage:
         if pairs:
-            fig, axs = plt.subplots(1, len(pairs), figsize=(4.6 * len(pairs), 4.2), squeeze=False)
+            fig = new_figure(figsize=(4.6 * len(pairs), 4.2))
+            axs = fig.subplots(1, len(pairs), squeeze=False)
             statuses = ["ok"] + failed_status
             markers = dict(zip(statuses, ["o", "x", "s", "^", "v", "D", "P"] * 2))
             colors = dict(zip(statuses, ["tab:green", "tab:red", "tab:orange", "tab:purple",
@@ -148,8 +151,7 @@ def write_failure_regions(res, out_dir) -> list:
             axs[0][0].legend(fontsize=7, loc="best")
             fig.suptitle("runs by status over the most decisive parameters")
             fig.tight_layout()
-            fig.savefig(stage.path("failure_map.png"), dpi=100, metadata={"Software": None})
-            plt.close(fig)
+            save_png(fig, stage.path("failure_map.png"), dpi=100)
             written.append("failure_map.png")
             lines += ["## Failure map", "", "![failure map](failure_map.png)", ""]
         stage.write_text("failure_regions.md", "\n".join(lines) + "\n")

@@ -13,7 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from wmr_symbolic.core.artifacts import commented_header, inputs_hash, json_text
+from wmr_symbolic.core.artifacts import (
+    commented_header,
+    inputs_hash,
+    json_text,
+    new_figure,
+    save_png,
+)
 from wmr_symbolic.core.artifacts import round_floats as _round
 from wmr_symbolic.core.errors import ConfigError
 from wmr_symbolic.core.tomlio import load_toml
@@ -35,7 +41,7 @@ def deterministic_metrics(result: SimulationResult) -> dict:
     return _round({k: v for k, v in result.metrics.items() if k not in TIMING_KEYS})
 
 
-#: Keys of the ``excitation`` block of ``metrics.json`` (issue 9: why a run learns or not).
+#: Keys of the ``excitation`` block of ``metrics.json`` (why a run learns or not).
 EXCITATION_KEYS = {
     "trajectory_min_eig_final": "lambda_min of int sigma sigma'/(1 + sigma'sigma)^2 dt along the "
                                 "trajectory at t_final (sigma of law (18)); it stops growing "
@@ -53,7 +59,7 @@ EXCITATION_KEYS = {
 
 
 def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10):
-    """Excitation diagnostics of one closed-loop run (issue 9), computed post hoc.
+    """Excitation diagnostics of one closed-loop run, computed post hoc.
 
     Parameters
     ----------
@@ -69,7 +75,7 @@ def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10
     (dict, wmr_symbolic.engines.adp.ExcitationDiagnostics)
         The summary of :data:`EXCITATION_KEYS` and the time series.
     """
-    from wmr_symbolic.engines.adp import excitation_diagnostics
+    from wmr_symbolic.engines.excitation import excitation_diagnostics
     from wmr_symbolic.robot.control import controller_parts
     from wmr_symbolic.studies.benchmark_problem import lqr_design
     adp, _ = controller_parts(cfg)
@@ -97,8 +103,8 @@ def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10
 
 def plot_excitation(dg, *, title: str):
     """λ_min of the information matrices and the weight error over time (one figure)."""
-    import matplotlib.pyplot as plt
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
+    fig = new_figure(figsize=(10, 3.4))
+    axs = fig.subplots(1, 2)
     def positive(y):  # a log axis shows the samples where the eigenvalue is > 0
         keep = np.flatnonzero(y > 0)
         keep = keep[envelope_indices(y[keep])] if keep.size else keep
@@ -133,15 +139,11 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
     dict or None
         The excitation summary (:data:`EXCITATION_KEYS`), None without ``cfg``.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     digest = inputs_hash({"config": result.config, "command": command})
     for name in FIGURES:
         fig = getattr(result, f"plot_{name}")()
         fig = fig.figure if hasattr(fig, "figure") and not hasattr(fig, "savefig") else fig
-        fig.savefig(stage.path(f"{prefix}{name}.png"), dpi=90, metadata={"Software": None})
-        plt.close(fig)
+        save_png(fig, stage.path(f"{prefix}{name}.png"), dpi=90)
     doc = {"_generated_by": command, "_inputs_sha256": digest,
            "_keys": {k: v for k, v in METRIC_KEYS.items() if k not in TIMING_KEYS},
            "name": result.name, "metrics": deterministic_metrics(result)}
@@ -150,8 +152,7 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
         doc["_keys"] = {**doc["_keys"], "excitation": EXCITATION_KEYS}
         doc["excitation"] = _round(summary)
         fig = plot_excitation(dg, title=f"{result.name}: excitation and weight error")
-        fig.savefig(stage.path(f"{prefix}excitation.png"), dpi=90, metadata={"Software": None})
-        plt.close(fig)
+        save_png(fig, stage.path(f"{prefix}excitation.png"), dpi=90)
         if save_result:
             np.savez(stage.path(f"{prefix}excitation.npz"), **dg.arrays())
     doc["config"] = _round(result.config)
@@ -201,7 +202,7 @@ def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
 def small_box_config() -> ScenarioConfig:
     """line_nominal with the learned law over a small box about x = 0 (``SMALL_BOX``).
 
-    Its critic converges to the LQR weights (issue 9: within 5 % by t = 5 s with radius
+    Its critic converges to the LQR weights (within 5 % by t = 5 s with radius
     <= 0.02); ``wmr all`` reports it beside the presets as ``line_nominal_learned_small_box``.
     """
     cfg = with_preset(BUILTIN["line_nominal"], "learned")
@@ -240,7 +241,8 @@ def run_configs(cfgs, *, jit: bool = True, workers: int = 1, progress=None) -> l
     """:func:`run_config` for several scenarios, in forked worker processes if ``workers > 1``.
 
     The results are those of the serial runs, in the order given (every run is independent
-    and deterministic).  ``progress(name)`` is called as each run finishes.
+    and deterministic).  ``progress`` (a :class:`~wmr_symbolic.core.progress.Reporter`) gets
+    ``update(1, name)`` as each run finishes.
     """
     cfgs = list(cfgs)
     return _in_parallel([(run_config, (c,), {"jit": jit}, c.name) for c in cfgs],
@@ -283,8 +285,8 @@ def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=N
                             "status": m["status"], "convergence_time": m["convergence_time"],
                             "final_error": m["final_error"], "peak_torque": m["peak_torque"],
                             "cost": m["cost"]}))
-        if progress:
-            progress()
+        if progress is not None:   # a core.progress.Reporter
+            progress.update(1, label)
     return rows
 
 
@@ -345,8 +347,8 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
                      f"{_fmt(e['trajectory_min_eig_final'], '.2e')} | "
                      f"{_fmt(e['extrapolation_min_eig_min'], '.2e')} |\n")
         o.append("\nWeight error = |W - W_LQR| / |W_LQR| against the quadratic-basis LQR weights "
-                 "of system (9); the information matrices are the ones of issue 9 "
-                 "(`simulate/<scenario>/excitation.png`).\n")
+                 "of system (9); the information matrices are those of each run's `excitation` "
+                 "block in `metrics.json` (`simulate/<scenario>/excitation.png`).\n")
     o.append("\nConvergence time: first time after which |e_p| stays below 2 cm. Figures per "
              "scenario in `simulate/<scenario>/` (trajectory, position and velocity errors as in "
              "the paper's Figures 3–6, critic weights, d̂ vs d, torques).\n\n")
@@ -398,7 +400,7 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
                   f"ran and wrote {cfg.name}") for cfg in cfgs]
         calls += [(run_config, (c,), {"jit": jit, "build_cache": build_cache}, f"ran {c.name}")
                   for c in tune]
-        outs = _in_parallel(calls, workers=workers, progress=lambda note: bar.update(note=note))
+        outs = _in_parallel(calls, workers=workers, progress=bar)
         results, excit = [], {}
         for cfg, (r, summary, files) in zip(cfgs, outs[:len(cfgs)]):
             results.append(r)

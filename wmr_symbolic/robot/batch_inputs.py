@@ -1,0 +1,189 @@
+"""The run inputs of the batched closed loop and its compile key.
+
+:class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` compiles one parametric closed loop per
+*compile key* (:func:`compile_key`: everything of a :class:`ScenarioConfig` that is not a run
+input) and takes the run inputs (:data:`RUN_INPUTS`) per run.  This module says which settings
+are which, turns configurations into input arrays (:func:`run_inputs`, :func:`inputs_for_key`)
+and checks arrays given directly (:func:`check_inputs`).  The run inputs form two vectors per
+run: the initial state ``init`` (:data:`INITIAL_KEYS`, layout :data:`INIT_SLICES`) and the
+parameters ``theta`` (:data:`THETA_KEYS`, layout :data:`THETA_SLICES`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+
+import numpy as np
+
+from wmr_symbolic.core.checks import as_array
+from wmr_symbolic.core.errors import ConfigError, ParameterError, ShapeError, WMRTypeError
+from wmr_symbolic.robot.params import PARAM_NAMES
+from wmr_symbolic.robot.scenarios import ControllerSettings, DisturbanceSpec, ScenarioConfig
+
+__all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "INIT_SLICES", "THETA_SLICES", "N_INIT",
+           "N_THETA", "compile_key", "run_inputs", "inputs_for_key", "check_inputs"]
+
+#: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
+RUN_INPUTS: dict = {
+    "pose0": (3, "m, m, rad", "initial pose (x_M, y_M, theta)"),
+    "wheel_speeds0": (2, "rad/s", "initial wheel speeds"),
+    "W0": (10, "-", "initial critic weights"),
+    "d_hat0": (2, "N m", "initial disturbance estimate"),
+    "p_plant": (10, "SI", "the plant's true parameter vector WMRParams.vector() (model error)"),
+    "tau_d": (2, "N m", "amplitudes (A_R, A_L) of the torque disturbance"),
+    "tau_d_frequency": (1, "rad/s", "angular frequency of the torque disturbance"),
+    "slip_long": (2, "m/s", "amplitudes of the longitudinal slip rates"),
+    "slip_lat": (1, "m/s", "amplitude of the lateral slip rate"),
+    "slip_frequency": (1, "rad/s", "angular frequency of the slip"),
+    "onset": (1, "s", "onset time of the disturbance"),
+    "observer_gain": (1, "1/s", "observer gain k (rho(x) = k x2)"),
+    "alpha1": (1, "-", "critic learning rate alpha1 of (18)"),
+    "alpha2": (1, "-", "stabilizing gain alpha2 of (18)"),
+    "torque_bound": (1, "N m", "a run stops when max |tau_i| exceeds it"),
+    "kappa_margin": (1, "m", "a run stops when |e_p1 + L| is below it"),
+}
+#: The run inputs that make the initial state ``init``, in its order.
+INITIAL_KEYS = ("pose0", "wheel_speeds0", "W0", "d_hat0")
+#: The run inputs that make the run parameters ``theta``, in its order.
+THETA_KEYS = tuple(k for k in RUN_INPUTS if k not in INITIAL_KEYS)
+_POSITIVE = ("tau_d_frequency", "slip_frequency", "observer_gain", "alpha1", "torque_bound",
+             "kappa_margin")
+_NONNEGATIVE = ("onset", "alpha2")
+
+
+def _offsets(keys):
+    out, i = {}, 0
+    for k in keys:
+        n = RUN_INPUTS[k][0]
+        out[k] = slice(i, i + n)
+        i += n
+    return out, i
+
+
+#: Slices of each run input in ``theta`` and in ``init``, and the sizes of the two vectors.
+THETA_SLICES, N_THETA = _offsets(THETA_KEYS)
+INIT_SLICES, N_INIT = _offsets(INITIAL_KEYS)
+
+
+def compile_key(config: ScenarioConfig) -> ScenarioConfig:
+    """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values.
+
+    Two configurations can share one :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop`
+    exactly when their keys are equal (any setting not listed in :data:`RUN_INPUTS` is
+    compile-time, also settings added to :class:`ScenarioConfig` later).
+    """
+    if not isinstance(config, ScenarioConfig):
+        raise WMRTypeError(f"config: expected ScenarioConfig, found {type(config).__name__}")
+    c0 = ControllerSettings()
+    ctrl = replace(config.controller, alpha1=c0.alpha1, alpha2=c0.alpha2,
+                   observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
+                   kappa_margin=c0.kappa_margin)
+    return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
+                   wheel_speeds0=(0.0, 0.0), W0=(0.0,) * 10, d_hat0=(0.0, 0.0),
+                   disturbance=DisturbanceSpec(), plant_scale=(), controller=ctrl)
+
+
+def run_inputs(configs) -> dict:
+    """The :data:`RUN_INPUTS` of a sequence of configurations, as arrays.
+
+    Parameters
+    ----------
+    configs : sequence of ScenarioConfig
+        Non-empty.
+
+    Returns
+    -------
+    dict
+        name -> ``numpy.ndarray`` of shape ``(n_runs, size)``.
+    """
+    configs = list(configs)
+    if not configs or not all(isinstance(c, ScenarioConfig) for c in configs):
+        raise WMRTypeError("configs: expected a non-empty sequence of ScenarioConfig, found "
+                           f"{[type(c).__name__ for c in configs[:3]]}")
+    rows = {k: [] for k in RUN_INPUTS}
+    for c in configs:
+        d, ct = c.disturbance, c.controller
+        vals = {"pose0": c.pose0, "wheel_speeds0": c.wheel_speeds0, "W0": c.W0,
+                "d_hat0": c.d_hat0, "p_plant": c.plant_params.vector(), "tau_d": d.tau_d,
+                "tau_d_frequency": d.tau_d_frequency, "slip_long": d.slip_long,
+                "slip_lat": d.slip_lat, "slip_frequency": d.slip_frequency, "onset": d.onset,
+                "observer_gain": ct.observer_gain, "alpha1": ct.alpha1, "alpha2": ct.alpha2,
+                "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin}
+        for k, v in vals.items():
+            rows[k].append(np.ravel(np.asarray(v, dtype=float)))
+    return {k: np.vstack(v) for k, v in rows.items()}
+
+
+def check_inputs(inputs) -> tuple[dict, int]:
+    """``(inputs, n_runs)``: run inputs given as arrays, checked (every key of
+    :data:`RUN_INPUTS`, one row per run, finite, the bounds of each input) and as 2-D float
+    arrays."""
+    if not isinstance(inputs, dict):
+        raise WMRTypeError(f"inputs: expected a dict name -> array, found {type(inputs).__name__}")
+    unknown = sorted(set(inputs) - set(RUN_INPUTS))
+    missing = [k for k in RUN_INPUTS if k not in inputs]
+    if unknown or missing:
+        raise ConfigError("inputs: expected the keys of RUN_INPUTS, found "
+                          + (f"unknown {', '.join(map(repr, unknown))}" if unknown else "")
+                          + ("; " if unknown and missing else "")
+                          + (f"missing {', '.join(map(repr, missing))}" if missing else ""))
+    n = -1   # the first input fixes the number of runs
+    out = {}
+    for k, (size, unit, _) in RUN_INPUTS.items():
+        a = inputs[k]
+        if size == 1 and np.ndim(a) == 1:
+            a = np.reshape(a, (-1, 1))
+        a = as_array(a, f"inputs[{k!r}]", (n, size))
+        n = a.shape[0]
+        if n < 1:
+            raise ShapeError(f"inputs[{k!r}]: expected at least one run, found shape {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if k in _POSITIVE:
+            bad |= ~(a > 0).all(axis=1)
+        if k in _NONNEGATIVE:
+            bad |= ~(a >= 0).all(axis=1)
+        if k == "p_plant":
+            pos = np.array([nm != "L" for nm in PARAM_NAMES])
+            bad |= ~((a[:, pos] > 0).all(axis=1) & (a[:, ~pos] >= 0).all(axis=1))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            rule = ("> 0" if k in _POSITIVE else ">= 0" if k in _NONNEGATIVE else
+                    "> 0 (L >= 0)" if k == "p_plant" else "finite")
+            raise ParameterError(f"inputs[{k!r}] [{unit}]: expected finite values {rule}, found "
+                                 f"{a[i].tolist()} in run {i}")
+        out[k] = a
+    return out, n
+
+
+def inputs_for_key(configs, key: ScenarioConfig) -> dict:
+    """:func:`run_inputs` of ``configs`` after checking that their compile key is ``key``.
+
+    Raises
+    ------
+    WMRTypeError
+        An entry is not a ScenarioConfig.
+    ConfigError
+        An entry has another compile key (the message names the first setting that differs).
+    """
+    configs = list(configs)
+    for i, c in enumerate(configs):
+        if not isinstance(c, ScenarioConfig):
+            raise WMRTypeError(f"configs[{i}]: expected ScenarioConfig, found {type(c).__name__}")
+        if compile_key(c) != key:
+            diff = _diff(compile_key(c), key)
+            raise ConfigError(f"configs[{i}] ({c.name}): expected the compile-time settings of "
+                              f"this batched loop, found a different {diff}")
+    return run_inputs(configs)
+
+
+def _diff(a, b) -> str:
+    """The first setting in which two compile keys differ, in words."""
+    for f in fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if va != vb:
+            if hasattr(va, "__dataclass_fields__"):
+                for g in fields(va):
+                    if getattr(va, g.name) != getattr(vb, g.name):
+                        return f"{f.name}.{g.name} ({getattr(va, g.name)!r} vs {getattr(vb, g.name)!r})"
+            return f"{f.name} ({va!r} vs {vb!r})"
+    return "setting"

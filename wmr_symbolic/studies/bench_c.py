@@ -1,0 +1,340 @@
+"""Speed figures of the generated C code (``wmr bench``; run-dependent, not committed).
+
+:func:`bench_codegen` times the generated controller step in C and the same function called
+from Python, :func:`bench_codegen_options` compares code-generation and compiler options
+(:data:`BENCH_VARIANTS`) in one run.  Both generate the code into a temporary folder with
+:func:`wmr_symbolic.studies.c_folder.write_codegen` and compile small C timing harnesses around
+it.  The runner is :mod:`wmr_symbolic.studies.bench`.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from wmr_symbolic.core.errors import WMRInputError
+from wmr_symbolic.engines import build, codegen
+from wmr_symbolic.studies.c_export import BASENAME, PREFIX, build_functions, export_loop
+from wmr_symbolic.studies.c_folder import write_codegen
+from wmr_symbolic.studies.c_guard import GUARD_BASENAME
+
+__all__ = ["bench_codegen", "bench_codegen_options", "BENCH_VARIANTS"]
+
+
+def _bench_source(*, function: str, monitor: bool = True, repeats: int = 5) -> str:
+    """C harness: ``repeats`` timed loops of ``function`` (a controller step), ns per call each."""
+    mon = ("res[3] = u_r; res[4] = d_hat; res[5] = x;" if monitor else
+           "res[3] = 0; res[4] = 0; res[5] = 0; /* monitor outputs not computed */")
+    return f"""/* Timing harness of {function} (wmr_symbolic.studies.bench_c.bench_codegen). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "{BASENAME}.h"
+#define MAX1(n) ((n) > 0 ? (n) : 1)
+
+static double now(void) {{
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}}
+
+int main(int argc, char** argv) {{
+  const casadi_real* arg[MAX1({function}_SZ_ARG)];
+  casadi_real* res[MAX1({function}_SZ_RES)];
+  casadi_int iw[MAX1({function}_SZ_IW)];
+  casadi_real w[MAX1({function}_SZ_W)];
+  casadi_real meas[8] = {{-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2}};
+  casadi_real ref[6] = {{0.0, 0.0, 0.5, 0.0, 0.0, 0.0}};
+  casadi_real W[10] = {{1, 0, 0, 0, 1, 0, 0, 1, 0, 1}};
+  casadi_real eta[2] = {{0.1, -0.1}}, t = 0.0;
+  casadi_real tau[2], W_dot[10], eta_dot[2], u_r[2], d_hat[2], x[4];
+  double t0, t1, acc = 0.0;
+  long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
+  int mem, rep;
+  arg[0] = meas; arg[1] = ref; arg[2] = W; arg[3] = eta; arg[4] = &t;
+  res[0] = tau; res[1] = W_dot; res[2] = eta_dot; {mon}
+  (void)u_r; (void)d_hat; (void)x;
+  {function}_incref();
+  mem = {function}_checkout();
+  for (rep = 0; rep < {repeats}; ++rep) {{
+    t0 = now();
+    for (k = 0; k < n; ++k) {{
+      t = 1e-3 * (double)k;
+      meas[0] = -0.05 + 1e-9 * (double)(k & 1023);
+      if ({function}(arg, res, iw, w, mem)) return 1;
+      acc += tau[0] + W_dot[0] + eta_dot[1];
+    }}
+    t1 = now();
+    printf("%.6f ", 1e9 * (t1 - t0) / (double)n);
+  }}
+  {function}_release(mem);
+  {function}_decref();
+  printf("%ld %.17g\\n", n, acc);
+  return 0;
+}}
+"""
+
+
+def _bench_guard_source(*, repeats: int = 5) -> str:
+    """C harness of ``wmr_controller_guarded`` (``dt = 0``: the state stays put)."""
+    return f"""/* Timing harness of wmr_controller_guarded (wmr_symbolic.studies.bench_c). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "{GUARD_BASENAME}.h"
+
+static double now(void) {{
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}}
+
+int main(int argc, char** argv) {{
+  casadi_real meas[8] = {{-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2}};
+  casadi_real ref[6] = {{0.0, 0.0, 0.5, 0.0, 0.0, 0.0}};
+  casadi_real W[10] = {{1, 0, 0, 0, 1, 0, 0, 1, 0, 1}};
+  casadi_real eta[2] = {{0.1, -0.1}}, tau[2];
+  double t0, t1, acc = 0.0;
+  long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
+  int rep, status;
+  for (rep = 0; rep < {repeats}; ++rep) {{
+    t0 = now();
+    for (k = 0; k < n; ++k) {{
+      meas[0] = -0.05 + 1e-9 * (double)(k & 1023);
+      status = wmr_controller_guarded(meas, ref, W, eta, 1e-3 * (double)k, 0.0, tau);
+      if (WMR_GUARD_REJECTED(status)) return 1;
+      acc += tau[0] + (double)status;
+    }}
+    t1 = now();
+    printf("%.6f ", 1e9 * (t1 - t0) / (double)n);
+  }}
+  printf("%ld %.17g\\n", n, acc);
+  return 0;
+}}
+"""
+
+
+def _compile(sources, *, out_dir, name, include, optimize, extra=(), compiler="cc") -> Path:
+    exe = Path(out_dir) / name
+    cmd = [compiler, *build.DEFAULT_FLAGS, optimize, *extra, "-I", str(include), "-o",
+           str(exe), *(str(x) for x in sources), "-lm"]
+    build.run_compiler(cmd, what=f"compiling the timing harness {name}")
+    return exe
+
+
+def _time(exe, n_calls: int) -> tuple:
+    run = build.run_compiler([exe, n_calls], what=f"running the timing harness {Path(exe).name}")
+    v = run.stdout.split()
+    return [float(x) for x in v[:-2]], float(v[-1])
+
+
+def _check_count(name, v):
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise WMRInputError(f"{name}: expected an integer >= 1, found {v!r}")
+
+
+def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repeats: int = 5,
+                  config=None, loop=None, compiler: str = "cc") -> dict:
+    """Time the generated controller step in C and the same function called from Python.
+
+    In one run: builds the functions (``jit=False``), generates the C code into a temporary
+    folder (:func:`~wmr_symbolic.studies.c_folder.write_codegen`, the default options),
+    compiles it as a shared library (``-O2``, timed) and with C timing harnesses (``-O2``) that
+    call ``wmr_controller_step`` and ``wmr_controller_guarded`` ``n_calls`` times per
+    repetition, and calls the in-memory CasADi function (virtual machine) and the compiled one
+    (``casadi.external``) from Python ``n_python_calls`` times each.
+    :func:`bench_codegen_options` compares options.
+
+    Parameters
+    ----------
+    n_calls : int
+        Calls in the C timing loop (per repetition).
+    n_python_calls : int
+        Calls from Python.
+    repeats : int
+        Repetitions of the C timing loop (in the same process).
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
+        Scenario (default ``line_nominal``).
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
+        An existing closed loop with ``jit=False`` (its build time is then not measured).
+    compiler : str
+        The C compiler.
+
+    Returns
+    -------
+    dict
+        ``c_ns_per_call`` (pure C loop, median of the repetitions), ``c_ns_min``,
+        ``c_ns_repeats`` (all), ``c_guarded_ns_per_call`` (``wmr_controller_guarded``, median),
+        ``c_instructions`` (operations of ``wmr_controller_step``: CasADi instructions),
+        ``c_statements`` (statements of its generated C body), ``python_ns_per_call``
+        (in-memory ``casadi.Function`` from Python), ``python_external_ns_per_call`` (compiled
+        code via ``casadi.external`` from Python), ``build_s`` (closed loop construction,
+        ``None`` if ``loop`` was given), ``codegen_s`` (C generation, all files),
+        ``compile_s`` (``wmr.c`` to a shared library, ``-O2``), ``n_calls``,
+        ``n_python_calls``, ``repeats``, ``c_checksum``, ``target_ns`` (the target time of one
+        controller step in C [ns]).
+    """
+    for name, v in (("n_calls", n_calls), ("n_python_calls", n_python_calls),
+                    ("repeats", repeats)):
+        _check_count(name, v)
+    build_s = None
+    if loop is None:
+        t0 = time.perf_counter()
+        loop = export_loop(config)
+        build_s = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="wmr-bench-codegen-") as tmp:
+        gen = Path(tmp, "generated")
+        t0 = time.perf_counter()
+        manifest = write_codegen(out_dir=gen, loop=loop, variants={})  # the paper step only
+        codegen_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        so = build.compile_shared(gen / (BASENAME + ".c"), out_dir=Path(tmp, "lib"),
+                                    compiler=compiler)
+        compile_s = time.perf_counter() - t0
+        Path(tmp, "bench.c").write_text(
+            _bench_source(function="wmr_controller_step", repeats=repeats), encoding="utf-8")
+        Path(tmp, "bench_guard.c").write_text(_bench_guard_source(repeats=repeats),
+                                              encoding="utf-8")
+        exe = _compile([Path(tmp, "bench.c"), gen / (BASENAME + ".c")], out_dir=tmp,
+                       name="bench", include=gen, optimize="-O2", compiler=compiler)
+        exe_g = _compile([Path(tmp, "bench_guard.c"), gen / (BASENAME + ".c"),
+                          gen / (GUARD_BASENAME + ".c")], out_dir=tmp, name="bench_guard",
+                         include=gen, optimize="-O2", compiler=compiler)
+        times, checksum = _time(exe, n_calls)
+        times_g, _ = _time(exe_g, n_calls)
+        ext = ca.external("wmr_controller_step", str(so))
+        py = {}
+        args = (np.array([-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2]),
+                np.array([0.0, 0.0, 0.5, 0.0, 0.0, 0.0]), np.array(loop.config.W0),
+                np.array([0.1, -0.1]), 0.0)
+        for key, f in (("python_ns_per_call", loop.controller),
+                       ("python_external_ns_per_call", ext)):
+            f(*args)
+            t0 = time.perf_counter()
+            for _ in range(n_python_calls):
+                f(*args)
+            py[key] = 1e9 * (time.perf_counter() - t0) / n_python_calls
+        del ext
+    ops = manifest["operations"]["wmr_controller_step"]
+    return {"c_ns_per_call": float(np.median(times)), "c_ns_min": float(min(times)),
+            "c_ns_repeats": times, "c_guarded_ns_per_call": float(np.median(times_g)),
+            "c_instructions": ops["instructions"], "c_statements": ops["c_statements"],
+            **py, "build_s": build_s, "codegen_s": codegen_s, "compile_s": compile_s,
+            "n_calls": n_calls, "n_python_calls": n_python_calls, "repeats": repeats,
+            "c_checksum": checksum, "target_ns": 60.0}
+
+
+#: The variants of :func:`bench_codegen_options`: label -> (graph, CasADi options, compiler
+#: flags, monitor outputs computed, harness).  ``graph``: ``"no_cse"`` (the simulator's
+#: controller as built), ``"cse"`` (the previous default), ``"rewritten"``
+#: (:func:`~wmr_symbolic.engines.sxrewrite.fewer_operations`, the default).
+BENCH_VARIANTS = {
+    "no cse, -O2": ("no_cse", {}, ("-O2",), True, "step"),
+    "cse, -O2 (previous default)": ("cse", {}, ("-O2",), True, "step"),
+    "cse, -O3": ("cse", {}, ("-O3",), True, "step"),
+    "cse, avoid_stack, -O2": ("cse", {"avoid_stack": True}, ("-O2",), True, "step"),
+    "cse, monitor outputs NULL, -O2": ("cse", {}, ("-O2",), False, "step"),
+    "rewritten, -O2 (default)": ("rewritten", {}, ("-O2",), True, "step"),
+    "rewritten, -O3": ("rewritten", {}, ("-O3",), True, "step"),
+    "rewritten, avoid_stack, -O2": ("rewritten", {"avoid_stack": True}, ("-O2",), True, "step"),
+    "rewritten, monitor outputs NULL, -O2": ("rewritten", {}, ("-O2",), False, "step"),
+    "rewritten, -O2 -fno-math-errno": ("rewritten", {}, ("-O2", "-fno-math-errno"), True,
+                                       "step"),
+    "rewritten, -O2 -march=native (this machine only, not portable)": (
+        "rewritten", {}, ("-O2", "-march=native"), True, "step"),
+    "guarded entry point (rewritten, -O2)": ("rewritten", {}, ("-O2",), True, "guarded"),
+}
+
+
+def bench_codegen_options(*, n_calls: int = 300_000, rounds: int = 7, variants=None,
+                          config=None, loop=None, compiler: str = "cc") -> dict:
+    """Time the C controller step for code-generation and compiler options, in one run.
+
+    Every variant of :data:`BENCH_VARIANTS` (or the labels in ``variants``) is generated and
+    compiled first; then ``rounds`` rounds run every harness once (``n_calls`` calls), so that
+    a change of machine load affects all variants alike.  The table gives the median and the
+    minimum over the rounds.  ``-march=native`` is measured for reference only: code built with
+    it runs only on processors like this one.
+
+    Parameters
+    ----------
+    n_calls : int
+        Calls per harness run.
+    rounds : int
+        Runs of every harness.
+    variants : sequence of str, optional
+        Labels of :data:`BENCH_VARIANTS` (default: all).
+    config, loop, compiler
+        As in :func:`bench_codegen`.
+
+    Returns
+    -------
+    dict
+        ``{"rows": {label: {"ns_median", "ns_min", "instructions", "c_statements", "graph",
+        "casadi_options", "flags", "monitor", "harness"}}, "n_calls", "rounds",
+        "checksums_equal"}`` (``instructions``, ``c_statements``: of ``wmr_controller_step``, or
+        of ``wmr_controller_update`` for the guarded harness); ``checksums_equal`` says whether
+        all step harnesses of one graph printed the same checksum (the options do not change the
+        results).
+    """
+    _check_count("n_calls", n_calls)
+    _check_count("rounds", rounds)
+    labels = list(BENCH_VARIANTS) if variants is None else list(variants)
+    bad = [v for v in labels if v not in BENCH_VARIANTS]
+    if bad or not labels:
+        raise WMRInputError(f"variants: expected labels from {list(BENCH_VARIANTS)}, found "
+                            f"{bad or 'none'}")
+    if loop is None:
+        loop = export_loop(config)
+    ins = loop.controller.sx_in()
+    graphs = {
+        "no_cse": ca.Function("wmr_controller_step", ins, loop.controller.call(ins),
+                              loop.controller.name_in(), loop.controller.name_out()),
+        "cse": build_functions(loop=loop, rewrite=False)["wmr_controller_step"],
+        "rewritten": build_functions(loop=loop)["wmr_controller_step"],
+    }
+    rows, exes, sums = {}, {}, {}
+    with tempfile.TemporaryDirectory(prefix="wmr-bench-options-") as tmp:
+        for i, label in enumerate(labels):
+            graph, cg_opts, flags, monitor, harness = BENCH_VARIANTS[label]
+            d = Path(tmp, f"v{i}")
+            ops = None
+            if harness == "guarded":
+                ops = write_codegen(out_dir=d, loop=loop,
+                                    variants={})["operations"]["wmr_controller_update"]
+                src = d / "bench_guard.c"
+                src.write_text(_bench_guard_source(repeats=1), encoding="utf-8")
+                sources = [src, d / (BASENAME + ".c"), d / (GUARD_BASENAME + ".c")]
+            else:
+                codegen.generate_c({"wmr_controller_step": graphs[graph]}, out_dir=d,
+                                   basename=BASENAME, prefix=PREFIX, inputs={"bench": label},
+                                   casadi_options=cg_opts or None)
+                src = d / "bench.c"
+                src.write_text(_bench_source(function="wmr_controller_step", monitor=monitor,
+                                             repeats=1), encoding="utf-8")
+                sources = [src, d / (BASENAME + ".c")]
+            exes[label] = _compile(sources, out_dir=d, name="bench", include=d,
+                                   optimize=flags[0], extra=flags[1:], compiler=compiler)
+            if ops is None:
+                text = (d / (BASENAME + ".c")).read_text(encoding="utf-8")
+                ops = {"instructions": int(graphs[graph].n_instructions()),
+                       "c_statements": codegen.count_c_statements(text, "wmr_controller_step")}
+            rows[label] = {"graph": graph, "casadi_options": dict(cg_opts), "flags": list(flags),
+                           "monitor": monitor, "harness": harness, **ops, "ns": []}
+        for _ in range(rounds):
+            for label in labels:
+                times, checksum = _time(exes[label], n_calls)
+                rows[label]["ns"] += times
+                if rows[label]["harness"] == "step":
+                    sums.setdefault(rows[label]["graph"], set()).add(checksum)
+    for row in rows.values():
+        ns = row.pop("ns")
+        row["ns_median"], row["ns_min"] = float(np.median(ns)), float(min(ns))
+    return {"rows": rows, "n_calls": n_calls, "rounds": rounds,
+            "checksums_equal": all(len(v) == 1 for v in sums.values())}
