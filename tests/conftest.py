@@ -34,6 +34,17 @@ def p_table1():
     return WMRParams().vector()
 
 
+@pytest.fixture(scope="session")
+def build_cache():
+    """The session's build cache (the folder of ``WMR_BUILD_CACHE`` set below), for the API
+    calls of the tests: passed explicitly, as the ``wmr`` command passes its own, so that the
+    test processes, the CLI subprocesses and the Dask workers compile each library once."""
+    import os
+
+    from wmr_symbolic.core.cache import BUILD_CACHE_ENV, BuildCache
+    return BuildCache(os.environ[BUILD_CACHE_ENV])
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)

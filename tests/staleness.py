@@ -117,7 +117,10 @@ def _compare_text(a: str, b: str, rel, abs_) -> str | None:
     if ta != tb or len(na) != len(nb):
         for k, (x, y) in enumerate(zip(a.splitlines(), b.splitlines())):
             if _NUMBER.split(x) != _NUMBER.split(y):
-                return f"line {k + 1}: {x[:120]!r} != {y[:120]!r}"
+                i = next((i for i, (p, q) in enumerate(zip(x, y)) if p != q), min(len(x), len(y)))
+                lo = max(0, i - 40)  # where the lines part, not only where they start
+                return (f"line {k + 1}, column {i + 1}: {x[lo:i + 80]!r} != "
+                        f"{y[lo:i + 80]!r}")
         return "the text differs (lines added or removed)"
     for x, y in zip(na, nb):
         if not _close(float(x), float(y), rel, abs_, max(_unit(x), _unit(y))):

@@ -63,9 +63,9 @@ def _solver(cfg, store, **kw):
                              horizon=2.0, interval=0.1, store=store, **kw)
 
 
-def test_reused_j_star_is_the_computed_one_and_other_problems_miss(tmp_path):
+def test_reused_j_star_is_the_computed_one_and_other_problems_miss(tmp_path, build_cache):
     cfg = BUILTIN["line_nominal"]
-    store = ResultCache(tmp_path)
+    store = ResultCache(tmp_path, build=build_cache)  # results here, libraries shared
     s0 = np.array(benchmark_model(cfg).state_from_plant(np.r_[cfg.pose0, cfg.wheel_speeds0],
                                                          0.0)).ravel()
     fresh = _solver(cfg, store).solve(s0)
@@ -87,14 +87,14 @@ def test_reused_j_star_is_the_computed_one_and_other_problems_miss(tmp_path):
     assert (store.hits, store.misses) == (1, 5)
 
 
-def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path):
+def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path, build_cache):
     """The loop a user reruns: the second run takes every J* from the cache, same report."""
     from wmr_symbolic.studies.compare_scenario import compare_scenario
     cfg = replace(BUILTIN["line_nominal"], t_final=3.0)
     st = CompareSettings(grid=StudyGrid(extra_poses=(), slice_points=2, hjb_samples=10,
                                         study_scenario=None),
                          problem=ProblemSettings(compile_j_star=False))
-    store = ResultCache(tmp_path)
+    store = ResultCache(tmp_path, build=build_cache)  # results here, libraries shared
     res1 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
     first, arr1 = res1.to_json(), res1.arrays()
     computed = store.misses
@@ -120,7 +120,7 @@ def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path)
         assert np.array_equal(arr1["slices"][idx]["J_star"], arr2["slices"][idx]["J_star"])
 
 
-def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
+def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path, build_cache):
     """Reused study = computed study; a critic gain does not change the key, the observer does."""
     from wmr_symbolic.studies.compare_study import _study_inputs, horizon_study
     cfg = BUILTIN["line_nominal"]
@@ -128,7 +128,7 @@ def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
                                         study_t_final=2.0),
                          problem=ProblemSettings(compile_j_star=False))
     bm, design = benchmark_model(cfg), lqr_design(cfg)
-    store = ResultCache(tmp_path)
+    store = ResultCache(tmp_path, build=build_cache)  # results here, libraries shared
     first = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store).to_json()
     hits = store.hits
     second = horizon_study(cfg=cfg, bm=bm, design=design, settings=st, store=store).to_json()
@@ -147,7 +147,7 @@ def test_horizon_study_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
     assert ResultCache.key(_study_inputs(cfg, bm, design, tighter)) != key
 
 
-def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path):
+def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path, build_cache):
     """The NMPC closed loop of compare: reused = computed; a critic gain does not change its
     key (it is not run again after one), the observer gain and the horizon do."""
     from wmr_symbolic.studies.compare import rhc_closed_loop
@@ -155,7 +155,7 @@ def test_receding_horizon_run_is_reused_and_keyed_by_what_it_depends_on(tmp_path
     cfg = replace(BUILTIN["line_nominal"], t_final=2.0)
     st = CompareSettings()
     bm, design = benchmark_model(cfg), lqr_design(cfg)
-    store = ResultCache(tmp_path)
+    store = ResultCache(tmp_path, build=build_cache)  # results here, libraries shared
 
     def run(c, settings=st):
         return cached_rhc_run(cfg=c, bm=bm, design=design, settings=settings, pose0=c.pose0,

@@ -1,4 +1,4 @@
-"""Closed loop (issue 3): LQR reproduction, convergence against CVODES, failure statuses,
+"""Closed loop: LQR reproduction, convergence against CVODES, failure statuses,
 configuration errors, save/load."""
 
 import json

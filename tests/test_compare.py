@@ -74,8 +74,8 @@ def test_wmr_no_closed_loop_below_j_star():
     for c in (closed_loop_cost(cfg=_scored_config(cfg, learning=False), design=design,
                                policy=design.policy),
               closed_loop_cost(cfg=_scored_config(cfg), design=design)):
-        assert c["status"] == "ok"
-        assert c["cost"] >= J - tol
+        assert c.status == "ok"
+        assert c.cost >= J - tol
 
 
 def test_scenario_names_and_progress_steps():
@@ -227,10 +227,11 @@ def test_closed_loop_cost_scores_the_run_as_simulate_does():
         one = loop.with_initial_state(pose0=pose)
         a, r = closed_loop_cost(loop=one, design=design), one.simulate()
         xT = r.x[-1]
-        assert a["status"] == r.status and a["failure"] == r.metrics["failure"]
-        assert a["cost"] == float(r.metrics["cost"]) + float(xT @ design.P @ xT)
-        assert a["final_weights"] == [float(w) for w in r.W[-1]]
-        statuses.append(a["status"])
+        assert a.status == r.status and a.failure == r.metrics["failure"]
+        assert a.cost == float(r.metrics["cost"]) + float(xT @ design.P @ xT)
+        assert a.final_weights == tuple(float(w) for w in r.W[-1])
+        assert a.ok_cost == (a.cost if a.status == "ok" else None)
+        statuses.append(a.status)
     assert statuses == ["ok", "torque_bound"]
 
 

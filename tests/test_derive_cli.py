@@ -173,3 +173,32 @@ def test_the_package_errors_share_one_base_class():
         assert issubclass(cls, WMRError), cls
     assert issubclass(WMRInputError, ValueError) and issubclass(WMRTypeError, TypeError)
     assert not issubclass(KeyError, WMRError)
+
+
+def test_source_hash_follows_the_package_modules_a_module_imports(tmp_path, monkeypatch):
+    """A cache key of a module changes with an edit of a helper it imports (also inside a
+    function, also two imports away), and not with an edit of a module it does not import."""
+    import importlib
+    import sys
+
+    from wmr_symbolic.core.cache import source_closure, source_hash
+    pkg = tmp_path / "pkg_closure"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "top.py").write_text("def f():\n    from pkg_closure import mid\n    return mid\n")
+    (pkg / "mid.py").write_text("from pkg_closure.leaf import x\n")
+    (pkg / "leaf.py").write_text("x = 1\n")
+    (pkg / "other.py").write_text("y = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    top = importlib.import_module("pkg_closure.top")
+    try:
+        assert {p.name for p in source_closure(top)} == {"top.py", "mid.py", "leaf.py",
+                                                          "__init__.py"}
+        h0 = source_hash(top)
+        (pkg / "other.py").write_text("y = 2\n")
+        assert source_hash(top) == h0
+        (pkg / "leaf.py").write_text("x = 2\n")
+        assert source_hash(top) != h0
+    finally:
+        for name in [n for n in sys.modules if n.startswith("pkg_closure")]:
+            del sys.modules[name]

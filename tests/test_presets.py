@@ -1,4 +1,4 @@
-"""Controller presets (issue 9): the ``learned`` critic reaches the LQR weights in the simulated
+"""Controller presets: the ``learned`` critic reaches the LQR weights in the simulated
 WMR closed loop, the ``paper`` critic does not, and presets are chosen by name everywhere."""
 
 from dataclasses import replace
@@ -59,7 +59,7 @@ def test_critic_reaches_lqr_weights_only_with_extrapolation(preset, learns):
     """The loop that is simulated: within 5 % of LQR's weights by t = 5 s (learned), or not.
 
     The limit is the LQR weights because the box (radius 0.02, ``SMALL_BOX``) is small: the
-    best quadratic fit of the value function there is LQR's P up to ~2 % (issue 9,
+    best quadratic fit of the value function there is LQR's P up to ~2 % (see the
     adp-learning note).  The paper's law stays near W0 (about 90 % away), so the check fails
     in both directions.
     """

@@ -80,7 +80,8 @@ def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
     bm = benchmark_model(cfg)
     sample = 0.1
     n = int(round(sample / cfg.dt))
-    hold, meas_x, obs = hold_function(cfg, sample=sample, dt_sim=cfg.dt)
+    held = hold_function(cfg, sample=sample, dt_sim=cfg.dt)
+    hold, meas_x, obs = held.hold, held.meas_x, held.observer
     for pose, u, t0 in [(cfg.pose0, (24.75, 3.28), 0.0)] + [
             (rng.uniform([-0.5, -0.5, -0.8], [0.5, 0.5, 0.8]), rng.uniform(-20, 20, 2),
              float(rng.uniform(0, 20))) for _ in range(3)]:
@@ -95,7 +96,8 @@ def test_one_sample_of_the_plant_matches_the_prediction_model(name, rng):
         assert err <= 1e-8, (name, pose, u, t0, err)
         # and the check is not blind: the uncompensated plant is far from the model
     cfg_raw = replace(cfg, controller=replace(cfg.controller, compensate_nominal=False))
-    hold_raw, _, obs_raw = hold_function(cfg_raw, sample=sample, dt_sim=cfg.dt)
+    held_raw = hold_function(cfg_raw, sample=sample, dt_sim=cfg.dt)
+    hold_raw, obs_raw = held_raw.hold, held_raw.observer
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     s0 = np.array(bm.state_from_plant(xp0, 0.0)).ravel()
     eta0 = np.ravel(obs_raw.eta0_for(x0=s0[:4], d_hat0=np.zeros(2)))
@@ -114,8 +116,8 @@ def test_the_compiled_sampled_plant_is_the_virtual_machine_one(name, rng):
     1e-3 and more.
     """
     cfg = _scored_config(BUILTIN[name])
-    vm, _, _ = hold_function(cfg, sample=0.1, dt_sim=cfg.dt)
-    compiled, _, _ = hold_function(cfg, sample=0.1, dt_sim=cfg.dt, compile=True)
+    vm = hold_function(cfg, sample=0.1, dt_sim=cfg.dt).hold
+    compiled = hold_function(cfg, sample=0.1, dt_sim=cfg.dt, compile=True).hold
     assert vm.is_a("SXFunction") and not compiled.is_a("SXFunction")
     for _ in range(5):
         z = np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(2, 4, 2), rng.uniform(-1, 1, 2), 0.0]

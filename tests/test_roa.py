@@ -36,10 +36,10 @@ REPORT_FILES = ("roa.md", "roa_maps.png", "montecarlo.md", "montecarlo_sensitivi
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(tmp_path_factory, build_cache):
     out = tmp_path_factory.mktemp("roa")
     roa_res, mc_res = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial",
-                                            quiet=True)
+                                            quiet=True, build_cache=build_cache)
     return out, roa_res, mc_res
 
 
@@ -109,22 +109,25 @@ def test_tiny_study_writes_maps_table_and_monte_carlo(tiny):
     assert {r["status"] for r in roa_res.rows} <= allowed
 
 
-def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path):
+def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path, build_cache):
     out, roa_res, mc_res = tiny
     write_roa_report(roa_res, tmp_path, settings=TINY)
     write_montecarlo_report(mc_res, tmp_path, settings=TINY, inputs=roa.MC_INPUTS)
     for f in REPORT_FILES:
         assert (tmp_path / f).read_bytes() == (out / f).read_bytes(), f
-    again = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial", quiet=True)
+    again = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial", quiet=True,
+                                  build_cache=build_cache)
     assert again[0].counts["n_skipped"] == again[0].counts["n_runs"]
     assert again[1].counts["n_executed"] == 0
     assert [r["status"] for r in again[0].rows] == [r["status"] for r in roa_res.rows]
 
 
-def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):
+def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch):
     """`wmr roa --scheduler tcp://127.0.0.1:1`: the scheduler is reached before any table
     (``roa_runs/parts/state.json``) is written."""
     from wmr_symbolic.cli import main
+    from wmr_symbolic.engines import sweep
+    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait
     out = tmp_path / "roa"
     assert main(["roa", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
                  "--out", str(out)]) == 2

@@ -156,7 +156,7 @@ def test_bad_run_sweep_arguments(tmp_path):
 def test_failing_runs_become_rows(tmp_path):
     modes = ("ok", "raise", "numerical", "status", "nonfinite", "bad_output")
     res = run_sweep(make_spec(modes=modes, samples=2), toy_run, out_dir=tmp_path,
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     by_mode = {}
     for r in res.rows:
         by_mode.setdefault(r["mode"], set()).add(r["status"])
@@ -187,14 +187,14 @@ def test_serial_and_dask_rows_identical(tmp_path, cluster_address):
     c2.mkdir()
     modes = ("ok", "raise", "nonfinite")
     ser = run_sweep(make_spec(c1, modes=modes), toy_run, out_dir=tmp_path / "s",
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     par = run_sweep(make_spec(c2, modes=modes), toy_run, out_dir=tmp_path / "d",
-                    scheduler=cluster_address, progress=False)
+                    scheduler=cluster_address, quiet=True)
     strip = [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in ser.rows]
     assert strip == [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in par.rows]
     # same spec in the same process -> byte-identical files
     par2 = run_sweep(make_spec(c1, modes=modes), toy_run, out_dir=tmp_path / "d2",
-                     scheduler=cluster_address, progress=False)
+                     scheduler=cluster_address, quiet=True)
     assert par2.rows == ser.rows
     assert (tmp_path / "d2" / "runs.csv").read_bytes() == (tmp_path / "s" / "runs.csv").read_bytes()
     assert (tmp_path / "d2" / "runs.json").read_bytes() == (tmp_path / "s" / "runs.json").read_bytes()
@@ -203,9 +203,9 @@ def test_serial_and_dask_rows_identical(tmp_path, cluster_address):
 
 def test_batch_size_does_not_change_rows(tmp_path):
     a = run_sweep(make_spec(batch_size=1), toy_run, out_dir=tmp_path / "a", scheduler="serial",
-                  progress=False)
+                  quiet=True)
     b = run_sweep(make_spec(batch_size=4), toy_run, out_dir=tmp_path / "b", scheduler="serial",
-                  progress=False)
+                  quiet=True)
     assert a.rows == b.rows
     assert len(list((tmp_path / "a" / "parts").glob("part-*.json"))) == 9
     assert len(list((tmp_path / "b" / "parts").glob("part-*.json"))) == 3
@@ -218,21 +218,21 @@ def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path):
     out = tmp_path / "out"
     (cdir / "STOP_AFTER").write_text("4")       # Ctrl-C in the 5th run (inside batch 2)
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+        run_sweep(spec, toy_run, out_dir=out, scheduler="serial", quiet=True)
     assert sum(calls(cdir).values()) == 4 and not (out / "runs.csv").exists()
     (cdir / "STOP_AFTER").unlink()
-    res = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+    res = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", quiet=True)
     assert res.counts["n_skipped"] == 4 and res.counts["n_executed"] == 5
     count = calls(cdir)
     assert sorted(count) == sorted(inputs_digest(r.inputs) for r in spec.runs())
     assert set(count.values()) == {1}
     ref = run_sweep(make_spec(batch_size=3), toy_run, out_dir=tmp_path / "ref",
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     strip = lambda rows: [{k: v for k, v in r.items() if k not in ("run_id", "calls_dir")} for r in rows]
     assert strip(res.rows) == strip(ref.rows)
     # a complete rerun executes nothing and rewrites identical files
     before = (out / "runs.csv").read_bytes()
-    again = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", progress=False)
+    again = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", quiet=True)
     assert again.counts["n_executed"] == 0 and (out / "runs.csv").read_bytes() == before
 
 
@@ -241,7 +241,7 @@ def test_resume_after_lost_part_on_dask(tmp_path, cluster_address):
     cdir.mkdir()
     spec = make_spec(cdir, batch_size=2)
     out = tmp_path / "out"
-    first = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, progress=False)
+    first = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, quiet=True)
     before = (out / "runs.csv").read_bytes()
     part = sorted((out / "parts").glob("part-*.json"))[0]
     lost = {r["run_id"] for r in json.loads(part.read_text())["rows"]}
@@ -249,7 +249,7 @@ def test_resume_after_lost_part_on_dask(tmp_path, cluster_address):
     (out / "runs.csv").unlink()
     (out / "runs.json").unlink()
     (out / "parts" / ".part-junk.tmp").write_text("{")          # leftover of a killed writer
-    res = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, progress=False)
+    res = run_sweep(spec, toy_run, out_dir=out, scheduler=cluster_address, quiet=True)
     assert res.counts["n_executed"] == len(lost) and res.rows == first.rows
     assert (out / "runs.csv").read_bytes() == before
     by_id = {inputs_digest(r.inputs): r.run_id for r in spec.runs()}
@@ -259,16 +259,16 @@ def test_resume_after_lost_part_on_dask(tmp_path, cluster_address):
 
 
 def test_other_run_fn_in_same_folder_is_rejected(tmp_path):
-    run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", progress=False)
+    run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", quiet=True)
     with pytest.raises(ConfigError, match="holds results of run_fn"):
-        run_sweep(make_spec(), summarize, out_dir=tmp_path, scheduler="serial", progress=False)
+        run_sweep(make_spec(), summarize, out_dir=tmp_path, scheduler="serial", quiet=True)
 
 
 # ------------------------------------------------------------------ reports
 def test_summarize_and_report(tmp_path):
     modes = ("ok", "raise", "nonfinite", "status")
     res = run_sweep(make_spec(modes=modes, samples=4), toy_run, out_dir=tmp_path,
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     s = summarize(res)
     assert (s["n_runs"], s["n_ok"], s["n_failed"]) == (48, 24, 24)
     assert s["success_rate"] == 0.5
@@ -357,9 +357,9 @@ def test_bad_sampling_is_a_config_error():
 def test_vectorized_run_fn_gives_the_same_rows_and_isolates_failures(tmp_path):
     modes = ("ok", "raise", "nonfinite", "status")
     ref = run_sweep(make_spec(modes=modes, batch_size=4), toy_run, out_dir=tmp_path / "a",
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     vec = run_sweep(make_spec(modes=modes, batch_size=4), toy_run_batch, out_dir=tmp_path / "b",
-                    scheduler="serial", progress=False, vectorized=True)
+                    scheduler="serial", quiet=True, vectorized=True)
     # a batch holding a 'raise' run is retried run by run: only that run is an error row
     assert vec.rows == ref.rows
     assert (tmp_path / "a" / "runs.csv").read_bytes() == (tmp_path / "b" / "runs.csv").read_bytes()
@@ -371,9 +371,9 @@ def test_vectorized_run_fn_gives_the_same_rows_and_isolates_failures(tmp_path):
 def test_vectorized_serial_and_dask_identical(tmp_path, cluster_address):
     spec = make_spec(batch_size=4, modes=("ok", "raise"))
     ser = run_sweep(spec, toy_run_batch, out_dir=tmp_path / "s", scheduler="serial",
-                    progress=False, vectorized=True)
+                    quiet=True, vectorized=True)
     par = run_sweep(spec, toy_run_batch, out_dir=tmp_path / "d", scheduler=cluster_address,
-                    progress=False, vectorized=True)
+                    quiet=True, vectorized=True)
     assert par.rows == ser.rows
     assert (tmp_path / "s" / "runs.csv").read_bytes() == (tmp_path / "d" / "runs.csv").read_bytes()
 
@@ -387,7 +387,7 @@ data = {"sweep": {"name": "kill", "batch_size": 2},
         "grid": {"x": [float(i) for i in range(12)], "mode": ["slow"]},
         "fixed": {"calls_dir": sys.argv[2]}}
 spec = SweepSpec.from_mapping(data, allowed=TOY_KEYS)
-run_sweep(spec, toy_run_batch, out_dir=sys.argv[1], scheduler="serial", progress=False,
+run_sweep(spec, toy_run_batch, out_dir=sys.argv[1], scheduler="serial", quiet=True,
           vectorized=True)
 """
 
@@ -454,7 +454,7 @@ def test_rank_sensitivity_and_binned_success():
 
 
 def test_dataframe_needs_pandas(tmp_path, monkeypatch):
-    res = run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", progress=False)
+    res = run_sweep(make_spec(), toy_run, out_dir=tmp_path, scheduler="serial", quiet=True)
     monkeypatch.setitem(sys.modules, "pandas", None)
     with pytest.raises(ImportError, match="optional extra"):
         res.to_dataframe()
@@ -463,7 +463,7 @@ def test_dataframe_needs_pandas(tmp_path, monkeypatch):
 def test_dataframe_and_parquet(tmp_path):
     pd = pytest.importorskip("pandas")
     res = run_sweep(make_spec(modes=("ok", "nonfinite")), toy_run, out_dir=tmp_path,
-                    scheduler="serial", progress=False)
+                    scheduler="serial", quiet=True)
     df = res.to_dataframe()
     assert list(df.columns) == list(res.columns) and len(df) == len(res.rows)
     assert df["cost"].isna().sum() == sum(r["cost"] is None for r in res.rows)

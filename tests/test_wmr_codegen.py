@@ -44,8 +44,8 @@ def loop():
 
 
 @pytest.fixture(scope="module")
-def functions(loop):
-    return c_export.build_functions(loop=loop)
+def functions(loop, build_cache):
+    return c_export.build_functions(loop=loop, cache=build_cache)
 
 
 @pytest.fixture(scope="module")
@@ -80,8 +80,8 @@ def test_committed_generated_folder_is_current(regenerated, rel):
         f"generated/{rel} is stale: run `python -m wmr_symbolic codegen`")
 
 
-def test_regeneration_in_process_is_byte_identical(tmp_path, loop, regenerated):
-    c_folder.write_codegen(out_dir=tmp_path, loop=loop)
+def test_regeneration_in_process_is_byte_identical(tmp_path, loop, regenerated, build_cache):
+    c_folder.write_codegen(out_dir=tmp_path, loop=loop, cache=build_cache)
     for rel in GENERATED_FILES:
         assert (tmp_path / rel).read_bytes() == (regenerated / rel).read_bytes(), rel
 
@@ -579,10 +579,12 @@ def learned_cfg():
 
 
 @pytest.fixture(scope="module")
-def with_variant(tmp_path_factory, loop, learned_cfg):
+def with_variant(tmp_path_factory, loop, learned_cfg, build_cache):
     out = tmp_path_factory.mktemp("variant") / "generated"
-    m = c_folder.write_codegen(out_dir=out, loop=loop, variants={"learned": learned_cfg})
-    funcs = c_export.build_functions(loop=loop, variants={"learned": learned_cfg})
+    m = c_folder.write_codegen(out_dir=out, loop=loop, variants={"learned": learned_cfg},
+                               cache=build_cache)
+    funcs = c_export.build_functions(loop=loop, variants={"learned": learned_cfg},
+                                     cache=build_cache)
     return out, m, funcs
 
 

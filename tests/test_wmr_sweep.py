@@ -106,7 +106,7 @@ def cluster_address():
         yield cluster.scheduler_address
 
 
-def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address):
+def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address, build_cache):
     """`wmr sweep --scheduler tcp://...` against a running cluster: the same
     bytes as the serial run (the batched loop is deterministic and a run's row does not depend
     on its batch or worker)."""
@@ -116,9 +116,10 @@ def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address):
                     'pose_theta0 = [0.0, 3.0]\ncontroller = ["paper", "lqr"]\n'
                     '[fixed]\nt_final = 5.0\n')
     ser = ws.write_sweep_reports(out_dir=tmp_path / "s", spec_path=spec, scheduler="serial",
-                                 quiet=True)
+                                 quiet=True, build_cache=build_cache)
     par = ws.write_sweep_reports(out_dir=tmp_path / "d", spec_path=spec,
-                                 scheduler=cluster_address, quiet=True)
+                                 scheduler=cluster_address, quiet=True,
+                                 build_cache=build_cache)
     assert len(ser.rows) == 8 and ser.rows == par.rows
     for name in ("runs.csv", "runs.json", "sweep.md", "failure_regions.md"):
         assert (tmp_path / "s" / name).read_bytes() == (tmp_path / "d" / name).read_bytes(), name
@@ -130,7 +131,7 @@ def test_sweep_on_an_existing_cluster_equals_serial(tmp_path, cluster_address):
 def test_rerun_by_run_id_reproduces_the_row(tmp_path):
     spec = small_spec()
     res = run_sweep(spec, ws.run_closed_loop_batch, out_dir=tmp_path, scheduler="serial",
-                    progress=False, vectorized=True)
+                    quiet=True, vectorized=True)
     row = next(r for r in res.rows if r["status"] not in ("ok", "not_converged"))
     inputs, sim = ws.rerun(tmp_path, row["run_id"])
     assert inputs["pose_theta0"] == row["pose_theta0"] and sim.status == row["sim_status"]
@@ -169,16 +170,16 @@ def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path, monkeypatch)
     monkeypatch.setattr(ws, "scenario_config", counting)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
-        run_sweep(spec, ws.run_closed_loop, out_dir=out, scheduler="serial", progress=False)
+        run_sweep(spec, ws.run_closed_loop, out_dir=out, scheduler="serial", quiet=True)
     assert len(calls) == 2 and not (out / "runs.csv").exists()
     stop["after"] = None
-    res = run_sweep(spec, ws.run_closed_loop, out_dir=out, scheduler="serial", progress=False)
+    res = run_sweep(spec, ws.run_closed_loop, out_dir=out, scheduler="serial", quiet=True)
     assert res.counts["n_skipped"] == 2 and res.counts["n_executed"] == 2
     everything = sorted(json.dumps(r.inputs, sort_keys=True) for r in spec.runs())
     assert sorted(calls) == everything                          # each run exactly once
     monkeypatch.setattr(ws, "scenario_config", real)
     ref = run_sweep(spec, ws.run_closed_loop, out_dir=tmp_path / "ref", scheduler="serial",
-                    progress=False)
+                    quiet=True)
     assert strip(res.rows) == strip(ref.rows)
 
 
@@ -203,8 +204,10 @@ def test_bad_spec_cli_exit_2_one_line_no_output(tmp_path, body):
     assert not (tmp_path / "out").exists() and proc.stdout == ""
 
 
-def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys):
+def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch):
     from wmr_symbolic.cli import main
+    from wmr_symbolic.engines import sweep
+    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait
     out = tmp_path / "sweep"
     assert main(["sweep", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
                  "--out", str(out)]) == 2

@@ -15,10 +15,10 @@ def add_arguments(parser):
 
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
-    from wmr_symbolic.core.cache import cache_from_arguments
+    from wmr_symbolic.core.cache import build_cache_from_arguments
     from wmr_symbolic.studies.c_folder import write_codegen
     probe_writable(args.out)
-    cache = cache_from_arguments(args)
+    cache = build_cache_from_arguments(args)  # the rewritten graphs are build products
 
     from wmr_symbolic.core.progress import Progress
     say = Progress(None, "wmr codegen", enabled=not args.quiet)   # one line per message

@@ -37,10 +37,10 @@ def run(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
         raise ParameterError(f"--workers: expected an integer >= 1, found {workers}")
-    from wmr_symbolic.core.cache import cache_from_arguments
+    from wmr_symbolic.core.cache import build_cache_from_arguments, cache_from_arguments
     cache = cache_from_arguments(args)
     result = run_compare(scenarios=names, settings=settings, progress=prog, workers=workers,
-                         cache=cache)
+                         cache=cache, build_cache=build_cache_from_arguments(args))
     # the header names the command and what determines the content, not where it was written
     cmd = "wmr compare --scenarios " + " ".join(args.scenarios)
     files = write_compare(out_dir=args.out, result=result, command=cmd, workers=workers)

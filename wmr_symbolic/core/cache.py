@@ -59,7 +59,7 @@ from pathlib import Path
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 
 __all__ = ["CacheError", "CorruptEntryWarning", "ResultCache", "BuildCache", "as_build_cache",
-           "check_cache", "source_hash", "DEFAULT_CACHE_DIR", "BUILD_CACHE_ENV",
+           "check_cache", "source_hash", "source_closure", "DEFAULT_CACHE_DIR", "BUILD_CACHE_ENV",
            "build_cache_from_environment", "exclusive_lock", "tree_source_hash",
            "add_cache_arguments", "cache_from_arguments", "build_cache_from_arguments"]
 
@@ -174,14 +174,56 @@ def exclusive_lock(path, *, what: str, folder=None):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def source_hash(*modules) -> str:
-    """SHA-256 of the source files of ``modules`` (module objects), in the given order."""
-    h = hashlib.sha256()
+def _package_imports(path: Path, package: str) -> list[str]:
+    """Names of the modules of ``package`` that the source file ``path`` imports (also inside
+    functions), in the order they appear."""
+    import ast
+    names = []
+    for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.append(node.module)
+            names += [f"{node.module}.{a.name}" for a in node.names]
+    return [n for n in names if n == package or n.startswith(package + ".")]
+
+
+def source_closure(*modules) -> list[Path]:
+    """Source files of ``modules`` and of every module of their package they import,
+    transitively (imports inside functions included), in a fixed order.
+
+    A cache key built from these files changes with any edit of the code that computes the
+    entry, also of a helper module split out later, without a hand-kept list of modules."""
+    import importlib.util
+    files, seen = [], set()
+    todo = []
     for mod in modules:
         path = getattr(mod, "__file__", None)
         if path is None:
             raise WMRTypeError(f"modules: expected modules with a source file, found {mod!r}")
-        h.update(Path(path).read_bytes())
+        todo.append((Path(path), mod.__name__.split(".")[0]))
+    while todo:
+        path, package = todo.pop(0)
+        if path in seen:
+            continue
+        seen.add(path)
+        files.append(path)
+        for name in _package_imports(path, package):
+            try:
+                spec = importlib.util.find_spec(name)
+            except (ImportError, ValueError):  # "pkg.mod.attr": an attribute, not a module
+                continue
+            if spec is not None and spec.origin and spec.origin.endswith(".py"):
+                todo.append((Path(spec.origin), package))
+    return files
+
+
+def source_hash(*modules) -> str:
+    """SHA-256 of the source files of ``modules`` (module objects) and of the modules of their
+    package they import, transitively (:func:`source_closure`), with their names."""
+    h = hashlib.sha256()
+    for path in source_closure(*modules):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 

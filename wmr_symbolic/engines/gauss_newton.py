@@ -129,22 +129,24 @@ def gauss_newton_stage_with_length(dyn: Dynamics, Q, R, *, dt: float,
 
 
 _GN_STAGES: dict = {}  # (model, Q, R, substeps) -> (stage, quadrature weights of h)
-_COMPILED_STAGES: dict = {}  # (id of a stage kept in _GN_STAGES, cache folder) -> compiled
 
 
 def compiled_stage(stage_h: ca.Function, build_cache) -> ca.Function:
-    """The compiled stage (:func:`~wmr_symbolic.engines.build.compile_function`), once per
-    memoised stage and cache folder in a process (a study asks for it for every (H, h))."""
-    kept = any(stage_h is built[0] for built in _GN_STAGES.values())
-    folder = as_build_cache(build_cache).folder
-    key = (id(stage_h), None if folder is None else str(folder))
-    if kept and key in _COMPILED_STAGES and shutil.which("cc") is not None:  # else: its error
-        if folder is None or (folder / "lib").is_dir():
-            return _COMPILED_STAGES[key]
+    """The compiled stage (:func:`~wmr_symbolic.engines.build.compile_function`), remembered by
+    the build cache (:meth:`~wmr_symbolic.core.cache.BuildCache.recall`) for a stage kept in
+    this module's memo: a study asks for it for every (H, h), and generating its C to find the
+    library again costs more than the lookup."""
+    build = as_build_cache(build_cache)
+    kept = any(stage_h is built[0] for built in _GN_STAGES.values())  # alive: its id is unique
+    key = f"rti_stage:{id(stage_h)}"
+    if kept and shutil.which("cc") is not None:  # without a compiler: compile_function's error
+        ext = build.recall(key)
+        if ext is not None and (build.folder is None or (build.folder / "lib").is_dir()):
+            return ext
     ext = compile_function(stage_h, name="wmr_rti_stage", flags=COMPILE_FLAGS,
-                           build_cache=build_cache)
+                           build_cache=build)
     if kept:
-        _COMPILED_STAGES[key] = ext
+        build.remember(key, ext)
     return ext
 
 

@@ -455,6 +455,10 @@ def _worker_env(worker_env) -> dict:
     return dict(worker_env)
 
 
+#: How long :func:`run_sweep` tries to reach a scheduler given by its address.
+CONNECT_TIMEOUT = "10s"
+
+
 def _make_client(scheduler, n_workers, worker_env=None):
     """(client, cluster-or-None): connect to an address or start a LocalCluster."""
     from distributed import Client, LocalCluster
@@ -464,7 +468,7 @@ def _make_client(scheduler, n_workers, worker_env=None):
                                dashboard_address=":0", env=_worker_env(worker_env))
         return Client(cluster), cluster
     try:
-        return Client(scheduler, timeout="10s"), None
+        return Client(scheduler, timeout=CONNECT_TIMEOUT), None
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"scheduler: expected a reachable Dask scheduler address, found "
                           f"{scheduler!r} ({exc})") from None
@@ -506,7 +510,7 @@ def shared_scheduler(scheduler="local", n_workers: int | None = None, *, worker_
 
 
 def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, scheduler=None,
-              n_workers: int | None = None, progress: bool = True,
+              n_workers: int | None = None, quiet: bool = False,
               output_descriptions: Mapping[str, str] | None = None,
               command: str = "wmr sweep", vectorized: bool = False,
               worker_env: Mapping[str, str] | None = None) -> SweepResult:
@@ -528,8 +532,9 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
         (e.g. ``"tcp://10.0.0.1:8786"``).
     n_workers : int, optional
         Workers of the LocalCluster (default: number of cores).  Only with ``None``/``"local"``.
-    progress : bool
-        Report progress on stderr.
+    quiet : bool
+        No progress bar on stderr (the sweep draws its own: only it knows how many runs a
+        resumed sweep has left).
     output_descriptions : mapping, optional
         Meaning of output columns, written to ``runs.json``.
     command : str
@@ -596,7 +601,7 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
     batches = _batches(pending, spec.batch_size)
     crashed: dict[str, dict] = {}
     bar = Progress(len(pending), f"sweep {spec.name}"
-                   + (f" ({n_skipped} already done)" if n_skipped else ""), enabled=progress)
+                   + (f" ({n_skipped} already done)" if n_skipped else ""), enabled=not quiet)
 
     def store(rows):
         if rows:

@@ -223,9 +223,9 @@ class BatchedClosedLoop:
     width : int
         Runs per compiled call (a last, shorter call is padded).  Default 2: after each chunk
         only the runs still going are evaluated, packed ``width`` to a call, so a small width
-        wastes few columns on stopped runs or padding (the ``wmr roa`` map of the learned
-        preset: 43 s on one core with 2, 47 s with 4, 64 s with 32 and no packing), while the
-        call overhead stays small against a chunk (1 gave the same times within noise).
+        wastes few columns on stopped runs or padding (on the ``wmr roa`` map of the learned
+        preset 2 was the quickest width, and packing the runs still going beat computing whole
+        blocks until all of them stopped), while the call overhead stays small against a chunk.
     chunk : int
         Steps per compiled call (default 500); Python loops over chunks and stops when every
         run of the batch has stopped.
@@ -384,8 +384,8 @@ class BatchedClosedLoop:
     def _compiled_step(self) -> ca.Function:
         """:attr:`step` as an MX graph of four calls to the right-hand side (with common
         subexpressions merged) and one to :attr:`bookkeeping`: the same operations, but its C
-        holds the right-hand side once, so it compiles several times faster (the ``learned``
-        preset: 2.5 s instead of 11 s at -O3) and runs about as fast."""
+        holds the right-hand side once, so it compiles several times faster (``wmr bench`` measures
+        it) and runs about as fast."""
         rhs = ca.Function("batch_rhs", self.rhs.sx_in(), self.rhs.call(self.rhs.sx_in()),
                           self.rhs.name_in(), self.rhs.name_out(), {"cse": True})
         S = ca.MX.sym("s", NS + N_THETA)

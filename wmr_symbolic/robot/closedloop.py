@@ -46,11 +46,10 @@ from wmr_symbolic.robot.results import SimulationResult
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 #: Compiler flags of the step.  The step is generated as an MX graph of four calls to the SX
-#: right-hand side, so its C holds the right-hand side once: on ``line_disturbed`` the
-#: ``learned`` preset (10,282 instructions in the right-hand side, 37,327 in the flattened
-#: step) compiles in 1.4 s and runs 30 s of closed loop in 0.38 s, against 2.0 s and 1.33 s
-#: for the flattened step at -O0 (at -O1 it took 14 s to compile); the ``paper`` preset
-#: compiles in 0.20 s instead of 0.46 s and runs in 0.07 s.  Same results bit for bit.
+#: right-hand side, so its C holds the right-hand side once (the flattened step of the
+#: ``learned`` preset has about four times the instructions): it compiles several times faster
+#: than the flattened step, even at a higher optimisation level, and runs faster.  Same
+#: results bit for bit.
 COMPILE_FLAGS = ("-O1",)
 
 

@@ -123,7 +123,7 @@ class WMRModel:
     derivation : wmr_symbolic.robot.derivation.Derivation
         The sympy source of everything.  A model loaded from a cache (:func:`build_model`
         with ``cache``) derives it on first access (:func:`wmr_symbolic.robot.derivation.derive`,
-        about 5 s); ``has_derivation`` says whether that is still to come.
+        the slow part of building a model); ``has_derivation`` says whether that is still to come.
     """
 
     sym: dict
@@ -165,7 +165,7 @@ def build_model(*, cache=None) -> WMRModel:
     cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Load the CasADi functions and expressions from the build cache (of a result cache: its
         :attr:`~wmr_symbolic.core.cache.ResultCache.build`) instead of deriving them (the sympy
-        derivation takes about 5 s), and store them there after deriving.  The entry is keyed
+        derivation is the slow part of building a model), and store them there after deriving.  The entry is keyed
         by the source of :mod:`wmr_symbolic.robot.derivation` and of this module and by the
         sympy and CasADi versions and checked before it is loaded (a corrupt entry is derived
         again and replaced); the loaded functions are the serialised ones, so everything built

@@ -26,7 +26,7 @@ def envelope_indices(*ys, buckets: int = PLOT_BUCKETS) -> np.ndarray:
     The first and last sample and, in each of ``buckets`` equal runs of samples, those where
     any of ``ys`` (1-D arrays of one length) is smallest or largest, in time order (the
     min/max envelope that a line chart rasterises; a run at 1 kHz over 30 s has 30,001 samples
-    per line, which takes Agg ~50 ms per line to draw).  Fewer than ``2 * buckets`` samples are
+    per line, which takes Agg long to draw).  Fewer than ``2 * buckets`` samples are
     all kept.
 
     Returns

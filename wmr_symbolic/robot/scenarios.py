@@ -242,9 +242,9 @@ class ControllerSettings:
         Options of :class:`wmr_symbolic.engines.adp.ADPSettings` beyond the paper (off by default).
     learning : bool
         False freezes the critic (Ẇ = 0): the policy (19) with fixed weights W0.
-    extrapolation : wmr_symbolic.engines.adp.ExtrapolationSettings or None
+    extrapolation : wmr_symbolic.engines.extrapolation.ExtrapolationSettings or None
         Beyond the paper: model-based Bellman-error extrapolation with a Gauss–Newton gain
-        (issue 9; see :mod:`wmr_symbolic.engines.adp`).  None (default) is the paper's (18)
+        (see :mod:`wmr_symbolic.engines.extrapolation`).  None (default) is the paper's (18)
         alone.  In TOML a ``[controller.extrapolation]`` table with the keys of
         ``ExtrapolationSettings`` (points and offsets as arrays of rows).
     torque_bound : float
@@ -411,8 +411,8 @@ class ScenarioConfig:
 #: * rate 20 1/s: with the wide box the critic must settle fast for the learning run to stay
 #:   below 1.05 J* (rate 10: 1.060, 20: 1.042, 40: 1.031); alpha dt = 0.02 at 1 kHz.
 #:
-#: A small box (radius <= 0.02) makes the critic converge to the LQR weights instead (issue 9;
-#: ``SMALL_BOX`` below, reported in ``summary.md``).
+#: A small box (radius <= 0.02) makes the critic converge to the LQR weights instead
+#: (``SMALL_BOX`` below, reported in ``summary.md``).
 LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.3,
                                               centre=np.array([0.15, 0.0, 0.0, 0.0]),
                                               n_points=24, seed=0, symmetric=True,
@@ -425,7 +425,7 @@ SMALL_BOX = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0
 
 #: Controller presets: name -> (description, controller changes).  ``paper`` is the paper's law
 #: (18) with its gains, as every built-in scenario; ``learned`` adds Bellman-error
-#: extrapolation with a least-squares gain (issue 9), everything else unchanged.
+#: extrapolation with a least-squares gain, everything else unchanged.
 PRESETS = {
     "paper": ("the paper's update law (18) and gains", {"extrapolation": None}),
     "learned": ("law (18) + model-based Bellman-error extrapolation, Gauss-Newton gain "

@@ -53,6 +53,7 @@ import numpy as np
 from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import NumericalFailure, WMRTypeError
 from wmr_symbolic.engines.basis import quadratic_basis
+from wmr_symbolic.engines.integrate import rk4_step
 from wmr_symbolic.engines.lqr import dynamics_function, linearize, lqr
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.scenarios import ScenarioConfig
@@ -293,11 +294,7 @@ def lqr_rollout_function(bm: BenchmarkModel, design: LQRDesign, *, N: int, h: fl
     dt = h / substeps
     x = s
     for _ in range(substeps):
-        k1 = bm.F(x, u)
-        k2 = bm.F(x + dt / 2 * k1, u)
-        k3 = bm.F(x + dt / 2 * k2, u)
-        k4 = bm.F(x + dt * k3, u)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x, _ = rk4_step(lambda xx: bm.F(xx, u), x, dt)
     step = ca.Function("lqr_interval", [s], [x, u], ["s"], ["s_next", "u"])
     return step.mapaccum("lqr_rollout", int(N), [0], [0])
 

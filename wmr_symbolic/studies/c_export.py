@@ -448,7 +448,7 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
         Rewrite the :data:`REWRITTEN` functions with
         :func:`wmr_symbolic.engines.sxrewrite.fewer_operations` (default; ``False`` exports the
         simulator's graph as it is, for comparison).
-    cache : wmr_symbolic.core.cache.ResultCache, optional
+    cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Keep and reuse the rewritten graphs there (:func:`rewritten`).
 
     Returns

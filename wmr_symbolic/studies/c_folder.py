@@ -399,7 +399,7 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
         Command recorded in the headers.
     progress : wmr_symbolic.core.progress.Reporter, optional
         Gets ``update(0, message)`` for status messages.
-    cache : wmr_symbolic.core.cache.ResultCache, optional
+    cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Keep and reuse the rewritten controller graphs there
         (:func:`~wmr_symbolic.studies.c_export.rewritten`); the files do not depend on it.
 

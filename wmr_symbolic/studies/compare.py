@@ -44,8 +44,8 @@ from wmr_symbolic.studies.benchmark_problem import (
 )
 from wmr_symbolic.studies.compare_settings import CompareSettings
 
-__all__ = ["HOLD_FLAGS", "RHCRun", "closed_loop_cost", "hold_function", "rhc_controller",
-           "rhc_closed_loop"]
+__all__ = ["HOLD_FLAGS", "ClosedLoopCost", "HeldPlant", "RHCRun", "closed_loop_cost",
+           "hold_function", "rhc_controller", "rhc_closed_loop"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -63,8 +63,48 @@ def _scored_config(cfg: ScenarioConfig, *, pose0=None, W0=None, learning=None) -
     return replace(cfg, **ch)
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ClosedLoopCost:
+    """The score of one ADP or LQR closed loop on the benchmark problem.
+
+    Attributes
+    ----------
+    cost : float
+        ``running_cost + terminal_cost`` (cost units).
+    running_cost : float
+        ``int_0^T x^T Q x + u_r^T R u_r dt`` up to the last valid sample.
+    terminal_cost : float
+        ``x(T)^T P x(T)`` with the LQR ``P``, at the last valid sample.
+    status : str
+        ``"ok"`` or the failure cause (``"singular_kappa"``, ``"torque_bound"``, ...).
+    failure : str or None
+        The failure's message.
+    final_weights : tuple of float
+        Critic weights at the last valid sample.
+    wall_time : float
+        Wall-clock time of the run [s].
+    loop : WMRClosedLoop
+        The loop that was run (the same failure check and samples as
+        :meth:`WMRClosedLoop.simulate`).
+    """
+
+    cost: float
+    running_cost: float
+    terminal_cost: float
+    status: str
+    failure: str | None
+    final_weights: tuple
+    wall_time: float
+    loop: object
+
+    @property
+    def ok_cost(self) -> float | None:
+        """``cost`` where the run is ``"ok"``, else None (a stopped run has no cost to rank)."""
+        return self.cost if self.status == "ok" else None
+
+
 def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, policy=None,
-                     jit: bool = True, loop=None) -> dict:
+                     jit: bool = True, loop=None) -> ClosedLoopCost:
     """Run ``WMRClosedLoop`` (compensate_nominal=True) and score it.
 
     Parameters
@@ -76,16 +116,14 @@ def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, po
     policy : casadi.Function, optional
         Replaces the critic (e.g. ``design.policy``).
     jit : bool
+        Compile the loop (see :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop`).
     loop : WMRClosedLoop, optional
         A loop built before (e.g. ``loop.with_initial_state(pose0=...)``): reused as it is, so
         that several initial states share one compiled loop.
 
     Returns
     -------
-    dict
-        ``cost`` (running + terminal), ``running_cost``, ``terminal_cost``, ``status``,
-        ``failure``, ``final_weights``, ``wall_time``, ``loop`` (the run as
-        :meth:`WMRClosedLoop.simulate` would score it: the same failure check and samples).
+    ClosedLoopCost
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     if loop is None:
@@ -101,11 +139,11 @@ def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, po
     xT = MON[MONITOR_BLOCKS["x"], min(K, MON.shape[1]) - 1]
     run = float(Z[J_INDEX, K - 1])
     term = float(xT @ design.P @ xT)
-    return {"cost": run + term, "running_cost": run, "terminal_cost": term,
-            "status": "ok" if failure is None else failure.cause,
-            "failure": None if failure is None else str(failure),
-            "final_weights": [float(w) for w in Z[WEIGHTS, K - 1]], "wall_time": float(wall),
-            "loop": loop}
+    return ClosedLoopCost(cost=run + term, running_cost=run, terminal_cost=term,
+                          status="ok" if failure is None else failure.cause,
+                          failure=None if failure is None else str(failure),
+                          final_weights=tuple(float(w) for w in Z[WEIGHTS, K - 1]),
+                          wall_time=float(wall), loop=loop)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -166,8 +204,29 @@ class RHCRun:
 HOLD_FLAGS = ("-O1",)
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class HeldPlant:
+    """The plant of the receding-horizon loop over one sample of a held ``u_r``.
+
+    Attributes
+    ----------
+    hold : casadi.Function
+        ``hold(z, u_r, t0) -> (z_next, x, tau_max)``: ``z = (xp (5), eta (2), J (1))`` after one
+        sample from ``t0`` [s], the controller's error state ``x`` (4,) at its end and the
+        largest torque magnitude [N m] over it.
+    meas_x : casadi.Function
+        ``meas_x(z, t) -> x`` (4,): the error state the controller measures.
+    observer : wmr_symbolic.engines.observer.DisturbanceObserver
+        The observer of the scenario (its ``eta0_for`` gives the initial ``eta``).
+    """
+
+    hold: ca.Function
+    meas_x: ca.Function
+    observer: object
+
+
 def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile: bool = False,
-                  build_cache=None) -> tuple:
+                  build_cache=None) -> HeldPlant:
     """``hold(z, u_r, t0) -> (z_next, x, tau_max)``: plant + observer + cost over one sample.
 
     ``z = (xp (5), eta (2), J (1))``; ``u_r`` is held over the sample while the measurement and
@@ -188,13 +247,12 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
         Chain calls to the RK4 step compiled to C (:data:`HOLD_FLAGS`, one library per
         scenario: the step length and time are inputs) instead of expanding the sample into
         one SX graph for the virtual machine.
-    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         With ``compile``: where the compiled step is kept and found again.
 
     Returns
     -------
-    (casadi.Function, casadi.Function, observer)
-        ``hold``, ``meas_x(z, t) -> x`` (4,) and the observer of ``cfg``.
+    HeldPlant
     """
     _, obs = controller_parts(cfg)
     interface = control_interface(cfg, obs)
@@ -209,7 +267,8 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
     xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=ur, signals=signals, p_plant=p_true,
                                 Q=cfg.controller.Q, R=cfg.controller.R)
     zdot = ca.vertcat(xp_dot, obs.eta_rate(x, tau, eta, w_obs), J_dot)
-    rhs = ca.Function("rhs", [z, ur, t], [zdot, x, ca.mmax(ca.fabs(tau))])
+    rhs = ca.Function("hold_rhs", [z, ur, t], [zdot, x, ca.mmax(ca.fabs(tau))],
+                      ["z", "u_r", "t"], ["z_dot", "x", "tau_max"])
     h = ca.SX.sym("h")
     z_next, (_, tm) = rk4_step(lambda zs, ts: rhs(zs, ur, ts), z, h, t=t)
     step = ca.Function("step", [z, ur, t, h], [z_next, tm],
@@ -227,10 +286,10 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
         zz, tm = step(zz, U, T0 + k * dt_sim, dt_sim)
         tmax = ca.fmax(tmax, tm)
     x_end = rhs(zz, U, T0 + n * dt_sim)[1]
-    meas_x = ca.Function("meas_x", [z, t], [x])
+    meas_x = ca.Function("meas_x", [z, t], [x], ["z", "t"], ["x"])
     hold = ca.Function("hold", [Z, U, T0], [zz, x_end, tmax], ["z", "u_r", "t0"],
                        ["z_next", "x", "tau_max"])
-    return (hold if compile else hold.expand()), meas_x, obs
+    return HeldPlant(hold=hold if compile else hold.expand(), meas_x=meas_x, observer=obs)
 
 
 def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
@@ -317,9 +376,8 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     memo = {} if cache is None else cache
     hkey = ("hold", cfg, round(h, 12), compile)  # the sampled plant of this scenario and h
     if hkey not in memo:
-        hold_f, meas_f, obs = hold_function(cfg, sample=h, dt_sim=cfg.dt, compile=compile,
-                                            build_cache=store)
-        memo[hkey] = NumpyFunction(hold_f), NumpyFunction(meas_f), obs
+        held = hold_function(cfg, sample=h, dt_sim=cfg.dt, compile=compile, build_cache=store)
+        memo[hkey] = NumpyFunction(held.hold), NumpyFunction(held.meas_x), held.observer
     hold, meas_x, obs = memo[hkey]
     xp0 = np.r_[cfg.pose0, cfg.wheel_speeds0]
     x0 = meas_x(np.r_[xp0, 0, 0, 0], 0.0)[0].ravel()

@@ -42,13 +42,13 @@ def _intro_markdown(header: str) -> list[str]:
             "LQR `P` as tail estimate; every closed loop runs with `compensate_nominal = true` (the "
             "ADP runs keep the scenario's other settings).  `J*` is the optimum of the same "
             "functional over piecewise-constant `u_r` (interval h, IPOPT, multiple shooting, "
-            "e_p1 + L >= kappa_margin as a state bound) for "
-            "system (9) closed by (theta, t) — see `wmr_symbolic.studies.compare`.  On the nominal plant no "
-            "closed loop can be below `J*` except by the discretisation gap (estimated below).  "
+            "e_p1 + L >= kappa_margin as a state bound) for system (9) closed by (theta, t) — see "
+            "`wmr_symbolic.studies.compare_scenario`.  On the nominal plant no closed loop can be "
+            "below `J*` except by the discretisation gap (estimated below).  "
             "Ratios are cost / J*.  NMPC = receding horizon at 1/h Hz (real-time iteration: one "
             "Gauss-Newton QP per sample, HPIPM), zero-order hold over the plant (RK4 at the "
             "scenario dt) with the same observer and compensation.  `learned` = the critic "
-            "preset with Bellman-error extrapolation (issue 9).\n"]
+            "preset with Bellman-error extrapolation.\n"]
 
 
 def _scenario_markdown(name: str, rep: dict) -> list[str]:

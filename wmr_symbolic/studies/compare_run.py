@@ -235,7 +235,7 @@ def _run_parallel(groups, other_tasks, settings, with_rhc, progress, cache,
 
 def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None = None,
                 progress=None, with_rhc: bool = True, workers: int = 1,
-                cache=None) -> CompareResult:
+                cache=None, build_cache=None) -> CompareResult:
     """Run :func:`~wmr_symbolic.studies.compare_scenario.compare_scenario` for several
     built-in scenarios.
 
@@ -270,6 +270,11 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         ``result.cache_counts`` gives ``(reused, computed)`` (with ``workers > 1``, the
         solutions a disturbed twin takes from its nominal scenario in the same run count as
         reused).
+    build_cache : wmr_symbolic.core.cache.BuildCache, optional
+        Without a ``cache``: where the compiled libraries and the derived model are kept and
+        found again (``wmr compare --no-cache`` passes the one of ``$WMR_BUILD_CACHE``); the
+        results themselves are then kept in a temporary folder for this run only, and
+        ``result.cache_counts`` is ``(0, 0)``.  With a ``cache``, its own build cache is used.
 
     Returns
     -------
@@ -277,9 +282,17 @@ def run_compare(*, scenarios=DEFAULT_SCENARIOS, settings: CompareSettings | None
         ``report = {"settings": settings.to_json(), "scenarios": {name: report}, "keys":
         COMPARE_KEYS}`` and ``arrays = {name: arrays}`` for the plots.
     """
-    from wmr_symbolic.core.cache import check_cache
+    from wmr_symbolic.core.cache import ResultCache, as_build_cache, check_cache
     check_cache(cache, "cache")
     check_progress(progress)
+    if cache is None and build_cache is not None:  # results for this run only, builds shared
+        import tempfile
+        build = as_build_cache(build_cache)
+        with tempfile.TemporaryDirectory(prefix="wmr_compare_") as tmp:
+            result = run_compare(scenarios=scenarios, settings=settings, progress=progress,
+                                 with_rhc=with_rhc, workers=workers,
+                                 cache=ResultCache(tmp, build=build))
+        return CompareResult(report=result.report, arrays=result.arrays)
     settings = settings or CompareSettings()
     names = check_scenarios(scenarios=scenarios)
     workers = int(check_real(workers, "workers", positive=True, integer=True))

@@ -372,7 +372,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         for preset in PRESETS:
             adps[preset] = closed_loop_cost(loop=loops[preset].with_initial_state(pose0=pose),
                                             design=design)
-            Ws[preset] = adps[preset]["final_weights"]
+            Ws[preset] = list(adps[preset].final_weights)
             frozens[preset] = closed_loop_cost(
                 loop=loops["frozen"].with_initial_state(pose0=pose, W0=Ws[preset]), design=design)
         lq = closed_loop_cost(loop=loops["lqr"].with_initial_state(pose0=pose), design=design)
@@ -385,19 +385,16 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
         if own:
             W_own = Ws
 
-        def ok_cost(run):
-            return run["cost"] if run["status"] == "ok" else None
-
         costs = {"J_star": js.j_star.cost}
         statuses = {}
         for preset, tag in zip(PRESETS, PRESET_TAGS):
-            costs[f"J_ADP{tag}"] = ok_cost(adps[preset])
-            costs[f"J_ADP{tag}_frozen"] = ok_cost(frozens[preset])
-            statuses[f"ADP{tag}"] = adps[preset]["status"]
-            statuses[f"ADP{tag}_frozen"] = frozens[preset]["status"]
-        costs.update({"J_LQR": ok_cost(lq), "J_NMPC": rhc.cost if rhc is not None else None,
+            costs[f"J_ADP{tag}"] = adps[preset].ok_cost
+            costs[f"J_ADP{tag}_frozen"] = frozens[preset].ok_cost
+            statuses[f"ADP{tag}"] = adps[preset].status
+            statuses[f"ADP{tag}_frozen"] = frozens[preset].status
+        costs.update({"J_LQR": lq.ok_cost, "J_NMPC": rhc.cost if rhc is not None else None,
                       "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])})
-        statuses.update({"LQR": lq["status"], "NMPC": None if rhc is None else rhc.status,
+        statuses.update({"LQR": lq.status, "NMPC": None if rhc is None else rhc.status,
                          "J_star": js.j_star.status})
         adp_parts, _ = controller_parts(_scored_config(cfg))
         entries.append(PoseComparison(

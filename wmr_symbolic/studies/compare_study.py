@@ -127,8 +127,6 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
     import sys
 
     from wmr_symbolic.core.cache import source_hash
-    from wmr_symbolic.engines import lqr, nmpc, observer, rhc, rti
-    from wmr_symbolic.studies import benchmark_problem, compare, optimal_cost
 
     def digest(f):
         return hashlib.sha256(f.serialize().encode()).hexdigest()
@@ -143,12 +141,11 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
             "compensate_nominal": ctrl["compensate_nominal"]}
     flat = settings.to_json()
     return {"config": used, "model": digest(bm.F_w), "w": [float(v) for v in bm.w],
-            "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt)[0])
+            "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt).hold)
                        for h in samples},
             "K": np.asarray(design.K).tolist(), "P": np.asarray(design.P).tolist(),
             "settings": {k: flat[k] for k in fields}, "casadi": ca.__version__,
-            "source": source_hash(sys.modules[__name__], compare, benchmark_problem,
-                                  optimal_cost, lqr, nmpc, observer, rhc, rti)}
+            "source": source_hash(sys.modules[__name__])}  # with all the code it imports
 
 
 def cached_rhc_run(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,

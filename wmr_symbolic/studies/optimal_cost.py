@@ -254,9 +254,6 @@ class OptimalCostSolver:
             import sys
 
             from wmr_symbolic.core.cache import source_hash
-            from wmr_symbolic.engines import lqr as lqr_mod
-            from wmr_symbolic.engines import nmpc as nmpc_mod
-            from wmr_symbolic.studies import benchmark_problem
             st = self.settings
             self._identity = {
                 "model": hashlib.sha256(self.bm.F_w.serialize().encode()).hexdigest(),
@@ -268,8 +265,7 @@ class OptimalCostSolver:
                 "compile_interval": st.compile_interval,
                 "x_lb": [None if not np.isfinite(v) else float(v) for v in st.x_lb],
                 "casadi": ca.__version__,
-                "source": source_hash(sys.modules[__name__], benchmark_problem, nmpc_mod,
-                                      lqr_mod)}
+                "source": source_hash(sys.modules[__name__])}  # with the code it imports
         return {**self._identity, "s0": [float(v) for v in s0]}
 
     def solve(self, s0, *, z0=None) -> OptimalCost:

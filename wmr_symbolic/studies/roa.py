@@ -225,7 +225,7 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
             scheduler, workers) as sched:
         for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
             results.append(run_sweep(spec, run_fn, out_dir=out / sub,
-                                     scheduler=sched, progress=not quiet,
+                                     scheduler=sched, quiet=quiet,
                                      output_descriptions=OUTPUT_KEYS, command=command,
                                      vectorized=True))
     roa, mc = results

@@ -686,7 +686,7 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
     with logger_level("distributed.nanny", logging.ERROR):
         res = run_sweep(spec, sweep_run_function(build_cache), out_dir=out,
-                        scheduler=scheduler, n_workers=workers, progress=not quiet,
+                        scheduler=scheduler, n_workers=workers, quiet=quiet,
                         output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True)
     metrics = [m for m in REPORT_METRICS if m in res.output_keys]
     files = write_report(res, out, metrics=metrics, worst_key="cost_ratio_lqr",
