@@ -444,7 +444,7 @@ def test_compiled_interval_equals_the_virtual_machine_interval(tmp_path):
     rng = np.random.default_rng(4)
     for dt in (0.1, 0.037):
         comp = _interval_derivatives(compiled_interval(dyn, Q, R, dt=dt, substeps=2,
-                                                       cache=store), 3, 2, 2)
+                                                       build_cache=store), 3, 2, 2)
         vm = _interval_derivatives(interval_function(dyn, Q, R, dt, 2), 3, 2, 2)
         for _ in range(10):
             args = [rng.normal(size=3), rng.normal(size=2), rng.normal(size=2),

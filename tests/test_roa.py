@@ -122,20 +122,6 @@ def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path, buil
     assert [r["status"] for r in again[0].rows] == [r["status"] for r in roa_res.rows]
 
 
-def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch):
-    """`wmr roa --scheduler tcp://127.0.0.1:1`: the scheduler is reached before any table
-    (``roa_runs/parts/state.json``) is written."""
-    from wmr_symbolic.cli import main
-    from wmr_symbolic.engines import sweep
-    monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait
-    out = tmp_path / "roa"
-    assert main(["roa", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
-                 "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "reachable Dask scheduler" in err and len(err.splitlines()) == 1, err
-    assert not out.exists()
-
-
 def test_bad_scheduler_arguments_fail_before_writing(tmp_path):
     with pytest.raises(ConfigError, match="--workers"):
         roa.write_roa_reports(out_dir=tmp_path / "x", settings=TINY, scheduler="serial",

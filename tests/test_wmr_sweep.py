@@ -204,12 +204,16 @@ def test_bad_spec_cli_exit_2_one_line_no_output(tmp_path, body):
     assert not (tmp_path / "out").exists() and proc.stdout == ""
 
 
-def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("command", ["sweep", "roa"])
+def test_unreachable_scheduler_exits_2_and_writes_nothing(tmp_path, capsys, monkeypatch,
+                                                         command):
+    """`wmr sweep|roa --scheduler tcp://127.0.0.1:1`: the scheduler is reached before any table
+    (``parts/state.json``) is written."""
     from wmr_symbolic.cli import main
     from wmr_symbolic.engines import sweep
     monkeypatch.setattr(sweep, "CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait
-    out = tmp_path / "sweep"
-    assert main(["sweep", "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
+    out = tmp_path / command
+    assert main([command, "--quiet", "--no-cache", "--scheduler", "tcp://127.0.0.1:1",
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "reachable Dask scheduler" in err and len(err.splitlines()) == 1, err

@@ -174,9 +174,20 @@ def exclusive_lock(path, *, what: str, folder=None):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
+_IMPORTS: dict = {}  # (path, mtime_ns, size, package) -> imported names (a memo of the parse)
+
+
 def _package_imports(path: Path, package: str) -> list[str]:
     """Names of the modules of ``package`` that the source file ``path`` imports (also inside
-    functions), in the order they appear."""
+    functions), in the order they appear; parsed again only when the file changed."""
+    st = path.stat()
+    key = (str(path), st.st_mtime_ns, st.st_size, package)
+    if key not in _IMPORTS:
+        _IMPORTS[key] = _parse_imports(path, package)
+    return _IMPORTS[key]
+
+
+def _parse_imports(path: Path, package: str) -> list[str]:
     import ast
     names = []
     for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):

@@ -102,7 +102,7 @@ def interval_with_length(dyn: Dynamics, Q, R, substeps) -> ca.Function:
                        ["xf", "q"])
 
 
-def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, cache=None,
+def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, build_cache=None,
                       compiler: str = "cc") -> ca.Function:
     """The shooting interval ``(x, u, w) -> (xf, q)`` evaluated from compiled C, with the
     derivatives an NLP solver asks for.
@@ -124,10 +124,10 @@ def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, cache=No
         Interval length [s].
     substeps : int
         RK4 steps per interval.
-    cache : wmr_symbolic.core.cache.ResultCache, optional
-        Keep the library in ``<cache folder>/lib`` (named by the SHA-256 of its C, the flags
-        and the compiler) and load it from there the next time; without one it is compiled in
-        a temporary folder, once per process (memoised by its C source).
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+        Keep the library there (named by the SHA-256 of its C, the flags and the compiler) and
+        load it from there the next time; without one it is compiled in a temporary folder,
+        once per process (memoised by its C source).
     compiler : str
 
     Returns
@@ -143,7 +143,7 @@ def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, cache=No
     phi = interval_with_length(dyn, Q, R, substeps)
     adj = phi.reverse(1)
     ext = load_library([phi, phi.jacobian(), adj, adj.jacobian()], name="wmr_ms_interval",
-                       flags=INTERVAL_FLAGS, build_cache=cache, compiler=compiler)
+                       flags=INTERVAL_FLAGS, build_cache=build_cache, compiler=compiler)
     x, u, w = ca.MX.sym("x", dyn.nx), ca.MX.sym("u", dyn.nu), ca.MX.sym("w", dyn.nw)
     xf, q = ext(x, u, w, float(dt))
     return ca.Function("interval", [x, u, w], [xf, q], ["x", "u", "w"], ["xf", "q"])

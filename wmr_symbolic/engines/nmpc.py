@@ -212,7 +212,7 @@ class MultipleShootingOCP:
     def __init__(self, *, F, Q, R, settings: NMPCSettings, P_terminal=None,
                  warm_start: bool = False, build_cache=None):
         from wmr_symbolic.core.cache import as_build_cache
-        as_build_cache(build_cache, "build_cache")
+        build = as_build_cache(build_cache, "build_cache")  # checked before any work
         self._warm_start = bool(warm_start)
         if not isinstance(settings, NMPCSettings):
             raise WMRTypeError(f"settings: expected NMPCSettings, found {type(settings).__name__}")
@@ -223,7 +223,7 @@ class MultipleShootingOCP:
         settings.check_bound_lengths(nx=n, nu=m)
         if settings.compile_interval:
             self.interval = compiled_interval(self.dyn, self.Q, self.R, dt=settings.dt,
-                                              substeps=settings.substeps, cache=build_cache)
+                                              substeps=settings.substeps, build_cache=build)
         else:
             self.interval = interval_function(self.dyn, self.Q, self.R, settings.dt,
                                               settings.substeps)

@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from wmr_symbolic.core.artifacts import new_figure
 from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
@@ -134,12 +135,6 @@ def _study_markdown(st: dict) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 # plots
 # ---------------------------------------------------------------------------------------------
-def _figure(figsize) -> "matplotlib.figure.Figure":
-    """A figure of its own (no pyplot, no global backend: saving a PNG uses Agg)."""
-    from matplotlib.figure import Figure
-    return Figure(figsize=figsize)
-
-
 def _save(fig, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -147,7 +142,7 @@ def _save(fig, path) -> None:
 
 def _plot_costs(path, *, name: str, own: dict) -> None:
     """Bar plot of cost / J* of each controller from the scenario's own initial state."""
-    fig = _figure((6, 3))
+    fig = new_figure(figsize=(6, 3))
     ax = fig.subplots()
     keys = list(_PLOT_KEYS)
     vals = [own["ratios"][k] if own["ratios"][k] is not None else 0.0 for k in keys]
@@ -160,7 +155,7 @@ def _plot_costs(path, *, name: str, own: dict) -> None:
 
 def _plot_value_slices(path, *, slices: dict) -> None:
     """J*, the ADP critic and x'Px along each slice ``x[i] = a`` (one panel per slice)."""
-    fig = _figure((9, 3))
+    fig = new_figure(figsize=(9, 3))
     axs = fig.subplots(1, len(slices))
     for axx, (idx, d) in zip(np.atleast_1d(axs), slices.items()):
         ok = np.isfinite(d["J_star"])   # a failed J* solve is a gap, not a point
@@ -175,7 +170,7 @@ def _plot_value_slices(path, *, slices: dict) -> None:
 
 def _plot_horizon_study(path, *, study: dict) -> None:
     """J_NMPC / J* against the horizon, one line per sample time."""
-    fig = _figure((6, 3))
+    fig = new_figure(figsize=(6, 3))
     ax = fig.subplots()
     for h in sorted({r["sample_s"] for r in study["rows"]}):
         rows = [r for r in study["rows"] if r["sample_s"] == h and r["ratio"] is not None]
@@ -191,7 +186,7 @@ def _plot_horizon_study(path, *, study: dict) -> None:
 
 def _plot_hjb_residual(path, *, hjb: dict) -> None:
     """Histograms of the relative HJB residuals (clipped to [-5, 5]) per weight set."""
-    fig = _figure((6, 3))
+    fig = new_figure(figsize=(6, 3))
     ax = fig.subplots()
     for lab, r in hjb.items():
         ax.hist(np.clip(r, -5, 5), bins=40, alpha=0.6, label=lab)
