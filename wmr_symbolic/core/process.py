@@ -4,9 +4,9 @@ Importing the package changes nothing in the process.  Two things that act proce
 here, each done only by the code that needs it:
 
 - :data:`KERNEL_PINS`, the numerical kernels the committed artifacts are made with, set in the
-  environment by the ``wmr`` entry point (:func:`pin_kernels`, before NumPy loads), by
-  ``tests/conftest.py`` and by ``.ci/run`` (``python -m wmr_symbolic.core.process`` prints
-  them as shell ``export`` lines);
+  environment by the ``wmr`` entry point (:func:`pin_kernels`, before NumPy loads) and by
+  ``tests/conftest.py``; ``python -m wmr_symbolic.core.process`` prints them as shell
+  ``export`` lines, for a shell script that starts other processes;
 - :func:`logger_level`, a logger's level for the length of a ``with`` block, restored on exit.
 
 See ``docs/design.md``, "Reproducible artifacts".
@@ -77,6 +77,6 @@ def logger_level(name: str, level: int):
         logger.setLevel(old)
 
 
-if __name__ == "__main__":  # pragma: no cover - used by .ci/run
+if __name__ == "__main__":  # pragma: no cover - shell exports: eval "$(python -m ...)"
     for _key, _value in KERNEL_PINS.items():
         print(f"export {_key}=${{{_key}:-'{_value}'}}")

@@ -53,8 +53,8 @@ from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
 from wmr_symbolic.core.progress import Progress
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS, RunItem, SweepSpec
 
-__all__ = ["SweepResult", "run_sweep", "shared_scheduler", "load_runs", "load_dataframe",
-]
+__all__ = ["SweepResult", "run_sweep", "shared_scheduler", "check_scheduler", "load_runs",
+           "load_dataframe"]
 
 
 # ====================================================================== running one batch
@@ -453,6 +453,26 @@ def _worker_env(worker_env) -> dict:
             isinstance(k, str) and k and isinstance(v, str) for k, v in worker_env.items()):
         raise WMRTypeError(f"worker_env: expected a mapping of str to str, found {worker_env!r}")
     return dict(worker_env)
+
+
+def check_scheduler(scheduler, workers) -> None:
+    """Check a ``scheduler`` / ``workers`` pair (the ``--scheduler`` / ``--workers`` options of
+    ``wmr sweep`` and ``wmr roa``) before anything is run or written.
+
+    Raises
+    ------
+    ConfigError
+        An empty scheduler, fewer than one worker, or workers without ``--scheduler local``.
+    """
+    if not isinstance(scheduler, str) or not scheduler:
+        raise ConfigError(f"--scheduler: expected 'local', 'serial' or an address, found "
+                          f"{scheduler!r}")
+    if workers is not None:
+        if workers < 1:
+            raise ConfigError(f"--workers: expected an integer >= 1, found {workers}")
+        if scheduler != "local":
+            raise ConfigError(f"--workers: only valid with --scheduler local, found --scheduler "
+                              f"{scheduler!r}")
 
 
 #: How long :func:`run_sweep` tries to reach a scheduler given by its address.

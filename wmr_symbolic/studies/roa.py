@@ -37,13 +37,12 @@ from wmr_symbolic.core.artifacts import probe_writable
 from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.core.process import logger_level
-from wmr_symbolic.engines.sweep import run_sweep, shared_scheduler
+from wmr_symbolic.engines.sweep import check_scheduler, run_sweep, shared_scheduler
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.robustness import (
     CONTROLLERS,
     OUTPUT_KEYS,
     SWEEP_KEYS,
-    check_scheduler,
     sweep_run_function,
 )
 

@@ -8,9 +8,10 @@ groups the runs that share a compiled loop and simulates each group with one
 :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` call (compiled once per worker process and
 compile key, then reused by every batch), and returns the status and scalar metrics of
 :data:`OUTPUT_KEYS` per run.  :func:`run_closed_loop` is the same for one run.
-:func:`write_sweep_reports` (what ``wmr sweep`` does) reads and checks a TOML sweep specification (:func:`load_spec`, default: ``wmr_symbolic/data/sweep_default.toml``),
-runs it and writes the sweep report (:func:`wmr_symbolic.engines.sweep_report.write_report`) and
-the failure regions (:mod:`wmr_symbolic.studies.robustness_report`).
+:func:`write_sweep_reports` (``wmr sweep``) reads and checks a TOML sweep specification
+(:func:`load_spec`, default ``data/sweep_default.toml``), runs it and writes the sweep report
+(:func:`~wmr_symbolic.engines.sweep_report.write_report`) and the failure regions
+(:mod:`wmr_symbolic.studies.robustness_report`).
 
 Sweep keys (every key optional; the default is the scenario's own value)
     ``scenario``        built-in scenario name (:data:`~wmr_symbolic.robot.scenarios.BUILTIN`),
@@ -96,7 +97,7 @@ from wmr_symbolic.core.artifacts import probe_writable
 from wmr_symbolic.core.checks import check_keys, check_real
 from wmr_symbolic.core.errors import ConfigError, WMRInputError, WMRTypeError
 from wmr_symbolic.core.process import logger_level
-from wmr_symbolic.engines.sweep import run_sweep
+from wmr_symbolic.engines.sweep import check_scheduler, run_sweep
 from wmr_symbolic.engines.sweep_report import write_report
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.robustness_report import write_failure_regions
@@ -104,7 +105,7 @@ from wmr_symbolic.studies.robustness_report import write_failure_regions
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
            "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun",
-           "default_spec_path", "load_spec", "check_scheduler", "write_sweep_reports",
+           "default_spec_path", "load_spec", "write_sweep_reports",
            "sweep_run_function"]
 
 #: Scenario used when a run does not name one.
@@ -593,25 +594,6 @@ def load_spec(path=None) -> SweepSpec:
                               f"({', '.join(f'{k} = {v!r}' for k, v in item.inputs.items())}): "
                               f"{exc}") from None
     return spec
-
-
-def check_scheduler(scheduler, workers) -> None:
-    """Check the ``--scheduler`` / ``--workers`` pair of ``wmr sweep`` and ``wmr roa``.
-
-    Raises
-    ------
-    ConfigError
-        An empty scheduler, fewer than one worker, or workers without ``--scheduler local``.
-    """
-    if not isinstance(scheduler, str) or not scheduler:
-        raise ConfigError(f"--scheduler: expected 'local', 'serial' or an address, found "
-                          f"{scheduler!r}")
-    if workers is not None:
-        if workers < 1:
-            raise ConfigError(f"--workers: expected an integer >= 1, found {workers}")
-        if scheduler != "local":
-            raise ConfigError(f"--workers: only valid with --scheduler local, found --scheduler "
-                              f"{scheduler!r}")
 
 
 def sweep_run_function(build_cache=None):
