@@ -14,7 +14,7 @@ from wmr_symbolic.robot.params import WMRParams
 
 
 def main() -> None:
-    model = build_model()                  # ~3 s: sympy derivation -> casadi.Functions
+    model = build_model()                  # sympy derivation -> casadi.Functions
     d = model.derivation                   # the sympy expressions themselves
 
     print("M (inertia matrix of (2)), symbolic:")

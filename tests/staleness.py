@@ -153,6 +153,18 @@ def compare_file(produced, committed, *, rel: float = REL, abs_: float = ABS) ->
     return _compare_text(a, b, rel, abs_)
 
 
+def _committed(root: Path, folders: set, skip: set) -> list[Path]:
+    """The files git tracks directly in ``root`` and in its sub-folders named in ``folders``
+    (the ones the regeneration writes into: ``reports/`` holds the folders of several
+    commands)."""
+    import subprocess
+    out = subprocess.run(["git", "ls-files", "-z", "--", "."], cwd=root, capture_output=True,
+                         check=True).stdout.decode()
+    paths = [Path(p) for p in out.split("\0") if p]
+    return sorted(p for p in paths if (len(p.parts) == 1 or p.parts[0] in folders)
+                  and p.name not in skip and not skip & set(p.parts))
+
+
 def stale_files(produced_root, committed_root, *, skip=(), rel: float = REL,
                 abs_: float = ABS) -> list[str]:
     """The files below ``produced_root`` that do not match those below ``committed_root``.
@@ -176,7 +188,10 @@ def stale_files(produced_root, committed_root, *, skip=(), rel: float = REL,
     produced = sorted(p.relative_to(produced_root) for p in produced_root.rglob("*")
                       if p.is_file() and p.name not in skip and not skip & set(p.parts))
     assert produced, f"nothing was generated in {produced_root}"
-    out = []
+    out = [f"{rel_path}: committed, but no longer written"
+           for rel_path in _committed(committed_root,
+                                      {p.parts[0] for p in produced if len(p.parts) > 1}, skip)
+           if rel_path not in set(produced)]
     for rel_path in produced:
         bad = compare_file(produced_root / rel_path, committed_root / rel_path, rel=rel,
                            abs_=abs_)

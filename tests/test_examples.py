@@ -64,7 +64,7 @@ def test_adp_on_another_system_reaches_the_known_value_function():
 def test_adp_exact_value_learned_only_with_extrapolation():
     out = run_example("adp_exact_value.py")
     paper, learned = out.split("== ")[1:3]
-    # the target: within 0.1 % of the exact weights within 10 s of simulated time; the
+    # within 0.1 % of the exact weights within 10 s of simulated time; the
     # paper's law on the same run must stay far from it (else the comparison shows nothing)
     assert number_after("relative weight error at 10 s:", learned) < 1e-3
     assert number_after("stays within 0.1 % from t =", learned) <= 10.0

@@ -70,8 +70,8 @@ def test_numerical_kernels_are_pinned_in_the_test_process():
     import os
 
     from wmr_symbolic.core.process import KERNEL_PINS
-    for key in KERNEL_PINS:
-        assert os.environ.get(key), key
+    for key, value in KERNEL_PINS.items():
+        assert os.environ.get(key) == value, (key, os.environ.get(key))
 
 
 def test_staleness_comparison_sees_a_changed_number_and_keeps_a_rounding(tmp_path):

@@ -45,11 +45,12 @@ def calls(calls_dir) -> Counter:
 
 @pytest.fixture(scope="module")
 def cluster_address():
-    """A running Dask cluster of one worker process: the tests that use it are about running on
-    Dask (pickling, resume, merge order), not about parallelism, and run inside a worker of
-    pytest-xdist that shares the machine's cores."""
+    """A running Dask cluster of two worker processes: the tests that use it check that results
+    do not depend on which worker ran a batch or in which order the batches came back, which
+    one worker could not show.  Their runs are toy functions, so the two workers cost the
+    pytest-xdist worker beside them little."""
     from distributed import LocalCluster
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster:
         yield cluster.scheduler_address
 

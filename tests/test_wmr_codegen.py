@@ -23,7 +23,7 @@ import pytest
 
 from wmr_symbolic.cli import main as cli_main
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
-from wmr_symbolic.engines import codegen, cverify
+from wmr_symbolic.engines import build, codegen, cverify
 from wmr_symbolic.studies import bench_c, c_export, c_folder, c_guard
 
 #: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
@@ -150,7 +150,7 @@ def test_no_dynamic_allocation_and_stateless(regenerated):
 # ---------------------------------------------------------------------------------------------
 
 def _cc(args, cwd):
-    r = codegen.run_tool(["cc", *args], what="test compile")
+    r = build.run_tool(["cc", *args], what="test compile")
     assert r.returncode == 0, r.stderr
 
 

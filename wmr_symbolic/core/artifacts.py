@@ -107,20 +107,20 @@ class Stage:
 
     def write_text(self, relpath: str, text: str) -> Path:
         p = self.path(relpath)
-        with _writing(p):
+        with writing(p):
             with open(p, "w", encoding="utf-8", newline="\n") as fh:
                 fh.write(text)
         return p
 
     def write_bytes(self, relpath: str, data: bytes) -> Path:
         p = self.path(relpath)
-        with _writing(p):
+        with writing(p):
             p.write_bytes(data)
         return p
 
 
 @contextmanager
-def _writing(path):
+def writing(path):
     """An :class:`OSError` while writing ``path`` as :class:`OutputError` (a package error)."""
     try:
         yield
@@ -145,7 +145,7 @@ def new_figure(**kwargs):
 
 def save_png(fig, path, *, dpi: int) -> None:
     """Write ``fig`` as a PNG without the metadata that changes between installations."""
-    with _writing(path):
+    with writing(path):
         fig.savefig(path, dpi=dpi, metadata={"Software": None})
 
 
@@ -213,7 +213,7 @@ def staged_output(out_dir):
     try:
         for rel in stage.files:
             dest = out / rel
-            with _writing(dest):
+            with writing(dest):
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(tmp / rel, dest)
     finally:

@@ -450,8 +450,8 @@ class BuildCache(_Entries):
     def __repr__(self):
         return f"BuildCache({None if self.folder is None else str(self.folder)!r})"
 
-    def __reduce__(self):
-        return (BuildCache, (None if self.folder is None else str(self.folder),))
+    def __reduce__(self):  # absolute: a worker may run in another working directory
+        return (BuildCache, (self._id(),))
 
     def _id(self):
         return None if self.folder is None else os.path.abspath(self.folder)
@@ -509,7 +509,11 @@ class BuildCache(_Entries):
         path = Path(path)
         digest = hashlib.sha256(Path(built).read_bytes()).hexdigest()
         _replace_text(Path(str(path) + ".sha256"), digest + "\n", folder=self.folder)
-        os.replace(built, path)
+        try:
+            os.replace(built, path)
+        except OSError as exc:
+            raise CacheError(f"cache folder {str(self.folder)!r}: cannot write an entry "
+                             f"({exc.strerror or exc})") from None
 
     # --------------------------------------------------------------------- in-process memo
     def recall(self, key: str):

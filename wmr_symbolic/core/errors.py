@@ -9,7 +9,7 @@ Every error the toolkit raises on purpose is a :class:`WMRError`:
 - numerical failure during a computation (singular matrix, non-finite state, solver that did not
   converge) raises :class:`NumericalFailure`, which carries *when*, *where* and *why*;
 - generated or compiled code that breaks its contract, or a compiler that fails, raises
-  ``wmr_symbolic.engines.codegen.CodegenError`` (``CompileError``).
+  ``wmr_symbolic.engines.build.CodegenError`` (``CompileError``).
 
 The ``wmr`` command reports a :class:`WMRError` as one line with exit code 2.  Any other
 exception is a bug of the toolkit: the command shows its traceback and exits with code 1.

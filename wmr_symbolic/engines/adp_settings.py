@@ -66,8 +66,8 @@ class ADPSettings:
         Bellman-error extrapolation (module docstring).  Default None: the paper's law (18)
         alone, unchanged.
     divergence_bound : float
-        A run of :meth:`OnlineADP.simulate` whose max|x_j| or max|W_j| exceeds this (> 0, in
-        the units of x and W) ends with status ``"diverged"``.  Default
+        A run of :meth:`~wmr_symbolic.engines.adp.OnlineADP.simulate` whose max|x_j| or
+        max|W_j| exceeds this (> 0, in the units of x and W) ends with status ``"diverged"``.  Default
         :data:`DEFAULT_DIVERGENCE_BOUND` (1e8, far above every run of today's tests, examples
         and scenarios).  There is no "off": a huge state is never reported as ``"ok"``; pass a
         larger finite bound if the states are legitimately that large.

@@ -16,8 +16,8 @@ The build cache
 ---------------
 A library is named by :func:`library_key`: the SHA-256 of its C, the flags, the compiler and
 its version and the CasADi version.  :func:`load_library` asks the build cache it is given (or,
-for None, this process's build cache without a folder, :func:`~wmr_symbolic.core.cache.
-as_build_cache`) in this order: its in-process memo (a function loaded before), its folder
+for None, this process's build cache without a folder,
+:func:`~wmr_symbolic.core.cache.as_build_cache`) in this order: its in-process memo (a function loaded before), its folder
 (``<folder>/lib/<stem>_<key>.so``, used only when the SHA-256 recorded beside it matches its
 bytes), else it compiles.  With a folder the library is compiled in a private folder beside its
 place, its hash stored and both renamed into place, under a lock that makes a second process

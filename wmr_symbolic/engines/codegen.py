@@ -117,15 +117,13 @@ from pathlib import Path
 
 from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
-from wmr_symbolic.engines.build import (  # the compile layer; names kept here for callers
+from wmr_symbolic.engines.build import (  # the compile layer (its home is engines.build)
     DEFAULT_FLAGS,
     HIDE_FLAGS,
-    SANITIZE_FLAGS,
     CodegenError,
     CompileError,
     compile_shared,
     exported_symbols,
-    run_tool,
 )
 
 __all__ = [

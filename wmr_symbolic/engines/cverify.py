@@ -1,6 +1,6 @@
 """Checking generated C code: compiled against in-memory functions, and under the sanitizers.
 
-The shared object of :func:`wmr_symbolic.engines.codegen.compile_shared` is loaded with
+The shared object of :func:`wmr_symbolic.engines.build.compile_shared` is loaded with
 :func:`casadi.external` and compared with the in-memory functions on seeded random inputs
 (:func:`compare_external` returns the errors, :func:`verify_external` also applies a relative
 tolerance); the library's ``casadi_int``/``casadi_real`` sizes are checked through :mod:`ctypes`
@@ -147,7 +147,7 @@ def compare_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CodegenError
+    wmr_symbolic.engines.build.CodegenError
         As in :func:`verify_external`.
     """
     import casadi as ca
@@ -216,7 +216,7 @@ def verify_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0,
     Parameters
     ----------
     so_path : path-like
-        Shared object from :func:`~wmr_symbolic.engines.codegen.compile_shared` (not a
+        Shared object from :func:`~wmr_symbolic.engines.build.compile_shared` (not a
         sanitizer build).
     functions : dict or list of casadi.Function
         As given to :func:`~wmr_symbolic.engines.codegen.generate_c`.
@@ -242,7 +242,7 @@ def verify_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0,
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CodegenError
+    wmr_symbolic.engines.build.CodegenError
         The library has the wrong ``casadi_int``/``casadi_real`` size, or an external function
         differs from the in-memory one in its I/O names or sparsity.
     wmr_symbolic.core.errors.NumericalFailure
@@ -342,7 +342,7 @@ def build_program(sources, *, out_dir, name: str, include_dirs=(), sanitize: boo
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CompileError
+    wmr_symbolic.engines.build.CompileError
         The compiler failed (its stderr is in the message).
     """
     srcs = [Path(x) for x in sources]
@@ -384,7 +384,7 @@ def run_program(exe, *, stdin: str = "", args=(), sanitized: bool = False,
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CompileError
+    wmr_symbolic.engines.build.CompileError
         Non-zero exit status, a sanitizer report or a time-out (stderr in the message).
     """
     env = None
@@ -491,7 +491,7 @@ def sanitizer_check(c_file, functions, *, out_dir, n_samples: int = 16, seed: in
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CompileError
+    wmr_symbolic.engines.build.CompileError
         The driver does not compile, or the sanitized run fails (the sanitizer report is in
         ``stderr``).
     wmr_symbolic.core.errors.NumericalFailure

@@ -130,8 +130,9 @@ class ExtrapolationSettings:
     trajectory_term : bool
         Keep the on-trajectory law (18) (both its α1 and α2 terms) besides the extrapolation
         term.  Default true (the references combine both; the α1 term vanishes at the ideal
-        weights, the α2 term only while x ≠ 0); set ``alpha2 = 0`` in :class:`ADPSettings` to
-        keep the α1 term only.  The weight bound of :class:`ADPSettings` acts on the sum.
+        weights, the α2 term only while x ≠ 0); set ``alpha2 = 0`` in
+        :class:`~wmr_symbolic.engines.adp_settings.ADPSettings` to keep the α1 term only.  The
+        weight bound of ``ADPSettings`` acts on the sum.
 
     Raises
     ------
@@ -248,7 +249,8 @@ class ExtrapolationSettings:
                                  f"found shape {val.shape}")
 
     def describe(self) -> str:
-        """One line naming the extrapolation set (reports, :attr:`OnlineADP.law_markdown`)."""
+        """One line naming the extrapolation set (reports,
+        :attr:`~wmr_symbolic.engines.adp.OnlineADP.law_markdown`)."""
         parts = []
         c = "0" if self.centre is None else np.array2string(self.centre, precision=4,
                                                             separator=", ")
@@ -350,7 +352,8 @@ def extrapolation_terms(ext: ExtrapolationSettings, *, system, bellman_error: ca
     ext : ExtrapolationSettings
     system : wmr_symbolic.engines.control_affine.ControlAffineSystem
     bellman_error : casadi.Function
-        ``(x, W, w) -> (sigma, delta)`` of the engine (:attr:`OnlineADP.bellman_error`).
+        ``(x, W, w) -> (sigma, delta)`` of the engine
+        (:attr:`~wmr_symbolic.engines.adp.OnlineADP.bellman_error`).
     bellman_error_f : casadi.Function
         ``(x, W, w, f) -> (sigma, delta)``: the same with the drift as an input.
     x, W, w : casadi.SX

@@ -137,7 +137,7 @@ def compiled_interval(dyn: Dynamics, Q, R, *, dt: float, substeps: int, build_ca
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CompileError
+    wmr_symbolic.engines.build.CompileError
         No working C compiler (there is no fallback to the virtual machine).
     """
     phi = interval_with_length(dyn, Q, R, substeps)

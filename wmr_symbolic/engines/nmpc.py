@@ -204,7 +204,7 @@ class MultipleShootingOCP:
     warm_start : bool
         Configure the solver for warm starts from given multipliers (IPOPT
         ``warm_start_init_point``, if ``settings.warm_start_duals``).
-    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         With ``settings.compile_interval``: where the compiled interval is kept and found
         again (:func:`~wmr_symbolic.engines.interval.compiled_interval`).
     """

@@ -208,7 +208,7 @@ class RealTimeNMPC:
         the rest).
     P_terminal : array_like, shape (n, n), optional
         Terminal weight (symmetric PSD); zero if omitted.
-    build_cache : wmr_symbolic.core.cache.ResultCache, optional
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Keep the compiled stage there and reuse it when the same one is compiled again
         (:func:`~wmr_symbolic.engines.build.compile_function`; without it, once per process).
     raise_on_failure : bool

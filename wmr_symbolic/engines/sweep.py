@@ -48,6 +48,7 @@ from wmr_symbolic.core.artifacts import (
     json_text,
     probe_writable,
     staged_output,
+    writing,
 )
 from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
 from wmr_symbolic.core.progress import Progress
@@ -161,17 +162,18 @@ def _write_part(parts_dir: Path, rows: list[dict]) -> Path:
     """Atomically write one part file (temp file + os.replace); the name hashes its run ids."""
     digest = hashlib.sha256(";".join(r["run_id"] for r in rows).encode()).hexdigest()[:16]
     dest = parts_dir / f"part-{digest}.json"
-    fd, tmp = tempfile.mkstemp(prefix=".part-", suffix=".tmp", dir=parts_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(json.dumps({"rows": rows}, sort_keys=True, allow_nan=False))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with writing(dest):  # a full disk is an OutputError naming the file, not a traceback
+        fd, tmp = tempfile.mkstemp(prefix=".part-", suffix=".tmp", dir=parts_dir)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(json.dumps({"rows": rows}, sort_keys=True, allow_nan=False))
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, dest)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
     return dest
 
 
@@ -213,7 +215,8 @@ def _write_state(out: Path, run_fn_name: str) -> Path:
     parts_dir.mkdir(exist_ok=True)
     state = parts_dir / "state.json"
     if not state.exists():
-        state.write_text(json_text({"run_fn": run_fn_name}), encoding="utf-8")
+        with writing(state):
+            state.write_text(json_text({"run_fn": run_fn_name}), encoding="utf-8")
     return parts_dir
 
 

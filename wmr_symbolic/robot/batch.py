@@ -234,7 +234,7 @@ class BatchedClosedLoop:
     observer_error : bool
         Accumulate ``observer_error_rms`` (default).  The true lumped disturbance ``d`` costs
         more operations than the rest of a step's monitor, so ``False`` (e.g. for
-        region-of-attraction maps) makes a step about a quarter cheaper; the metric is then NaN.
+        region-of-attraction maps) makes a step cheaper; the metric is then NaN.
     build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Where the compiled fold is kept and found again, and the derived model loaded from
         (:func:`wmr_symbolic.engines.build.compile_function`); default: compiled once per

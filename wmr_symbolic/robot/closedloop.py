@@ -23,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from wmr_symbolic.core.checks import as_array
+from wmr_symbolic.core.progress import check_progress, report
 from wmr_symbolic.engines.evaluate import NumpyFunction
 from wmr_symbolic.engines.integrate import rk4_step
 from wmr_symbolic.robot.control import (
@@ -86,7 +87,7 @@ class WMRClosedLoop:
     jit : bool
         Compile the RK4 step to native code with the system C compiler ``cc``
         (:func:`wmr_symbolic.engines.build.compile_function`: CasADi's C code generation of
-        the step as four calls to the right-hand side, :data:`COMPILE_FLAGS`; then ~10-20x
+        the step as four calls to the right-hand side, :data:`COMPILE_FLAGS`; then much
         faster than CasADi's virtual machine).  ``False`` uses the virtual machine.  A missing
         compiler is an error, not a silent fallback.
     build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
@@ -266,6 +267,7 @@ class WMRClosedLoop:
             chunk; :func:`~wmr_symbolic.robot.results.check_failures` finds the failure),
             ``MON`` (12, K - 1) monitor per step and the wall-clock time [s].
         """
+        check_progress(progress)
         cfg = self.config
         steps, dt = cfg.steps, cfg.dt
         chunk = min(steps, 5000)
@@ -282,8 +284,7 @@ class WMRClosedLoop:
             mons.append(mon)
             z = zn[:, -1]
             done += n
-            if progress is not None:   # a core.progress.Reporter: n steps done
-                progress.update(n)
+            report(progress, n)
             if not np.all(np.isfinite(z)):
                 break
         wall = time.perf_counter() - t0

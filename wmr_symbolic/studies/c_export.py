@@ -298,7 +298,7 @@ def controller_update_function(loop, *, name: str = "wmr_controller_update") -> 
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CodegenError
+    wmr_symbolic.engines.build.CodegenError
         The controller does not have the expected inputs/outputs, or its observer rate is not
         affine in the torque with a slope that depends on the error state only.
     """
@@ -541,7 +541,7 @@ def verify_functions(so_path, functions, *, n_samples: int = 1000, seed: int = 0
 
     Raises
     ------
-    wmr_symbolic.engines.codegen.CodegenError
+    wmr_symbolic.engines.build.CodegenError
         The library does not match the functions (type sizes, I/O names, sparsity).
     wmr_symbolic.core.errors.NumericalFailure
         ``cause="codegen_mismatch"``: some function fails (if ``raise_on_failure``).

@@ -38,6 +38,7 @@ import numpy as np
 
 from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
+from wmr_symbolic.core.progress import check_progress, report
 from wmr_symbolic.engines import build, codegen, cverify
 from wmr_symbolic.studies.c_export import (
     BASENAME,
@@ -412,9 +413,10 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
         function and ``c_statements`` of its generated body).
     """
     artifacts.probe_writable(out_dir)
+    check_progress(progress)
+
     def say(msg):
-        if progress is not None:
-            progress.update(0, msg)
+        report(progress, 0, msg)
     if loop is None:
         say("building the closed loop (model derivation) ...")
         loop = export_loop(config)
@@ -478,7 +480,7 @@ def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
 
     The one-line equivalent of ``make`` in ``generated/example`` (same flags), usable on a copy
     elsewhere (tests build in a temporary folder).  Returns the executable; a compiler failure
-    raises :class:`~wmr_symbolic.engines.codegen.CompileError` with its stderr, as in
+    raises :class:`~wmr_symbolic.engines.build.CompileError` with its stderr, as in
     :func:`~wmr_symbolic.engines.cverify.build_program`.
     """
     gen = Path(generated_dir)

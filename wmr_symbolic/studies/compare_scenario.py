@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from wmr_symbolic.core.errors import NumericalFailure
-from wmr_symbolic.core.progress import Prefixed, check_progress, report
+from wmr_symbolic.core.progress import Prefixed, check_progress
 from wmr_symbolic.engines.basis import quadratic_basis
 from wmr_symbolic.robot.control import controller_parts
 from wmr_symbolic.robot.scenarios import PRESETS, ScenarioConfig, with_preset
@@ -205,8 +205,8 @@ class ScenarioComparison:
     horizon_study : HorizonStudy or None
         The study scenario's horizon study.
     slices : dict
-        The value-function slices of the plots (:func:`~wmr_symbolic.studies.compare_slices.
-        slice_arrays`), ``{}`` without them.
+        The value-function slices of the plots
+        (:func:`~wmr_symbolic.studies.compare_slices.slice_arrays`), ``{}`` without them.
     """
 
     scenario: str

@@ -63,7 +63,7 @@ class ProblemSettings:
         Estimate the discretisation gap by a solve at ``h/2`` (scenario's own x0 only).
     compile_j_star : bool
         Solve ``J*`` with the shooting interval and its derivatives compiled to C
-        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`, built once for the shared
+        (:func:`wmr_symbolic.engines.interval.compiled_interval`, built once for the shared
         prediction model ``BenchmarkModel.F_w`` of every built-in scenario and kept in the
         cache) instead of CasADi's virtual machine: it pays from a few solves of the
         300-interval problem on.  The values agree to rounding (1e-16 relative), not bit for

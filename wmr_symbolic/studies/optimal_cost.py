@@ -187,7 +187,7 @@ class OptimalCostSolver:
         are those of the run that computed it.  The compiled interval is kept there too.
     compile_interval : bool
         Evaluate the interval and its derivatives from compiled C
-        (:func:`wmr_symbolic.engines.nmpc.compiled_interval`; default): one library per
+        (:func:`wmr_symbolic.engines.interval.compiled_interval`; default): one library per
         prediction model serves ``T``, ``2T`` and ``h/2``.  False: CasADi's virtual machine
         (slower solves, no compiler needed).
     """

@@ -22,6 +22,7 @@ from wmr_symbolic.core.artifacts import (
 )
 from wmr_symbolic.core.artifacts import round_floats as _round
 from wmr_symbolic.core.errors import ConfigError
+from wmr_symbolic.core.progress import check_progress, report
 from wmr_symbolic.core.tomlio import load_toml
 from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult, envelope_indices
 from wmr_symbolic.robot.scenarios import (
@@ -72,7 +73,7 @@ def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10
 
     Returns
     -------
-    (dict, wmr_symbolic.engines.adp.ExcitationDiagnostics)
+    (dict, wmr_symbolic.engines.excitation.ExcitationDiagnostics)
         The summary of :data:`EXCITATION_KEYS` and the time series.
     """
     from wmr_symbolic.engines.excitation import excitation_diagnostics
@@ -275,6 +276,7 @@ def _run_and_write(cfg: ScenarioConfig, *, root, prefix: str, command: str, jit:
 def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=None,
                  results=None) -> list[dict]:
     """Rows of the tuning study; ``results`` are the runs of :func:`tuning_configs` if done."""
+    check_progress(progress)
     rows = []
     cfgs = tuning_configs(base=base)
     for i, ((label, changes), cfg) in enumerate(zip(TUNING, cfgs)):
@@ -285,8 +287,7 @@ def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=N
                             "status": m["status"], "convergence_time": m["convergence_time"],
                             "final_error": m["final_error"], "peak_torque": m["peak_torque"],
                             "cost": m["cost"]}))
-        if progress is not None:   # a core.progress.Reporter
-            progress.update(1, label)
+        report(progress, 1, label)
     return rows
 
 
