@@ -56,7 +56,7 @@ def make_adp(A=A_STABLE, Bm=B, **kw):
 
 def test_basis_convention_roundtrip():
     basis = quadratic_basis(3)
-    assert basis.labels == ("x0^2", "x0*x1", "x0*x2", "x1^2", "x1*x2", "x2^2")
+    assert basis.labels == ("x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2")   # as the paper
     rng = np.random.default_rng(1)
     M = rng.standard_normal((3, 3))
     P = M + M.T

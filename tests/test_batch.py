@@ -54,7 +54,7 @@ CASES = {
 }
 
 METRICS = ("t_end", "convergence_time", "final_error", "rms_error_after_convergence",
-           "max_error_after_convergence", "cost", "peak_torque", "observer_error_rms")
+           "max_error_after_convergence", "running_cost", "peak_torque", "observer_error_rms")
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_non_finite_state_is_detected_and_frozen():
     loop = BatchedClosedLoop(cfg, width=1, chunk=1000, jit=False, observer_error=False)
     res = loop.simulate(configs=[cfg])
     assert res.status[0] == "non_finite_state"
-    assert np.all(np.isfinite(res.z_final)) and np.isfinite(res.metrics["cost"][0])
+    assert np.all(np.isfinite(res.z_final)) and np.isfinite(res.metrics["running_cost"][0])
     assert res.metrics["t_end"][0] == pytest.approx(ref.metrics["t_end"], abs=1e-12)
     assert np.isnan(res.metrics["observer_error_rms"][0])   # switched off
 
@@ -192,7 +192,7 @@ def test_fixed_policy_with_nominal_compensation_equals_closed_loop():
         assert res.status[i] == ref.status == "ok"
         z_ref = np.r_[ref.xp[-1], ref.W[-1], ref.eta[-1], ref.J[-1]]
         np.testing.assert_allclose(res.z_final[i], z_ref, rtol=1e-8, atol=1e-10)
-        for key in ("cost", "peak_torque", "observer_error_rms", "final_error"):
+        for key in ("running_cost", "peak_torque", "observer_error_rms", "final_error"):
             np.testing.assert_allclose(res.metrics[key][i], ref.metrics[key], rtol=1e-8,
                                        atol=1e-12, err_msg=key)
 

@@ -230,7 +230,7 @@ class _FakeComparison:
         return {}
 
 
-def _fake_group(names, settings, with_rhc, progress=None, store=None):
+def _fake_group(names, settings, with_rhc, progress=None, store=None, entries=None):
     """Stands in for ``compare_run._run_group`` in a forked worker: the first scenario of a
     problem stores a value, its twin reports whether it found it."""
     import time

@@ -84,10 +84,12 @@ def test_scenario_names_and_progress_steps():
         check_scenarios(scenarios=["line_nominal", "nope"], name="--scenarios")
     with pytest.raises(ConfigError, match="found none"):
         check_scenarios(scenarios=[])
-    # nominal: 3 poses x 2 + RHC + HJB + 2 slices + horizon study; disturbed: no slices
-    assert progress_steps(scenarios=["line_nominal"]) == 11
+    # nominal: poses x 2 + RHC + HJB + 2 slices + horizon study; disturbed: no slices
+    from wmr_symbolic.studies.compare_settings import EXTRA_POSES
+    n = 1 + len(EXTRA_POSES)
+    assert progress_steps(scenarios=["line_nominal"]) == 2 * n + 5
     assert progress_steps(scenarios=["line_nominal", "circle_disturbed"],
-                          settings=CompareSettings()) == 19
+                          settings=CompareSettings()) == 2 * n + 5 + 2 * n + 2
 
 
 def _oc(cost, horizon, interval):
@@ -98,7 +100,7 @@ def _oc(cost, horizon, interval):
 
 def _scenario_report(name, *, with_rhc):
     """A scenario report with the keys and types of compare_scenario's (made-up numbers)."""
-    labels = ["x0^2", "x0*x1", "x0*x2", "x0*x3", "x1^2", "x1*x2", "x1*x3", "x2^2", "x2*x3", "x3^2"]
+    labels = ["x1^2", "x1*x2", "x1*x3", "x1*x4", "x2^2", "x2*x3", "x2*x4", "x3^2", "x3*x4", "x4^2"]
     W = [1.0 + 0.1 * i for i in range(10)]
     costs = {"J_star": 4.6, "J_ADP": 7.5, "J_ADP_frozen": None, "J_ADP_learned": 4.7,
              "J_ADP_learned_frozen": 4.66, "J_LQR": 4.64,
@@ -130,6 +132,16 @@ def _scenario_report(name, *, with_rhc):
                 "lqr": {"absolute": stats, "relative": stats}},
             "weights": {"labels": labels, "paper": W, "learned": W, "lqr": W},
             "presets": {"paper": "the paper's law", "learned": "extrapolation"},
+            "controllers": {p: {"name": name if p == "paper" else f"{name}_{p}", "preset": p,
+                                "source": "built-in", "description": d, "controller": {},
+                                "W0": W, "d_hat0": [0.0, 0.0]}
+                            for p, d in (("paper", "the paper's law"),
+                                         ("learned", "extrapolation"))},
+            "source": "built-in", "problem": name.split("_")[0],
+            "pose_checks": [{"pose": [0.4, -0.3, 0.3], "verified": False,
+                             "status": "beyond_singular_set", "reason": "made up"}],
+            "operations": {"ADP": 900, "ADP_frozen": 440, "ADP_learned": 7700,
+                           "ADP_learned_frozen": 440, "LQR": 390}, "dt_s": 0.001,
             "model_consistency_error": 1e-15, "notes": ["a note"]}
 
 
@@ -168,7 +180,8 @@ def _assert_trees_equal(a, b):
 
 def test_compare_result_round_trip(small_result, tmp_path):
     res = small_result
-    assert res.report["settings"]["extra_poses"] == [[0.4, -0.3, 0.3], [-0.3, 0.4, -0.4]]
+    from wmr_symbolic.studies.compare_settings import EXTRA_POSES
+    assert res.report["settings"]["extra_poses"] == [list(p) for p in EXTRA_POSES]
     npz, js = res.save(tmp_path / "cmp")
     assert (npz.name, js.name) == ("cmp.npz", "cmp.json")
     back = CompareResult.load(tmp_path / "cmp.json")
@@ -228,7 +241,7 @@ def test_closed_loop_cost_scores_the_run_as_simulate_does():
         a, r = closed_loop_cost(loop=one, design=design), one.simulate()
         xT = r.x[-1]
         assert a.status == r.status and a.failure == r.metrics["failure"]
-        assert a.cost == float(r.metrics["cost"]) + float(xT @ design.P @ xT)
+        assert a.cost == float(r.metrics["running_cost"]) + float(xT @ design.P @ xT)
         assert a.final_weights == tuple(float(w) for w in r.W[-1])
         assert a.ok_cost == (a.cost if a.status == "ok" else None)
         statuses.append(a.status)

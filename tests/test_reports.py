@@ -44,9 +44,11 @@ def test_reports_contain_no_nan():
 
 
 @pytest.mark.slow
-def test_committed_compare_report_is_fresh(tmp_path, capfd):
+def test_committed_compare_report_is_fresh(tmp_path, capfd, monkeypatch):
     from wmr_symbolic.cli import main
-    assert main(["compare", "--quiet", "--no-cache", "--out", str(tmp_path)]) == 0
+    monkeypatch.chdir(ROOT)   # `wmr all` passes --roa reports/roa: the header names it so
+    assert main(["compare", "--quiet", "--no-cache", "--roa", "reports/roa",
+                 "--out", str(tmp_path)]) == 0
     # no solver step evaluates the model at kappa's singularity (a state bound of every OCP):
     # CasADi printed "NaN detected" warnings here once; nothing else is printed
     err = capfd.readouterr().err

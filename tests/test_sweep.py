@@ -74,6 +74,52 @@ def test_spec_from_toml_counts_order_and_ids(tmp_path):
     assert spec.swept_keys == ("x", "mode", "y")
 
 
+def test_cases_are_an_outer_axis_of_whole_combinations(tmp_path):
+    """`[[cases]]`: combinations taken whole (not crossed), the slowest axis (the maps of
+    `wmr roa --config` are such pairs)."""
+    path = tmp_path / "spec.toml"
+    path.write_text('[sweep]\nname = "c"\n[grid]\ny = [0.1, 0.2]\n[fixed]\nflag = true\n'
+                    '[[cases]]\nx = 1.0\nmode = "ok"\n[[cases]]\nx = 2.0\nmode = "nan"\n')
+    spec = SweepSpec.from_toml(path, allowed=TOY_KEYS)
+    assert spec.n_runs == 4 and spec.swept_keys == ("x", "mode", "y")
+    assert [(r.inputs["x"], r.inputs["mode"], r.inputs["y"]) for r in spec.runs()] == [
+        (1.0, "ok", 0.1), (1.0, "ok", 0.2), (2.0, "nan", 0.1), (2.0, "nan", 0.2)]
+    again = SweepSpec.from_mapping(json.loads(json.dumps(spec.to_dict())), allowed=TOY_KEYS)
+    assert [r.run_id for r in again.runs()] == [r.run_id for r in spec.runs()]
+    assert "cases" not in make_spec().to_dict()            # specs without cases are unchanged
+    with pytest.raises(ConfigError, match="every case to set the same"):
+        SweepSpec.from_mapping({"sweep": {"name": "c"}, "cases": [{"x": 1.0}, {"mode": "ok"}]},
+                               allowed=TOY_KEYS)
+    with pytest.raises(ConfigError, match="more than one of"):
+        SweepSpec.from_mapping({"sweep": {"name": "c"}, "grid": {"x": [1.0]},
+                                "cases": [{"x": 2.0}]}, allowed=TOY_KEYS)
+    with pytest.raises(ConfigError, match="distinct cases"):
+        SweepSpec.from_mapping({"sweep": {"name": "c"}, "cases": [{"x": 2.0}, {"x": 2.0}]},
+                               allowed=TOY_KEYS)
+
+
+def test_with_values_replaces_one_key():
+    spec = make_spec()
+    new, old = spec.with_values("mode", ["ok", "nan"], allowed=TOY_KEYS, source="t")
+    assert old == ["ok"] and new.grid[0] == ("mode", ("ok", "nan")) and new.n_runs == 18
+    one, _ = spec.with_values("x", [3.0], allowed=TOY_KEYS, source="t")
+    assert dict(one.fixed)["x"] == 3.0 and one.n_runs == 3
+
+
+def test_run_fn_identity_keeps_other_bound_arguments_out(tmp_path):
+    """A run function carrying `sweep_identity` (what its bound arguments change) is its own
+    run function: a folder made with another identity is not resumed into."""
+    import functools
+    fn = functools.partial(toy_run)
+    fn.sweep_identity = "configs=aaaa"
+    run_sweep(make_spec(), fn, out_dir=tmp_path, scheduler="serial", quiet=True)
+    assert json.loads((tmp_path / "runs.json").read_text())["run_fn"].endswith("[configs=aaaa]")
+    other = functools.partial(toy_run)
+    other.sweep_identity = "configs=bbbb"
+    with pytest.raises(ConfigError, match="holds results of run_fn"):
+        run_sweep(make_spec(), other, out_dir=tmp_path, scheduler="serial", quiet=True)
+
+
 def test_random_samples_reproducible_and_independent():
     a, b = make_spec(samples=10), make_spec(samples=10)
     assert [r.inputs for r in a.runs()] == [r.inputs for r in b.runs()]

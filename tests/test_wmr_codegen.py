@@ -24,7 +24,7 @@ import pytest
 from wmr_symbolic.cli import main as cli_main
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 from wmr_symbolic.engines import build, codegen, cverify
-from wmr_symbolic.studies import bench_c, c_export, c_folder, c_guard
+from wmr_symbolic.studies import bench_c, c_check, c_export, c_folder, c_guard
 
 #: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
 pytestmark = pytest.mark.xdist_group("codegen")
@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 GENERATED = REPO / "generated"
 # files `wmr codegen` writes (build products in generated/example are git-ignored)
 GENERATED_FILES = ("README.md", "wmr.c", "wmr.h", "wmr.json", "wmr_guard.c", "wmr_guard.h",
-                   "example/main.c", "example/Makefile")
+                   "example/main.c", "example/guarded.c", "example/scenario.h",
+                   "example/signals.c", "example/signals.h", "example/Makefile")
 
 
 @pytest.fixture(scope="module")
@@ -158,8 +159,10 @@ def test_every_c_file_compiles_strict_c99(regenerated, tmp_path):
     flags = list(codegen.DEFAULT_FLAGS)      # -std=c99 -pedantic -Wall -Wextra -Werror
     _cc([*flags, "-O2", "-c", "-o", str(tmp_path / "wmr.o"), str(regenerated / "wmr.c")],
         tmp_path)
-    _cc([*flags, "-O2", "-I", str(regenerated), "-c", "-o", str(tmp_path / "main.o"),
-         str(regenerated / "example" / "main.c")], tmp_path)
+    for name in ("main", "guarded", "signals"):
+        _cc([*flags, "-O2", "-I", str(regenerated), "-I", str(regenerated / "example"), "-c",
+             "-o", str(tmp_path / f"{name}.o"), str(regenerated / "example" / f"{name}.c")],
+            tmp_path)
     _cc([*flags, "-O2", "-I", str(regenerated), "-c", "-o", str(tmp_path / "guard.o"),
          str(regenerated / "wmr_guard.c")], tmp_path)
     hdr = tmp_path / "only_header.c"         # the header on its own
@@ -215,7 +218,7 @@ def test_sanitizers(with_variant, functions, tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 def test_external_matches_in_memory_on_1000_random_inputs(shared_lib, functions):
-    rep = c_export.verify_functions(shared_lib, functions, n_samples=1000, seed=7,
+    rep = c_check.verify_functions(shared_lib, functions, n_samples=1000, seed=7,
                                     rtol=1e-12)
     assert rep["passed"]
     assert set(rep["functions"]) == set(c_export.FUNCTION_NAMES)
@@ -226,7 +229,7 @@ def test_external_matches_in_memory_on_1000_random_inputs(shared_lib, functions)
 
 def test_sampling_ranges_avoid_the_kappa_singularity(functions):
     f = functions["wmr_controller_step"]
-    args = c_export._sample(f, "wmr_controller_step", 1000, np.random.default_rng(7))
+    args = c_check._sample(f, "wmr_controller_step", 1000, np.random.default_rng(7))
     x = np.array(f.map(1000)(*args)[5])
     assert np.abs(x[0] + 0.3).min() > 0.05       # |e_p1 + L|, L = 0.3 m
 
@@ -366,7 +369,7 @@ def unrewritten(loop):
 def test_rewritten_controller_equals_the_simulator_to_rounding(loop, functions, unrewritten):
     step, sim = functions["wmr_controller_step"], unrewritten["wmr_controller_step"]
     assert step.n_instructions() < sim.n_instructions() == 596        # the rewrite happened
-    args = c_export._sample(step, "wmr_controller_step", 2000, np.random.default_rng(5))
+    args = c_check._sample(step, "wmr_controller_step", 2000, np.random.default_rng(5))
     got, ref = step.map(2000)(*args), loop.controller.map(2000)(*args)
     rel = max(float((np.abs(np.array(a) - np.array(b)) / np.maximum(1, np.abs(np.array(b))))
                     .max()) for a, b in zip(got, ref))
@@ -407,7 +410,7 @@ def test_rewritten_controller_is_as_accurate_as_the_simulator(functions, unrewri
     """Error against a 40-digit evaluation of the simulator's graph, per output."""
     step, sim = functions["wmr_controller_step"], unrewritten["wmr_controller_step"]
     n = 40
-    args = c_export._sample(step, "wmr_controller_step", n, np.random.default_rng(9))
+    args = c_check._sample(step, "wmr_controller_step", n, np.random.default_rng(9))
     err_new, err_sim = np.zeros(step.n_out()), np.zeros(step.n_out())
     for s in range(n):
         xs = [a[:, s] for a in args]
@@ -608,16 +611,16 @@ def test_variant_exports_its_own_prefix(with_variant, regenerated):
 def test_variant_differs_from_paper_only_in_its_settings(with_variant, functions):
     _, _, funcs = with_variant
     paper, learned = funcs["wmr_controller_step"], funcs["wmr_learned_controller_step"]
-    args = c_export._sample(paper, "wmr_controller_step", 200, np.random.default_rng(2))
+    args = c_check._sample(paper, "wmr_controller_step", 200, np.random.default_rng(2))
     a, b = paper.map(200)(*args), learned.map(200)(*args)
     np.testing.assert_array_equal(np.array(a[0]), np.array(b[0]))    # tau: same policy
     # W_dot scales with alpha1 (1.0 vs 0.25) in the learning term
     assert np.abs(np.array(a[1]) - np.array(b[1])).max() > 1e-3
     for name in ("wmr_controller_step", "wmr_policy", "wmr_closed_loop_step"):
         np.testing.assert_array_equal(
-            np.array(funcs[name].map(5)(*c_export._sample(funcs[name], name, 5,
+            np.array(funcs[name].map(5)(*c_check._sample(funcs[name], name, 5,
                                                           np.random.default_rng(1)))[0]),
-            np.array(functions[name].map(5)(*c_export._sample(functions[name], name, 5,
+            np.array(functions[name].map(5)(*c_check._sample(functions[name], name, 5,
                                                               np.random.default_rng(1)))[0]))
 
 
@@ -628,7 +631,7 @@ def test_variant_round_trip(with_variant, tmp_path, learned_cfg):
     so = codegen.compile_shared(out / "wmr.c", out_dir=tmp_path,
                                 flags=codegen.DEFAULT_FLAGS)       # -std=c99 ... -Werror
     var = {k: f for k, f in funcs.items() if k.startswith("wmr_learned_")}
-    rep = c_export.verify_functions(so, var, n_samples=1000, seed=3, rtol=1e-12)
+    rep = c_check.verify_functions(so, var, n_samples=1000, seed=3, rtol=1e-12)
     assert rep["passed"] and set(rep["functions"]) == set(var)
     update = var["wmr_learned_controller_update"]
     exe = c_guard.build_guard_driver(generated_dir=out, update=update, prefix="wmr_learned_",

@@ -67,7 +67,8 @@ def test_scenario_config_rejects_bad_inputs(inputs, message):
 
 def test_lqr_reference_matches_the_stated_linearisation():
     cfg = BUILTIN["line_nominal"]
-    A, B, P = ws._care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)
+    from wmr_symbolic.robot.batch_inputs import _care     # moved there with lqr_reference
+    A, B, P = _care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)
     lam = cfg.params.lam
     assert np.allclose(A, np.block([[-lam * np.eye(2), np.eye(2)], [np.zeros((2, 4))]]))
     from wmr_symbolic.robot.model import build_model
@@ -161,11 +162,11 @@ def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path, monkeypatch)
     calls, stop = [], {"after": 2}
     real = ws.scenario_config
 
-    def counting(inputs):
+    def counting(inputs, **kw):
         if stop["after"] is not None and len(calls) == stop["after"]:
             raise KeyboardInterrupt("simulated Ctrl-C in the 3rd run")
         calls.append(json.dumps(inputs, sort_keys=True))
-        return real(inputs)
+        return real(inputs, **kw)
 
     monkeypatch.setattr(ws, "scenario_config", counting)
     out = tmp_path / "out"

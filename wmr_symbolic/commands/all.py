@@ -15,10 +15,11 @@ HELP = ("run everything: derive, simulate all scenarios, compare, codegen, defau
 STEPS = (
     ("derive", "derive", ["--out", "derivations"]),
     ("simulate", None, None),
-    ("compare", "compare", ["--out", "reports/compare"]),
     ("codegen", "codegen", ["--out", "generated"]),
     ("sweep", "sweep", ["--out", "reports/sweep"]),
     ("roa", "roa", ["--out", "reports/roa"]),
+    # after roa: its verdict table shows the region-of-attraction areas roa mapped
+    ("compare", "compare", ["--out", "reports/compare", "--roa", "reports/roa"]),
 )
 
 #: the subcommands that get ``wmr all``'s ``--cache DIR`` / ``--no-cache``

@@ -1,13 +1,40 @@
-"""``wmr codegen [--out DIR] [--cache DIR | --no-cache]``."""
+"""``wmr codegen [--config FILE] [--preset NAME] [--out DIR] [--cache DIR | --no-cache]``."""
 
 from __future__ import annotations
 
-HELP = ("generate verified C99 code of the controller, observer, plant and closed-loop step "
-        "(generated/: wmr.c, wmr.h, wmr.json, README.md, example/)")
+import argparse
+import sys
+
+HELP = ("generate C99 code of the controller, observer, plant and closed-loop step, checked "
+        "before writing: compiled with -std=c99 -pedantic -Wall -Wextra -Werror and compared "
+        "with the in-memory CasADi functions on random inputs (exit 1 and nothing written if "
+        "the check fails) (generated/: wmr.c, wmr.h, wmr.json, wmr_guard.c, wmr_guard.h, "
+        "README.md, example/)")
+
+
+class _Once(argparse.Action):
+    """An option that may be given once (a second one is a usage error, not a silent override)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if getattr(namespace, self.dest, None) is not None:
+            parser.error(f"{option_string}: expected one file, found a second one {values!r}")
+        setattr(namespace, self.dest, values)
 
 
 def add_arguments(parser):
     from wmr_symbolic.core.cache import add_cache_arguments
+    from wmr_symbolic.studies.simulate import PRESETS
+    parser.add_argument("--config", metavar="FILE", action=_Once, default=None,
+                        help="TOML scenario file, as wmr simulate --config takes: the exported "
+                        "controller, plant and examples are exactly that configuration (its "
+                        "gains, extrapolation, observer, parameters, reference and "
+                        "disturbance), with no further variant (default: line_nominal's paper "
+                        "controller and its learned preset as the variant wmr_learned_)")
+    parser.add_argument("--preset", metavar="NAME", default=None,
+                        help="controller preset: " + "; ".join(f"{k}: {v[0]}" for k, v in
+                                                           PRESETS.items())
+                        + " (default: the config file's 'preset', else paper); exports that "
+                        "one configuration")
     parser.add_argument("--out", metavar="DIR", default="generated",
                         help="output folder (default: generated)")
     add_cache_arguments(parser, what="the rewritten controller graphs")
@@ -16,13 +43,28 @@ def add_arguments(parser):
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
     from wmr_symbolic.core.cache import build_cache_from_arguments
+    from wmr_symbolic.core.progress import Progress
+    from wmr_symbolic.studies.simulate import load_config
+    from wmr_symbolic.studies.c_check import CodegenCheckFailure
     from wmr_symbolic.studies.c_folder import write_codegen
+    configured = args.config is not None or args.preset is not None
+    cfg = load_config(config=args.config, preset=args.preset) if configured else None
     probe_writable(args.out)
     cache = build_cache_from_arguments(args)  # the rewritten graphs are build products
 
-    from wmr_symbolic.core.progress import Progress
     say = Progress(None, "wmr codegen", enabled=not args.quiet)   # one line per message
-    manifest = write_codegen(out_dir=args.out, progress=say, cache=cache)
+    try:
+        # a configuration is exported exactly as configured, without the learned variant
+        manifest = write_codegen(out_dir=args.out, config=cfg, progress=say, cache=cache,
+                                 variants={} if configured else None)
+    except CodegenCheckFailure as exc:
+        sys.stderr.write(f"wmr codegen: check failed: {exc.function}"
+                         + ("" if exc.output is None else f" output {exc.output}")
+                         + f": {exc.detail}; nothing written to {args.out}\n")
+        return 1
     files = sorted(manifest["files"].values())
-    say.update(0, f"wrote {', '.join(files)} to {args.out}")
+    checked = manifest["check"]["settings"]
+    say.update(0, f"checked {len(manifest['check']['functions'])} functions on "
+                  f"{checked['n_samples']} random inputs each (relative error <= "
+                  f"{checked['rtol']:g}); wrote {', '.join(files)} to {args.out}")
     return 0

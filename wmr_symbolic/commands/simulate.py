@@ -1,4 +1,8 @@
-"""``wmr simulate --scenario NAME [--config FILE] [--out DIR]``."""
+"""``wmr simulate --scenario NAME [--config FILE] [--out DIR]``.
+
+Exit code 0 when the run reached its final time (outcome ``ok`` or ``not_converged``), 1 when
+it stopped at a numerical failure (its finite part written), 2 for bad input (nothing written).
+"""
 
 from __future__ import annotations
 
@@ -39,8 +43,14 @@ def run(args) -> int:
         write_scenario(stage, result, prefix=f"{cfg.name}/", command="wmr simulate", cfg=cfg)
     m = result.metrics
     if not args.quiet:
-        sys.stderr.write(f"wmr simulate: {cfg.name}: status {m['status']}, convergence time "
-                         f"{m['convergence_time']}, final error {m['final_error']:.3g} m, "
+        if result.status == "ok":
+            tc = m["convergence_time"]
+            reached = ("did not settle" if tc is None else f"convergence time {tc:g} s")
+            reached += (f", final error {m['final_error']:.3g} m, running cost "
+                        f"{m['running_cost']:.6g}")
+        else:
+            reached = f"stopped at t = {m['t_end']:g} s (the files hold its finite part)"
+        sys.stderr.write(f"wmr simulate: {cfg.name}: outcome {m['outcome']}, {reached}, "
                          f"{m['realtime_factor']:.0f}x real time -> {args.out}/{cfg.name}/\n")
     if result.status != "ok":
         sys.stderr.write(f"wmr simulate: run stopped: {m['failure']}\n")

@@ -1,8 +1,10 @@
 """Critic bases Φ(x) for the ADP value-function approximation V̂(x) = Wᵀ Φ(x).
 
 A basis is a column of monomials of the state ``x`` (CasADi ``SX``).  Monomials are identified
-by their *index tuples*: ``(i, j)`` is ``x_i x_j``, ``(i,)`` is ``x_i``, ``(0, 0, 1)`` is
-``x_0² x_1``.  Within one degree they are ordered as
+by their *index tuples* of 0-based Python indices into ``x``: ``(i, j)`` is ``x[i] x[j]``,
+``(i,)`` is ``x[i]``, ``(0, 0, 1)`` is ``x[0]² x[1]``.  Their *labels* count the components
+from 1, as the paper does (x = (x1, x2, ...)): ``(0, 0, 1)`` is labelled ``"x1^2*x2"``
+(:func:`monomial_label`).  Within one degree they are ordered as
 :func:`itertools.combinations_with_replacement` orders them, i.e. for degree 2::
 
     (0,0), (0,1), ..., (0,n-1), (1,1), (1,2), ..., (n-1,n-1)
@@ -39,11 +41,22 @@ __all__ = ["CriticBasis", "quadratic_basis", "polynomial_basis", "monomial_label
 
 
 def monomial_label(index: tuple[int, ...]) -> str:
-    """Return a readable label for a monomial index tuple, e.g. ``(0, 0, 1) -> "x0^2*x1"``."""
+    """A readable label of a monomial index tuple, components counted from 1 as in the paper.
+
+    Parameters
+    ----------
+    index : tuple of int
+        0-based indices into ``x`` (module docstring), e.g. ``(0, 0, 1)``.
+
+    Returns
+    -------
+    str
+        ``"x1^2*x2"`` for ``(0, 0, 1)``; ``"1"`` for the empty tuple.
+    """
     parts = []
     for i in sorted(set(index)):
         p = index.count(i)
-        parts.append(f"x{i}" if p == 1 else f"x{i}^{p}")
+        parts.append(f"x{i + 1}" if p == 1 else f"x{i + 1}^{p}")
     return "*".join(parts) if parts else "1"
 
 
@@ -223,7 +236,8 @@ def polynomial_basis(n: int, degrees=(2,), *, name: str = "x") -> CriticBasis:
 def quadratic_basis(n: int, *, name: str = "x") -> CriticBasis:
     """All quadratic monomials x_i x_j (i <= j) of an n-vector: N = n(n+1)/2 functions.
 
-    Ordering: (0,0), (0,1), ..., (0,n-1), (1,1), ..., (n-1,n-1).  See the module docstring for
+    Ordering: (0,0), (0,1), ..., (0,n-1), (1,1), ..., (n-1,n-1); labelled ``x1^2``,
+    ``x1*x2``, ..., ``xn^2`` (components counted from 1).  See the module docstring for
     the weight convention (off-diagonal weights carry 2 P_ij).
     """
     return polynomial_basis(n, (2,), name=name)

@@ -142,8 +142,10 @@ def compare_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0
     Returns
     -------
     dict
-        ``{name: {"max_abs_error", "max_rel_error", "nonfinite_reference"}}`` in the order of
-        ``functions`` (``nonfinite_reference``: non-finite in-memory output entries).
+        ``{name: {"max_abs_error", "max_rel_error", "nonfinite_reference", "worst_output"}}``
+        in the order of ``functions`` (``nonfinite_reference``: non-finite in-memory output
+        entries; ``worst_output``: the name of the output with the largest relative error, or
+        the first one with a non-finite in-memory entry).
 
     Raises
     ------
@@ -188,11 +190,14 @@ def compare_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0
             ref, got = [ref], [got]
         max_abs = max_rel = 0.0
         nonfinite = 0
-        for r_, g_ in zip(ref, got):
+        worst = None
+        for j, (r_, g_) in enumerate(zip(ref, got)):
             a_, r_e, nf = _compare(np.array(ca.DM(g_).full()), np.array(ca.DM(r_).full()))
+            if worst is None or r_e > max_rel or (nf and not nonfinite):
+                worst = f.name_out(j)
             max_abs, max_rel, nonfinite = max(max_abs, a_), max(max_rel, r_e), nonfinite + nf
         errors[name] = {"max_abs_error": max_abs, "max_rel_error": max_rel,
-                        "nonfinite_reference": nonfinite}
+                        "nonfinite_reference": nonfinite, "worst_output": worst}
     return errors
 
 
@@ -238,7 +243,8 @@ def verify_external(so_path, functions, *, n_samples: int = 1000, seed: int = 0,
     -------
     dict
         ``{"passed", "rtol", "n_samples", "seed", "error_definition", "functions": {name:
-        {"max_abs_error", "max_rel_error", "nonfinite_reference", "passed"}}}``.
+        {"max_abs_error", "max_rel_error", "nonfinite_reference", "worst_output",
+        "passed"}}}``.
 
     Raises
     ------

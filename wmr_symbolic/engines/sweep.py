@@ -221,8 +221,15 @@ def _write_state(out: Path, run_fn_name: str) -> Path:
 
 
 def _fn_name(fn) -> str:
-    fn = getattr(fn, "func", fn)  # a functools.partial is named by its function
-    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
+    """The run function's name in ``state.json`` and ``runs.json``: module and qualified name
+    (a ``functools.partial`` is named by its function), followed by ``[<sweep_identity>]`` when
+    the function carries a string attribute ``sweep_identity`` (what its bound arguments
+    change in the results, e.g. a hash of bound configurations), so that a folder made with
+    other bound arguments is not resumed into."""
+    ident = getattr(fn, "sweep_identity", None)
+    fn = getattr(fn, "func", fn)
+    name = f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
+    return name if not isinstance(ident, str) else f"{name}[{ident}]"
 
 
 # ====================================================================== result table

@@ -30,7 +30,8 @@ from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.engines.sweep import SweepResult
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS
 
-__all__ = ["summarize", "write_report", "wilson_interval", "rank_sensitivity", "binned_success"]
+__all__ = ["summarize", "write_report", "wilson_interval", "rank_sensitivity", "binned_success",
+           "tick_labels_overlap"]
 
 #: Two-sided 95 % standard normal quantile (Wilson intervals).
 Z95 = 1.959963984540054
@@ -260,12 +261,12 @@ def summarize(table, *, success_key: str = "status", metrics: Sequence[str] | No
 
 
 def _fmt(v) -> str:
-    """A value as a report shows it: numbers to 6 digits, "–" for a missing or non-finite one."""
+    """A value as a report shows it: numbers to 6 digits, "—" for a missing or non-finite one."""
     if v is None or isinstance(v, bool):
-        return {None: "–", True: "true", False: "false"}[v]
+        return {None: "—", True: "true", False: "false"}[v]
     if isinstance(v, Real):
         x = float(v)
-        return "–" if not math.isfinite(x) else str(int(v)) if isinstance(v, Integral) else f"{x:.6g}"
+        return "—" if not math.isfinite(x) else str(int(v)) if isinstance(v, Integral) else f"{x:.6g}"
     return str(v)
 
 
@@ -277,10 +278,39 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
+def _label(name: str, units: Mapping) -> str:
+    """Axis label of a column: ``name [unit]`` (``[-]`` for a quantity without a unit)."""
+    return f"{name} [{units.get(name, '-')}]"
+
+
+def tick_labels_overlap(ax, axis: str = "x") -> bool:
+    """Whether two drawn tick labels of ``ax`` overlap (the figure is drawn to measure them)."""
+    fig = ax.figure
+    fig.draw_without_rendering()
+    renderer = fig.canvas.get_renderer()
+    labels = ax.get_xticklabels() if axis == "x" else ax.get_yticklabels()
+    boxes = [t.get_window_extent(renderer) for t in labels if t.get_visible() and t.get_text()]
+    return any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+
+
+def _bar_ticks(ax, labels):
+    """Category tick labels that do not overlap: upright at 8 pt where they fit, else rotated
+    by 45 degrees and, if they still collide, by 60 degrees at 6 pt."""
+    fig = ax.figure
+    for options in ({"fontsize": 8}, {"rotation": 45, "ha": "right", "fontsize": 8},
+                    {"rotation": 60, "ha": "right", "fontsize": 6}):
+        ax.set_xticks(range(len(labels)), labels, **options)
+        fig.tight_layout()
+        if not tick_labels_overlap(ax):
+            return
+
+
 def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
                  worst_key: str | None = None, higher_is_worse: bool = True, worst_n: int = 10,
                  success_key: str = "status", title: str | None = None,
-                 command: str = "wmr sweep report") -> list[Path]:
+                 command: str = "wmr sweep report", notes: Sequence[str] = (),
+                 units: Mapping[str, str] | None = None, figures: list | None = None
+                 ) -> list[Path]:
     """Write ``sweep.md`` and PNG plots of a sweep table.
 
     Plots: ``status.png`` (run count per status and success rate), ``hist_<metric>.png`` for
@@ -309,6 +339,13 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
         Report title.
     command : str
         Command named in the header.
+    notes : sequence of str
+        Paragraphs written under the title (e.g. what success means, which configuration ran).
+    units : mapping, optional
+        Column name -> unit for the axis labels (``name [unit]``; ``[-]`` where none is given).
+    figures : list, optional
+        When given, every figure drawn is appended to it as ``(file name, Figure)`` (for tests
+        that inspect the figures).
 
     Returns
     -------
@@ -316,18 +353,22 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
         The files written.
     """
     rows, swept, _ = _as_rows(table)
+    units = dict(units or {})
+    notes = [str(n) for n in notes]
     summ = summarize(table, success_key=success_key, metrics=metrics)
     metric_names = list(summ["metrics"])
     if worst_key is None and metric_names:
         worst_key = metric_names[0]
     digest = inputs_hash({"rows": rows, "options": {
         "metrics": metric_names, "worst_key": worst_key, "higher_is_worse": higher_is_worse,
-        "worst_n": worst_n, "success_key": success_key, "title": title}})
+        "worst_n": worst_n, "success_key": success_key, "title": title, "notes": notes}})
     lines = [commented_header(command, digest, "md"), f"# {title or 'Sweep report'}", ""]
+    for note in notes:
+        lines += [note, ""]
     rate = summ["success_rate"]
     lines += [f"- runs: {summ['n_runs']}", f"- successful (`{success_key}` = ok): {summ['n_ok']}",
               f"- failed: {summ['n_failed']}",
-              f"- success rate: {'–' if rate is None else f'{100 * rate:.1f} %'}", "",
+              f"- success rate: {'—' if rate is None else f'{100 * rate:.1f} %'}", "",
               "| status | runs |", "|---|---|"]
     lines += [f"| {_md_cell(s)} | {n} |" for s, n in summ["status_counts"].items()]
     lines.append("")
@@ -340,12 +381,15 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
         counts = list(summ["status_counts"].values()) or [0]
         ax.bar(range(len(names)), counts,
                color=["tab:green" if n == "ok" else "tab:red" for n in names])
-        ax.set_xticks(range(len(names)), names, rotation=20)
-        ax.set_ylabel("runs")
-        ax.set_title("runs per status, success rate "
-                     + ("–" if rate is None else f"{100 * rate:.1f} %"))
+        ax.set_xlabel(f"outcome ({success_key}) [-]")
+        _bar_ticks(ax, names)
+        ax.set_ylabel("runs [count]")
+        ax.set_title("runs per outcome, success rate "
+                     + ("—" if rate is None else f"{100 * rate:.1f} %"))
         fig.tight_layout()
         save_png(fig, stage.path("status.png"), dpi=100)
+        if figures is not None:
+            figures.append(("status.png", fig))
         written.append("status.png")
         lines += ["![runs per status](status.png)", "", "## Metrics (successful runs)", ""]
         if metric_names:
@@ -368,14 +412,18 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
                 continue
             fig = new_figure(figsize=(6, 3.5))
             ax = fig.subplots()
-            ax.hist(x, bins=min(30, max(5, int(np.sqrt(x.size)))), color="tab:blue")
-            ax.set_xlabel(m)
-            ax.set_ylabel("runs")
+            ax.hist(x, bins=min(30, max(5, int(np.sqrt(x.size)))), color="tab:blue",
+                    label=f"successful runs ({x.size})")
+            ax.set_xlabel(_label(m, units))
+            ax.set_ylabel("runs [count]")
+            ax.legend(fontsize=8, loc="best")
             ax.set_title(f"{m}: {x.size} successful runs"
                          + (f" ({missing + nonfin} dropped: missing/non-finite)" if missing + nonfin else ""))
             fig.tight_layout()
             fname = f"hist_{_safe(m)}.png"
             save_png(fig, stage.path(fname), dpi=100)
+            if figures is not None:
+                figures.append((fname, fig))
             written.append(fname)
             lines.append(f"![{m}]({fname})")
             lines.append(f"<br>`{m}`: {x.size} values plotted, {missing} missing and {nonfin} "
@@ -391,14 +439,18 @@ def write_report(table, out_dir, *, metrics: Sequence[str] | None = None,
             fig = new_figure(figsize=(6, 3.5))
             ax = fig.subplots()
             ax.bar(range(len(groups)), [100 * g["success_rate"] for g in groups], color="tab:green")
-            ax.set_xticks(range(len(groups)), [g["label"] for g in groups], rotation=30, ha="right")
             ax.set_ylim(0, 105)
-            ax.set_xlabel(key)
+            ax.set_xlabel(_label(key, units))
+            # bins drawn with 3 digits (the table below gives them in full)
+            _bar_ticks(ax, [f"[{g['low']:.3g},\n{g['high']:.3g}" + g["label"][-1]
+                            if "low" in g else g["label"] for g in groups])
             ax.set_ylabel("success rate [%]")
             ax.set_title(f"success rate vs {key}")
             fig.tight_layout()
             fname = f"success_vs_{_safe(key)}.png"
             save_png(fig, stage.path(fname), dpi=100)
+            if figures is not None:
+                figures.append((fname, fig))
             written.append(fname)
             lines += [f"![success vs {key}]({fname})", "", f"| {key} | runs | ok | success rate |",
                       "|---|---|---|---|"]

@@ -21,14 +21,21 @@ A sweep is described by a TOML specification::
     [fixed]                    # constants passed to every run
     t_end = 10.0
 
+    [[cases]]                  # optional: an outermost axis of named combinations (not crossed
+    mode = "adp"               # among themselves); every case sets the same keys
+    L = 0.3
+    [[cases]]
+    mode = "lqr"
+    L = 0.0
+
 Keys are validated against an ``allowed`` mapping given by the caller (name -> type, or
 name -> (type, description)); unknown keys are rejected by name with
 :class:`~wmr_symbolic.core.errors.ConfigError`.  ``samples`` is a reserved name inside ``[random]``,
 and the names of :data:`RESERVED_COLUMNS` are reserved for the columns the engine adds to every row.
 
 Run order and identity
-    Run ``index = g * samples + s`` for grid point ``g`` (``itertools.product`` order) and random
-    sample ``s``.  By default the same ``samples`` draws are crossed with every grid point;
+    Run ``index = g * samples + s`` for grid point ``g`` (``itertools.product`` order, the
+    ``[[cases]]`` as the slowest axis when given) and random sample ``s``.  By default the same ``samples`` draws are crossed with every grid point;
     with ``per_point = true`` grid point ``g`` gets its own draws, points
     ``j = g * samples + s`` of one design of ``n_grid * samples`` points (so no two runs share a
     draw; the ``sample`` column is then ``j``).
@@ -174,6 +181,9 @@ class SweepSpec:
         Draw new samples for every grid point instead of crossing one set with the grid.
     fixed : tuple of (str, value)
         Constant inputs.
+    cases : tuple of tuple of (str, value)
+        The ``[[cases]]`` axis: combinations of input values, each setting the same keys, taken
+        as a whole (the slowest axis; empty: none).
     key_info : tuple of (str, str, str)
         ``(name, type, description)`` of every key used, for documentation.
     """
@@ -187,6 +197,7 @@ class SweepSpec:
     sampling: str = "random"
     per_point: bool = False
     fixed: tuple = ()
+    cases: tuple = ()
     key_info: tuple = ()
 
     def __post_init__(self):
@@ -201,20 +212,28 @@ class SweepSpec:
                               f"found {self.sampling!r}")
         if not isinstance(self.per_point, bool):
             raise ConfigError(f"[sweep] per_point: expected true or false, found {self.per_point!r}")
-        if not self.grid and not self.random:
-            raise ConfigError(f"sweep {self.name!r}: expected at least one [grid] or [random] key, "
-                              f"found none (nothing to sweep)")
+        if not self.grid and not self.random and not self.cases:
+            raise ConfigError(f"sweep {self.name!r}: expected at least one [grid], [random] or "
+                              f"[[cases]] key, found none (nothing to sweep)")
+        case_keys = [tuple(k for k, _ in c) for c in self.cases]
+        if any(k != case_keys[0] for k in case_keys) or (case_keys and not case_keys[0]):
+            raise ConfigError(f"sweep {self.name!r}: [[cases]]: expected every case to set the "
+                              f"same non-empty keys, found {[list(k) for k in case_keys]}")
+        if len(set(map(canonical_json, self.cases))) != len(self.cases):
+            raise ConfigError(f"sweep {self.name!r}: [[cases]]: expected distinct cases, found "
+                              f"duplicates")
         if not self.random and self.samples != 1:
             raise ConfigError(f"sweep {self.name!r}: samples = {self.samples} given without any "
                               f"[random] key")
         for key, values in self.grid:
             if not values:
                 raise ConfigError(f"[grid] {key}: expected a non-empty list of values, found []")
-        names = [k for k, _ in self.grid] + [k for k, _ in self.random] + [k for k, _ in self.fixed]
+        names = ([k for k, _ in self.grid] + [k for k, _ in self.random]
+                 + [k for k, _ in self.fixed] + list(case_keys[0] if case_keys else ()))
         dup = sorted({k for k in names if names.count(k) > 1})
         if dup:
             raise ConfigError(f"sweep {self.name!r}: key(s) {', '.join(map(repr, dup))} appear in "
-                              f"more than one of [grid], [random], [fixed]")
+                              f"more than one of [grid], [random], [fixed], [[cases]]")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -248,7 +267,7 @@ class SweepSpec:
         Parameters
         ----------
         data : dict
-            Tables ``sweep``, ``grid``, ``random``, ``fixed``.
+            Tables ``sweep``, ``grid``, ``random``, ``fixed`` and the list of tables ``cases``.
         allowed : mapping
             Allowed input keys, see :meth:`from_toml`.
         source : str
@@ -259,7 +278,7 @@ class SweepSpec:
         SweepSpec
         """
         types = _parse_allowed(allowed)
-        check_keys(data, ("sweep", "grid", "random", "fixed"), source, what="section")
+        check_keys(data, ("sweep", "grid", "random", "fixed", "cases"), source, what="section")
         sweep = _table(data, "sweep", source)
         check_keys(sweep, ("name", "seed", "batch_size", "sampling", "per_point"),
                    f"{source}: [sweep]")
@@ -303,22 +322,38 @@ class SweepSpec:
             typ = check_key("fixed", key)
             fixed.append((key, _coerce(value, typ, f"{source}: [fixed] {key}")))
 
-        used = [k for k, _ in grid] + [k for k, _ in random] + [k for k, _ in fixed]
+        cases = []
+        raw_cases = data.get("cases", [])
+        if not isinstance(raw_cases, list) or not all(isinstance(c, Mapping) for c in raw_cases):
+            raise ConfigError(f"{source}: [[cases]]: expected a list of tables, found "
+                              f"{type(raw_cases).__name__} {raw_cases!r}")
+        for i, case in enumerate(raw_cases):
+            cases.append(tuple((key, _coerce(value, check_key("cases", key),
+                                             f"{source}: [[cases]] {i} {key}"))
+                               for key, value in case.items()))
+
+        used = ([k for k, _ in cases[0]] if cases else []) + [k for k, _ in grid] \
+            + [k for k, _ in random] + [k for k, _ in fixed]
         key_info = tuple((k, _TYPES[types[k][0]], types[k][1]) for k in used)
         kwargs = {k: sweep[k] for k in ("seed", "batch_size", "sampling", "per_point")
                   if k in sweep}
         try:
             return cls(name=sweep["name"], grid=tuple(grid), random=tuple(random),
                        samples=1 if samples is None else samples, fixed=tuple(fixed),
-                       key_info=key_info, **kwargs)
+                       cases=tuple(cases), key_info=key_info, **kwargs)
         except ConfigError as exc:
             raise ConfigError(f"{source}: {exc}") from None
 
     # ------------------------------------------------------------------ views
     @property
+    def case_keys(self) -> tuple[str, ...]:
+        """The keys every ``[[cases]]`` entry sets (empty without cases)."""
+        return tuple(k for k, _ in self.cases[0]) if self.cases else ()
+
+    @property
     def swept_keys(self) -> tuple[str, ...]:
-        """Grid keys, then random keys (in spec order)."""
-        return tuple(k for k, _ in self.grid) + tuple(k for k, _ in self.random)
+        """Case keys, grid keys, then random keys (in spec order)."""
+        return self.case_keys + tuple(k for k, _ in self.grid) + tuple(k for k, _ in self.random)
 
     @property
     def input_keys(self) -> tuple[str, ...]:
@@ -327,8 +362,8 @@ class SweepSpec:
 
     @property
     def n_grid(self) -> int:
-        """Number of grid points (1 without a ``[grid]`` table)."""
-        return math.prod(len(v) for _, v in self.grid)
+        """Number of grid points, the cases times the ``[grid]`` points (1 without either)."""
+        return max(len(self.cases), 1) * math.prod(len(v) for _, v in self.grid)
 
     @property
     def n_runs(self) -> int:
@@ -348,7 +383,56 @@ class SweepSpec:
             out["random"] = {"samples": self.samples, **{k: d.as_dict() for k, d in self.random}}
         if self.fixed:
             out["fixed"] = dict(self.fixed)
+        if self.cases:
+            out["cases"] = [dict(c) for c in self.cases]
         return out
+
+    def with_values(self, key: str, values, *, allowed: Mapping, source: str) -> tuple:
+        """This spec with the values of input ``key`` replaced.
+
+        Parameters
+        ----------
+        key : str
+            An allowed input key (it must not be one of the ``[[cases]]`` keys).
+        values : sequence
+            New values: a ``[fixed]`` key for one value, else the first (slowest) ``[grid]``
+            axis.
+        allowed : mapping
+            Allowed input keys, as for :meth:`from_toml`.
+        source : str
+            Name used in error messages.
+
+        Returns
+        -------
+        (SweepSpec, list)
+            The new spec and the values it replaced (empty when the spec did not set ``key``).
+
+        Raises
+        ------
+        ConfigError
+            ``key`` is a case key, or a new value is bad.
+        """
+        if key in self.case_keys:
+            raise ConfigError(f"{source}: [[cases]] {key}: expected no {key} in the cases (its "
+                              f"values are replaced), found one")
+        values = list(values)
+        if not values:
+            raise ConfigError(f"{source}: {key}: expected one or more values, found none")
+        data = self.to_dict()
+        replaced = []
+        for section in ("grid", "random", "fixed"):
+            old = data.get(section, {}).pop(key, None)
+            if old is None:
+                continue
+            replaced = (old if isinstance(old, list) else
+                        list(old.get("values", [])) if isinstance(old, dict) else [old])
+            if section == "random" and set(data["random"]) == {"samples"}:
+                data.pop("random")
+        if len(values) == 1:
+            data["fixed"] = {key: values[0], **data.get("fixed", {})}
+        else:
+            data["grid"] = {key: values, **data.get("grid", {})}
+        return type(self).from_mapping(data, allowed=allowed, source=source), replaced
 
     @property
     def n_points(self) -> int:
@@ -402,12 +486,15 @@ class SweepSpec:
         fixed = dict(self.fixed)
         seen: dict[str, int] = {}
         items = []
-        for g, point in enumerate(itertools.product(*(v for _, v in self.grid))):
+        cases = [dict(c) for c in self.cases] or [{}]
+        points = ({**case, **dict(zip(grid_keys, point))} for case in cases
+                  for point in itertools.product(*(v for _, v in self.grid)))
+        for g, point in enumerate(points):
             for s in range(self.samples):
                 j = g * self.samples + s if self.per_point else s
                 rnd = ({} if not self.random else
                        self.random_sample(j) if self.per_point else shared[s])
-                inputs = {**dict(zip(grid_keys, point)), **rnd, **fixed}
+                inputs = {**point, **rnd, **fixed}
                 run_id = _run_id(inputs, seen)
                 items.append(RunItem(index=len(items), run_id=run_id,
                                      sample=j if self.random else None, inputs=inputs))

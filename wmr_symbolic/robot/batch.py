@@ -48,7 +48,8 @@ Status and metrics
     of :func:`~wmr_symbolic.robot.results.check_failures`.  The metrics of
     :func:`~wmr_symbolic.robot.results.compute_metrics` that need no stored trajectory are
     accumulated in the state over the valid samples (``observer_error_rms_last_10s`` is not).
-    ``not_converged`` is added by :meth:`BatchResult.sweep_status`.
+    The outcome of a run (``ok``, ``not_converged`` or the cause) is
+    :meth:`BatchResult.sweep_status`, i.e. :func:`wmr_symbolic.robot.outcome.run_outcome`.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ from wmr_symbolic.robot.batch_inputs import (
     inputs_for_key,
     run_inputs,
 )
-from wmr_symbolic.robot.results import CONVERGENCE_RADIUS
+from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, run_outcome
 from wmr_symbolic.robot.scenarios import DisturbanceSpec, ScenarioConfig, disturbance_signals
 
 __all__ = ["RUN_INPUTS", "STATUS", "BatchedClosedLoop", "BatchResult", "run_inputs",
@@ -145,7 +146,7 @@ class BatchResult:
     metrics : dict
         name -> array: ``t_end``, ``convergence_time`` (NaN = never), ``final_error``,
         ``rms_error_after_convergence`` (NaN = never converged), ``max_error_after_convergence``,
-        ``cost``, ``peak_torque``, ``observer_error_rms`` — as
+        ``running_cost``, ``peak_torque``, ``observer_error_rms`` — as
         :func:`~wmr_symbolic.robot.results.compute_metrics` defines them.
     x0 : numpy.ndarray, shape (n, 4)
         The controller's initial error state.
@@ -181,11 +182,11 @@ class BatchResult:
         return int(self.status.size)
 
     def sweep_status(self) -> np.ndarray:
-        """Status with ``not_converged`` for finished runs whose error did not settle."""
-        st = self.status.astype(object).copy()
-        nc = (self.status == "ok") & ~np.isfinite(self.metrics["convergence_time"])
-        st[nc] = "not_converged"
-        return st.astype(str)
+        """The outcome of every run (:func:`wmr_symbolic.robot.outcome.run_outcome`, the one
+        definition of ``ok``): ``ok``, ``not_converged`` or the failure cause."""
+        tc = self.metrics["convergence_time"]
+        return np.array([run_outcome(str(st), float(t)) for st, t in zip(self.status, tc)],
+                        dtype=str)
 
     def failure_message(self, i: int) -> str | None:
         """The failure of run ``i`` in words (as the sweep's ``error`` column), or None.
@@ -590,7 +591,7 @@ class BatchedClosedLoop:
         metrics = {
             "t_end": t_end, "convergence_time": tc, "final_error": last_err,
             "rms_error_after_convergence": rms_after, "max_error_after_convergence": max_after,
-            "cost": cost, "peak_torque": S[_A["peak_tau"]],
+            "running_cost": cost, "peak_torque": S[_A["peak_tau"]],
             "observer_error_rms": np.sqrt(obs_sq / K) if self.observer_error else np.full(K.size, np.nan),
         }
         return BatchResult(status=np.array([STATUS[c] for c in code]),

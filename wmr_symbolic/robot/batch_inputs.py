@@ -7,21 +7,31 @@ are which, turns configurations into input arrays (:func:`run_inputs`, :func:`in
 and checks arrays given directly (:func:`check_inputs`).  The run inputs form two vectors per
 run: the initial state ``init`` (:data:`INITIAL_KEYS`, layout :data:`INIT_SLICES`) and the
 parameters ``theta`` (:data:`THETA_KEYS`, layout :data:`THETA_SLICES`).
+
+Also here, what the sweeps and maps derive their runs' inputs from: a user's scenario files
+checked for the batched loop (:class:`UserScenario`, :func:`load_user_scenarios`), the initial
+pose relative to the reference (:func:`relative_pose`) and the LQR reference cost matrix of a
+configuration (:func:`lqr_reference`).
 """
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+import math
+from dataclasses import dataclass, fields, replace
+from functools import lru_cache
 
 import numpy as np
 
+from wmr_symbolic.core.artifacts import inputs_hash
 from wmr_symbolic.core.checks import as_array
 from wmr_symbolic.core.errors import ConfigError, ParameterError, ShapeError, WMRTypeError
 from wmr_symbolic.robot.params import PARAM_NAMES
 from wmr_symbolic.robot.scenarios import ControllerSettings, DisturbanceSpec, ScenarioConfig
 
 __all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "INIT_SLICES", "THETA_SLICES", "N_INIT",
-           "N_THETA", "compile_key", "run_inputs", "inputs_for_key", "check_inputs"]
+           "N_THETA", "compile_key", "run_inputs", "inputs_for_key", "check_inputs",
+           "UserScenario", "load_user_scenarios", "configs_digest", "relative_pose",
+           "lqr_reference"]
 
 #: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
 RUN_INPUTS: dict = {
@@ -187,3 +197,144 @@ def _diff(a, b) -> str:
                         return f"{f.name}.{g.name} ({getattr(va, g.name)!r} vs {getattr(vb, g.name)!r})"
             return f"{f.name} ({va!r} vs {vb!r})"
     return "setting"
+
+
+# ====================================================================== what runs derive from
+@dataclass(frozen=True, kw_only=True)
+class UserScenario:
+    """A user's scenario TOML, loaded as ``wmr simulate --config`` loads it.
+
+    Attributes
+    ----------
+    file : str
+        The file as given.
+    config : ScenarioConfig
+        Its effective configuration (:func:`wmr_symbolic.robot.scenarios.load_config`).
+    """
+
+    file: str
+    config: object
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    def record(self) -> dict:
+        """``name``, ``file``, ``sha256`` and the effective ``settings`` (for JSON reports)."""
+        d = self.config.to_dict()
+        return {"name": self.name, "file": self.file, "sha256": inputs_hash(d), "settings": d}
+
+
+def load_user_scenarios(files, *, option: str = "--config") -> tuple:
+    """Load scenario TOML files for the sweeps (checked before anything runs).
+
+    Parameters
+    ----------
+    files : sequence of str or os.PathLike
+        Non-empty; each is loaded with ``load_config(config=FILE)``.
+    option : str
+        The option named in error messages.
+
+    Returns
+    -------
+    tuple of UserScenario
+
+    Raises
+    ------
+    ConfigError
+        A bad file, two files giving one scenario name, or a setting the batched loop does
+        not support (``controller.weight_bound``).
+    """
+    from wmr_symbolic.robot.scenarios import load_config
+    if isinstance(files, (str, bytes)) or not files:
+        raise ConfigError(f"{option}: expected one or more scenario TOML files, found {files!r}")
+    out, seen = [], {}
+    for f in files:
+        cfg = load_config(config=str(f))
+        if cfg.name in seen:
+            raise ConfigError(f"{option}: expected configurations with distinct names, found "
+                              f"name {cfg.name!r} in {seen[cfg.name]!r} and {str(f)!r}")
+        if cfg.controller.weight_bound is not None:
+            raise ConfigError(f"{option} {str(f)!r}: controller.weight_bound: expected none for "
+                              f"the batched sweeps, found {cfg.controller.weight_bound!r}")
+        seen[cfg.name] = str(f)
+        out.append(UserScenario(file=str(f), config=cfg))
+    return tuple(out)
+
+
+def configs_digest(configs) -> str:
+    """16 hex digits identifying bound configurations (part of the run function's name)."""
+    return inputs_hash([c.config.to_dict() if isinstance(c, UserScenario) else c.to_dict()
+                        for c in configs])[:16]
+
+
+@lru_cache(maxsize=16)
+def _reference_start(reference) -> tuple:
+    import casadi as ca
+    t = ca.SX.sym("t")
+    r = np.array(ca.Function("ref0", [t], [reference.expression(t)])(0.0)).ravel()
+    return float(r[0]), float(r[1]), float(math.atan2(r[3], r[2]))
+
+
+def relative_pose(reference, L: float, heading_error: float, lateral: float,
+                  longitudinal: float) -> tuple:
+    """Initial pose (x_M, y_M, θ) from the tracked point's offset to the reference at t = 0.
+
+    Parameters
+    ----------
+    reference : ReferenceSpec
+        The reference (its point and direction θ_T at t = 0).
+    L : float
+        Offset of the tracked point P ahead of M [m].
+    heading_error : float
+        θ0 − θ_T(0) [rad].
+    lateral, longitudinal : float
+        Position of P relative to the reference point, to the left of and along θ_T(0) [m].
+
+    Returns
+    -------
+    tuple of 3 float
+    """
+    x_t, y_t, psi = _reference_start(reference)
+    px = x_t + longitudinal * math.cos(psi) - lateral * math.sin(psi)
+    py = y_t + longitudinal * math.sin(psi) + lateral * math.cos(psi)
+    th = psi + heading_error
+    return (px - L * math.cos(th), py - L * math.sin(th), th)
+
+
+@lru_cache(maxsize=32)
+def _care(params_vector: tuple, Q_diag: tuple, R_diag: tuple) -> tuple:
+    import casadi as ca
+
+    from wmr_symbolic.engines.lqr import lqr
+    from wmr_symbolic.robot.model import build_model
+    m = build_model()
+    p = ca.DM(list(params_vector))
+    x = ca.SX.sym("x", 4)
+    A = np.array(ca.Function("A0", [x], [ca.jacobian(m.f(x, 0.0, p), x)])(np.zeros(4)))
+    B = np.array(m.g_u(np.zeros(4), p))
+    res = lqr(A, B, np.diag(Q_diag), np.diag(R_diag))
+    P = np.array(res.P)
+    P.setflags(write=False)
+    return A, B, P
+
+
+def lqr_reference(cfg) -> np.ndarray:
+    """CARE solution ``P`` of the error model linearised at x = 0, ω = 0 (cached per process).
+
+    ``x0ᵀ P x0`` (the sweeps' ``j_lqr``) is the LQR-predicted optimal infinite-horizon cost of
+    the linearised, disturbance-free problem from the error state ``x0``, not a simulation.
+
+    ``A = ∂f/∂x (0, 0) = [[-λI, I], [0, 0]]`` and ``B = g_u(0) = [0; Z(0)]`` with the nominal
+    parameters of ``cfg``, and the scenario's ``Q``, ``R``.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, 4)
+        ``P`` (read-only); ``x0ᵀ P x0`` is the LQR-predicted optimal cost from ``x0``.
+    """
+    return _care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)[2]

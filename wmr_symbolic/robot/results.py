@@ -11,9 +11,8 @@ import numpy as np
 from wmr_symbolic.core.artifacts import read_result_files, result_files
 from wmr_symbolic.core.errors import NumericalFailure
 from wmr_symbolic.engines.evaluate import NumpyFunction
+from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, OUTCOME_TEXT, run_outcome
 from wmr_symbolic.robot.plant import ETA, J_INDEX, MONITOR_BLOCKS, WEIGHTS, XP
-
-CONVERGENCE_RADIUS = 0.02  # [m] |e_p| below this counts as converged
 
 #: Time buckets of a plotted line (:func:`envelope_indices`): a figure 7 in wide at 90 dpi has
 #: 630 pixel columns, so 2000 buckets keep every column's extremes.
@@ -52,18 +51,30 @@ def _line(ax, t, y, *args, **kwargs):
     k = envelope_indices(y)
     return ax.plot(t[k], y[k], *args, **kwargs)
 
+#: The quantities a stopped run did not reach: its reports show "—" for them
+#: (:func:`reached_metrics`); ``metrics.json`` keeps their values over the valid samples.
+UNREACHED_WHEN_STOPPED = ("convergence_time", "final_error", "rms_error_after_convergence",
+                          "max_error_after_convergence", "running_cost", "peak_torque",
+                          "observer_error_rms", "observer_error_rms_last_10s")
+
 METRIC_KEYS = {
-    "status": "'ok' or the failure cause (non_finite_state, singular_kappa, torque_bound)",
+    "status": "'ok' (reached t_final without numerical failure) or the failure cause "
+              "(non_finite_state, singular_kappa, torque_bound)",
+    "outcome": "what the reports call success: " + OUTCOME_TEXT
+               + " (wmr_symbolic.robot.outcome.run_outcome)",
     "failure": "message of the failure (time, place, cause) or null",
     "t_end": "last valid simulated time [s]",
-    "convergence_time": "first time after which |e_p| stays below 0.02 m [s]; null if never",
+    "convergence_time": f"first time after which |e_p| stays below {CONVERGENCE_RADIUS:g} m [s]; "
+                        "null if never (or if the run stopped)",
     "final_error": "|e_p| at the last valid sample [m]",
     "rms_error_after_convergence": "RMS of |e_p| after convergence_time [m]; null if never",
     "max_error_after_convergence": "max of |e_p| after convergence_time [m]; null if never",
-    "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run",
-    "peak_torque": "max |tau_i| over the run [N m]",
-    "observer_error_rms": "RMS of |d_hat - d| over the run (d known in simulation)",
-    "observer_error_rms_last_10s": "RMS of |d_hat - d| over the last 10 s",
+    "running_cost": "int_0^T x'Qx + u_r'Ru_r dt of this run as configured (up to the last valid "
+                    "sample); the compare's J adds x(T)'Px(T) and runs with compensate_nominal "
+                    "= true",
+    "peak_torque": "max |tau_i| over the valid samples [N m]",
+    "observer_error_rms": "RMS of |d_hat - d| over the run [m/s^2] (d known in simulation)",
+    "observer_error_rms_last_10s": "RMS of |d_hat - d| over the last 10 s [m/s^2]",
     "final_weights": "critic weights W at the end (quadratic basis, see wmr_symbolic.engines.basis)",
     "wall_time": "wall-clock time of the closed-loop integration [s]",
     "realtime_factor": "simulated seconds per wall-clock second",
@@ -185,6 +196,8 @@ class SimulationResult:
                    config=meta["config"], **arrays)
 
     # ------------------------------------------------------------------ plots
+    # Every axis names its quantity and unit, every drawn line is in a legend; the figures use
+    # matplotlib's constrained layout, so labels and legends stay inside the (fixed) figure size.
     def plot_trajectory(self, ax=None):
         """xy trajectory of the tracked point and of M against the reference (Figures 3/5).
 
@@ -192,7 +205,7 @@ class SimulationResult:
         registered with pyplot: save it, or show it as the last expression of a notebook cell).
         """
         from wmr_symbolic.core.artifacts import new_figure
-        ax = ax or new_figure(figsize=(5.5, 5)).subplots()
+        ax = ax or new_figure(figsize=(5.5, 5), layout="constrained").subplots()
         L = self.config["params"]["L"]
         th = self.xp[:, 2]
         px, py = self.xp[:, 0] + L * np.cos(th), self.xp[:, 1] + L * np.sin(th)
@@ -204,9 +217,9 @@ class SimulationResult:
             k = envelope_indices(self.xp[:, 0], self.xp[:, 1])
             ax.plot(self.xp[k, 0], self.xp[k, 1], "C1", lw=0.8, alpha=0.7,
                     label="axle midpoint M")
-        ax.plot(px[0], py[0], "C0o")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
+        ax.plot(px[0], py[0], "C0o", label="P at t = 0")
+        ax.set_xlabel("position x [m]")
+        ax.set_ylabel("position y [m]")
         ax.axis("equal")
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
@@ -215,17 +228,21 @@ class SimulationResult:
 
     def _axes(self, n, title):
         from wmr_symbolic.core.artifacts import new_figure
-        fig = new_figure(figsize=(7, 1.8 * n + 0.6))
+        fig = new_figure(figsize=(7, 1.8 * n + 0.6), layout="constrained")
         axs = fig.subplots(n, 1, sharex=True, squeeze=False)
         axs = axs[:, 0]
         axs[0].set_title(title)
-        axs[-1].set_xlabel("t [s]")
+        axs[-1].set_xlabel("time t [s]")
         for a in axs:
             a.grid(alpha=0.3)
         return fig, axs
 
     def plot_position_errors(self):
-        """Position errors in x, y, θ (world frame) and e_p (Figures 4a/6a)."""
+        """Position errors in x, y, θ (world frame) and e_p (Figures 4a/6a).
+
+        The e_p panel shows the convergence band ±:data:`CONVERGENCE_RADIUS`; every panel marks
+        the convergence time (``metrics["convergence_time"]``) when the run converged.
+        """
         L = self.config["params"]["L"]
         th = self.xp[:, 2]
         ex = self.ref[:, 0] - (self.xp[:, 0] + L * np.cos(th))
@@ -235,21 +252,22 @@ class SimulationResult:
         fig, axs = self._axes(3, f"{self.name}: position tracking errors")
         _line(axs[0], self.t, ex, label="x_T − x_P")
         _line(axs[0], self.t, ey, label="y_T − y_P")
-        axs[0].set_ylabel("[m]")
-        axs[0].legend(fontsize=8)
+        axs[0].set_ylabel("world-frame error [m]")
         _line(axs[1], self.t, self.x[:, 0], label="e_p1")
         _line(axs[1], self.t, self.x[:, 1], label="e_p2")
-        axs[1].axhline(CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
-        axs[1].axhline(-CONVERGENCE_RADIUS, color="k", lw=0.6, ls=":")
-        axs[1].set_ylabel("[m]")
-        axs[1].legend(fontsize=8)
+        r = CONVERGENCE_RADIUS
+        # the band ±r as one line (two segments), across the axis whatever its x-limits
+        axs[1].plot([0, 1, np.nan, 0, 1], [r, r, np.nan, -r, -r], color="k", lw=0.6, ls=":",
+                    transform=axs[1].get_yaxis_transform(),
+                    label=f"±{r:g} m (convergence band)")
+        axs[1].set_ylabel("robot-frame error e_p [m]")
         _line(axs[2], self.t, eth, label="θ_T − θ")
-        axs[2].set_ylabel("[rad]")
-        axs[2].legend(fontsize=8)
+        axs[2].set_ylabel("heading error [rad]")
         tc = self.metrics.get("convergence_time")
-        if tc is not None:
-            for a in axs:
-                a.axvline(tc, color="C3", lw=0.8, ls="--")
+        for a in axs:
+            if tc is not None:
+                a.axvline(tc, color="C3", lw=0.8, ls="--", label=f"convergence t = {tc:.3g} s")
+            a.legend(fontsize=7, loc="best")
         return fig
 
     def plot_velocity_errors(self):
@@ -261,38 +279,68 @@ class SimulationResult:
         th = self.xp[:, 2]
         beta = self.pose_rate[:, 0] * np.cos(th) + self.pose_rate[:, 1] * np.sin(th)
         fig, axs = self._axes(2, f"{self.name}: velocity errors")
-        _line(axs[0], self.t, speed_ref - beta)
-        axs[0].set_ylabel("v_T − β [m/s]")
-        _line(axs[1], self.t, omega_ref - self.pose_rate[:, 2])
-        axs[1].set_ylabel("ω_T − ω [rad/s]")
+        _line(axs[0], self.t, speed_ref - beta, label="v_T − β (β: forward speed of M)")
+        axs[0].set_ylabel("speed error [m/s]")
+        _line(axs[1], self.t, omega_ref - self.pose_rate[:, 2], label="ω_T − ω")
+        axs[1].set_ylabel("yaw-rate error [rad/s]")
+        for a in axs:
+            a.legend(fontsize=8, loc="upper right")
         return fig
 
     def plot_weights(self):
-        """Critic weights over time."""
+        """Critic weights over time, one line per basis monomial (labels as in the paper)."""
         from wmr_symbolic.engines.basis import quadratic_basis
         labels = quadratic_basis(4).labels
         fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ")
         for i in range(self.W.shape[1]):
             _line(axs[0], self.t, self.W[:, i], label=labels[i])
-        axs[0].legend(fontsize=7, ncol=5)
+        axs[0].set_ylabel("weight Ŵ_k [cost/φ_k]")
+        axs[0].legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                      title="φ_k", title_fontsize=7)
         return fig
 
     def plot_disturbance(self):
         """Observer estimate d̂ against the true lumped disturbance d."""
         fig, axs = self._axes(2, f"{self.name}: disturbance estimate")
         for i in range(2):
-            _line(axs[i], self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1}")
-            _line(axs[i], self.t, self.d_hat[:, i], "C3--", lw=1.0, label=rf"$\hat d_{i + 1}$")
-            axs[i].legend(fontsize=8)
+            _line(axs[i], self.t, self.d[:, i], "k", lw=1.0, label=f"d_{i + 1} (true)")
+            _line(axs[i], self.t, self.d_hat[:, i], "C3--", lw=1.0,
+                  label=rf"$\hat d_{i + 1}$ (observer)")
+            axs[i].set_ylabel(f"disturbance d_{i + 1} [m/s²]")
+            axs[i].legend(fontsize=8, loc="upper right")
         return fig
 
     def plot_torques(self):
+        """Applied wheel torques τ = u_r + u_d over time."""
         fig, axs = self._axes(1, f"{self.name}: wheel torques")
         _line(axs[0], self.t, self.tau[:, 0], label="τ_R")
         _line(axs[0], self.t, self.tau[:, 1], label="τ_L")
-        axs[0].set_ylabel("[N m]")
-        axs[0].legend(fontsize=8)
+        axs[0].set_ylabel("torque τ [N·m]")
+        axs[0].legend(fontsize=8, loc="upper right")
         return fig
+
+
+def reached_metrics(metrics: dict) -> dict:
+    """The metrics a report shows: for a stopped run, None for what it did not reach.
+
+    A run that stopped early (``status`` not ``"ok"``) never reached ``t_final``: its
+    convergence time, final error, cost and the other :data:`UNREACHED_WHEN_STOPPED`
+    quantities describe only its valid samples, so the reports show "—" for them
+    (``metrics.json`` keeps their values over the valid samples).
+
+    Parameters
+    ----------
+    metrics : dict
+        :data:`METRIC_KEYS` of one run.
+
+    Returns
+    -------
+    dict
+        A copy, with None for the unreached quantities of a stopped run.
+    """
+    if metrics["status"] == "ok":
+        return dict(metrics)
+    return {k: (None if k in UNREACHED_WHEN_STOPPED else v) for k, v in metrics.items()}
 
 
 def _rms(a):
@@ -316,13 +364,14 @@ def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dic
     sim_time = float(t[-1])
     return {
         "status": status,
+        "outcome": run_outcome(status, tc),
         "failure": None if failure is None else str(failure),
         "t_end": sim_time,
         "convergence_time": tc,
         "final_error": float(err[-1]),
         "rms_error_after_convergence": _rms(after),
         "max_error_after_convergence": float(after.max()) if after.size else None,
-        "cost": float(res["J"][-1]),
+        "running_cost": float(res["J"][-1]),
         "peak_torque": float(np.abs(res["tau"]).max()),
         "observer_error_rms": _rms(obs_err),
         "observer_error_rms_last_10s": _rms(obs_err[last]),

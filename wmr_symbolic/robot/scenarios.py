@@ -205,10 +205,18 @@ def disturbance_signals(t, *, tau_d, tau_d_frequency, slip_long, slip_lat, slip_
     return slip_rate, slip_acc, tau_d
 
 
-def extrapolation_from_mapping(table, *, where: str) -> ExtrapolationSettings:
-    """``ExtrapolationSettings`` from a TOML table; unknown keys are rejected by name."""
+def extrapolation_from_mapping(table, *, where: str,
+                               base: ExtrapolationSettings | None = None) -> ExtrapolationSettings:
+    """``ExtrapolationSettings`` from a TOML table; unknown keys are rejected by name.
+
+    With ``base`` (the extrapolation of the scenario or preset the table overrides) the table
+    changes only the keys it names, as every other TOML table does; without it the keys not
+    named take the defaults of ``ExtrapolationSettings``.
+    """
     check_keys(table, {f.name for f in fields(ExtrapolationSettings)}, where)
     try:
+        if base is not None:
+            return replace(base, **table)
         return ExtrapolationSettings(**table)
     except (ParameterError, WMRTypeError) as exc:
         raise type(exc)(f"{where}: {exc}") from None
@@ -442,11 +450,19 @@ def with_preset(cfg: ScenarioConfig, preset: str) -> ScenarioConfig:
     """
     if preset not in PRESETS:
         raise ConfigError(f"preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
-    name = cfg.name.removesuffix("_learned")
-    if preset != "paper":
-        name = f"{name}_{preset}"
-    return replace(cfg, name=name, preset=preset,
+    return replace(cfg, name=preset_name(cfg.name, preset), preset=preset,
                    controller=replace(cfg.controller, **PRESETS[preset][1]))
+
+
+def preset_name(name: str, preset: str) -> str:
+    """The name of a run of ``preset``: ``name`` without any preset suffix, then ``_<preset>``
+    unless the preset is ``paper`` (``line_nominal`` -> ``line_nominal_learned``; a file that
+    names its run ``heavy`` with ``preset = "learned"`` runs as ``heavy_learned``), so that two
+    presets never share a name, nor a report folder."""
+    for other in PRESETS:
+        if other != "paper":
+            name = name.removesuffix(f"_{other}")
+    return name if preset == "paper" else f"{name}_{preset}"
 
 
 def _disturbed() -> DisturbanceSpec:
@@ -496,8 +512,10 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
             check_keys(data[key], {f.name for f in fields(cls)}, f"{source}: [{key}]")
             table = dict(data[key])
             if key == "controller" and isinstance(table.get("extrapolation"), dict):
+                # key by key over the base's (the preset's) extrapolation, if it has one
                 table["extrapolation"] = extrapolation_from_mapping(
-                    table["extrapolation"], where=f"{source}: [controller.extrapolation]")
+                    table["extrapolation"], where=f"{source}: [controller.extrapolation]",
+                    base=cfg.controller.extrapolation)
             try:
                 changes[key] = replace(getattr(cfg, key), **table)
             except TypeError as exc:
@@ -506,16 +524,55 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
         check_keys(data["initial"], _INITIAL_KEYS, f"{source}: [initial]")
         for k, v in data["initial"].items():
             changes[_INITIAL_KEYS[k]] = v
-    if "params" in data:
-        changes["params"] = WMRParams.from_mapping(data["params"], source=f"{source}: [params]")
-    if "plant_scale" in data:
+    if "params" in data:  # key by key over the base's parameters
+        check_keys(data["params"], PARAM_NAMES, f"{source}: [params]", what="parameter key")
+        changes["params"] = WMRParams.from_mapping(
+            {**{f.name: getattr(cfg.params, f.name) for f in fields(WMRParams)},
+             **data["params"]}, source=f"{source}: [params]")
+    if "plant_scale" in data:  # key by key over the base's factors
         check_keys(data["plant_scale"], set(PARAM_NAMES), f"{source}: [plant_scale]")
-        changes["plant_scale"] = tuple(data["plant_scale"].items())
+        changes["plant_scale"] = tuple({**dict(cfg.plant_scale), **data["plant_scale"]}.items())
     if "name" not in changes:
-        changes["name"] = cfg.name if not (set(data) - {"base", "preset"}) else f"{cfg.name}_custom"
+        changes["name"] = base_name if not (set(data) - {"base", "preset"}) else f"{base_name}_custom"
+    # a preset's runs carry its suffix whatever the file names them (see with_preset)
+    changes["name"] = preset_name(changes["name"], cfg.preset)
     return replace(cfg, **changes)
 
 
 def load_scenario(path) -> ScenarioConfig:
     """Load a scenario TOML file (see the module docstring)."""
     return scenario_from_mapping(load_toml(path, "config file"), source=f"config file {str(path)!r}")
+
+
+def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
+    """The scenario of a ``wmr simulate`` run: a built-in one, or a TOML file based on one.
+
+    Parameters
+    ----------
+    config : str or os.PathLike, optional
+        TOML scenario file (keys in :mod:`wmr_symbolic.robot.scenarios`); its ``base`` key, or
+        else ``scenario``, names the built-in scenario it starts from.
+    scenario : str, optional
+        Built-in scenario name (default ``line_nominal``).
+    preset : str, optional
+        Controller preset (:data:`wmr_symbolic.robot.scenarios.PRESETS`); overrides the file's
+        ``preset`` key.  Default: the file's, else ``paper``.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown scenario name or a bad file.
+    """
+    if preset is not None and preset not in PRESETS:
+        raise ConfigError(f"--preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
+    if config:
+        data = load_toml(config, "config file")
+        if scenario and "base" not in data:
+            data = {**data, "base": scenario}
+        if preset is not None:
+            data = {**data, "preset": preset}
+        return scenario_from_mapping(data, source=f"config file {config!r}")
+    name = scenario or "line_nominal"
+    if name not in BUILTIN:
+        raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
+    return with_preset(BUILTIN[name], preset) if preset is not None else BUILTIN[name]

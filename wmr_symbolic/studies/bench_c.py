@@ -191,7 +191,9 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
     with tempfile.TemporaryDirectory(prefix="wmr-bench-codegen-") as tmp:
         gen = Path(tmp, "generated")
         t0 = time.perf_counter()
-        manifest = write_codegen(out_dir=gen, loop=loop, variants={})  # the paper step only
+        # the paper step only; the generation time, without the round-trip check (the
+        # benchmark compiles the code itself)
+        manifest = write_codegen(out_dir=gen, loop=loop, variants={}, check=False)
         codegen_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         so = build.compile_shared(gen / (BASENAME + ".c"), out_dir=Path(tmp, "lib"),
@@ -306,8 +308,8 @@ def bench_codegen_options(*, n_calls: int = 300_000, rounds: int = 7, variants=N
             d = Path(tmp, f"v{i}")
             ops = None
             if harness == "guarded":
-                ops = write_codegen(out_dir=d, loop=loop,
-                                    variants={})["operations"]["wmr_controller_update"]
+                ops = write_codegen(out_dir=d, loop=loop, variants={},
+                                    check=False)["operations"]["wmr_controller_update"]
                 src = d / "bench_guard.c"
                 src.write_text(_bench_guard_source(repeats=1), encoding="utf-8")
                 sources = [src, d / (BASENAME + ".c"), d / (GUARD_BASENAME + ".c")]

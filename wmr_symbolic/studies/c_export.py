@@ -78,8 +78,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.errors import NumericalFailure, WMRInputError, WMRTypeError
-from wmr_symbolic.engines import codegen, cverify, sxrewrite
+from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
+from wmr_symbolic.engines import build, codegen, sxrewrite
 from wmr_symbolic.robot import plant
 from wmr_symbolic.robot.params import WMRParams
 
@@ -87,7 +87,8 @@ __all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "
            "INPUT_RANGES", "FUNCTION_OPTIONS", "VARIANT_PREFIXES", "VARIANT_FUNCTIONS",
            "REWRITTEN", "export_config", "export_loop", "function_names", "variant_configs",
            "variant_loops", "default_variants", "controller_update_function", "build_functions",
-           "rewritten", "verify_functions"]
+           "rewritten", "verify_functions", "signals_function", "CodegenCheckFailure",
+           "check_round_trip", "EXAMPLE_PREFIX", "EXAMPLE_BASENAME"]
 
 #: Base name of the generated files (``wmr.c``, ``wmr.h``, ``wmr.json``).
 BASENAME = "wmr"
@@ -114,6 +115,11 @@ NZ = plant.NZ
 N_MONITOR = plant.N_MONITOR
 #: Default scenario of ``wmr codegen`` and of the example.
 DEFAULT_SCENARIO = "line_nominal"
+#: Symbol prefix of the example's own generated file ``example/signals.c`` (its scenario
+#: signals, :func:`signals_function`); not part of ``wmr.c``.
+EXAMPLE_PREFIX = "wmr_example_"
+#: Base name of the example's generated signal file (``example/signals.c``, ``signals.h``).
+EXAMPLE_BASENAME = "signals"
 
 _P_NOM = WMRParams().vector()   # Table 1
 
@@ -147,6 +153,7 @@ INPUT_RANGES = {
                       "tau": [(-20.0, 20.0)], "tau_d": [(-2.0, 2.0)], "slip_rate": [(-0.1, 0.1)],
                       "slip_acc": [(-0.5, 0.5)],
                       "p": [(0.8 * v, 1.2 * v) for v in _P_NOM]},
+    "wmr_example_signals": {"t": [(0.0, 60.0)]},
     "wmr_closed_loop_step": {
         "z": [(-0.05, 0.05), (-0.05, 0.05), (-0.5, 0.5), (-5.0, 5.0), (-5.0, 5.0)] + [(-2.0, 2.0)] * 10
              + [(-5.0, 5.0)] * 2 + [(0.0, 10.0)],
@@ -229,6 +236,42 @@ def closed_loop_step_function(loop) -> ca.Function:
     return ca.Function("wmr_closed_loop_step", [z, t, dt, REF, SR, SA, TD], [z_next, mon0],
                        ["z", "t", "dt", "ref", "slip_rate", "slip_acc", "tau_d"],
                        ["z_next", "monitor"], dict(FUNCTION_OPTIONS))
+
+
+def signals_function(loop, *, name: str = EXAMPLE_PREFIX + "signals") -> ca.Function:
+    """The scenario's signals at one time, for the example: ``(t) -> (ref, slip_rate,
+    slip_acc, tau_d)``.
+
+    The simulator's own signal function (``WMRClosedLoop.fns.signals``: the configured
+    reference and disturbance as expressions of ``t``), renamed, so that the C example feeds
+    ``wmr_closed_loop_step`` exactly what the Python simulation feeds its step, for any
+    reference (line, circle, switch) and disturbance of the configuration.  Every output is
+    dense (structural zeros written as zeros), so that a caller's buffers are filled entirely.
+
+    Parameters
+    ----------
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
+        Built with ``jit=False``.
+    name : str
+        Function name (the C name).
+
+    Returns
+    -------
+    casadi.Function
+        ``t [s] -> (ref (6): (x_T, y_T, ẋ_T, ẏ_T, ẍ_T, ÿ_T) [m, m/s, m/s²], slip_rate (3)
+        [m/s], slip_acc (3) [m/s²], tau_d (2) [N m])`` (SX).
+    """
+    sig = loop.fns.signals
+    if list(sig.name_in()) != ["t"] or list(sig.name_out()) != ["ref", "slip_rate", "slip_acc",
+                                                               "tau_d"]:
+        raise codegen.CodegenError(f"{name}: expected the loop's signals (t) -> (ref, slip_rate, "
+                                   f"slip_acc, tau_d), found {list(sig.name_in())} -> "
+                                   f"{list(sig.name_out())}")
+    ins = sig.sx_in()
+    # dense outputs: a structural zero (the acceleration of a line, a nominal run's slip)
+    # would leave its entry of the caller's buffer unwritten
+    return ca.Function(name, ins, [ca.densify(o) for o in sig.call(ins)], sig.name_in(),
+                       sig.name_out(), dict(FUNCTION_OPTIONS))
 
 
 def _rename(name, f):
@@ -484,81 +527,3 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
     for name, vloop in loops.items():
         out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite, cache))
     return {k: out[k] for k in function_names(loops)}
-
-
-# ----------------------------------------------------------------------------------------------
-# verification
-# ----------------------------------------------------------------------------------------------
-
-def _sample(f, fname: str, n: int, rng) -> list[np.ndarray]:
-    """Inputs of ``f`` for ``n`` samples side by side, per-row ranges of :data:`INPUT_RANGES`."""
-    spec = INPUT_RANGES.get(fname, INPUT_RANGES.get(_canonical(fname), {}))
-    out = []
-    for i in range(f.n_in()):
-        r, c = f.size_in(i)
-        rng_i = spec.get(f.name_in(i), [(-1.0, 1.0)])
-        if len(rng_i) == 1:
-            rng_i = rng_i * r
-        if len(rng_i) != r:
-            raise WMRInputError(f"INPUT_RANGES[{fname!r}][{f.name_in(i)!r}]: expected 1 or {r} "
-                                f"pairs, found {len(rng_i)}")
-        lo = np.array([a for a, _ in rng_i])[:, None]
-        hi = np.array([b for _, b in rng_i])[:, None]
-        out.append(lo + (hi - lo) * rng.uniform(size=(r, c * n)))
-    return out
-
-
-def verify_functions(so_path, functions, *, n_samples: int = 1000, seed: int = 0,
-                     rtol: float = 1e-12, raise_on_failure: bool = True) -> dict:
-    """Compare the compiled functions (``casadi.external``) with the in-memory ones.
-
-    The comparison of :func:`wmr_symbolic.engines.cverify.compare_external` (the loop of
-    ``verify_external``: same error definition ``|a - b| / max(1, |b|)``, I/O names, sparsity
-    and type sizes checked), with the per-entry input ranges of :data:`INPUT_RANGES` (e.g. the
-    plant parameters ±20 % around Table 1) and a stricter rule: a function passes only if its
-    relative error is at most ``rtol`` **and** none of its in-memory outputs is non-finite.
-
-    Parameters
-    ----------
-    so_path : path-like
-        Shared object built from ``wmr.c``.
-    functions : dict of str to casadi.Function
-        From :func:`build_functions`.
-    n_samples : int
-        Random input sets per function.
-    seed : int
-        Seed of ``numpy.random.default_rng``.
-    rtol : float
-        Bound on the relative error.
-    raise_on_failure : bool
-        Raise :class:`~wmr_symbolic.core.errors.NumericalFailure` if a function fails.
-
-    Returns
-    -------
-    dict
-        ``{"passed", "rtol", "n_samples", "seed", "functions": {name: {"max_abs_error",
-        "max_rel_error", "nonfinite_reference", "passed"}}}``.
-
-    Raises
-    ------
-    wmr_symbolic.engines.build.CodegenError
-        The library does not match the functions (type sizes, I/O names, sparsity).
-    wmr_symbolic.core.errors.NumericalFailure
-        ``cause="codegen_mismatch"``: some function fails (if ``raise_on_failure``).
-    """
-    errors = cverify.compare_external(so_path, functions, n_samples=n_samples, seed=seed,
-                                      sampler=_sample, prefix=PREFIX)
-    report = {"rtol": float(rtol), "n_samples": n_samples, "seed": seed, "functions": {}}
-    failed = []
-    for name, err in errors.items():
-        ok = err["max_rel_error"] <= rtol and err["nonfinite_reference"] == 0
-        report["functions"][name] = {**err, "passed": bool(ok)}
-        if not ok:
-            failed.append(f"{name} (max rel error {err['max_rel_error']:.3g}, "
-                          f"{err['nonfinite_reference']} non-finite)")
-    report["passed"] = not failed
-    if failed and raise_on_failure:
-        raise NumericalFailure("codegen_mismatch", "compiled WMR code differs from the "
-                               f"in-memory functions by more than rtol = {rtol:g}: "
-                               + ", ".join(failed), where="verify_functions")
-    return report

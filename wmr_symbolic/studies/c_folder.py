@@ -40,9 +40,12 @@ from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 from wmr_symbolic.core.progress import check_progress, report
 from wmr_symbolic.engines import build, codegen, cverify
+from wmr_symbolic.studies.c_check import CHECK_SETTINGS, check_round_trip
 from wmr_symbolic.studies.c_export import (
     BASENAME,
     COMMAND,
+    EXAMPLE_BASENAME,
+    EXAMPLE_PREFIX,
     FUNCTION_OPTIONS,
     N_MONITOR,
     NZ,
@@ -54,6 +57,7 @@ from wmr_symbolic.studies.c_export import (
     default_variants,
     export_config,
     export_loop,
+    signals_function,
     variant_configs,
     variant_loops,
 )
@@ -65,8 +69,9 @@ from wmr_symbolic.studies.c_guard import (
     guard_signature,
 )
 
-__all__ = ["write_codegen", "codegen_inputs", "example_source", "guard_source", "fill_template",
-           "build_example", "run_example"]
+__all__ = ["write_codegen", "codegen_inputs", "example_source", "example_scenario_source",
+           "guarded_example_source", "signals_source", "guard_source", "fill_template",
+           "build_example", "build_guarded_example", "run_example"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -112,13 +117,75 @@ def _c(x: float) -> str:
     return r if ("." in r or "e" in r or "inf" in r or "nan" in r) else r + ".0"
 
 
-def example_source(*, loop, digest: str, command: str = COMMAND) -> str:
-    """C99 source of ``example/main.c``: the scenario's straight-line closed loop in pure C.
+def _signals_text(cfg) -> str:
+    """The reference and disturbance of a scenario in a few words (example headers, README)."""
+    r = cfg.reference
+    ref = {"line": f"straight line at {r.speed:g} m/s",
+           "circle": f"circle of radius {r.radius:g} m at {r.speed:g} m/s",
+           "switch": f"straight line at {r.speed:g} m/s, then from t = {r.switch_time:g} s a "
+                     f"circle of radius {r.radius:g} m"}[r.kind]
+    d = cfg.disturbance
+    dist = (f"torque disturbance and wheel slip from t = {d.onset:g} s" if d.active
+            else "no disturbance")
+    return f"{ref}, {dist}"
+
+
+def _numbers(values) -> str:
+    return ", ".join(_c(v) for v in values)
+
+
+def _step_layout(loop) -> tuple:
+    """``(n_out, d_hat index)`` of the primary controller step, whose inputs the examples pass
+    as ``(meas, ref, W, eta, t)``."""
+    ctrl = loop.controller
+    if list(ctrl.name_in()) != ["meas", "ref", "W", "eta", "t"] or "d_hat" not in list(
+            ctrl.name_out()):
+        raise codegen.CodegenError(f"wmr_controller_step: expected inputs (meas, ref, W, eta, t) "
+                                   f"and an output d_hat for the examples, found "
+                                   f"{list(ctrl.name_in())} -> {list(ctrl.name_out())}")
+    return ctrl.n_out(), list(ctrl.name_out()).index("d_hat")
+
+
+def example_scenario_source(*, loop, digest: str, command: str = COMMAND) -> str:
+    """C99 text of ``example/scenario.h``: the configured scenario for both examples.
+
+    Its time step, initial state ``xp0``, ``W0``, ``d_hat0``, the true plant parameters, and
+    static helpers: the signals at the RK4 stage times (the generated
+    ``wmr_example_signals``, :func:`~wmr_symbolic.studies.c_export.signals_function`), the
+    plant rate, the measurement and the observer's initial state
+    ``eta0 = d_hat0 − rho(x0)`` computed from ``wmr_controller_step`` (its ``d_hat`` output
+    with ``eta = 0`` is ``rho(x0)``).
 
     Parameters
     ----------
     loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
-        Scenario with a ``line`` reference and no disturbance.
+        The exported closed loop (any reference and disturbance).
+    digest : str
+        Inputs hash for the header.
+    command : str
+        Command recorded in the header.
+    """
+    cfg = loop.config
+    n_out, d_hat_index = _step_layout(loop)
+    return fill_template(
+        "example_scenario.h.in", header=artifacts.commented_header(command, digest, "c"),
+        scenario=cfg.name, stages=SIGNAL_STAGES, steps=cfg.steps, dt=_c(cfg.dt),
+        xp0=_numbers(list(cfg.pose0) + list(cfg.wheel_speeds0)), w0=_numbers(cfg.W0),
+        d_hat0=_numbers(cfg.d_hat0), p_plant=_numbers(cfg.plant_params.vector()),
+        step_n_out=n_out, d_hat_index=d_hat_index)
+
+
+def example_source(*, loop, digest: str, command: str = COMMAND) -> str:
+    """C99 source of ``example/main.c``: the configured closed loop in pure C.
+
+    The scenario's reference and disturbance (any kind) at the three RK4 stage times come from
+    ``wmr_example_signals`` (``example/signals.c``, generated from the configuration); the
+    observer's initial state from ``example/scenario.h`` (:func:`example_scenario_source`).
+
+    Parameters
+    ----------
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
+        The exported closed loop.
     digest : str
         Inputs hash for the header.
     command : str
@@ -129,19 +196,65 @@ def example_source(*, loop, digest: str, command: str = COMMAND) -> str:
     str
     """
     cfg = loop.config
-    if cfg.reference.kind != "line" or cfg.disturbance.active:
-        raise WMRInputError(f"config: the C example runs a straight line without disturbance, "
-                            f"found reference {cfg.reference.kind!r} and disturbance "
-                            f"{'on' if cfg.disturbance.active else 'off'}")
-    z0 = loop.z0()
-    r = cfg.reference
-    z0_text = ",\n    ".join(", ".join(_c(v) for v in z0[i:i + 4]) for i in range(0, NZ, 4))
     return fill_template(
         "example_main.c.in", header=artifacts.commented_header(command, digest, "c"),
-        scenario=cfg.name, t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}", nz=NZ,
-        n_monitor=N_MONITOR, stages=SIGNAL_STAGES, steps=cfg.steps, dt=_c(cfg.dt),
-        start_x=_c(r.start[0]), start_y=_c(r.start[1]), speed=_c(r.speed),
-        dir_x=_c(np.cos(r.heading)), dir_y=_c(np.sin(r.heading)), z0=z0_text)
+        scenario=cfg.name, t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}",
+        signals_text=_signals_text(cfg), nz=NZ, n_monitor=N_MONITOR)
+
+
+def guarded_example_source(*, loop, digest: str, command: str = COMMAND) -> str:
+    """C99 source of ``example/guarded.c``: the guarded controller on the configured scenario.
+
+    One ``wmr_controller_guarded`` call per sample with the torque held over the sample and the
+    plant integrated by RK4 of ``wmr_plant_rhs``, the observer started at
+    ``eta0 = d_hat0 − rho(x0)``; CSV rows ``t, xp, tau, status``.
+
+    Parameters
+    ----------
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
+        The exported closed loop.
+    digest : str
+        Inputs hash for the header.
+    command : str
+        Command recorded in the header.
+    """
+    cfg = loop.config
+    return fill_template(
+        "example_guarded.c.in", header=artifacts.commented_header(command, digest, "c"),
+        scenario=cfg.name, t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}",
+        signals_text=_signals_text(cfg))
+
+
+def signals_source(*, loop, digest: str, command: str = COMMAND) -> tuple:
+    """C99 text of ``example/signals.c`` and ``signals.h``: ``wmr_example_signals``.
+
+    Generated with :func:`wmr_symbolic.engines.codegen.generate_c` (prefix
+    :data:`~wmr_symbolic.studies.c_export.EXAMPLE_PREFIX`, so no symbol clashes with ``wmr.c``)
+    from :func:`~wmr_symbolic.studies.c_export.signals_function`; the header records the
+    inputs hash ``digest`` of ``wmr.c``, which the scenario is part of.
+
+    Returns
+    -------
+    (str, str, casadi.Function)
+        The ``.c`` and the ``.h`` text, and the function (for the round-trip check).
+    """
+    import tempfile
+    f = signals_function(loop)
+    with tempfile.TemporaryDirectory(prefix="wmr-signals-") as tmp:
+        m = codegen.generate_c({f.name(): f}, out_dir=tmp, basename=EXAMPLE_BASENAME,
+                               prefix=EXAMPLE_PREFIX, command=command,
+                               inputs={"wmr_inputs_sha256": digest})
+        own = artifacts.commented_header(command, m["inputs_sha256"], "c")
+        texts = []
+        for ext in (".c", ".h"):
+            text = Path(tmp, EXAMPLE_BASENAME + ext).read_text(encoding="utf-8")
+            if not text.startswith(own):
+                raise codegen.CodegenError(f"{EXAMPLE_BASENAME}{ext}: expected the generated "
+                                           f"header at the start, found none")
+            texts.append(artifacts.commented_header(command, digest, "c") + text[len(own):])
+    return texts[0], texts[1], f
+
+
 def _macro(prefix: str, what: str) -> str:
     return prefix.upper() + what
 
@@ -263,7 +376,7 @@ def _sig(entries) -> str:
     return ", ".join(one(e) for e in entries)
 
 
-def _guard_readme(manifest: dict) -> str:
+def _guard_readme(manifest: dict, cfg) -> str:
     guard = manifest["guard"]
     first = next(iter(guard.values()))
     status = "\n".join(f"| `{c[0]}` | {c[1]} | {c[2]} |" for c in GUARD_STATUS)
@@ -280,21 +393,24 @@ def _guard_readme(manifest: dict) -> str:
     return fill_template("README_guard.md.in", guard_basename=GUARD_BASENAME,
                          guarded_declarations=fns, update=first["update"], status_rows=status,
                          constant_rows="\n".join(consts), guarded=first["function"],
-                         basename=BASENAME)
+                         basename=BASENAME, w0=_numbers(cfg.W0),
+                         dt=_c(cfg.dt), d_hat0_text=f"({_numbers(cfg.d_hat0)}) N m")
 
 
-def _variants_readme(manifest: dict) -> str:
+def _variants_readme(manifest: dict, cfg) -> str:
     variants = manifest["parameters"].get("variants", {})
     known = ", ".join(f"`{n}`: `{p}`" for n, p in VARIANT_PREFIXES.items())
     if not variants:
-        return fill_template("README_one_configuration.md.in", prefix=PREFIX, prefixes=known)
+        return fill_template("README_one_configuration.md.in", prefix=PREFIX, prefixes=known,
+                             preset=cfg.preset, scenario=cfg.name)
     rows = "\n".join(
         f"| `{name}` | `{v['prefix']}` | `{v['scenario']}` | "
         + ", ".join(f"`{v['prefix']}{f}`" for f in ("controller_step", "controller_update",
                                                      "controller_guarded")) + " |"
         for name, v in variants.items())
     return fill_template("README_variants.md.in", prefix=PREFIX, prefixes=known,
-                         basename=BASENAME, variant_rows=rows)
+                         basename=BASENAME, variant_rows=rows, preset=cfg.preset,
+                         scenario=cfg.name)
 
 
 def _readme(manifest: dict, cfg, command: str) -> str:
@@ -313,9 +429,11 @@ def _readme(manifest: dict, cfg, command: str) -> str:
         casadi_version=ca.__version__, scenario=cfg.name, command=command, nominal_params=p,
         function_rows="\n".join(rows),
         rewritten=", ".join(f"`{n}`" for n in rewritten) or "(none)", entry_points=syms,
-        guard_section=_guard_readme(manifest), variants_section=_variants_readme(manifest),
-        t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}",
-        speed=f"{cfg.reference.speed:g}")
+        guard_section=_guard_readme(manifest, cfg),
+        variants_section=_variants_readme(manifest, cfg),
+        t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}", signals_text=_signals_text(cfg),
+        check_optimize=CHECK_SETTINGS["optimize"], check_samples=CHECK_SETTINGS["n_samples"],
+        check_seed=CHECK_SETTINGS["seed"], check_rtol=f"{CHECK_SETTINGS['rtol']:g}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -369,22 +487,26 @@ def codegen_inputs(config, *, variants=None, rewrite: bool = True) -> dict:
 
 def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
                   rewrite: bool = True, command: str = COMMAND, progress=None,
-                  cache=None) -> dict:
+                  cache=None, check: bool = True) -> dict:
     """Write the generated C code, manifest, README and example into ``out_dir``.
 
     Files: ``wmr.c``, ``wmr.h``, ``wmr.json``, ``wmr_guard.c``, ``wmr_guard.h``, ``README.md``,
-    ``example/main.c``, ``example/Makefile``.  All or nothing
+    ``example/main.c``, ``example/guarded.c``, ``example/scenario.h``, ``example/signals.c``,
+    ``example/signals.h``, ``example/Makefile``.  All or nothing
     (:func:`wmr_symbolic.core.artifacts.staged_output`), and byte-identical when regenerated
-    from the same inputs.
+    from the same inputs.  With ``check`` (default) the staged files are first compiled and
+    compared with the in-memory functions
+    (:func:`~wmr_symbolic.studies.c_check.check_round_trip`); a failing check raises and
+    writes nothing.
 
     Parameters
     ----------
     out_dir : path-like
         Output folder (default ``generated``).
     config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
-        Scenario of the primary (``paper``, prefix ``wmr_``) controller, the plant and the
-        example (default ``line_nominal``); the example needs a straight line without
-        disturbance.  Ignored if ``loop`` is given.
+        Scenario of the primary (prefix ``wmr_``) controller, the plant and the examples
+        (default ``line_nominal``; any reference and disturbance).  Ignored if ``loop`` is
+        given.
     loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
         An existing closed loop built with ``jit=False``.
     variants : dict of str to ScenarioConfig or WMRClosedLoop, optional
@@ -403,15 +525,28 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
     cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Keep and reuse the rewritten controller graphs there
         (:func:`~wmr_symbolic.studies.c_export.rewritten`); the files do not depend on it.
+    check : bool
+        Run the round-trip check before anything is written (default).  ``False`` is for
+        callers that compile and compare the code themselves (the benchmarks of
+        :mod:`wmr_symbolic.studies.bench_c`).
 
     Returns
     -------
     dict
         The manifest (also written as ``wmr.json``), with ``files`` listing every written
         file, ``guard`` (per prefix: entry point, parameters, settings, macros),
-        ``status_codes`` and ``operations`` (per function: ``instructions`` of the CasADi
-        function and ``c_statements`` of its generated body).
+        ``status_codes``, ``operations`` (per function: ``instructions`` of the CasADi
+        function and ``c_statements`` of its generated body) and, with ``check``, ``check``
+        (the report of :func:`~wmr_symbolic.studies.c_check.check_round_trip`; not in
+        ``wmr.json``, whose bytes do not depend on the compiler).
+
+    Raises
+    ------
+    wmr_symbolic.studies.c_check.CodegenCheckFailure
+        The round-trip check failed (nothing is written).
     """
+    if not isinstance(check, bool):
+        raise WMRTypeError(f"check: expected True or False, found {check!r}")
     artifacts.probe_writable(out_dir)
     check_progress(progress)
 
@@ -426,7 +561,7 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
     loops = variant_loops(variants)
     funcs = build_functions(loop=loop, variants=loops, rewrite=rewrite, cache=cache)
     inputs = codegen_inputs(cfg, variants=loops, rewrite=rewrite)
-    configs = {PREFIX: ("paper", cfg)}
+    configs = {PREFIX: (cfg.preset, cfg)}
     configs.update({VARIANT_PREFIXES[n]: (n, vl.config) for n, vl in loops.items()})
     say("generating C code ...")
     with artifacts.staged_output(out_dir) as stage:
@@ -455,17 +590,32 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
                            ("torque_bound", "kappa_margin", "det_kappa_margin")}}
         manifest["status_codes"] = {c[0]: {"value": c[1], "meaning": c[2]} for c in GUARD_STATUS}
         manifest["files"].update({"readme": "README.md", "example": "example/main.c",
+                                  "guarded_example": "example/guarded.c",
+                                  "example_scenario": "example/scenario.h",
+                                  "example_signals_c": f"example/{EXAMPLE_BASENAME}.c",
+                                  "example_signals_h": f"example/{EXAMPLE_BASENAME}.h",
                                   "makefile": "example/Makefile",
                                   "guard_c": GUARD_BASENAME + ".c",
                                   "guard_h": GUARD_BASENAME + ".h"})
         manifest["signal_stages"] = inputs["signal_stages"]
+        sig_c, sig_h, sig_f = signals_source(loop=loop, digest=digest, command=command)
         stage.write_text(BASENAME + ".json", artifacts.json_text(manifest))
         stage.write_text(GUARD_BASENAME + ".c", guard_c)
         stage.write_text(GUARD_BASENAME + ".h", guard_h)
         stage.write_text("README.md", _readme(manifest, cfg, command))
         stage.write_text("example/main.c", example_source(loop=loop, digest=digest,
                                                           command=command))
+        stage.write_text("example/guarded.c", guarded_example_source(loop=loop, digest=digest,
+                                                                     command=command))
+        stage.write_text("example/scenario.h", example_scenario_source(loop=loop, digest=digest,
+                                                                       command=command))
+        stage.write_text(f"example/{EXAMPLE_BASENAME}.c", sig_c)
+        stage.write_text(f"example/{EXAMPLE_BASENAME}.h", sig_h)
         stage.write_text("example/Makefile", _makefile(digest, command))
+        if check:
+            say("checking the generated C (compiled against the in-memory functions) ...")
+            manifest["check"] = check_round_trip(stage.root, funcs,
+                                                 example_functions={sig_f.name(): sig_f})
     return manifest
 
 
@@ -476,21 +626,44 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
 def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
                   flags=build.DEFAULT_FLAGS, optimize: str = "-O2",
                   timeout: float = 600.0) -> Path:
-    """Compile ``example/main.c`` with ``wmr.c`` into ``<out_dir>/wmr_example``.
+    """Compile ``example/main.c`` with ``example/signals.c`` and ``wmr.c`` into
+    ``<out_dir>/wmr_example``.
 
     The one-line equivalent of ``make`` in ``generated/example`` (same flags), usable on a copy
     elsewhere (tests build in a temporary folder).  Returns the executable; a compiler failure
     raises :class:`~wmr_symbolic.engines.build.CompileError` with its stderr, as in
     :func:`~wmr_symbolic.engines.cverify.build_program`.
     """
+    return _build_example_program("main.c", "wmr_example", generated_dir=generated_dir,
+                                  out_dir=out_dir, compiler=compiler, flags=flags,
+                                  optimize=optimize, timeout=timeout)
+
+
+def build_guarded_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
+                          flags=build.DEFAULT_FLAGS, optimize: str = "-O2",
+                          timeout: float = 600.0) -> Path:
+    """Compile ``example/guarded.c`` with ``signals.c``, ``wmr.c`` and ``wmr_guard.c`` into
+    ``<out_dir>/wmr_guarded_example`` (as its Makefile does); see :func:`build_example`."""
+    return _build_example_program("guarded.c", "wmr_guarded_example",
+                                  generated_dir=generated_dir, out_dir=out_dir,
+                                  compiler=compiler, flags=flags, optimize=optimize,
+                                  timeout=timeout)
+
+
+def _build_example_program(main: str, name: str, *, generated_dir, out_dir, compiler, flags,
+                           optimize, timeout) -> Path:
     gen = Path(generated_dir)
-    main_c, wmr_c = gen / "example" / "main.c", gen / (BASENAME + ".c")
-    if not main_c.is_file() or not wmr_c.is_file():
-        raise WMRInputError(f"generated_dir: expected {BASENAME}.c and example/main.c in "
-                            f"{str(gen)!r}, found them missing")
-    return cverify.build_program([main_c, wmr_c], out_dir=out_dir, name="wmr_example",
-                                 include_dirs=[gen], flags=flags, optimize=optimize,
-                                 compiler=compiler, timeout=timeout)
+    sources = [gen / "example" / main, gen / "example" / f"{EXAMPLE_BASENAME}.c",
+               gen / (BASENAME + ".c")]
+    if main == "guarded.c":
+        sources.append(gen / (GUARD_BASENAME + ".c"))
+    missing = [str(p.relative_to(gen)) for p in sources if not p.is_file()]
+    if missing:
+        raise WMRInputError(f"generated_dir: expected {', '.join(str(p.relative_to(gen)) for p in sources)} "
+                            f"in {str(gen)!r}, found {', '.join(missing)} missing")
+    return cverify.build_program(sources, out_dir=out_dir, name=name,
+                                 include_dirs=[gen, gen / "example"], flags=flags,
+                                 optimize=optimize, compiler=compiler, timeout=timeout)
 
 
 def run_example(exe, *, out_csv, timeout: float = 600.0) -> np.ndarray:

@@ -33,6 +33,7 @@ from wmr_symbolic.robot.plant import (
     measurement,
     plant_rates,
 )
+from wmr_symbolic.robot.outcome import convergence_time, run_outcome
 from wmr_symbolic.robot.results import check_failures
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 from wmr_symbolic.studies.benchmark_problem import (
@@ -86,6 +87,9 @@ class ClosedLoopCost:
     loop : WMRClosedLoop
         The loop that was run (the same failure check and samples as
         :meth:`WMRClosedLoop.simulate`).
+    convergence_time : float or None
+        [s] (:func:`~wmr_symbolic.robot.outcome.convergence_time`), None if |e_p| did not
+        settle.
     """
 
     cost: float
@@ -96,6 +100,13 @@ class ClosedLoopCost:
     final_weights: tuple
     wall_time: float
     loop: object
+    convergence_time: float | None = None
+
+    @property
+    def outcome(self) -> str:
+        """:func:`~wmr_symbolic.robot.outcome.run_outcome` of the run: ``"ok"``,
+        ``"not_converged"`` or the failure cause."""
+        return run_outcome(self.status, self.convergence_time)
 
     @property
     def ok_cost(self) -> float | None:
@@ -139,11 +150,13 @@ def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, po
     xT = MON[MONITOR_BLOCKS["x"], min(K, MON.shape[1]) - 1]
     run = float(Z[J_INDEX, K - 1])
     term = float(xT @ design.P @ xT)
+    xs = MON[MONITOR_BLOCKS["x"], :min(K, MON.shape[1])]
+    tc = convergence_time(t[:xs.shape[1]], np.hypot(xs[0], xs[1]), finished=failure is None)
     return ClosedLoopCost(cost=run + term, running_cost=run, terminal_cost=term,
                           status="ok" if failure is None else failure.cause,
                           failure=None if failure is None else str(failure),
                           final_weights=tuple(float(w) for w in Z[WEIGHTS, K - 1]),
-                          wall_time=float(wall), loop=loop)
+                          wall_time=float(wall), loop=loop, convergence_time=tc)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

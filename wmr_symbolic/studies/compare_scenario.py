@@ -18,18 +18,21 @@ error no closed loop can be below ``J*``.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from wmr_symbolic.core.errors import NumericalFailure
+from wmr_symbolic.core.errors import ConfigError, NumericalFailure
 from wmr_symbolic.core.progress import Prefixed, check_progress
 from wmr_symbolic.engines.basis import quadratic_basis
 from wmr_symbolic.robot.control import controller_parts
+from wmr_symbolic.robot.outcome import convergence_time, run_outcome
 from wmr_symbolic.robot.scenarios import PRESETS, ScenarioConfig, with_preset
 from wmr_symbolic.studies.benchmark_problem import (
     benchmark_model,
     lqr_design,
+    problem_key,
     singularity_bound,
 )
 from wmr_symbolic.studies.compare import RHCRun, _scored_config, closed_loop_cost
@@ -41,8 +44,14 @@ from wmr_symbolic.studies.optimal_cost import OptimalCostCheck, optimal_cost
 __all__ = ["COMPARE_KEYS", "PRESET_TAGS", "HJBResiduals", "PoseComparison",
            "ScenarioComparison", "compare_scenario", "disturbed", "initial_poses"]
 
-#: Suffix of each preset's keys in the report (``J_ADP`` = paper, ``J_ADP_learned`` = learned).
-PRESET_TAGS = tuple("" if p == "paper" else f"_{p}" for p in PRESETS)
+def preset_tag(preset: str) -> str:
+    """Suffix of a preset's keys in the report (``J_ADP`` = paper, ``J_ADP_learned`` =
+    learned)."""
+    return "" if preset == "paper" else f"_{preset}"
+
+
+#: Suffix of each preset's keys in the report, in the order of PRESETS.
+PRESET_TAGS = tuple(preset_tag(p) for p in PRESETS)
 
 #: Documented keys of ``compare.json`` (per scenario unless marked; settings by their flat names,
 #: :data:`~wmr_symbolic.studies.compare_settings.FLAT_NAMES`).
@@ -55,9 +64,25 @@ COMPARE_KEYS = {
                       "{J_star, J_ADP, J_ADP_frozen (paper preset), J_ADP_learned, "
                       "J_ADP_learned_frozen (learned preset), J_LQR, J_NMPC, J_LQR_quadratic}, "
                       "ratios (cost / J_star), critic_value W'Phi(x0) of each preset's final "
-                      "weights, final_weights per preset, statuses; null = not computed (the "
-                      "reason is in 'notes')",
+                      "weights (the critic's estimate of the cost from x0; J_LQR_quadratic = "
+                      "x0'Px0 is the LQR's), final_weights per preset, statuses (the outcome of "
+                      "each run, wmr_symbolic.robot.outcome.run_outcome); null = not computed or "
+                      "the run stopped (the reason is in 'notes' or the status). Only the "
+                      "scenario's controllers have keys: every preset for a built-in scenario, "
+                      "the configured one for a configuration file",
     "presets": "the controller presets compared (wmr_symbolic.robot.scenarios.PRESETS)",
+    "controllers": "per preset, the ADP controller scored: name, preset, source (built-in or "
+                   "the configuration file), description, the effective controller settings "
+                   "(the scored run adds compensate_nominal = true), W0, d_hat0",
+    "source": "built-in, or the configuration file of the scenario",
+    "pose_checks": "the verification of each extra pose (wmr_symbolic.studies.pose_set): pose, "
+                   "verified, status, reason and the J* values of the check; only verified "
+                   "poses are in initial_states",
+    "operations": "CasADi SX operations of each closed loop's controller per control sample "
+                  "(controller, observer and critic update), by status key",
+    "dt_s": "the control sample of the ADP and LQR closed loops [s]",
+    "problem": "SHA-256 of the benchmark problem's key: scenarios with the same one share J* "
+               "(a disturbed twin is folded into its nominal scenario in compare.md)",
     "J_star_check": "own x0 only: J*(2T) and the relative change of the doubling; J*(h/2) and the "
                     "discretisation-gap estimate J*(h) - J*(h/2) and the Richardson "
                     "extrapolation J*(h/2) - gap/3 (O(h^2) zero-order-hold error)",
@@ -198,6 +223,25 @@ class ScenarioComparison:
         Each preset's final weights from the own pose.
     presets : dict of str to str
         The presets compared and what they are.
+    controllers : dict of str to dict
+        Per preset, the ADP controller scored (:func:`controller_settings`: its name, source and
+        effective settings).
+    pose_checks : tuple of dict
+        The verification of every extra pose (:class:`~wmr_symbolic.studies.pose_set.PoseCheck`
+        ``.to_json()``, or a pose beyond the singular set): verified poses are scored, the others
+        are not.
+    operations : dict of str to int
+        CasADi operations of each closed loop's controller per control sample (its SX
+        instruction count: controller, observer and critic update), by the status key
+        (``ADP<tag>``, ``ADP<tag>_frozen``, ``LQR``).
+    dt : float
+        The control sample of those loops [s].
+    problem : str
+        SHA-256 of the benchmark problem's key
+        (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`): scenarios with the same
+        one share ``J*``.
+    source : str
+        ``"built-in"`` or the configuration file of the scenario.
     consistency_error : float
         ``BenchmarkModel.consistency_error``.
     notes : tuple of str
@@ -219,6 +263,12 @@ class ScenarioComparison:
     weights: dict
     presets: dict
     consistency_error: float
+    controllers: dict = field(default_factory=dict)
+    operations: dict = field(default_factory=dict)
+    dt: float = 0.0
+    problem: str = ""
+    pose_checks: tuple = ()
+    source: str = "built-in"
     notes: tuple = ()
     horizon_study: HorizonStudy | None = None
     slices: dict = field(default_factory=dict)
@@ -231,7 +281,10 @@ class ScenarioComparison:
                "hjb_residual": self.hjb.to_json(),
                "weights": {"labels": list(quadratic_basis(4).labels), **self.weights,
                            "lqr": self.lqr["weights"]},
-               "presets": dict(self.presets), "model_consistency_error": self.consistency_error,
+               "presets": dict(self.presets), "controllers": dict(self.controllers),
+               "source": self.source, "pose_checks": list(self.pose_checks),
+               "operations": dict(self.operations), "dt_s": self.dt, "problem": self.problem,
+               "model_consistency_error": self.consistency_error,
                "notes": list(self.notes)}
         if self.horizon_study is not None:
             out["horizon_study"] = self.horizon_study.to_json()
@@ -254,6 +307,13 @@ def initial_poses(cfg: ScenarioConfig, settings: CompareSettings) -> list[tuple]
                                  if tuple(p) != tuple(cfg.pose0)]
 
 
+def rhc_outcome(rhc: RHCRun) -> str:
+    """:func:`~wmr_symbolic.robot.outcome.run_outcome` of an NMPC closed loop (its error at the
+    samples of the receding horizon)."""
+    tc = convergence_time(rhc.t, np.hypot(rhc.x[:, 0], rhc.x[:, 1]), finished=rhc.status == "ok")
+    return run_outcome(rhc.status, tc)
+
+
 def _rhc_entry(rhc: RHCRun, settings: CompareSettings) -> dict:
     """The ``rhc`` entry of the own pose."""
     ok = rhc.solve_times[rhc.solve_times >= 0]
@@ -268,19 +328,67 @@ def _rhc_entry(rhc: RHCRun, settings: CompareSettings) -> dict:
             "steps": int(len(rhc.statuses))}
 
 
-def _closed_loops(cfg, design, store) -> dict:
-    """One compiled loop per controller, shared by every initial pose."""
+def default_controllers(cfg: ScenarioConfig) -> dict:
+    """The ADP controllers a built-in scenario is compared with: every preset of it
+    (:func:`~wmr_symbolic.robot.scenarios.with_preset`), ``{preset: ScenarioConfig}``."""
+    return {preset: with_preset(cfg, preset) for preset in PRESETS}
+
+
+def _frozen_config(ctrl: ScenarioConfig) -> ScenarioConfig:
+    """The scored closed loop of ``ctrl`` with its critic frozen: no update law, hence no
+    extrapolation (the policy (19) with given weights; one compiled loop serves every
+    controller whose other settings agree)."""
+    frozen = _scored_config(ctrl, learning=False)
+    return replace(frozen, controller=replace(frozen.controller, extrapolation=None))
+
+
+def _closed_loops(cfg, controllers, design, store) -> dict:
+    """One compiled loop per controller, shared by every initial pose: ``loops[preset]`` (the
+    learning run), ``loops[("frozen", preset)]`` and ``loops["lqr"]`` (the LQR policy in the
+    scenario's loop with the critic frozen)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    loops = {preset: WMRClosedLoop(_scored_config(with_preset(cfg, preset)), build_cache=store)
-             for preset in PRESETS}
-    # a frozen critic has no update law: one loop serves both presets' weights
-    loops["frozen"] = WMRClosedLoop(_scored_config(cfg, learning=False), build_cache=store)
-    loops["lqr"] = WMRClosedLoop(_scored_config(cfg, learning=False), policy=design.policy,
-                                 build_cache=store)
+    loops: dict = {}
+    frozen_of: list = []   # (config, loop): controllers that differ in the critic law only share
+    for preset, ctrl in controllers.items():
+        loops[preset] = WMRClosedLoop(_scored_config(ctrl), build_cache=store)
+        fc = _frozen_config(ctrl)
+        same = [lp for c, lp in frozen_of if replace(c, name="x", preset="paper") == replace(fc, name="x", preset="paper")]
+        if same:
+            loops[("frozen", preset)] = same[0]
+        else:
+            loops[("frozen", preset)] = WMRClosedLoop(fc, build_cache=store)
+            frozen_of.append((fc, loops[("frozen", preset)]))
+    loops["lqr"] = WMRClosedLoop(_frozen_config(cfg), policy=design.policy, build_cache=store)
     return loops
 
 
-def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = None,
+def _operations(loops: dict, controllers: dict) -> dict:
+    """:attr:`ScenarioComparison.operations` of the loops of :func:`_closed_loops`."""
+    if not loops:
+        return {}
+    out = {}
+    for p in controllers:
+        tag = preset_tag(p)
+        out[f"ADP{tag}"] = int(loops[p].controller.n_instructions())
+        out[f"ADP{tag}_frozen"] = int(loops[("frozen", p)].controller.n_instructions())
+    out["LQR"] = int(loops["lqr"].controller.n_instructions())
+    return out
+
+
+def controller_settings(ctrl: ScenarioConfig, *, source: str) -> dict:
+    """What the report records of one ADP controller: its name, preset, where it comes from
+    (``"built-in"`` or the configuration file) and its effective settings
+    (``ScenarioConfig.to_dict()["controller"]``, the scored run adds
+    ``compensate_nominal = true``), and its initial weights."""
+    d = ctrl.to_dict()
+    return {"name": ctrl.name, "preset": ctrl.preset, "source": source,
+            "description": PRESETS[ctrl.preset][0], "controller": d["controller"],
+            "W0": d["W0"], "d_hat0": d["d_hat0"]}
+
+
+def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
+                     source: str = "built-in", sources: dict | None = None,
+                     settings: CompareSettings | None = None,
                      progress=None, with_rhc: bool = True,
                      problem_cache: dict | None = None,
                      with_study: bool = True, store=None,
@@ -290,6 +398,17 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     Parameters
     ----------
     cfg : ScenarioConfig
+        The scenario: reference, robot, disturbance, initial state, Q and R, observer.  Its
+        ``J*``, LQR and NMPC are scored with its settings.
+    controllers : dict of str to ScenarioConfig, optional
+        The ADP controllers scored on it, by preset (each runs exactly as configured, with
+        ``compensate_nominal = true``, learning and then frozen at its final weights).
+        Default: every preset of ``cfg`` (:func:`default_controllers`), what a built-in
+        scenario is compared with; a user's configuration passes ``{cfg.preset: cfg}``.
+    source : str
+        Where ``cfg`` comes from (``"built-in"`` or the configuration file), for the report.
+    sources : dict of str to str, optional
+        Where each controller comes from, by preset (default: ``source`` for every one).
     settings : CompareSettings, optional
     progress : wmr_symbolic.core.progress.Reporter, optional
         One step per unit of work, the note prefixed with the scenario's name
@@ -319,6 +438,16 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     ScenarioComparison
     """
     settings = settings or CompareSettings()
+    controllers = default_controllers(cfg) if controllers is None else dict(controllers)
+    bad = [p for p in controllers if p not in PRESETS]
+    if bad or not controllers:
+        raise ConfigError(f"controllers: expected presets among {', '.join(PRESETS)}, found "
+                          f"{', '.join(map(repr, bad)) or 'none'}")
+    for p, ctrl in controllers.items():
+        if problem_key(ctrl) != problem_key(cfg) or ctrl.preset != p:
+            raise ConfigError(f"controllers[{p!r}]: expected a controller of preset {p!r} for "
+                              f"the benchmark problem of {cfg.name!r}, found {ctrl.name!r} "
+                              f"(preset {ctrl.preset!r})")
     tick = Prefixed(check_progress(progress), cfg.name)
     is_disturbed = disturbed(cfg)
     shared = {} if problem_cache is None else problem_cache
@@ -333,7 +462,7 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
                      "each controller (all use the same observer and compensation)")
     cache: dict = shared["solvers"]
     loops: dict = {}
-    entries, W_own = [], None
+    entries, W_own, checks = [], None, []
     for i, pose in enumerate(initial_poses(cfg, settings)):
         own = i == 0
         xp0 = np.r_[pose, cfg.wheel_speeds0]
@@ -348,33 +477,34 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
             if own:
                 raise NumericalFailure("singular_kappa", f"own initial pose {list(pose)} {msg}",
                                        where="compare", state=s0)
-            notes.append(f"pose {list(pose)}: {msg}; pose skipped")
+            checks.append({"pose": list(pose), "verified": False,
+                           "status": "beyond_singular_set", "reason": msg})
             tick.update(1, "J* infeasible")
             tick.update(1, "skipped")
             continue
-        try:
-            js = optimal_cost(cfg=cfg, s0=s0,
-                              settings=replace(settings.problem,
-                                               gap_check=settings.problem.gap_check and own),
-                              bm=bm, design=design, check_doubling=own, solver_cache=cache,
-                              store=store)
-        except NumericalFailure as exc:
-            if own:
-                raise
-            notes.append(f"pose {list(pose)}: J* solve failed ({exc}); pose skipped, not used")
-            tick.update(1, "J* failed")
-            tick.update(1, "skipped")
-            continue
+        if not own:   # an extra pose enters the set only where its J* is verified
+            from wmr_symbolic.studies.pose_set import check_pose
+            chk = check_pose(cfg=cfg, pose=pose, settings=settings, bm=bm, design=design,
+                             solver_cache=cache, store=store)
+            checks.append(chk.to_json())
+            if not chk.verified:
+                tick.update(1, f"J* {chk.status}")
+                tick.update(1, "skipped")
+                continue
+        # (the solutions of the check are in the solver cache: no new solve for a verified pose)
+        js = optimal_cost(cfg=cfg, s0=s0, settings=settings.problem, bm=bm, design=design,
+                          check_doubling=True, solver_cache=cache, store=store)
         tick.update(1, "J*")
         if not loops:
-            loops = _closed_loops(cfg, design, store)
+            loops = _closed_loops(cfg, controllers, design, store)
         adps, frozens, Ws = {}, {}, {}
-        for preset in PRESETS:
+        for preset in controllers:
             adps[preset] = closed_loop_cost(loop=loops[preset].with_initial_state(pose0=pose),
                                             design=design)
             Ws[preset] = list(adps[preset].final_weights)
             frozens[preset] = closed_loop_cost(
-                loop=loops["frozen"].with_initial_state(pose0=pose, W0=Ws[preset]), design=design)
+                loop=loops[("frozen", preset)].with_initial_state(pose0=pose, W0=Ws[preset]),
+                design=design)
         lq = closed_loop_cost(loop=loops["lqr"].with_initial_state(pose0=pose), design=design)
         tick.update(1, "closed loops")
         rhc = None
@@ -387,24 +517,22 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
 
         costs = {"J_star": js.j_star.cost}
         statuses = {}
-        for preset, tag in zip(PRESETS, PRESET_TAGS):
+        for preset in controllers:
+            tag = preset_tag(preset)
             costs[f"J_ADP{tag}"] = adps[preset].ok_cost
             costs[f"J_ADP{tag}_frozen"] = frozens[preset].ok_cost
-            statuses[f"ADP{tag}"] = adps[preset].status
-            statuses[f"ADP{tag}_frozen"] = frozens[preset].status
+            statuses[f"ADP{tag}"] = adps[preset].outcome
+            statuses[f"ADP{tag}_frozen"] = frozens[preset].outcome
         costs.update({"J_LQR": lq.ok_cost, "J_NMPC": rhc.cost if rhc is not None else None,
                       "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])})
-        statuses.update({"LQR": lq.status, "NMPC": None if rhc is None else rhc.status,
+        statuses.update({"LQR": lq.outcome, "NMPC": None if rhc is None else rhc_outcome(rhc),
                          "J_star": js.j_star.status})
         adp_parts, _ = controller_parts(_scored_config(cfg))
         entries.append(PoseComparison(
             pose0=tuple(pose), s0=s0, costs=costs, statuses=statuses,
-            critic_value={p: float(adp_parts.critic_value(s0[:4], Ws[p])) for p in PRESETS},
+            critic_value={p: float(adp_parts.critic_value(s0[:4], Ws[p])) for p in controllers},
             final_weights=Ws, check=js if own else None,
             rhc=None if rhc is None else _rhc_entry(rhc, settings)))
-        if not own:
-            notes.append(f"pose {list(pose)}: NMPC closed loop, J*(2T) and J*(h/2) computed for "
-                         "the scenario's own initial state only (run time)")
     hjb = _hjb_residuals(cfg, design, W_own, samples=settings.grid.hjb_samples,
                          seed=settings.grid.seed)
     tick.update(1, "HJB")
@@ -422,7 +550,12 @@ def compare_scenario(*, cfg: ScenarioConfig, settings: CompareSettings | None = 
     return ScenarioComparison(
         scenario=cfg.name, horizon=cfg.t_final, interval=settings.problem.interval,
         disturbed=is_disturbed, lqr=design.to_json(), initial_states=tuple(entries), hjb=hjb,
-        weights=W_own, presets={p: PRESETS[p][0] for p in PRESETS},
+        weights=W_own, presets={p: PRESETS[p][0] for p in controllers},
+        operations=_operations(loops, controllers), dt=cfg.dt,
+        problem=hashlib.sha256(problem_key(cfg).encode()).hexdigest(),
+        controllers={p: controller_settings(c, source=(sources or {}).get(p, source))
+                     for p, c in controllers.items()},
+        pose_checks=tuple(checks), source=source,
         consistency_error=bm.consistency_error, notes=tuple(notes), horizon_study=study,
         slices=slices)
 

@@ -23,8 +23,17 @@ from wmr_symbolic.engines.nmpc import AVAILABLE_SOLVERS
 __all__ = ["EXTRA_POSES", "ProblemSettings", "RHCSettings", "StudyGrid", "CompareSettings",
            "FLAT_NAMES"]
 
-#: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad].
-EXTRA_POSES = ((0.4, -0.3, 0.3), (-0.3, 0.4, -0.4))
+#: Initial poses tried besides the scenario's own (x_M, y_M, theta) [m, m, rad]: the 8 corners
+#: and the centre of the box x_M in [-0.75, -0.15] m, y_M in [-0.3, 0.3] m, theta in [-0.4, 0.4]
+#: rad (``pose_set.candidate_poses``; at theta = 0 these positions put the tracked point's error
+#: e_p on the (e_p1, e_p2) range of the learned preset's extrapolation box).  Each pose is
+#: verified on line_nominal, circle_nominal and switch_nominal by ``pose_set.check_pose``
+#: (feasible side of kappa's singular set, J*(2T) and J*(h/2) within the tolerances of
+#: ``wmr_symbolic.studies.pose_set``); rerun with ``pose_set.select_poses``, tested by
+#: tests/test_pose_set.py.
+EXTRA_POSES = ((-0.75, -0.3, -0.4), (-0.75, -0.3, 0.4), (-0.75, 0.3, -0.4), (-0.75, 0.3, 0.4),
+               (-0.15, -0.3, -0.4), (-0.15, -0.3, 0.4), (-0.15, 0.3, -0.4), (-0.15, 0.3, 0.4),
+               (-0.45, 0.0, 0.0))
 
 
 def _set(obj, name, value):

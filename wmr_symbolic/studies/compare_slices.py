@@ -15,7 +15,7 @@ import numpy as np
 from wmr_symbolic.core.errors import NumericalFailure
 from wmr_symbolic.core.progress import report
 from wmr_symbolic.robot.control import controller_parts
-from wmr_symbolic.robot.scenarios import PRESETS, ScenarioConfig
+from wmr_symbolic.robot.scenarios import ScenarioConfig
 from wmr_symbolic.studies.benchmark_problem import BenchmarkModel, LQRDesign
 from wmr_symbolic.studies.compare import _scored_config
 from wmr_symbolic.studies.compare_settings import CompareSettings
@@ -131,8 +131,9 @@ def slice_costs(*, cfg: ScenarioConfig, settings: CompareSettings, bm: Benchmark
 
 def slice_arrays(*, cfg: ScenarioConfig, design: LQRDesign, weights: dict,
                  costs: SliceCosts) -> dict:
-    """The slices of the plots: ``J*`` (:func:`slice_costs`), each preset's critic value with
-    its final ``weights`` and the LQR value ``x'Px`` at the same states.
+    """The slices of the plots: ``J*`` (:func:`slice_costs`), each ADP controller's critic value
+    with its final ``weights`` (``{preset: weights}``) and the LQR value ``x'Px`` at the same
+    states.
 
     Returns
     -------
@@ -146,6 +147,6 @@ def slice_arrays(*, cfg: ScenarioConfig, design: LQRDesign, weights: dict,
         slices[sl.index] = {
             "a": sl.a, "J_star": sl.j_star,
             **{f"ADP {p}": np.array([float(adp_parts.critic_value(s0[:4], weights[p]))
-                                     for s0 in pts]) for p in PRESETS},
+                                     for s0 in pts]) for p in weights},
             "LQR": np.array([float(s0[:4] @ design.P @ s0[:4]) for s0 in pts])}
     return slices

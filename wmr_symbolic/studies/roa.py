@@ -22,6 +22,14 @@ Monte Carlo (``montecarlo_runs/``, ``montecarlo.md``)
 
 Both sweeps use the same compiled loops (the ROA scenario and the Monte Carlo scenario differ
 only in run inputs), so a worker compiles once per controller.
+
+User configurations (``wmr roa --config FILE``, ``ROASettings(configs=...)``)
+    The maps and the Monte Carlo study then run on each configuration's robot and reference
+    with its controller exactly as configured (controller ``configured``: every gain, the
+    extrapolation, the observer; :mod:`wmr_symbolic.studies.robustness`): one map per
+    configuration, named by its ``name``, plus the LQR map of each distinct robot/reference
+    (:func:`roa_maps`), and the Monte Carlo design over each configuration.  ``roa.json``
+    records every map's configuration and effective settings.
 """
 
 from __future__ import annotations
@@ -39,15 +47,17 @@ from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.core.process import logger_level
 from wmr_symbolic.engines.sweep import check_scheduler, run_sweep, shared_scheduler
 from wmr_symbolic.engines.sweep_spec import SweepSpec
+from wmr_symbolic.studies.roa_report import map_config, roa_maps  # noqa: F401 - API
 from wmr_symbolic.studies.robustness import (
     CONTROLLERS,
     OUTPUT_KEYS,
     SWEEP_KEYS,
+    UserScenario,
     sweep_run_function,
 )
 
 __all__ = ["ROASettings", "MC_INPUTS", "roa_spec", "montecarlo_spec", "heading_grid",
-           "lateral_grid", "write_roa_reports", "rerun_report"]
+           "lateral_grid", "write_roa_reports", "rerun_report", "roa_maps", "map_config"]
 
 #: Monte Carlo inputs: sweep key -> (low, high, meaning of the range).
 MC_INPUTS: dict = {
@@ -98,6 +108,10 @@ class ROASettings:
         Seed of the Sobol design.
     batch_size : int
         Runs per Dask task (one compiled batched call per controller and task).
+    configs : tuple of UserScenario
+        User configurations (default none): when given, the maps and the Monte Carlo study
+        run on them instead of ``scenario``, ``mc_scenario`` and ``controllers``
+        (:func:`roa_maps`).
     """
 
     scenario: str = "circle_nominal"
@@ -112,6 +126,7 @@ class ROASettings:
     mc_t_final: float = 10.0
     seed: int = 12
     batch_size: int = 64
+    configs: tuple = ()
 
     def __post_init__(self):
         from wmr_symbolic.robot.scenarios import BUILTIN
@@ -133,10 +148,21 @@ class ROASettings:
         for name in ("lateral_max", "t_final", "mc_t_final"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, positive=True))
         object.__setattr__(self, "longitudinal", check_real(self.longitudinal, "longitudinal"))
+        cf = self.configs
+        if not isinstance(cf, (tuple, list)) or not all(isinstance(c, UserScenario) for c in cf):
+            raise WMRTypeError(f"configs: expected a tuple of UserScenario, found {cf!r}")
+        if len({c.name for c in cf}) != len(cf):
+            raise ConfigError(f"configs: expected distinct names, found {[c.name for c in cf]}")
+        object.__setattr__(self, "configs", tuple(cf))
 
     def as_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()
-                if not k.startswith("_")}
+        """The settings as JSON values (the configurations by name, file and hash)."""
+        d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()
+             if not k.startswith("_") and k != "configs"}
+        if self.configs:
+            d["configs"] = [{k: v for k, v in c.record().items() if k != "settings"}
+                            for c in self.configs]
+        return d
 
 
 def heading_grid(n: int) -> list[float]:
@@ -152,12 +178,16 @@ def lateral_grid(n: int, half: float) -> list[float]:
 def roa_spec(settings: ROASettings) -> SweepSpec:
     """The region-of-attraction sweep: controller x heading error x lateral offset."""
     s = settings
-    data = {"sweep": {"name": "region_of_attraction", "batch_size": s.batch_size},
-            "grid": {"controller": list(s.controllers),
-                     "heading_error0": heading_grid(s.n_heading),
-                     "lateral_offset0": lateral_grid(s.n_lateral, s.lateral_max)},
-            "fixed": {"scenario": s.scenario, "longitudinal_offset0": s.longitudinal,
-                      "t_final": s.t_final}}
+    grid = {"heading_error0": heading_grid(s.n_heading),
+            "lateral_offset0": lateral_grid(s.n_lateral, s.lateral_max)}
+    fixed = {"longitudinal_offset0": s.longitudinal, "t_final": s.t_final}
+    data = {"sweep": {"name": "region_of_attraction", "batch_size": s.batch_size}}
+    if s.configs:     # the maps are (configuration, controller) cases, not a cross product
+        data.update(cases=[{"scenario": n, "controller": c} for n, c in roa_maps(s)],
+                    grid=grid, fixed=fixed)
+    else:
+        data.update(grid={"controller": list(s.controllers), **grid},
+                    fixed={"scenario": s.scenario, **fixed})
     return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="roa spec")
 
 
@@ -170,6 +200,9 @@ def montecarlo_spec(settings: ROASettings) -> SweepSpec:
                        **{k: {"dist": "uniform", "low": lo, "high": hi}
                           for k, (lo, hi, _) in MC_INPUTS.items()}},
             "fixed": {"scenario": s.mc_scenario, "t_final": s.mc_t_final}}
+    if s.configs:     # every configuration with its own controller, on the same design
+        data["fixed"] = {"t_final": s.mc_t_final}
+        data["cases"] = [{"scenario": u.name} for u in s.configs]
     return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="monte carlo spec")
 
 
@@ -182,7 +215,8 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     ----------
     out_dir : str or os.PathLike
         Output folder: ``roa_runs/`` and ``montecarlo_runs/`` (tables; reusing the folder
-        resumes), ``roa.md``, ``roa_maps.png``, ``montecarlo.md``, ``montecarlo_sensitivity.png``.
+        resumes), ``roa.md``, ``roa.json``, ``roa_maps.png``, ``montecarlo.md``,
+        ``montecarlo_sensitivity.png``.
     settings : ROASettings, optional
     scheduler : str
         ``"local"`` (one LocalCluster for both sweeps), ``"serial"`` or a scheduler address.
@@ -214,12 +248,12 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     probe_writable(out_dir)
     out = Path(out_dir)
     if not quiet:
-        sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(settings.controllers)} "
-                         f"controllers) + {specs[1].n_runs} Monte Carlo runs\n")
+        sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(roa_maps(settings))} "
+                         f"maps) + {specs[1].n_runs} Monte Carlo runs\n")
     results = []
     # a running scheduler is reached before anything is written (run_sweep); the nanny's
     # "worker still alive after 4 s, killing" at cluster shutdown is benign
-    run_fn = sweep_run_function(build_cache)
+    run_fn = sweep_run_function(build_cache, configs=settings.configs or None)
     with logger_level("distributed.nanny", logging.ERROR), shared_scheduler(
             scheduler, workers) as sched:
         for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
@@ -236,7 +270,8 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     return roa, mc
 
 
-def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "wmr roa --rerun"):
+def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "wmr roa --rerun",
+                 configs=()):
     """Rerun one run of ``out_dir`` (either table) by its id; write its plots and metrics.
 
     Parameters
@@ -245,6 +280,8 @@ def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "w
         A ``wmr roa`` output folder.
     run_id : str
         Id of a run in ``roa_runs/`` or ``montecarlo_runs/``.
+    configs : tuple of UserScenario
+        The configurations of a ``wmr roa --config`` folder (the same files).
 
     Returns
     -------
@@ -266,7 +303,7 @@ def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "w
     errors = []
     for sub in ("roa_runs", "montecarlo_runs"):
         try:
-            inputs, result = rerun(out / sub, run_id)
+            inputs, result = rerun(out / sub, run_id, configs=tuple(configs) or None)
         except ConfigError as exc:
             errors.append(str(exc))
             continue

@@ -14,70 +14,40 @@ compile key, then reused by every batch), and returns the status and scalar metr
 (:mod:`wmr_symbolic.studies.robustness_report`).
 
 Sweep keys (every key optional; the default is the scenario's own value)
-    ``scenario``        built-in scenario name (:data:`~wmr_symbolic.robot.scenarios.BUILTIN`),
-                        default ``circle_disturbed``;
-    ``slip_scale``      factor (>= 0) on the scenario's slip amplitudes (``slip_long``,
-                        ``slip_lat``); nominal scenarios have none, so it has no effect there;
-    ``tau_d_scale``     factor (>= 0) on the scenario's torque-disturbance amplitudes;
-    ``mass_scale``      model error: the plant's m_G and m_w are the nominal ones times this
-                        factor (the controller keeps the nominal values), e.g. 0.8 / 1.2 = ±20 %;
-    ``inertia_scale``   the same for I_G, I_w, I_D;
-    ``pose_x0``, ``pose_y0``, ``pose_theta0``
-                        offsets [m, m, rad] added to the scenario's initial pose (x_M, y_M, θ);
-    ``alpha1``, ``alpha2``, ``observer_gain``
-                        controller settings (replace the scenario's values);
-    ``q_scale``, ``r_scale``
-                        factors (> 0) on the diagonals of Q and R;
-    ``lam``             λ [1/s] of x2 = ė_p + λ e_p (a design constant in ``params``: it changes
-                        the controller's error state; the plant's physics does not use it);
-    ``t_final``         simulated time [s] (an integer multiple of the scenario's dt);
-    ``torque_bound``    |τ_i| [N m] above which a run stops with status ``torque_bound``;
-    ``slip_frequency``, ``tau_d_frequency``
-                        angular frequencies [rad/s] of the slip and of τ_d (replace the
-                        scenario's values);
-    ``controller``      one of :data:`CONTROLLERS` (default ``paper``);
-    ``heading_error0``, ``lateral_offset0``, ``longitudinal_offset0``
-                        initial pose relative to the reference at t = 0 (used when any is
-                        given; the others default to 0): heading θ0 − θ_T(0) [rad], and the
-                        offset [m] of the tracked point P = M + L(cos θ, sin θ) from the
-                        reference point, to the left of / along the reference direction;
-                        ``pose_*0`` offsets are added on top;
-    ``jit``             compile the closed loop with CasADi's JIT (default ``true``).
+    :data:`SWEEP_KEYS` lists them with their meaning (the scenario, disturbance and model-error
+    factors, the initial pose, absolute or relative to the reference, gains, Q/R factors, λ,
+    horizon, torque bound, the ``controller`` of :data:`CONTROLLERS` and ``jit``).
 
-Status
-    ``ok`` when the simulation finished without a numerical failure *and* converged
-    (|e_p| < 0.02 m from ``convergence_time`` to the end); ``not_converged`` when it finished
-    but |e_p| did not settle below 0.02 m by ``t_final``; otherwise the closed loop's failure
-    cause (``torque_bound``, ``singular_kappa``, ``non_finite_state``), with its message in
-    ``error``.  Metrics are returned for failed runs too (over the valid part of the run) but
-    the sweep reports describe successful runs only.
+User configurations (``wmr sweep --config``, ``wmr roa --config``)
+    :func:`load_user_scenarios` loads scenario TOML files as ``wmr simulate --config`` does;
+    bound to the run function (``sweep_run_function(configs=...)``), the ``scenario`` key names
+    one of them instead of a built-in scenario, and the controller is the configuration's own,
+    exactly as configured (``controller = "configured"``, the default there: every gain, the
+    extrapolation, the observer), or ``"lqr"`` (LQR designed for the configuration's robot and
+    reference).  The run function's name in the tables carries a hash of the configurations,
+    so a folder made with other configurations is never resumed into.
+
+Outcome
+    The ``status`` of a row is :func:`wmr_symbolic.robot.outcome.run_outcome` of the closed
+    loop's status and convergence time, the one definition of ``ok`` of every report
+    (:data:`~wmr_symbolic.robot.outcome.OUTCOME_TEXT`); a stopped run's failure message is in
+    ``error``.  A stopped run did not reach the end of its horizon, so its ``cost`` and
+    ``cost_ratio_lqr`` are empty; the other metrics are over its valid part.
 
 Reference cost ``j_lqr`` and ``cost_ratio_lqr``
-    ``j_lqr = x0ᵀ P x0`` where ``P`` solves the CARE of the error model (9) linearised at x = 0,
-    ω = 0 with the nominal parameters: ``A = [[-λI, I], [0, 0]]``, ``B = [0; Z(0)]`` (``Z`` from
-    :func:`~wmr_symbolic.robot.model.build_model`; ``A`` and ``B`` are computed by CasADi AD of
-    ``f`` and ``g_u``), and ``x0`` the run's initial error state.  It is the *LQR-predicted
-    optimal infinite-horizon cost of the linearised, disturbance-free problem*, not a
-    simulation; ``cost_ratio_lqr = cost / j_lqr`` compares the ADP's accumulated finite-horizon
-    cost (with disturbances, model error and the nonlinearity) to it.  Ratios near 1 mean the
-    learned policy is close to LQR-optimal; it is empty when ``j_lqr`` is 0 (x0 = 0).
+    ``j_lqr = x0ᵀ P x0``, the LQR-predicted optimal cost of the problem linearised at x = 0,
+    ω = 0 (:func:`~wmr_symbolic.robot.batch_inputs.lqr_reference`: no disturbance, nominal
+    parameters; not a simulation); ``cost_ratio_lqr = cost / j_lqr`` compares the run's
+    finite-horizon cost (with disturbances, model error and the nonlinearity) to it.
 
-Compile once
-    What a run varies (initial pose, plant parameters, disturbance amplitudes and frequencies,
-    α1, α2, the observer gain, the stopping thresholds) is an input of the batched loop, so
-    one compiled function serves every run with the same compile-time settings (reference,
-    ``dt``, Q, R, λ and L of the controller, controller kind; see
-    :mod:`wmr_symbolic.robot.batch`).  ``q_scale``, ``r_scale``, ``lam`` and ``scenario``
-    values with another reference are compile-time: each distinct value costs one compile
-    per worker.  ``jit = false`` uses CasADi's virtual machine (no C compiler needed on the
-    workers, slower per run).
-
-Caches
-    Per worker process: the symbolic model (:func:`~wmr_symbolic.robot.model.build_model`,
-    built once), the batched loops (:func:`batched_loop`, keyed by compile key, controller and JIT
-    flag), the per-configuration loops used to rerun one run with its full trajectory
-    (:func:`closed_loop`, :func:`rerun`) and the LQR reference (:func:`lqr_reference`).  Runs
-    share no other state, and a run's row does not depend on the other runs of its batch.
+Compile once, caches
+    What a run varies is an input of the batched loop (:mod:`wmr_symbolic.robot.batch`), so
+    one compiled function serves every run with the same compile-time settings; ``q_scale``,
+    ``r_scale``, ``lam`` and scenarios with another reference or controller cost one compile
+    per worker (``jit = false``: CasADi's virtual machine, no C compiler on the workers).  Per
+    worker process the model, the batched loops (:func:`batched_loop`), the loops of
+    :func:`rerun` (:func:`closed_loop`) and the LQR reference are cached; a run's row does not
+    depend on the other runs of its batch.
 """
 
 from __future__ import annotations
@@ -93,27 +63,38 @@ from typing import Callable
 
 import numpy as np
 
-from wmr_symbolic.core.artifacts import probe_writable
+from wmr_symbolic.core.artifacts import inputs_hash, json_text, probe_writable, staged_output
 from wmr_symbolic.core.checks import check_keys, check_real
 from wmr_symbolic.core.errors import ConfigError, WMRInputError, WMRTypeError
 from wmr_symbolic.core.process import logger_level
 from wmr_symbolic.engines.sweep import check_scheduler, run_sweep
 from wmr_symbolic.engines.sweep_report import write_report
 from wmr_symbolic.engines.sweep_spec import SweepSpec
+from wmr_symbolic.robot.batch_inputs import (  # noqa: F401 - part of this module's API
+    UserScenario,
+    configs_digest,
+    load_user_scenarios,
+    lqr_reference,
+    relative_pose,
+)
+from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, OUTCOME_TEXT
 from wmr_symbolic.studies.robustness_report import write_failure_regions
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
            "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun",
            "default_spec_path", "load_spec", "write_sweep_reports",
-           "sweep_run_function"]
+           "sweep_run_function", "CONFIGURED", "UserScenario", "load_user_scenarios",
+           "configs_digest", "REPORT_UNITS", "configured_scenario", "with_configs",
+           "relative_pose"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
 
 #: Allowed sweep keys: name -> (type, description) (the ``allowed`` mapping of SweepSpec).
 SWEEP_KEYS: dict = {
-    "scenario": (str, "built-in scenario name (default circle_disturbed)"),
+    "scenario": (str, "built-in scenario name (default circle_disturbed), or the name of a "
+                      "user configuration (--config)"),
     "slip_scale": (float, "factor >= 0 on the scenario's slip amplitudes (slip_long, slip_lat)"),
     "tau_d_scale": (float, "factor >= 0 on the scenario's torque-disturbance amplitudes"),
     "mass_scale": (float, "plant m_G, m_w = nominal x factor (model error; controller nominal)"),
@@ -131,7 +112,8 @@ SWEEP_KEYS: dict = {
     "torque_bound": (float, "|tau_i| [N m] above which a run stops with status torque_bound"),
     "slip_frequency": (float, "angular frequency of the slip [rad/s] (replaces the scenario's)"),
     "tau_d_frequency": (float, "angular frequency of tau_d [rad/s] (replaces the scenario's)"),
-    "controller": (str, "controller: one of CONTROLLERS (default paper)"),
+    "controller": (str, "controller: one of CONTROLLERS (default paper); for a user "
+                        "configuration 'configured' (its own, the default) or 'lqr'"),
     "heading_error0": (float, "initial heading theta0 - theta_T(0) [rad] (pose from the reference)"),
     "lateral_offset0": (float, "initial offset of the tracked point left of the reference [m]"),
     "longitudinal_offset0": (float, "initial offset of the tracked point along the reference [m]"),
@@ -141,18 +123,32 @@ SWEEP_KEYS: dict = {
 #: Output columns of :func:`run_closed_loop` and their meaning.
 OUTPUT_KEYS: dict = {
     "sim_status": "status of the simulation itself: ok or the failure cause (torque_bound, "
-                  "singular_kappa, non_finite_state); 'status' adds not_converged",
-    "converged": "whether |e_p| stayed below 0.02 m from convergence_time to t_end",
+                  "singular_kappa, non_finite_state); 'status' is its outcome "
+                  "(wmr_symbolic.robot.outcome.run_outcome: adds not_converged)",
+    "converged": f"whether |e_p| stayed below {CONVERGENCE_RADIUS:g} m from convergence_time to "
+                 "t_end",
     "t_end": "last valid simulated time [s]",
-    "convergence_time": "first time after which |e_p| stays below 0.02 m [s]; empty if never",
+    "convergence_time": f"first time after which |e_p| stays below {CONVERGENCE_RADIUS:g} m [s]; "
+                        "empty if never",
     "final_error": "|e_p| at the last valid sample [m]",
     "rms_error_after_convergence": "RMS of |e_p| after convergence_time [m]; empty if never",
-    "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run",
+    "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run's horizon (the sweep's "
+            "cost, without terminal cost); empty for a run that stopped before its horizon",
     "peak_torque": "max |tau_i| over the run [N m]",
     "observer_error_rms": "RMS of |d_hat - d| over the run",
     "j_lqr": "x0' P x0: LQR-predicted optimal cost of the problem linearised at x = 0, omega = 0 "
              "(nominal parameters, no disturbance; not a simulation)",
-    "cost_ratio_lqr": "cost / j_lqr (empty if j_lqr = 0)",
+    "cost_ratio_lqr": "cost / j_lqr (empty if j_lqr = 0 or the run stopped)",
+}
+
+#: Units of the report's axes (columns not listed are dimensionless, ``[-]``).
+REPORT_UNITS: dict = {
+    "convergence_time": "s", "final_error": "m", "rms_error_after_convergence": "m",
+    "peak_torque": "N m", "observer_error_rms": "N m", "t_end": "s", "pose_x0": "m",
+    "pose_y0": "m", "pose_theta0": "rad", "lam": "1/s", "observer_gain": "1/s",
+    "t_final": "s", "torque_bound": "N m", "slip_frequency": "rad/s",
+    "tau_d_frequency": "rad/s", "heading_error0": "rad", "lateral_offset0": "m",
+    "longitudinal_offset0": "m",
 }
 
 #: Metrics described in the sweep report (in this order); the worst cases are ranked by cost ratio.
@@ -167,7 +163,8 @@ _RELATIVE_POSE_KEYS = ("heading_error0", "lateral_offset0", "longitudinal_offset
 
 # ====================================================================== controllers
 def _frozen_critic(cfg):
-    return replace(cfg, controller=replace(cfg.controller, learning=False))
+    # the critic does not act (fixed policy, W frozen): no extrapolation to build
+    return replace(cfg, controller=replace(cfg.controller, learning=False, extrapolation=None))
 
 
 def _learned_preset(cfg):
@@ -202,11 +199,8 @@ class Controller:
 
 
 #: Controllers by name (the ``controller`` sweep key, and one map each in ``wmr roa``); all use
-#: the scenario's observer (22) and compensation (21).  One more controller is one more entry,
-#: e.g. a preset of ``wmr_symbolic.robot.scenarios.PRESETS``:
-#: ``"learned": Controller(description=..., configure=lambda c: replace(c, controller=replace(
-#: c.controller, **PRESETS["learned"][1])))`` (checked against WMRClosedLoop: the batched loop
-#: handles the extrapolation term, see :mod:`wmr_symbolic.robot.batch`).
+#: the scenario's observer (22) and compensation (21).  One more controller is one more entry
+#: (the batched loop handles every ADP setting but ``weight_bound``).
 CONTROLLERS: dict[str, Controller] = {
     "paper": Controller(description="the paper's online ADP, update law (18), policy (19)"),
     "learned": Controller(description="the learned preset: law (18) + Bellman-error "
@@ -215,6 +209,23 @@ CONTROLLERS: dict[str, Controller] = {
     "lqr": Controller(description="LQR of (9) linearised at x = 0, omega = omega_ref (critic "
                                   "frozen)", configure=_frozen_critic, policy=_lqr_policy),
 }
+
+#: The controller of a user configuration: its own settings, exactly as configured.
+CONFIGURED = "configured"
+_CONFIG_CONTROLLERS: dict[str, Controller] = {
+    CONFIGURED: Controller(description="the configuration's own controller, exactly as "
+                                       "configured (gains, extrapolation, observer)"),
+    "lqr": CONTROLLERS["lqr"],
+}
+
+
+def _controller(name: str) -> Controller:
+    return _CONFIG_CONTROLLERS[name] if name == CONFIGURED else CONTROLLERS[name]
+
+
+def _config_table(configs) -> dict:
+    """name -> ScenarioConfig of bound configurations (UserScenario or ScenarioConfig)."""
+    return {c.name: (c.config if isinstance(c, UserScenario) else c) for c in configs or ()}
 
 
 def default_spec_path():
@@ -228,13 +239,15 @@ def _number(inputs, key, **rules):
     return check_real(inputs[key], f"sweep key {key}", **rules)
 
 
-def scenario_config(inputs: dict):
+def scenario_config(inputs: dict, *, configs=None):
     """The scenario of one sweep run (see the module docstring for the keys).
 
     Parameters
     ----------
     inputs : dict
         Sweep keys of :data:`SWEEP_KEYS` (all optional).
+    configs : sequence of UserScenario or ScenarioConfig, optional
+        User configurations: ``scenario`` then names one of them (and no built-in one).
 
     Returns
     -------
@@ -246,15 +259,11 @@ def scenario_config(inputs: dict):
     ConfigError, ParameterError, WMRTypeError
         Unknown key, unknown scenario or a bad value (the message names the key).
     """
-    from wmr_symbolic.robot.scenarios import BUILTIN
     if not isinstance(inputs, dict):
         raise WMRTypeError(f"inputs: expected a dict of sweep keys, found {type(inputs).__name__}")
     check_keys(inputs, SWEEP_KEYS, "sweep inputs")
-    name = inputs.get("scenario", DEFAULT_SCENARIO)
-    if name not in BUILTIN:
-        raise ConfigError(f"sweep key scenario: expected one of {', '.join(BUILTIN)}, "
-                          f"found {name!r}")
-    ctrl_name = controller_name(inputs)
+    cfg = configured_scenario(inputs.get("scenario", DEFAULT_SCENARIO),
+                              controller_name(inputs, configs=configs), configs=configs)
     jit = inputs.get("jit", True)
     if not isinstance(jit, bool):
         raise WMRTypeError(f"sweep key jit: expected true or false, found {jit!r}")
@@ -267,7 +276,6 @@ def scenario_config(inputs: dict):
     for key in _RELATIVE_POSE_KEYS:
         if key in inputs:
             _number(inputs, key)
-    cfg = CONTROLLERS[ctrl_name].configure(BUILTIN[name])
     get = inputs.get
 
     dist = cfg.disturbance
@@ -307,47 +315,34 @@ def scenario_config(inputs: dict):
     return replace(cfg, **changes), jit
 
 
-def controller_name(inputs: dict) -> str:
-    """The ``controller`` sweep key of ``inputs`` (default ``paper``), checked."""
-    name = inputs.get("controller", "paper")
-    if name not in CONTROLLERS:
-        raise ConfigError(f"sweep key controller: expected one of {', '.join(CONTROLLERS)}, "
+def configured_scenario(scenario: str, controller: str, *, configs=None):
+    """The scenario ``scenario`` (built-in, or one of ``configs``) set up for ``controller``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown scenario name (with ``configs``, only their names are known).
+    """
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    table = _config_table(configs) if configs else BUILTIN
+    if scenario not in table:
+        what = "the configurations" if configs else "the built-in scenarios"
+        raise ConfigError(f"sweep key scenario: expected one of {what} {', '.join(table)}, "
+                          f"found {scenario!r}")
+    return _controller(controller).configure(table[scenario])
+
+
+def controller_name(inputs: dict, *, configs=None) -> str:
+    """The ``controller`` sweep key of ``inputs``, checked: one of :data:`CONTROLLERS`
+    (default ``paper``), or with user ``configs`` ``configured`` (the default) or ``lqr``."""
+    allowed = _CONFIG_CONTROLLERS if configs else CONTROLLERS
+    name = inputs.get("controller", CONFIGURED if configs else "paper")
+    if name not in allowed:
+        why = (" (a user configuration runs its own controller, 'configured', or 'lqr')"
+               if configs else "")
+        raise ConfigError(f"sweep key controller: expected one of {', '.join(allowed)}{why}, "
                           f"found {name!r}")
     return name
-
-
-@lru_cache(maxsize=16)
-def _reference_start(reference) -> tuple:
-    import casadi as ca
-    t = ca.SX.sym("t")
-    r = np.array(ca.Function("ref0", [t], [reference.expression(t)])(0.0)).ravel()
-    return float(r[0]), float(r[1]), float(math.atan2(r[3], r[2]))
-
-
-def relative_pose(reference, L: float, heading_error: float, lateral: float,
-                  longitudinal: float) -> tuple:
-    """Initial pose (x_M, y_M, θ) from the tracked point's offset to the reference at t = 0.
-
-    Parameters
-    ----------
-    reference : ReferenceSpec
-        The reference (its point and direction θ_T at t = 0).
-    L : float
-        Offset of the tracked point P ahead of M [m].
-    heading_error : float
-        θ0 − θ_T(0) [rad].
-    lateral, longitudinal : float
-        Position of P relative to the reference point, to the left of and along θ_T(0) [m].
-
-    Returns
-    -------
-    tuple of 3 float
-    """
-    x_t, y_t, psi = _reference_start(reference)
-    px = x_t + longitudinal * math.cos(psi) - lateral * math.sin(psi)
-    py = y_t + longitudinal * math.sin(psi) + lateral * math.cos(psi)
-    th = psi + heading_error
-    return (px - L * math.cos(th), py - L * math.sin(th), th)
 
 
 # ====================================================================== per-process caches
@@ -362,14 +357,14 @@ def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
     jit : bool
         JIT-compile the step function.
     controller : str
-        Name in :data:`CONTROLLERS` (``cfg`` already configured for it).
+        Name in :data:`CONTROLLERS` or ``configured`` (``cfg`` already configured for it).
 
     Returns
     -------
     WMRClosedLoop
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    return WMRClosedLoop(cfg, jit=jit, policy=CONTROLLERS[controller].policy(cfg))
+    return WMRClosedLoop(cfg, jit=jit, policy=_controller(controller).policy(cfg))
 
 
 @lru_cache(maxsize=8)
@@ -382,7 +377,8 @@ def batched_loop(key, controller: str = "paper", jit: bool = True, build_cache=N
         :func:`~wmr_symbolic.robot.batch.compile_key` of the runs' configuration (already
         configured for ``controller``).
     controller : str
-        Name in :data:`CONTROLLERS` (its fixed policy, if any, is compile-time).
+        Name in :data:`CONTROLLERS` or ``configured`` (its fixed policy, if any, is
+        compile-time).
     jit : bool
         JIT-compile the fold.
     build_cache : wmr_symbolic.core.cache.BuildCache, optional
@@ -394,43 +390,8 @@ def batched_loop(key, controller: str = "paper", jit: bool = True, build_cache=N
     BatchedClosedLoop
     """
     from wmr_symbolic.robot.batch import BatchedClosedLoop
-    return BatchedClosedLoop(key, policy=CONTROLLERS[controller].policy(key), jit=jit,
+    return BatchedClosedLoop(key, policy=_controller(controller).policy(key), jit=jit,
                              build_cache=build_cache)
-
-
-@lru_cache(maxsize=32)
-def _care(params_vector: tuple, Q_diag: tuple, R_diag: tuple) -> tuple:
-    import casadi as ca
-
-    from wmr_symbolic.engines.lqr import lqr
-    from wmr_symbolic.robot.model import build_model
-    m = build_model()
-    p = ca.DM(list(params_vector))
-    x = ca.SX.sym("x", 4)
-    A = np.array(ca.Function("A0", [x], [ca.jacobian(m.f(x, 0.0, p), x)])(np.zeros(4)))
-    B = np.array(m.g_u(np.zeros(4), p))
-    res = lqr(A, B, np.diag(Q_diag), np.diag(R_diag))
-    P = np.array(res.P)
-    P.setflags(write=False)
-    return A, B, P
-
-
-def lqr_reference(cfg) -> np.ndarray:
-    """CARE solution ``P`` of the error model linearised at x = 0, ω = 0 (cached per process).
-
-    ``A = ∂f/∂x (0, 0) = [[-λI, I], [0, 0]]`` and ``B = g_u(0) = [0; Z(0)]`` with the nominal
-    parameters of ``cfg``, and the scenario's ``Q``, ``R``.
-
-    Parameters
-    ----------
-    cfg : ScenarioConfig
-
-    Returns
-    -------
-    numpy.ndarray, shape (4, 4)
-        ``P`` (read-only); ``x0ᵀ P x0`` is the LQR-predicted optimal cost from ``x0``.
-    """
-    return _care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)[2]
 
 
 # ====================================================================== run function
@@ -443,7 +404,7 @@ def _finite_or_none(v):
     return v
 
 
-def run_closed_loop_batch(inputs_list: list, *, build_cache=None) -> list:
+def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) -> list:
     """Simulate a batch of sweep runs; the (vectorized) run function of ``wmr sweep``.
 
     Top-level and picklable, so Dask workers import it.  Runs are grouped by compile key,
@@ -456,11 +417,13 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None) -> list:
         Sweep keys of :data:`SWEEP_KEYS` per run (all optional).
     build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Where the compiled loops are kept (bound by :func:`sweep_run_function`).
+    configs : sequence of UserScenario, optional
+        User configurations the ``scenario`` key names (bound by :func:`sweep_run_function`).
 
     Returns
     -------
     list of dict
-        Per run: ``status`` (``ok``, ``not_converged`` or the failure cause), ``error``
+        Per run: ``status`` (its :func:`~wmr_symbolic.robot.outcome.run_outcome`), ``error``
         (message or None) and the outputs of :data:`OUTPUT_KEYS`.  A failing simulation is a
         returned row, not an exception.
 
@@ -478,8 +441,8 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None) -> list:
                            f"{type(inputs_list).__name__}")
     setups = []
     for inputs in inputs_list:
-        cfg, jit = scenario_config(inputs)
-        setups.append((cfg, jit, controller_name(inputs)))
+        cfg, jit = scenario_config(inputs, configs=configs)
+        setups.append((cfg, jit, controller_name(inputs, configs=configs)))
     groups: dict = {}
     for i, (cfg, jit, ctrl) in enumerate(setups):
         groups.setdefault((compile_key(cfg), ctrl, jit, cfg.t_final), []).append(i)
@@ -493,7 +456,8 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None) -> list:
             m = {k: float(v[j]) for k, v in res.metrics.items()}
             x0 = res.x0[j]
             j_lqr = float(x0 @ P @ x0)
-            cost = _finite_or_none(m["cost"])
+            # a stopped run did not reach its horizon: its cost is not the run's cost
+            cost = _finite_or_none(m["running_cost"]) if str(res.status[j]) == "ok" else None
             out = {
                 "status": str(status[j]),
                 "error": res.failure_message(j),
@@ -530,7 +494,7 @@ def run_closed_loop(inputs: dict) -> dict:
     return run_closed_loop_batch([inputs])[0]
 
 
-def rerun(out_dir, run_id: str):
+def rerun(out_dir, run_id: str, *, configs=None):
     """Rerun one run of a finished sweep by its ``run_id``, with its full trajectory.
 
     Parameters
@@ -539,6 +503,8 @@ def rerun(out_dir, run_id: str):
         The sweep's output folder (``runs.csv`` / ``runs.json``).
     run_id : str
         The run's id (column ``run_id``; the worst-case tables list them).
+    configs : sequence of UserScenario, optional
+        The configurations the sweep ran on (the same files: checked by their hash).
 
     Returns
     -------
@@ -550,20 +516,31 @@ def rerun(out_dir, run_id: str):
     Raises
     ------
     ConfigError
-        No finished sweep in ``out_dir`` or no run with that id.
+        No finished sweep in ``out_dir``, no run with that id, or configurations other than
+        the sweep's.
     """
+    import json
+
     from wmr_symbolic.engines.sweep import load_runs
     res = load_runs(out_dir)
+    made_with = json.loads((Path(out_dir) / "runs.json").read_text(encoding="utf-8"))["run_fn"]
+    given = f"[configs={configs_digest(configs)}]" if configs else None
+    with_configs = made_with.endswith("]")
+    if (given is None and with_configs) or (given is not None and not made_with.endswith(given)):
+        raise ConfigError(f"configurations: expected those of the sweep in {str(out_dir)!r} "
+                          f"(run function {made_with!r}), found "
+                          + (f"other ones ({given})" if configs else "none (pass --config)"))
     for row in res.rows:
         if row.get("run_id") == run_id:
             inputs = {k: row[k] for k in res.input_keys if row.get(k) is not None}
-            cfg, jit = scenario_config(inputs)
-            return inputs, closed_loop(cfg, jit, controller_name(inputs)).simulate()
+            cfg, jit = scenario_config(inputs, configs=configs)
+            ctrl = controller_name(inputs, configs=configs)
+            return inputs, closed_loop(cfg, jit, ctrl).simulate()
     raise ConfigError(f"run_id: expected the id of a run in {str(out_dir)!r}, found {run_id!r}")
 
 
 # ====================================================================== the sweep study
-def load_spec(path=None) -> SweepSpec:
+def load_spec(path=None, *, configs=None) -> SweepSpec:
     """Read a WMR sweep spec and check, before anything runs, that every run builds a scenario.
 
     Parameters
@@ -571,6 +548,9 @@ def load_spec(path=None) -> SweepSpec:
     path : str or os.PathLike or None
         The TOML file with the keys :data:`SWEEP_KEYS`; None for the packaged default
         (:func:`default_spec_path`).
+    configs : sequence of UserScenario, optional
+        User configurations: they replace the spec's ``scenario`` values (a grid over their
+        names, the slowest axis; a fixed key for one), see :func:`with_configs`.
 
     Returns
     -------
@@ -586,9 +566,11 @@ def load_spec(path=None) -> SweepSpec:
     """
     path = str(default_spec_path()) if path is None else path
     spec = SweepSpec.from_toml(path, allowed=SWEEP_KEYS)
+    if configs:
+        spec = with_configs(spec, configs)[0]
     for item in spec.runs():
         try:
-            scenario_config(item.inputs)
+            scenario_config(item.inputs, configs=configs)
         except (WMRInputError, WMRTypeError) as exc:
             raise ConfigError(f"sweep spec {str(path)!r}: run {item.index} "
                               f"({', '.join(f'{k} = {v!r}' for k, v in item.inputs.items())}): "
@@ -596,28 +578,58 @@ def load_spec(path=None) -> SweepSpec:
     return spec
 
 
-def sweep_run_function(build_cache=None):
-    """The run function of the sweeps: :func:`run_closed_loop_batch`, with ``build_cache`` bound
-    when one is given (a ``functools.partial``, named as the function in the tables; the build
-    cache reaches the Dask workers pickled as its folder, so they keep their compiled loops and
-    load the derived model there).
+def with_configs(spec: SweepSpec, configs) -> tuple:
+    """``(spec, replaced)``: ``spec`` with its ``scenario`` values replaced by the names of
+    ``configs`` (:meth:`SweepSpec.with_values`) and the values it replaced."""
+    return spec.with_values("scenario", [c.name for c in configs], allowed=SWEEP_KEYS,
+                            source=f"sweep spec {spec.name!r} with --config")
+
+
+def sweep_run_function(build_cache=None, *, configs=None):
+    """The run function of the sweeps: :func:`run_closed_loop_batch`, with ``build_cache`` and
+    ``configs`` bound when given (a ``functools.partial``, named as the function in the tables,
+    followed by ``[configs=<hash>]`` with configurations; the build cache reaches the Dask
+    workers pickled as its folder, so they keep their compiled loops and load the derived model
+    there).
 
     Raises
     ------
     WMRTypeError
-        ``build_cache`` is not a BuildCache, a ResultCache or None.
+        ``build_cache`` is not a BuildCache, a ResultCache or None, or ``configs`` is not a
+        sequence of UserScenario.
     """
     import functools
 
     from wmr_symbolic.core.cache import as_build_cache
-    if build_cache is None:
+    if configs is not None and (not isinstance(configs, (list, tuple)) or not all(
+            isinstance(c, UserScenario) for c in configs)):
+        raise WMRTypeError(f"configs: expected a sequence of UserScenario, found {configs!r}")
+    if build_cache is None and not configs:
         return run_closed_loop_batch
-    return functools.partial(run_closed_loop_batch,
-                             build_cache=as_build_cache(build_cache, "build_cache"))
+    bound = {} if build_cache is None else {
+        "build_cache": as_build_cache(build_cache, "build_cache")}
+    if configs:
+        bound["configs"] = tuple(configs)
+    fn = functools.partial(run_closed_loop_batch, **bound)
+    if configs:
+        fn.sweep_identity = f"configs={configs_digest(configs)}"
+    return fn
+
+
+def _configs_note(configs, replaced) -> str:
+    shown = ", ".join(f"`{c.name}` (`{c.file}`)" for c in configs)
+    was = (f" instead of the spec's scenario values {', '.join(map(str, replaced))}" if replaced
+           else " instead of the default scenario")
+    return (f"Base scenarios: the user configurations {shown}{was}.  Each runs with its own "
+            "controller exactly as configured (`configured`: every gain, the extrapolation, the "
+            "observer) unless the spec sets `controller = \"lqr\"`; the sweep keys change only "
+            "what they name.  The effective settings of each configuration are in "
+            "`configs.json`.")
 
 
 def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
-                        workers: int | None = None, quiet: bool = False, build_cache=None):
+                        workers: int | None = None, quiet: bool = False, build_cache=None,
+                        configs=None):
     """Run (or resume) a WMR sweep and write its tables and reports into ``out_dir``; ``wmr sweep``.
 
     Checks everything before writing: the spec (:func:`load_spec`), the scheduler / worker
@@ -645,6 +657,9 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         The runs (in this process or the workers) keep their compiled loops and load the
         derived model there (:func:`sweep_run_function`); the tables do not depend on it.
+    configs : sequence of str or os.PathLike, optional
+        Scenario TOML files (``wmr sweep --config``): the sweep's base scenarios
+        (:func:`load_spec`); their effective settings go to ``configs.json``.
 
     Returns
     -------
@@ -654,10 +669,15 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
     Raises
     ------
     ConfigError
-        Bad spec, bad scheduler / worker pair or an unreachable scheduler (found before
-        anything is written).
+        Bad spec or configuration, bad scheduler / worker pair or an unreachable scheduler
+        (found before anything is written).
     """
-    spec = load_spec(spec_path)
+    users = load_user_scenarios(configs) if configs is not None else ()
+    spec = load_spec(spec_path, configs=users)
+    replaced = []
+    if users:
+        path = str(default_spec_path()) if spec_path is None else spec_path
+        replaced = with_configs(SweepSpec.from_toml(path, allowed=SWEEP_KEYS), users)[1]
     check_scheduler(scheduler, workers)
     probe_writable(out_dir)
     out = Path(out_dir)
@@ -667,14 +687,24 @@ def write_sweep_reports(*, out_dir, spec_path=None, scheduler: str = "local",
         sys.stderr.write(f"wmr sweep: {spec.n_runs} runs of sweep {spec.name!r} on {where}\n")
     # the nanny's "worker still alive after 4 s, killing" at cluster shutdown is benign
     with logger_level("distributed.nanny", logging.ERROR):
-        res = run_sweep(spec, sweep_run_function(build_cache), out_dir=out,
+        res = run_sweep(spec, sweep_run_function(build_cache, configs=users or None), out_dir=out,
                         scheduler=scheduler, n_workers=workers, quiet=quiet,
                         output_descriptions=OUTPUT_KEYS, command="wmr sweep", vectorized=True)
     metrics = [m for m in REPORT_METRICS if m in res.output_keys]
+    notes = [f"Outcome: {OUTCOME_TEXT}."] + ([_configs_note(users, replaced)] if users else [])
     files = write_report(res, out, metrics=metrics, worst_key="cost_ratio_lqr",
                          title=f"Sweep {spec.name}: robustness of the ADP + observer closed loop",
-                         command="wmr sweep")
-    files += write_failure_regions(res, out)
+                         command="wmr sweep", notes=notes, units=REPORT_UNITS)
+    files += write_failure_regions(res, out, units=REPORT_UNITS)
+    if users:
+        with staged_output(out) as stage:
+            records = [u.record() for u in users]
+            stage.write_text("configs.json", json_text({
+                "_generated_by": "wmr sweep", "_inputs_sha256": inputs_hash(records),
+                "_keys": {"configs": "per --config file: name, file, sha256 (of the effective "
+                                     "settings), settings (ScenarioConfig.to_dict())"},
+                "configs": records}))
+        files.append(out / "configs.json")
     c = res.counts
     if not quiet:
         rate = 100.0 * c["n_ok"] / c["n_runs"] if c["n_runs"] else math.nan

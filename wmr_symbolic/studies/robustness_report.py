@@ -21,6 +21,7 @@ from wmr_symbolic.core.artifacts import (
     staged_output,
 )
 from wmr_symbolic.engines.sweep_report import summarize
+from wmr_symbolic.robot.outcome import OUTCOME_TEXT
 
 __all__ = ["write_failure_regions"]
 
@@ -40,7 +41,7 @@ def _numeric_swept(rows, keys):
     return out
 
 
-def write_failure_regions(res, out_dir) -> list:
+def write_failure_regions(res, out_dir, *, units=None, figures: list | None = None) -> list:
     """Write ``failure_regions.md`` and ``failure_map.png`` for a sweep result.
 
     ``failure_regions.md`` ranks the swept parameters by the spread of the success rate over
@@ -57,6 +58,10 @@ def write_failure_regions(res, out_dir) -> list:
         ``status`` and swept-key columns are used).
     out_dir : str or os.PathLike
         Output folder (usually the sweep folder).
+    units : mapping, optional
+        Column name -> unit of the axis labels (``[-]`` where none is given).
+    figures : list, optional
+        When given, the figure drawn is appended as ``(file name, Figure)`` (for tests).
 
     Returns
     -------
@@ -64,6 +69,7 @@ def write_failure_regions(res, out_dir) -> list:
         The files written (``failure_map.png`` only when a numeric parameter varies).
     """
     rows = list(res.rows)
+    units = dict(units or {})
     summ = summarize(res, metrics=[])
     spread = []
     for key, groups in summ["by_parameter"].items():
@@ -77,9 +83,7 @@ def write_failure_regions(res, out_dir) -> list:
                                else len(_PRIORITY), t[1]))
     digest = inputs_hash({"rows": rows, "report": "failure_regions"})
     lines = [commented_header("wmr sweep", digest, "md"), "# Failure regions", "",
-             "Status `ok` = finished without numerical failure and |e_p| < 0.02 m from the "
-             "convergence time to the end; `not_converged` = finished, not settled; other "
-             "statuses are failure causes of the closed loop.", "",
+             f"Outcome (the `status` column): {OUTCOME_TEXT}.", "",
              "## Swept parameters by influence on success", "",
              "| parameter | success-rate spread | worst value/bin | its success rate |",
              "|---|---|---|---|"]
@@ -145,13 +149,18 @@ def write_failure_regions(res, out_dir) -> list:
                     ys = [r[ky] for r in sel] if ky else [0.0] * len(sel)
                     ax.scatter(xs, ys, marker=markers[st], color=colors[st], s=28, alpha=0.7,
                                label=f"{st} ({len(sel)})")
-                ax.set_xlabel(kx)
-                ax.set_ylabel(ky or "")
+                ax.set_xlabel(f"{kx} [{units.get(kx, '-')}]")
+                ax.set_ylabel(f"{ky} [{units.get(ky, '-')}]" if ky else "(no second parameter)")
                 ax.grid(alpha=0.3)
-            axs[0][0].legend(fontsize=7, loc="best")
-            fig.suptitle("runs by status over the most decisive parameters")
-            fig.tight_layout()
+            # one legend for every marker kind, below the panels (not over the points)
+            handles, labels = axs[0][0].get_legend_handles_labels()
+            fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6),
+                       fontsize=8, title="outcome (runs)", title_fontsize=8)
+            fig.suptitle("runs by outcome over the most decisive parameters")
+            fig.tight_layout(rect=(0, 0.12, 1, 1))
             save_png(fig, stage.path("failure_map.png"), dpi=100)
+            if figures is not None:
+                figures.append(("failure_map.png", fig))
             written.append("failure_map.png")
             lines += ["## Failure map", "", "![failure map](failure_map.png)", ""]
         stage.write_text("failure_regions.md", "\n".join(lines) + "\n")

@@ -21,16 +21,21 @@ from wmr_symbolic.core.artifacts import (
     save_png,
 )
 from wmr_symbolic.core.artifacts import round_floats as _round
-from wmr_symbolic.core.errors import ConfigError
+from wmr_symbolic.core.errors import WMRInputError
 from wmr_symbolic.core.progress import check_progress, report
-from wmr_symbolic.core.tomlio import load_toml
-from wmr_symbolic.robot.results import METRIC_KEYS, SimulationResult, envelope_indices
+from wmr_symbolic.robot.outcome import OUTCOME_TEXT
+from wmr_symbolic.robot.results import (
+    METRIC_KEYS,
+    SimulationResult,
+    envelope_indices,
+    reached_metrics,
+)
 from wmr_symbolic.robot.scenarios import (
     BUILTIN,
     PRESETS,
     SMALL_BOX,
     ScenarioConfig,
-    scenario_from_mapping,
+    load_config,
     with_preset,
 )
 
@@ -55,8 +60,37 @@ EXCITATION_KEYS = {
     "weight_error_at_5s": "the same at t = 5 s",
     "time_within_5pct": "first time [s] after which the weight error stays below 5 %; null if "
                         "never",
+    "no_lqr_design": "why the three weight-error quantities are null (no LQR design of the "
+                     "scenario, e.g. at L = 0), or null when they are computed",
     "sample_period": "period [s] of the samples the diagnostics are computed on",
 }
+
+
+def lqr_reference(cfg: ScenarioConfig):
+    """The LQR weights the critic of ``cfg`` is compared with, or why there are none.
+
+    The LQR design of system (9) linearised at x = 0 (:func:`~wmr_symbolic.studies.
+    benchmark_problem.lqr_design`) needs an input on every mode: ``g_u(0)`` has full rank
+    exactly when det κ(x = 0) = −r² L/(2b) ≠ 0, i.e. for a tracked-point offset L ≠ 0.  At the
+    paper's literal L = 0 no design exists ((A, B) is not stabilizable), and the quantities
+    that compare with it are not computed (null in the reports, with this reason).
+
+    Returns
+    -------
+    (numpy.ndarray or None, str or None)
+        ``(W_LQR, None)`` (quadratic-basis weights, shape (10,)), or ``(None, reason)``.
+    """
+    from wmr_symbolic.robot.model import build_model
+    from wmr_symbolic.studies.benchmark_problem import lqr_design
+    det0 = float(build_model().det_kappa(np.zeros(4), cfg.params.vector()))
+    if det0 == 0.0:
+        return None, (f"no LQR design to compare with: det κ(x = 0) = −r² L/(2b) = 0 at L = "
+                      f"{cfg.params.L:g} m, so (A, B) of system (9) at x = 0 is not stabilizable")
+    return lqr_design(cfg).weights, None
+
+
+#: Quantities of :data:`EXCITATION_KEYS` that compare with the LQR weights (null without them).
+NEEDS_LQR = ("weight_error_final", "weight_error_at_5s", "time_within_5pct")
 
 
 def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10):
@@ -74,56 +108,94 @@ def excitation(result: SimulationResult, cfg: ScenarioConfig, *, every: int = 10
     Returns
     -------
     (dict, wmr_symbolic.engines.excitation.ExcitationDiagnostics)
-        The summary of :data:`EXCITATION_KEYS` and the time series.
+        The summary of :data:`EXCITATION_KEYS` and the time series.  Without an LQR design
+        (:func:`lqr_reference`) the :data:`NEEDS_LQR` quantities are None and the summary's
+        ``no_lqr_design`` says why.
     """
     from wmr_symbolic.engines.excitation import excitation_diagnostics
     from wmr_symbolic.robot.control import controller_parts
-    from wmr_symbolic.studies.benchmark_problem import lqr_design
     adp, _ = controller_parts(cfg)
-    W_ref = lqr_design(cfg).weights
+    W_ref, no_lqr = lqr_reference(cfg)
     idx = np.arange(0, len(result.t), every)
     dg = excitation_diagnostics(adp, t=result.t[idx], x=result.x[idx], W=result.W[idx],
                                 w=result.pose_rate[idx, 2:3], W_ref=W_ref)
-    err = dg.weight_error
-    above = np.flatnonzero(err >= 0.05)
-    if above.size == 0:
-        t5 = float(dg.t[0])
-    elif above[-1] + 1 < err.size:
-        t5 = float(dg.t[above[-1] + 1])
-    else:
-        t5 = None
-    i5 = int(np.searchsorted(dg.t, 5.0))
     summary = {"trajectory_min_eig_final": float(dg.trajectory_min_eig[-1]),
                "extrapolation_min_eig_min": (None if dg.extrapolation_min_eig is None
                                              else float(dg.extrapolation_min_eig.min())),
-               "weight_error_final": float(err[-1]),
-               "weight_error_at_5s": float(err[i5]) if i5 < err.size else None,
-               "time_within_5pct": t5, "sample_period": float(cfg.dt * every)}
+               **dict.fromkeys(NEEDS_LQR), "no_lqr_design": no_lqr,
+               "sample_period": float(cfg.dt * every)}
+    err = dg.weight_error
+    if err is not None:
+        above = np.flatnonzero(err >= 0.05)
+        if above.size == 0:
+            t5 = float(dg.t[0])
+        elif above[-1] + 1 < err.size:
+            t5 = float(dg.t[above[-1] + 1])
+        else:
+            t5 = None
+        i5 = int(np.searchsorted(dg.t, 5.0))
+        summary.update(weight_error_final=float(err[-1]),
+                       weight_error_at_5s=float(err[i5]) if i5 < err.size else None,
+                       time_within_5pct=t5)
     return summary, dg
 
 
-def plot_excitation(dg, *, title: str):
-    """λ_min of the information matrices and the weight error over time (one figure)."""
-    fig = new_figure(figsize=(10, 3.4))
+def plot_excitation(dg, *, title: str, no_reference: str | None = None):
+    """λ_min of the information matrices and the weight error over time (one figure).
+
+    Parameters
+    ----------
+    dg : wmr_symbolic.engines.excitation.ExcitationDiagnostics
+        The diagnostics of one run.
+    title : str
+        Figure title.
+    no_reference : str, optional
+        Why ``dg`` has no weight error (no LQR design to compare with): written into the right
+        panel instead of the curve.  Required exactly when ``dg.weight_error`` is None.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Left: λ_min of the trajectory information [σ̂²·s] (left axis) and, with extrapolation,
+        of the extrapolation information [ω²] (right axis, another unit); right: the relative
+        weight error against LQR [1].  Every line is in a legend.
+    """
+    if (dg.weight_error is None) != (no_reference is not None):
+        raise WMRInputError("no_reference: expected a reason exactly when the diagnostics have "
+                            f"no weight error, found {no_reference!r} with weight_error "
+                            f"{'absent' if dg.weight_error is None else 'present'}")
+    fig = new_figure(figsize=(10, 3.4), layout="constrained")
     axs = fig.subplots(1, 2)
     def positive(y):  # a log axis shows the samples where the eigenvalue is > 0
         keep = np.flatnonzero(y > 0)
         keep = keep[envelope_indices(y[keep])] if keep.size else keep
         return dg.t[keep], y[keep]
 
-    axs[0].semilogy(*positive(dg.trajectory_min_eig), label="along the trajectory")
-    if dg.extrapolation_min_eig is not None:
-        axs[0].semilogy(*positive(dg.extrapolation_min_eig), label="extrapolation states")
-    axs[0].set_xlabel("t [s]")
-    axs[0].set_ylabel("λ_min of the information matrix")
-    axs[0].legend(fontsize=8)
-    axs[1].semilogy(*positive(dg.weight_error))
-    axs[1].axhline(0.05, color="k", lw=0.8, ls="--", label="5 %")
-    axs[1].set_xlabel("t [s]")
-    axs[1].set_ylabel("|W - W_LQR| / |W_LQR|")
-    axs[1].legend(fontsize=8)
+    twin = dg.extrapolation_min_eig is not None
+    lines = axs[0].semilogy(*positive(dg.trajectory_min_eig), "C0",
+                            label="λ_min along the trajectory" + (" (left axis)" if twin else ""))
+    axs[0].set_ylabel("λ_min trajectory info [σ̂²·s]")
+    if twin:
+        right = axs[0].twinx()
+        lines += right.semilogy(*positive(dg.extrapolation_min_eig), "C1",
+                                label="λ_min over the extrapolation states (right axis)")
+        right.set_ylabel("λ_min extrapolation info [ω²]")
+    axs[0].legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="lower right")
+    axs[0].set_xlabel("time t [s]")
+    axs[1].set_xlabel("time t [s]")
+    axs[1].set_ylabel("weight error [1]")
+    if dg.weight_error is None:
+        import textwrap
+        axs[1].text(0.5, 0.5, textwrap.fill(no_reference, 60), ha="center", va="center",
+                    fontsize=8, transform=axs[1].transAxes)
+        axs[1].set_xticks([])
+        axs[1].set_yticks([])
+    else:
+        axs[1].semilogy(*positive(dg.weight_error), "C0", label="|W − W_LQR| / |W_LQR|")
+        axs[1].axhline(0.05, color="k", lw=0.8, ls="--", label="5 %")
+        axs[1].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.get_layout_engine().set(wspace=0.08)
     return fig
 
 
@@ -152,7 +224,8 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
         summary, dg = excitation(result, cfg)
         doc["_keys"] = {**doc["_keys"], "excitation": EXCITATION_KEYS}
         doc["excitation"] = _round(summary)
-        fig = plot_excitation(dg, title=f"{result.name}: excitation and weight error")
+        fig = plot_excitation(dg, title=f"{result.name}: excitation and weight error",
+                              no_reference=summary["no_lqr_design"])
         save_png(fig, stage.path(f"{prefix}excitation.png"), dpi=90)
         if save_result:
             np.savez(stage.path(f"{prefix}excitation.npz"), **dg.arrays())
@@ -164,40 +237,6 @@ def write_scenario(stage, result: SimulationResult, *, prefix: str, command: str
         result.save(stage.path(f"{prefix}result.npz"))
         stage.path(f"{prefix}result.json")
     return doc.get("excitation")
-
-
-def load_config(*, config=None, scenario=None, preset=None) -> ScenarioConfig:
-    """The scenario of a ``wmr simulate`` run: a built-in one, or a TOML file based on one.
-
-    Parameters
-    ----------
-    config : str or os.PathLike, optional
-        TOML scenario file (keys in :mod:`wmr_symbolic.robot.scenarios`); its ``base`` key, or
-        else ``scenario``, names the built-in scenario it starts from.
-    scenario : str, optional
-        Built-in scenario name (default ``line_nominal``).
-    preset : str, optional
-        Controller preset (:data:`wmr_symbolic.robot.scenarios.PRESETS`); overrides the file's
-        ``preset`` key.  Default: the file's, else ``paper``.
-
-    Raises
-    ------
-    ConfigError
-        For an unknown scenario name or a bad file.
-    """
-    if preset is not None and preset not in PRESETS:
-        raise ConfigError(f"--preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
-    if config:
-        data = load_toml(config, "config file")
-        if scenario and "base" not in data:
-            data = {**data, "base": scenario}
-        if preset is not None:
-            data = {**data, "preset": preset}
-        return scenario_from_mapping(data, source=f"config file {config!r}")
-    name = scenario or "line_nominal"
-    if name not in BUILTIN:
-        raise ConfigError(f"--scenario: expected one of {', '.join(BUILTIN)}, found {name!r}")
-    return with_preset(BUILTIN[name], preset) if preset is not None else BUILTIN[name]
 
 
 def small_box_config() -> ScenarioConfig:
@@ -275,18 +314,24 @@ def _run_and_write(cfg: ScenarioConfig, *, root, prefix: str, command: str, jit:
 
 def tuning_study(*, base: str = "circle_disturbed", jit: bool = True, progress=None,
                  results=None) -> list[dict]:
-    """Rows of the tuning study; ``results`` are the runs of :func:`tuning_configs` if done."""
+    """Rows of the tuning study; ``results`` are the runs of :func:`tuning_configs` if done.
+
+    Each row has the variant's ``label`` and ``changes``, its ``status``, ``outcome``,
+    ``failure`` and ``t_end`` (:data:`~wmr_symbolic.robot.results.METRIC_KEYS`), and its
+    ``convergence_time``, ``final_error``, ``peak_torque`` and ``running_cost``: None for a
+    stopped run, which did not reach them (:func:`~wmr_symbolic.robot.results.reached_metrics`).
+    """
     check_progress(progress)
     rows = []
     cfgs = tuning_configs(base=base)
     for i, ((label, changes), cfg) in enumerate(zip(TUNING, cfgs)):
         r = results[i] if results is not None else run_config(cfg, jit=jit)
-        m = r.metrics
+        m = reached_metrics(r.metrics)
         rows.append(_round({"label": label, "changes": {k: list(v) if isinstance(v, tuple) else v
                                                         for k, v in changes.items()},
-                            "status": m["status"], "convergence_time": m["convergence_time"],
-                            "final_error": m["final_error"], "peak_torque": m["peak_torque"],
-                            "cost": m["cost"]}))
+                            **{k: m[k] for k in ("status", "outcome", "failure", "t_end",
+                                                 "convergence_time", "final_error",
+                                                 "peak_torque", "running_cost")}}))
         report(progress, 1, label)
     return rows
 
@@ -314,8 +359,28 @@ def _fmt(v, spec=".3g"):
     return "—" if v is None else format(v, spec)
 
 
+#: The cost the reports of ``wmr simulate`` give, and how it relates to ``wmr compare``'s J.
+RUNNING_COST_TEXT = ("Running cost = ∫₀ᵀ xᵀQx + u_rᵀRu_r dt of the run as configured "
+                     "(`running_cost` in `metrics.json`). `wmr compare` scores the same "
+                     "scenario with J = running cost + x(T)ᵀPx(T) (LQR P) and runs it with "
+                     "compensate_nominal = true, so its J is not this column; the tuning row "
+                     "\"compensate d_nominal\" is the compare's configuration, and its running "
+                     "cost is the compare's running cost.")
+
+
+def _stopped_note(rows) -> str:
+    """One line per stopped run (``(name, metrics)`` pairs): the failure that stopped it."""
+    stopped = [(name, m) for name, m in rows if m["status"] != "ok"]
+    if not stopped:
+        return ""
+    return ("\nStopped runs (their quantities after the stop are not reached: \"—\"): "
+            + "; ".join(f"{name}: {m['failure']}" for name, m in stopped) + ".\n")
+
+
 def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: dict, *,
                      command: str, excitation: dict | None = None) -> str:
+    """``summary.md``: the runs with their outcome, the excitation diagnostics, the tuning
+    study and the convergence check (a stopped run shows "—" for what it did not reach)."""
     digest = inputs_hash({"configs": [r.config for r in results], "tuning": [t["changes"] for t in tuning],
                           "command": command})
     o = [commented_header(command, digest, "md"), "# Closed-loop results: ADP + disturbance observer\n\n"]
@@ -324,25 +389,31 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
              "tracked point L = a = 0.3 m, critic basis: the 10 quadratic monomials of x, "
              "W0 = (x1² + x2² + x3² + x4²) weights (uninformed start), 1 kHz RK4.\n\n")
     o.append("Presets: " + "; ".join(f"`{k}` = {v[0]}" for k, v in PRESETS.items()) + ".\n\n")
-    o.append("| scenario | preset | status | convergence time [s] | final error [m] | RMS after "
-             "conv. [m] | cost J | peak torque [N m] | observer RMS (last 10 s) |\n"
+    o.append("| scenario | preset | outcome | convergence time [s] | final error [m] | RMS after "
+             "conv. [m] | running cost | peak torque [N m] | observer RMS (last 10 s) [m/s²] |\n"
              "|---|---|---|---|---|---|---|---|---|\n")
     for r in results:
-        m = r.metrics
-        o.append(f"| {r.name} | {r.config.get('preset', 'paper')} | {m['status']} | "
+        m = reached_metrics(r.metrics)
+        o.append(f"| {r.name} | {r.config.get('preset', 'paper')} | {m['outcome']} | "
                  f"{_fmt(m['convergence_time'], '.3f')} | "
                  f"{_fmt(m['final_error'], '.2e')} | {_fmt(m['rms_error_after_convergence'], '.2e')} | "
-                 f"{_fmt(m['cost'], '.4g')} | {_fmt(m['peak_torque'], '.3g')} | "
+                 f"{_fmt(m['running_cost'], '.4g')} | {_fmt(m['peak_torque'], '.3g')} | "
                  f"{_fmt(m['observer_error_rms_last_10s'], '.2e')} |\n")
+    o.append(f"\nOutcome: {OUTCOME_TEXT}.\n")
+    o.append(_stopped_note((r.name, r.metrics) for r in results))
+    o.append(f"\n{RUNNING_COST_TEXT}\n")
     if excitation:
         o.append("\n## Does the critic learn? (excitation diagnostics)\n\n"
                  "| scenario | weight error at 5 s | final weight error | within 5 % of LQR from "
                  "[s] | λ_min trajectory info (final) | λ_min extrapolation info (min) |\n"
                  "|---|---|---|---|---|---|\n")
+        no_lqr = []
         for r in results:
             e = excitation.get(r.name)
             if e is None:
                 continue
+            if e.get("no_lqr_design"):
+                no_lqr.append(f"{r.name}: {e['no_lqr_design']}")
             o.append(f"| {r.name} | {_fmt(e['weight_error_at_5s'], '.3g')} | "
                      f"{_fmt(e['weight_error_final'], '.3g')} | {_fmt(e['time_within_5pct'], '.3g')} | "
                      f"{_fmt(e['trajectory_min_eig_final'], '.2e')} | "
@@ -350,15 +421,20 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
         o.append("\nWeight error = |W - W_LQR| / |W_LQR| against the quadratic-basis LQR weights "
                  "of system (9); the information matrices are those of each run's `excitation` "
                  "block in `metrics.json` (`simulate/<scenario>/excitation.png`).\n")
+        if no_lqr:
+            o.append("\nWithout an LQR design the weight errors are \"—\": " + "; ".join(no_lqr)
+                     + ".\n")
     o.append("\nConvergence time: first time after which |e_p| stays below 2 cm. Figures per "
              "scenario in `simulate/<scenario>/` (trajectory, position and velocity errors as in "
              "the paper's Figures 3–6, critic weights, d̂ vs d, torques).\n\n")
-    o.append("## Tuning study (circle with slip and disturbance)\n\n| variant | status | "
-             "convergence time [s] | final error [m] | peak torque [N m] | cost J |\n|---|---|---|---|---|---|\n")
+    o.append("## Tuning study (circle with slip and disturbance)\n\n| variant | outcome | "
+             "convergence time [s] | final error [m] | peak torque [N m] | running cost |\n"
+             "|---|---|---|---|---|---|\n")
     for t in tuning:
-        o.append(f"| {t['label']} | {t['status']} | {_fmt(t['convergence_time'], '.3f')} | "
+        o.append(f"| {t['label']} | {t['outcome']} | {_fmt(t['convergence_time'], '.3f')} | "
                  f"{_fmt(t['final_error'], '.2e')} | {_fmt(t['peak_torque'], '.3g')} | "
-                 f"{_fmt(t['cost'], '.4g')} |\n")
+                 f"{_fmt(t['running_cost'], '.4g')} |\n")
+    o.append(_stopped_note((t["label"], t) for t in tuning))
     o.append("\n## Is the fixed-step result converged?\n\n")
     o.append(f"RK4 at {1 / conv['dt']:.0f} Hz against CVODES (rtol = atol = 1e-10) on "
              f"{conv['scenario']}, 0–{conv['t_final']:g} s, 101 samples: max |Δpose| = "
@@ -415,7 +491,8 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
             "_generated_by": command, "_inputs_sha256": digest,
             "_keys": {"scenarios": "metrics per built-in scenario and preset (keys as in "
                                    "simulate/*/metrics.json; <name>_learned = the learned preset)",
-                      "tuning": "tuning study on circle_disturbed",
+                      "tuning": "tuning study on circle_disturbed (a stopped run: null for the "
+                                "quantities it did not reach)",
                       "convergence_check": "RK4 1 kHz vs CVODES on circle_disturbed, 0-10 s"},
             "scenarios": {r.name: {**deterministic_metrics(r), "excitation": excit[r.name]}
                           for r in results},
