@@ -321,3 +321,63 @@ def test_progress_is_one_reporter_in_the_parent_and_in_forked_workers():
     messages.update(0, "first")
     messages.update(0, "second")
     assert out.getvalue() == "wmr x: first\nwmr x: second\n"
+
+
+def test_compare_md_folds_twins_and_reports_a_rejected_pose_once(small_result, tmp_path):
+    """A disturbed twin (same problem, poses and controllers) is a subsection of its nominal
+    scenario, not a section of its own; a pose left out is said once, in the pose set."""
+    import copy
+
+    from wmr_symbolic.studies.compare_report import write_compare
+    rep = copy.deepcopy(small_result.report)
+    nominal = rep["scenarios"]["line_nominal"]
+    twin = copy.deepcopy(nominal)
+    twin.update(scenario="line_disturbed", disturbed=True, notes=["disturbed plant"])
+    twin["initial_states"][0]["costs"]["J_ADP"] = 7.6
+    twin["initial_states"][0]["ratios"]["J_ADP"] = 7.6 / 4.6
+    rep["scenarios"] = {"line_nominal": nominal, "line_disturbed": twin}
+    arrays = {"line_nominal": small_result.arrays["line_nominal"],
+              "line_disturbed": {"slices": {}, "hjb": small_result.arrays["line_nominal"]["hjb"]}}
+    write_compare(out_dir=tmp_path / "o", result=CompareResult(report=rep, arrays=arrays),
+                  command="wmr compare")
+    md = (tmp_path / "o" / "compare.md").read_text()
+    assert md.index("## Verdict") < md.index("## Pose set") < md.index("## line_nominal")
+    assert "## line_disturbed" not in md
+    assert "### With slip and disturbance: line_disturbed" in md
+    assert "| line_nominal (→ line_disturbed) | ADP paper | 1.6304 → 1.6522 |" in md
+    assert "+2.2e-02" in md                      # the twin as a difference from nominal
+    assert md.count("made up") == 1              # the rejected pose's reason, once
+    assert "| line_nominal | line_disturbed |" not in md   # the twin shares the checks
+
+
+def test_compare_figures_name_what_they_draw(small_result):
+    """The cost bars have one readable label per controller (no overlapping ticks) and no
+    zero bar for a stopped run; the slice plot calls J* the optimum, not the NMPC."""
+    from wmr_symbolic.studies import compare_figures
+    from wmr_symbolic.studies.compare_markdown import controller_rows
+    figs = []
+    real = compare_figures._save
+    try:
+        compare_figures._save = lambda fig, path: figs.append(fig)
+        rep = small_result.report["scenarios"]["line_nominal"]
+        compare_figures.plot_costs("x.png", name="line_nominal", rep=rep)
+        compare_figures.plot_value_slices("y.png",
+                                          slices=small_result.arrays["line_nominal"]["slices"])
+    finally:
+        compare_figures._save = real
+    bars, slices = figs
+    ax = bars.axes[0]
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels == [r[0] for r in controller_rows(rep)]
+    assert ax.get_xlabel() == "cost / J* [–]"
+    widths = sorted(p.get_width() for p in ax.patches)
+    assert 0.0 not in widths and len(widths) == len(labels) - 1     # the stopped run: no bar
+    assert any("torque_bound" in t.get_text() for t in ax.texts)
+    bars.canvas.draw()
+    boxes = [t.get_window_extent() for t in ax.get_yticklabels()]
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    for axx in slices.axes:
+        legend = [t.get_text() for t in axx.get_legend().get_texts()]
+        assert "J* (optimal cost)" in legend and not any("NMPC" in t for t in legend)
+        assert axx.get_xlabel().startswith("x") and "[m" in axx.get_xlabel()
+        assert axx.get_ylabel()
