@@ -98,7 +98,8 @@ def test_compare_with_a_cache_reports_the_same_and_reuses_every_j_star(tmp_path,
     res1 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
     first, arr1 = res1.to_json(), res1.arrays()
     computed = store.misses
-    assert computed == 3 + 2 * 2 and store.hits == 0  # J*, J*(2T), J*(h/2), two 2-point slices
+    # J*, J*(2T), J*(h/2), J*(h/4), two 2-point slices
+    assert computed == 4 + 2 * 2 and store.hits == 0
     res2 = compare_scenario(cfg=cfg, settings=st, with_rhc=False, store=store)
     second, arr2 = res2.to_json(), res2.arrays()
     assert store.hits == computed and store.misses == computed

@@ -369,7 +369,7 @@ def test_compare_figures_name_what_they_draw(small_result):
     ax = bars.axes[0]
     labels = [t.get_text() for t in ax.get_yticklabels()]
     assert labels == [r[0] for r in controller_rows(rep)]
-    assert ax.get_xlabel() == "cost / J* [–]"
+    assert ax.get_xlabel() == "cost / J*(h) [–]"     # the made-up report has no J*₀
     widths = sorted(p.get_width() for p in ax.patches)
     assert 0.0 not in widths and len(widths) == len(labels) - 1     # the stopped run: no bar
     assert any("torque_bound" in t.get_text() for t in ax.texts)

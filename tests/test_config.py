@@ -134,8 +134,8 @@ def test_compare_scores_exactly_the_configured_controller(tmp_path, build_cache)
     assert ctrl["controller"]["extrapolation"]["radius"] == 0.1
     assert ctrl["controller"]["alpha1"] == 0.3
     costs = rep["initial_states"][0]["costs"]
-    assert set(costs) == {"J_star", "J_ADP_learned", "J_ADP_learned_frozen", "J_LQR", "J_NMPC",
-                          "J_LQR_quadratic"}
+    assert set(costs) == {"J_star", "J_star_0", "J_ADP_learned", "J_ADP_learned_frozen",
+                          "J_designed", "J_LQR", "J_NMPC", "J_LQR_quadratic"}
     assert all(v is not None for v in costs.values())
     design = lqr_design(cfg)
     own = closed_loop_cost(cfg=_scored_config(cfg), design=design)
@@ -147,7 +147,8 @@ def test_compare_scores_exactly_the_configured_controller(tmp_path, build_cache)
     md = (tmp_path / "out" / "compare.md").read_text()
     head = md[:md.index("\n## mine")]
     assert "## Verdict" in head
-    for label in ("ADP mine_learned", "ADP mine_learned frozen", "LQR", "NMPC"):
+    for label in ("ADP mine_learned", "ADP mine_learned frozen", "designed critic", "LQR",
+                  "NMPC"):
         assert f"| mine | {label} |" in head
     assert "x0'Px0 is the LQR value" in md    # the columns are explained
     back = json.loads((tmp_path / "out" / "compare.json").read_text())

@@ -25,23 +25,27 @@ def _save(fig, path) -> None:
 def plot_costs(path, *, name: str, rep: dict) -> None:
     """Horizontal bars of cost / J* of each controller of a scenario report, from its own initial
     state; a run that stopped has no bar but its outcome in words."""
-    from wmr_symbolic.studies.compare_markdown import controller_rows
+    from wmr_symbolic.studies.compare_markdown import _ref, controller_rows
     rows = controller_rows(rep)
     own = rep["initial_states"][0]
+    ref = _ref(rep)
     fig = new_figure(figsize=(6, 3))
     ax = fig.subplots()
     labels = [r[0] for r in rows]
     y = np.arange(len(rows))[::-1]
     vals = [own["ratios"][r[1]] for r in rows]
     done = [v is not None for v in vals]
-    ax.barh(y[done], [v for v in vals if v is not None], color="C0", label="J / J*")
+    ax.barh(y[done], [v for v in vals if v is not None], color="C0", label=f"J / {ref}")
     for yi, v, r in zip(y, vals, rows):
         if v is None:
             ax.text(1.0, yi, f"  {own['statuses'].get(r[2]) or 'not run'}", va="center",
                     fontsize=8, color="C3")
-    ax.axvline(1.0, color="k", lw=0.8, label="J* (optimum)")
+    ax.axvline(1.0, color="k", lw=0.8, label=f"{ref} (optimum)")
+    if ref == "J*₀":
+        ax.axvline(own["ratios"]["J_star"], color="k", lw=0.8, ls="--",
+                   label="J*(h) (inputs held for h)")
     ax.set_yticks(y, labels, fontsize=8)
-    ax.set_xlabel("cost / J* [–]")
+    ax.set_xlabel(f"cost / {ref} [–]")
     finite = [v for v in vals if v is not None]
     if finite:
         ax.set_xlim(min(0.95, min(finite) - 0.02), max(finite) * 1.05 + 0.02)

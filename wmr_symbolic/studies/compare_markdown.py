@@ -49,6 +49,11 @@ def controller_rows(rep: dict) -> list[tuple]:
         rows.append((f"ADP {label}", f"J_ADP{tag}", f"ADP{tag}", f"{what}, learning on"))
         rows.append((f"ADP {label} frozen", f"J_ADP{tag}_frozen", f"ADP{tag}_frozen",
                      f"{what}, critic frozen at its final weights"))
+    if "J_designed" in rep["initial_states"][0]["costs"]:
+        n = rep.get("designed_critic", {}).get("n_weights", "")
+        rows.append(("designed critic", "J_designed", "designed",
+                     f"the critic designed offline by least-squares policy iteration ({n} "
+                     "weights, degrees 2–4), frozen"))
     rows.append(("LQR", "J_LQR", "LQR", "the LQR of system (9) at x = 0"))
     rows.append(("NMPC", "J_NMPC", "NMPC", "the real-time NMPC"))
     return rows
@@ -70,6 +75,12 @@ def twins(scenarios: dict) -> dict:
                 out[name] = other
                 break
     return out
+
+
+def _ref(rep: dict) -> str:
+    """How the tables name the optimum a scenario's ratios divide by."""
+    return {"J_star_0": "J*₀", "J_star": "J*(h)"}[rep["initial_states"][0].get(
+        "ratio_reference", "J_star")]
 
 
 def _pose_ratios(rep: dict, key: str) -> list:
@@ -100,10 +111,16 @@ def _work(skey: str, rep: dict) -> str:
 
 def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
     tw = twins(scenarios)
+    refs = sorted({_ref(r) for r in scenarios.values()})
     md = ["\n## Verdict\n",
-          "Cost / J* of each controller: from the scenario's own initial pose, and the mean and "
+          f"Cost / {' or '.join(refs)} of each controller: from the scenario's own initial pose, "
+          "and the mean and "
           "the maximum over every pose scored (the own pose and the verified extra poses, see "
-          "\"Pose set\"); \"—\" where a run stopped (its outcome says why).  A disturbed twin "
+          "\"Pose set\"); \"—\" where a run stopped (its outcome says why).  J*₀ is the "
+          "optimum of a controller that acts continuously (as the ADP and LQR loops at 1 kHz "
+          "nearly do): the limit h → 0 of J*(h), the optimum over inputs held for h, by "
+          "Richardson extrapolation from h, h/2 and h/4; the row `J*(h)` is what holding the "
+          "inputs for h = 0.1 s costs, the NMPC's sampling.  A disturbed twin "
           "(slip and τ_d on, same problem) is the value after the arrow: there J* is the "
           "nominal optimum and no lower bound.  ROA area: the region of attraction "
           "`wmr roa` mapped for that scenario and controller (a folder given with `--roa`).  "
@@ -117,17 +134,23 @@ def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
         if name in tw:
             continue
         twin = next((d for d, n in tw.items() if n == name), None)
-        for label, key, skey, _ in controller_rows(rep):
+        rows = controller_rows(rep)
+        if rep["initial_states"][0].get("ratio_reference") == "J_star_0":
+            rows = [("J*(h)", "J_star", "J_star", "the optimum over inputs held for h")] + rows
+        for label, key, skey, _ in rows:
             r = _pose_ratios(rep, key)
             ok, n_ran, n_stopped = _run_poses(rep, key, skey)
             own = _fmt(r[0], ".4f")
             status = rep["initial_states"][0]["statuses"].get(skey) or "—"
-            if twin is not None:
+            if skey == "J_star":
+                status = "solved" if status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") \
+                    else status
+            if twin is not None and skey != "J_star":
                 t = scenarios[twin]
                 own += f" → {_fmt(_pose_ratios(t, key)[0], '.4f')}"
                 status += f" → {t['initial_states'][0]['statuses'].get(skey) or '—'}"
             area = None
-            if roa is not None:
+            if roa is not None and skey != "J_star":
                 area = roa.get((rep["scenario"], label.removeprefix("ADP ").lower()))
             scen = name + (f" (→ {twin})" if twin else "")
             if n_ran == 1 and len(r) > 1:
@@ -136,8 +159,9 @@ def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
                 mean = _fmt(float(np.mean(ok)), ".4f") if ok and not n_stopped else "—"
                 mx = _fmt(max(ok) if ok else None, ".4f") + (
                     f" ({n_stopped} stopped)" if n_stopped else "")
+            work = "—" if skey == "J_star" else _work(skey, rep)
             md.append(f"| {scen} | {label} | {own} | {mean} | {mx} | {status} | "
-                      f"{_fmt(area and area['area'], '.3f')} | {_work(skey, rep)} |")
+                      f"{_fmt(area and area['area'], '.3f')} | {work} |")
     md.append("")
     md += _sentences(scenarios, tw)
     return md
@@ -151,7 +175,8 @@ def _sentences(scenarios: dict, tw: dict) -> list[str]:
         if rep["disturbed"]:
             continue
         for label, key, skey, what in controller_rows(rep):
-            d = by_label.setdefault(label, {"what": what, "ratios": [], "lqr": [], "scen": []})
+            d = by_label.setdefault(label, {"what": what, "ratios": [], "lqr": [], "scen": [],
+                                            "ref": _ref(rep)})
             for e in rep["initial_states"]:
                 if e["ratios"][key] is not None and e["ratios"]["J_LQR"] is not None:
                     d["ratios"].append(e["ratios"][key])
@@ -167,7 +192,8 @@ def _sentences(scenarios: dict, tw: dict) -> list[str]:
         lo, hi = f"{r.min():.4f}", f"{r.max():.4f}"
         span = lo if lo == hi else f"{lo}–{hi}"
         n_s = len(d["scen"])
-        s = (f"- **{label}** ({d['what']}): {span} × J* (mean {r.mean():.4f}) over {r.size} "
+        s = (f"- **{label}** ({d['what']}): {span} × {d['ref']} (mean {r.mean():.4f}) over "
+             f"{r.size} "
              f"pose{'s' if r.size > 1 else ''} of {n_s} nominal scenario{'s' if n_s > 1 else ''}")
         if label != "LQR":
             better = int(np.sum(r < lq))
@@ -219,15 +245,18 @@ def _pose_set(scenarios: dict) -> list[str]:
 
 def _pose_table(rep: dict, rows) -> list[str]:
     labels = [r[0] for r in rows]
-    md = ["| pose0 | J* | " + " | ".join(labels) + " | x0'Px0 | "
+    limit = rep["initial_states"][0].get("ratio_reference") == "J_star_0"
+    md = ["| pose0 | J*(h) | " + ("J*₀ | " if limit else "") + " | ".join(labels) + " | x0'Px0 | "
           + " | ".join(f"W'Φ(x0) {p}" for p in rep["controllers"]) + " |",
-          "|---|---|" + "---|" * (len(labels) + 1 + len(rep["controllers"]))]
+          "|---|---|" + ("---|" if limit else "")
+          + "---|" * (len(labels) + 1 + len(rep["controllers"]))]
     for e in rep["initial_states"]:
         c, r = e["costs"], e["ratios"]
 
         def cell(k, c=c, r=r):
             return f"{_fmt(c[k])} ({_fmt(r[k], '.3f')})" if c[k] is not None else "—"
-        md.append(f"| {tuple(round(v, 2) for v in e['pose0'])} | {c['J_star']:.4g} | "
+        first = (f"{cell('J_star')} | {c['J_star_0']:.4g}" if limit else f"{c['J_star']:.4g}")
+        md.append(f"| {tuple(round(v, 2) for v in e['pose0'])} | {first} | "
                   + " | ".join(cell(k) for _, k, _, _ in rows) + f" | {cell('J_LQR_quadratic')} | "
                   + " | ".join(f"{e['critic_value'][p]:.4g}" for p in rep["controllers"]) + " |")
     return md
@@ -268,7 +297,7 @@ def _section(name: str, rep: dict, twin: tuple | None) -> list[str]:
               for c in rep["controllers"].values())
           + (".\n" if all(c["source"] == "built-in" for c in rep["controllers"].values())
              else "; the effective settings are under `controllers` in compare.json.\n"),
-          "Each cell is the cost and, in brackets, cost / J*.  x0'Px0 is the LQR value "
+          f"Each cell is the cost and, in brackets, cost / {_ref(rep)}.  x0'Px0 is the LQR value "
           "function's estimate of the cost from the pose, W'Φ(x0) each critic's (its final "
           "weights from the own pose): how well each value function predicts J*.\n"]
     md += _pose_table(rep, rows)
@@ -280,7 +309,11 @@ def _section(name: str, rep: dict, twin: tuple | None) -> list[str]:
               f"change {_fmt(chk['doubling_relative_change'], '.2e')}; J*(h/2) = "
               f"{_fmt(chk['J_star_half_h'] and chk['J_star_half_h']['cost'], '.6g')}, "
               f"discretisation gap J*(h) - J*(h/2) = {_fmt(chk['discretization_gap'], '.3e')}, "
-              f"extrapolated J*(h -> 0) = {_fmt(chk['J_star_extrapolated'], '.6g')}.\n")
+              f"extrapolated J*(h -> 0) = {_fmt(chk['J_star_extrapolated'], '.6g')}"
+              + ("" if chk.get("J_star_quarter_h") is None else (
+                  f"; J*(h/4) = {chk['J_star_quarter_h']['cost']:.6g}, J*₀ = "
+                  f"{chk['J_star_limit']:.6g} ± {chk['J_star_limit_error']:.1e} (observed order "
+                  f"{_fmt(chk['observed_order'], '.2f')})")) + ".\n")
     if "rhc" in own:
         rh = own["rhc"]
         md.append(f"NMPC ({rh.get('mode', 'exact')}, {rh['solver']}, horizon "
@@ -288,6 +321,18 @@ def _section(name: str, rep: dict, twin: tuple | None) -> list[str]:
                   f"{rh['sample_s']:g} s): status {rh['status']}, {rh['steps']} solves, "
                   f"{rh['failed_solves']} failed, mean iterations "
                   f"{rh['iterations_mean']:.2f} (solve times: timing.json, `wmr bench`).\n")
+    dc = rep.get("designed_critic")
+    if dc:
+        ho = dc["hjb_held_out"]
+        md.append(f"Designed critic (`wmr_symbolic.studies.designed_critic`): {dc['n_weights']} "
+                  f"weights (monomials of degrees {', '.join(map(str, dc['degrees']))}), "
+                  f"least-squares policy iteration from the LQR weights at "
+                  f"{dc['points']['count']} points of the box |x − (0.15, 0, 0, 0)|∞ ≤ 0.3, "
+                  f"ω = {dc['omega_ref']:.4g} rad/s: {dc['status']} in "
+                  f"{len(dc['iterations'])} iterations, condition number "
+                  f"{dc['condition_number']:.3g}, regression residual {dc['residual']:.2g}; HJB "
+                  f"residual relative to r on {ho['count']} held-out states median "
+                  f"{ho['median_rel']:.2g}, p95 {ho['p95_rel']:.2g}.\n")
     h = rep["hjb_residual"]
     md.append("HJB residual on sampled states (relative to x'Qx + u_r'Ru_r): " + "; ".join(
         f"{'LQR weights' if k == 'lqr' else k} median "

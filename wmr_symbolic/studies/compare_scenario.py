@@ -39,6 +39,7 @@ from wmr_symbolic.studies.compare import RHCRun, _scored_config, closed_loop_cos
 from wmr_symbolic.studies.compare_settings import CompareSettings
 from wmr_symbolic.studies.compare_slices import slice_arrays, slice_costs
 from wmr_symbolic.studies.compare_study import HorizonStudy, cached_rhc_run, horizon_study
+from wmr_symbolic.studies.designed_critic import design_critic
 from wmr_symbolic.studies.optimal_cost import OptimalCostCheck, optimal_cost
 
 __all__ = ["COMPARE_KEYS", "PRESET_TAGS", "HJBResiduals", "PoseComparison",
@@ -62,8 +63,12 @@ COMPARE_KEYS = {
     "lqr": "K (2x4), P (4x4), weights (quadratic basis), omega_ref [rad/s], Riccati residuals",
     "initial_states": "list, one entry per initial pose: pose0, s0 = (x, theta, t), costs "
                       "{J_star, J_ADP, J_ADP_frozen (paper preset), J_ADP_learned, "
-                      "J_ADP_learned_frozen (learned preset), J_LQR, J_NMPC, J_LQR_quadratic}, "
-                      "ratios (cost / J_star), critic_value W'Phi(x0) of each preset's final "
+                      "J_ADP_learned_frozen (learned preset), J_designed (the critic designed "
+                      "offline, frozen), J_LQR, J_NMPC, J_LQR_quadratic, "
+                      "J_star_0 = the limit h -> 0 of J_star (Richardson from h, h/2, h/4)}, "
+                      "ratio_reference (J_star_0, or J_star without the gap check), ratios (cost / "
+                      "the reference; J_star's own entry is J*(h) / J*_0, what holding the "
+                      "inputs for h costs), ratios_sampled (cost / J_star), critic_value W'Phi(x0) of each preset's final "
                       "weights (the critic's estimate of the cost from x0; J_LQR_quadratic = "
                       "x0'Px0 is the LQR's), final_weights per preset, statuses (the outcome of "
                       "each run, wmr_symbolic.robot.outcome.run_outcome); null = not computed or "
@@ -81,11 +86,20 @@ COMPARE_KEYS = {
     "operations": "CasADi SX operations of each closed loop's controller per control sample "
                   "(controller, observer and critic update), by status key",
     "dt_s": "the control sample of the ADP and LQR closed loops [s]",
+    "designed_critic": "the critic designed offline for the scenario's problem "
+                       "(wmr_symbolic.studies.designed_critic: least-squares policy iteration, "
+                       "polynomial basis of degrees 2-4): status, weights and labels, "
+                       "iterations, condition number and residual of the regression, HJB "
+                       "residuals at the points and on held-out states, the point settings; "
+                       "J_designed is its frozen policy's closed loop",
     "problem": "SHA-256 of the benchmark problem's key: scenarios with the same one share J* "
                "(a disturbed twin is folded into its nominal scenario in compare.md)",
     "J_star_check": "own x0 only: J*(2T) and the relative change of the doubling; J*(h/2) and the "
                     "discretisation-gap estimate J*(h) - J*(h/2) and the Richardson "
-                    "extrapolation J*(h/2) - gap/3 (O(h^2) zero-order-hold error)",
+                    "extrapolation J*(h/2) - gap/3 (O(h^2) zero-order-hold error); J*(h/4), "
+                    "J_star_limit = J*(h/4) - (J*(h/2) - J*(h/4))/3 = J*_0, its error "
+                    "estimate (distance from the coarser extrapolation) and the observed order "
+                    "log2 of the ratio of successive differences (2 for O(h^2))",
     "rhc": "own x0 only: status, solve-time median/max [s], mean iterations, number of failed "
            "solves (a failed solve ends the run and its cost is null)",
     "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for each "
@@ -159,8 +173,10 @@ class PoseComparison:
     s0 : numpy.ndarray, shape (6,)
         The benchmark problem's initial state ``(x, theta, t)``.
     costs : dict of str to float or None
-        ``J_star``, ``J_ADP<tag>``, ``J_ADP<tag>_frozen`` per preset, ``J_LQR``, ``J_NMPC``,
-        ``J_LQR_quadratic`` (cost units; None: not computed or the run failed).
+        ``J_star`` (inputs held for ``h``), ``J_star_0`` (its limit ``h -> 0``,
+        :attr:`OptimalCostCheck.limit`; None without the gap check), ``J_ADP<tag>``,
+        ``J_ADP<tag>_frozen`` per preset, ``J_LQR``, ``J_NMPC``, ``J_LQR_quadratic`` (cost
+        units; None: not computed or the run failed).
     statuses : dict of str to str or None
         Per closed loop and ``J_star``.
     critic_value : dict of str to float
@@ -183,15 +199,32 @@ class PoseComparison:
     rhc: dict | None = None
 
     @property
+    def reference(self) -> str:
+        """The optimum the :attr:`ratios` divide by: ``"J_star_0"`` (the limit ``h -> 0``,
+        the optimum of a controller that acts continuously) where it was computed, else
+        ``"J_star"`` (the optimum over inputs held for ``h``)."""
+        return "J_star_0" if self.costs.get("J_star_0") is not None else "J_star"
+
+    @property
     def ratios(self) -> dict:
-        """Each cost but ``J_star`` divided by ``J_star`` (None where the cost is)."""
+        """Each closed-loop cost, and ``J_star`` itself, divided by :attr:`reference` (None
+        where the cost is)."""
+        J = self.costs[self.reference]
+        return {k: (None if v is None else v / J) for k, v in self.costs.items()
+                if k not in ("J_star_0", self.reference)}
+
+    @property
+    def ratios_sampled(self) -> dict:
+        """Each closed-loop cost divided by ``J_star`` (inputs held for ``h``)."""
         J = self.costs["J_star"]
-        return {k: (None if v is None else v / J) for k, v in self.costs.items() if k != "J_star"}
+        return {k: (None if v is None else v / J) for k, v in self.costs.items()
+                if k not in ("J_star", "J_star_0")}
 
     def to_json(self) -> dict:
         """The entry of ``initial_states`` in ``compare.json``."""
         out = {"pose0": list(self.pose0), "s0": [float(v) for v in self.s0],
-               "costs": self.costs, "ratios": self.ratios, "critic_value": self.critic_value,
+               "costs": self.costs, "ratio_reference": self.reference, "ratios": self.ratios,
+               "ratios_sampled": self.ratios_sampled, "critic_value": self.critic_value,
                "statuses": self.statuses, "final_weights": self.final_weights}
         if self.check is not None:
             out["J_star_check"] = self.check.to_report()
@@ -236,6 +269,9 @@ class ScenarioComparison:
         (``ADP<tag>``, ``ADP<tag>_frozen``, ``LQR``).
     dt : float
         The control sample of those loops [s].
+    designed : dict
+        :meth:`~wmr_symbolic.studies.designed_critic.DesignedCritic.to_json` of the critic
+        designed offline for the scenario's problem (``J_designed``).
     problem : str
         SHA-256 of the benchmark problem's key
         (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`): scenarios with the same
@@ -266,6 +302,7 @@ class ScenarioComparison:
     controllers: dict = field(default_factory=dict)
     operations: dict = field(default_factory=dict)
     dt: float = 0.0
+    designed: dict = field(default_factory=dict)
     problem: str = ""
     pose_checks: tuple = ()
     source: str = "built-in"
@@ -284,6 +321,7 @@ class ScenarioComparison:
                "presets": dict(self.presets), "controllers": dict(self.controllers),
                "source": self.source, "pose_checks": list(self.pose_checks),
                "operations": dict(self.operations), "dt_s": self.dt, "problem": self.problem,
+               "designed_critic": dict(self.designed),
                "model_consistency_error": self.consistency_error,
                "notes": list(self.notes)}
         if self.horizon_study is not None:
@@ -342,10 +380,11 @@ def _frozen_config(ctrl: ScenarioConfig) -> ScenarioConfig:
     return replace(frozen, controller=replace(frozen.controller, extrapolation=None))
 
 
-def _closed_loops(cfg, controllers, design, store) -> dict:
+def _closed_loops(cfg, controllers, design, store, designed=None) -> dict:
     """One compiled loop per controller, shared by every initial pose: ``loops[preset]`` (the
-    learning run), ``loops[("frozen", preset)]`` and ``loops["lqr"]`` (the LQR policy in the
-    scenario's loop with the critic frozen)."""
+    learning run), ``loops[("frozen", preset)]``, ``loops["lqr"]`` (the LQR policy in the
+    scenario's loop with the critic frozen) and ``loops["designed"]`` (the policy of the
+    critic designed offline, ``designed``, the same way)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     loops: dict = {}
     frozen_of: list = []   # (config, loop): controllers that differ in the critic law only share
@@ -359,6 +398,9 @@ def _closed_loops(cfg, controllers, design, store) -> dict:
             loops[("frozen", preset)] = WMRClosedLoop(fc, build_cache=store)
             frozen_of.append((fc, loops[("frozen", preset)]))
     loops["lqr"] = WMRClosedLoop(_frozen_config(cfg), policy=design.policy, build_cache=store)
+    if designed is not None:
+        loops["designed"] = WMRClosedLoop(_frozen_config(cfg), policy=designed.policy,
+                                          build_cache=store)
     return loops
 
 
@@ -372,6 +414,8 @@ def _operations(loops: dict, controllers: dict) -> dict:
         out[f"ADP{tag}"] = int(loops[p].controller.n_instructions())
         out[f"ADP{tag}_frozen"] = int(loops[("frozen", p)].controller.n_instructions())
     out["LQR"] = int(loops["lqr"].controller.n_instructions())
+    if "designed" in loops:
+        out["designed"] = int(loops["designed"].controller.n_instructions())
     return out
 
 
@@ -455,6 +499,9 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
         shared.update(bm=benchmark_model(cfg, eps=settings.problem.eps), design=lqr_design(cfg),
                       solvers={})
     bm, design = shared["bm"], shared["design"]
+    if "designed" not in shared:   # the critic designed offline for this problem
+        shared["designed"] = design_critic(cfg=cfg, design=design)
+    designed = shared["designed"]
     notes = []
     if is_disturbed:
         notes.append("disturbed plant: J* is the optimum of the *nominal* benchmark problem and "
@@ -496,7 +543,7 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
                           check_doubling=True, solver_cache=cache, store=store)
         tick.update(1, "J*")
         if not loops:
-            loops = _closed_loops(cfg, controllers, design, store)
+            loops = _closed_loops(cfg, controllers, design, store, designed)
         adps, frozens, Ws = {}, {}, {}
         for preset in controllers:
             adps[preset] = closed_loop_cost(loop=loops[preset].with_initial_state(pose0=pose),
@@ -506,6 +553,8 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
                 loop=loops[("frozen", preset)].with_initial_state(pose0=pose, W0=Ws[preset]),
                 design=design)
         lq = closed_loop_cost(loop=loops["lqr"].with_initial_state(pose0=pose), design=design)
+        dz = closed_loop_cost(loop=loops["designed"].with_initial_state(pose0=pose),
+                              design=design)
         tick.update(1, "closed loops")
         rhc = None
         if with_rhc and own:
@@ -515,7 +564,7 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
         if own:
             W_own = Ws
 
-        costs = {"J_star": js.j_star.cost}
+        costs = {"J_star": js.j_star.cost, "J_star_0": js.limit}
         statuses = {}
         for preset in controllers:
             tag = preset_tag(preset)
@@ -523,9 +572,11 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
             costs[f"J_ADP{tag}_frozen"] = frozens[preset].ok_cost
             statuses[f"ADP{tag}"] = adps[preset].outcome
             statuses[f"ADP{tag}_frozen"] = frozens[preset].outcome
-        costs.update({"J_LQR": lq.ok_cost, "J_NMPC": rhc.cost if rhc is not None else None,
+        costs.update({"J_designed": dz.ok_cost, "J_LQR": lq.ok_cost,
+                      "J_NMPC": rhc.cost if rhc is not None else None,
                       "J_LQR_quadratic": float(s0[:4] @ design.P @ s0[:4])})
-        statuses.update({"LQR": lq.outcome, "NMPC": None if rhc is None else rhc_outcome(rhc),
+        statuses.update({"designed": dz.outcome, "LQR": lq.outcome,
+                         "NMPC": None if rhc is None else rhc_outcome(rhc),
                          "J_star": js.j_star.status})
         adp_parts, _ = controller_parts(_scored_config(cfg))
         entries.append(PoseComparison(
@@ -551,7 +602,7 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
         scenario=cfg.name, horizon=cfg.t_final, interval=settings.problem.interval,
         disturbed=is_disturbed, lqr=design.to_json(), initial_states=tuple(entries), hjb=hjb,
         weights=W_own, presets={p: PRESETS[p][0] for p in controllers},
-        operations=_operations(loops, controllers), dt=cfg.dt,
+        operations=_operations(loops, controllers), dt=cfg.dt, designed=designed.to_json(),
         problem=hashlib.sha256(problem_key(cfg).encode()).hexdigest(),
         controllers={p: controller_settings(c, source=(sources or {}).get(p, source))
                      for p, c in controllers.items()},

@@ -69,7 +69,9 @@ class ProblemSettings:
         Weight of ``theta`` and ``t`` in the OCP state weight
         (:mod:`wmr_symbolic.studies.benchmark_problem`).
     gap_check : bool
-        Estimate the discretisation gap by a solve at ``h/2`` (scenario's own x0 only).
+        Solve ``J*`` at ``h/2`` and ``h/4`` too: the discretisation gap ``J*(h) - J*(h/2)``
+        and ``J*₀``, the limit ``h -> 0`` (Richardson), against which the comparison rates
+        every controller that acts continuously (every scored pose).
     compile_j_star : bool
         Solve ``J*`` with the shooting interval and its derivatives compiled to C
         (:func:`wmr_symbolic.engines.interval.compiled_interval`, built once for the shared

@@ -135,12 +135,15 @@ class OptimalCostCheck:
         ``|J*(2T) - J*(T)| / |J*(2T)|``.
     j_star_half_h : OptimalCost or None
         ``J*`` at the interval ``h/2`` (the discretisation gap), if asked.
+    j_star_quarter_h : OptimalCost or None
+        ``J*`` at the interval ``h/4`` (with ``h/2``, the limit ``h -> 0``), if asked.
     """
 
     j_star: OptimalCost
     j_star_doubled: OptimalCost | None = None
     doubling_relative_change: float | None = None
     j_star_half_h: OptimalCost | None = None
+    j_star_quarter_h: OptimalCost | None = None
 
     @property
     def discretization_gap(self) -> float | None:
@@ -153,6 +156,34 @@ class OptimalCostCheck:
         gap = self.discretization_gap
         return None if gap is None else self.j_star_half_h.cost - gap / 3
 
+    @property
+    def limit(self) -> float | None:
+        """``J*₀``, the optimum of a controller that acts continuously: the Richardson
+        extrapolation ``J*(h/4) - (J*(h/2) - J*(h/4))/3`` from the finest pair (the
+        zero-order-hold restriction costs O(h²)); None without the ``h/4`` solve."""
+        if self.j_star_quarter_h is None:
+            return None
+        q, hh = self.j_star_quarter_h.cost, self.j_star_half_h.cost
+        return q - (hh - q) / 3
+
+    @property
+    def limit_error(self) -> float | None:
+        """Error estimate of :attr:`limit`: its distance from the extrapolation of the coarser
+        pair (:attr:`extrapolated`), cost units."""
+        return None if self.limit is None else abs(self.limit - self.extrapolated)
+
+    @property
+    def observed_order(self) -> float | None:
+        """``log2((J*(h) - J*(h/2)) / (J*(h/2) - J*(h/4)))``: 2 where the error is O(h²), as
+        :attr:`limit` assumes; None where the differences do not shrink with one sign."""
+        if self.j_star_quarter_h is None:
+            return None
+        d1 = self.j_star.cost - self.j_star_half_h.cost
+        d2 = self.j_star_half_h.cost - self.j_star_quarter_h.cost
+        if d1 * d2 <= 0 or abs(d2) >= abs(d1):
+            return None
+        return float(np.log2(d1 / d2))
+
     def to_report(self) -> dict:
         """The ``J_star_check`` entry of ``compare.json``."""
         def summary(oc):
@@ -162,7 +193,10 @@ class OptimalCostCheck:
         return {"J_star": summary(self.j_star), "J_star_2T": summary(self.j_star_doubled),
                 "doubling_relative_change": self.doubling_relative_change,
                 "J_star_half_h": summary(self.j_star_half_h), "discretization_gap": gap,
-                "J_star_extrapolated": self.extrapolated}
+                "J_star_extrapolated": self.extrapolated,
+                "J_star_quarter_h": summary(self.j_star_quarter_h),
+                "J_star_limit": self.limit, "J_star_limit_error": self.limit_error,
+                "observed_order": self.observed_order}
 
 
 class OptimalCostSolver:
@@ -309,7 +343,8 @@ def optimal_cost(*, cfg: ScenarioConfig, s0, settings: ProblemSettings | None = 
                  horizon: float | None = None, bm: BenchmarkModel | None = None,
                  design: LQRDesign | None = None, check_doubling: bool = True,
                  solver_cache: dict | None = None, store=None) -> OptimalCostCheck:
-    """``J*`` from ``s0`` with the doubling check (and, if ``settings.gap_check``, the gap).
+    """``J*`` from ``s0`` with the doubling check (and, if ``settings.gap_check``, the gap and
+    the limit ``h -> 0`` from solves at ``h/2`` and ``h/4``).
 
     Parameters
     ----------
@@ -352,11 +387,13 @@ def optimal_cost(*, cfg: ScenarioConfig, s0, settings: ProblemSettings | None = 
         return cache[key].solve(s0)
 
     j_star = solve(T, settings.interval)
-    doubled = change = half = None
+    doubled = change = half = quarter = None
     if check_doubling:
         doubled = solve(2 * T, settings.interval)
         change = abs(doubled.cost - j_star.cost) / abs(doubled.cost)
     if settings.gap_check:
         half = solve(T, settings.interval / 2)
+        quarter = solve(T, settings.interval / 4)
     return OptimalCostCheck(j_star=j_star, j_star_doubled=doubled,
-                            doubling_relative_change=change, j_star_half_h=half)
+                            doubling_relative_change=change, j_star_half_h=half,
+                            j_star_quarter_h=quarter)
