@@ -7,12 +7,14 @@
 
 #define WMR_GUARD_MAX1(n) ((n) > 0 ? (n) : 1)
 
-static int wmr_guard_all_finite(const casadi_real* v, int n) {
+/* 0 when every v[i] is finite, NaN otherwise (v * 0 is 0 for a finite value and NaN for an
+   infinity or a NaN, and NaN propagates through the sum): no branch per value; a caller adds
+   the sums of all its arrays and tests s == s once. */
+static casadi_real wmr_guard_nan_sum(const casadi_real* v, int n) {
+  casadi_real s = 0.0;
   int i;
-  for (i = 0; i < n; ++i) {
-    if (!isfinite(v[i])) return 0;
-  }
-  return 1;
+  for (i = 0; i < n; ++i) s += v[i] * 0.0;
+  return s;
 }
 
 /* configuration "paper" (scenario line_nominal, prefix wmr_): see wmr_guard.h */
@@ -25,16 +27,18 @@ WMR_GUARD_EXPORT int wmr_controller_guarded(const casadi_real* meas, const casad
   casadi_real tau_new[2], tau_raw[2], det_kappa;
   casadi_real W_next[10];
   casadi_real eta_next[2];
+  casadi_real nan_sum;  /* 0 if every input is finite, else NaN */
   int i, mem, flag;
   if (tau == 0) return WMR_GUARD_BAD_ARGUMENT;
   for (i = 0; i < 2; ++i) tau[i] = 0.0;  /* the safe torque until the sample is accepted */
   if (meas == 0 || ref == 0 || W == 0 || eta == 0) return WMR_GUARD_BAD_ARGUMENT;
-  if (!wmr_guard_all_finite(meas, 8)
-      || !wmr_guard_all_finite(ref, 6)
-      || !wmr_guard_all_finite(W, 10)
-      || !wmr_guard_all_finite(eta, 2)
-      || !isfinite(t)
-      || !isfinite(dt)) return WMR_GUARD_NONFINITE_INPUT;
+  nan_sum = wmr_guard_nan_sum(meas, 8)
+      + wmr_guard_nan_sum(ref, 6)
+      + wmr_guard_nan_sum(W, 10)
+      + wmr_guard_nan_sum(eta, 2)
+      + t * 0.0
+      + dt * 0.0;
+  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_INPUT;
   if (dt < 0) return WMR_GUARD_BAD_ARGUMENT;
   arg[0] = meas;
   arg[1] = ref;
@@ -54,10 +58,11 @@ WMR_GUARD_EXPORT int wmr_controller_guarded(const casadi_real* meas, const casad
   if (flag != 0) return WMR_GUARD_EVAL_FAILED;
   if (!isfinite(det_kappa)) return WMR_GUARD_NONFINITE_OUTPUT;
   if (fabs(det_kappa) < WMR_DET_KAPPA_MARGIN) return WMR_GUARD_SINGULAR_KAPPA;
-  if (!wmr_guard_all_finite(tau_new, 2)
-      || !wmr_guard_all_finite(tau_raw, 2)
-      || !wmr_guard_all_finite(W_next, 10)
-      || !wmr_guard_all_finite(eta_next, 2)) return WMR_GUARD_NONFINITE_OUTPUT;
+  nan_sum = wmr_guard_nan_sum(tau_new, 2)
+      + wmr_guard_nan_sum(tau_raw, 2)
+      + wmr_guard_nan_sum(W_next, 10)
+      + wmr_guard_nan_sum(eta_next, 2);
+  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_OUTPUT;
   for (i = 0; i < 10; ++i) W[i] = W_next[i];
   for (i = 0; i < 2; ++i) eta[i] = eta_next[i];
   flag = WMR_GUARD_OK;
@@ -78,16 +83,18 @@ WMR_GUARD_EXPORT int wmr_learned_controller_guarded(const casadi_real* meas, con
   casadi_real tau_new[2], tau_raw[2], det_kappa;
   casadi_real W_next[10];
   casadi_real eta_next[2];
+  casadi_real nan_sum;  /* 0 if every input is finite, else NaN */
   int i, mem, flag;
   if (tau == 0) return WMR_GUARD_BAD_ARGUMENT;
   for (i = 0; i < 2; ++i) tau[i] = 0.0;  /* the safe torque until the sample is accepted */
   if (meas == 0 || ref == 0 || W == 0 || eta == 0) return WMR_GUARD_BAD_ARGUMENT;
-  if (!wmr_guard_all_finite(meas, 8)
-      || !wmr_guard_all_finite(ref, 6)
-      || !wmr_guard_all_finite(W, 10)
-      || !wmr_guard_all_finite(eta, 2)
-      || !isfinite(t)
-      || !isfinite(dt)) return WMR_GUARD_NONFINITE_INPUT;
+  nan_sum = wmr_guard_nan_sum(meas, 8)
+      + wmr_guard_nan_sum(ref, 6)
+      + wmr_guard_nan_sum(W, 10)
+      + wmr_guard_nan_sum(eta, 2)
+      + t * 0.0
+      + dt * 0.0;
+  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_INPUT;
   if (dt < 0) return WMR_GUARD_BAD_ARGUMENT;
   arg[0] = meas;
   arg[1] = ref;
@@ -107,10 +114,11 @@ WMR_GUARD_EXPORT int wmr_learned_controller_guarded(const casadi_real* meas, con
   if (flag != 0) return WMR_GUARD_EVAL_FAILED;
   if (!isfinite(det_kappa)) return WMR_GUARD_NONFINITE_OUTPUT;
   if (fabs(det_kappa) < WMR_LEARNED_DET_KAPPA_MARGIN) return WMR_GUARD_SINGULAR_KAPPA;
-  if (!wmr_guard_all_finite(tau_new, 2)
-      || !wmr_guard_all_finite(tau_raw, 2)
-      || !wmr_guard_all_finite(W_next, 10)
-      || !wmr_guard_all_finite(eta_next, 2)) return WMR_GUARD_NONFINITE_OUTPUT;
+  nan_sum = wmr_guard_nan_sum(tau_new, 2)
+      + wmr_guard_nan_sum(tau_raw, 2)
+      + wmr_guard_nan_sum(W_next, 10)
+      + wmr_guard_nan_sum(eta_next, 2);
+  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_OUTPUT;
   for (i = 0; i < 10; ++i) W[i] = W_next[i];
   for (i = 0; i < 2; ++i) eta[i] = eta_next[i];
   flag = WMR_GUARD_OK;

@@ -283,6 +283,28 @@ def test_resume_after_interrupt_loses_and_repeats_nothing(tmp_path):
     assert again.counts["n_executed"] == 0 and (out / "runs.csv").read_bytes() == before
 
 
+def test_parts_of_other_code_are_computed_again_not_resumed(tmp_path, capsys):
+    """A folder whose parts were computed by another version of the run function's code is
+    not resumed into (the table would mix two versions): every run is computed again."""
+    cdir = tmp_path / "calls"
+    cdir.mkdir()
+    spec = make_spec(cdir, batch_size=3)
+    out = tmp_path / "out"
+    first = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", quiet=True)
+    state = out / "parts" / "state.json"
+    recorded = json.loads(state.read_text())
+    assert recorded["code"] and len(recorded["code"]) == 64
+    same = run_sweep(spec, toy_run, out_dir=out, scheduler="serial", quiet=True)
+    assert same.counts["n_executed"] == 0                   # same code: resumed
+    state.write_text(json.dumps({**recorded, "code": "0" * 64}))   # as if written by other code
+    again = run_sweep(spec, toy_run, out_dir=out, scheduler="serial")
+    assert again.counts["n_executed"] == len(spec.runs()) and again.counts["n_skipped"] == 0
+    assert "holds runs of other code" in capsys.readouterr().err
+    assert json.loads(state.read_text())["code"] == recorded["code"]
+    assert again.rows == first.rows
+    assert set(calls(cdir).values()) == {2}                 # each run once per computation
+
+
 def test_resume_after_lost_part_on_dask(tmp_path, cluster_address):
     cdir = tmp_path / "calls"
     cdir.mkdir()

@@ -655,3 +655,51 @@ def test_variant_names_are_fixed(loop, learned_cfg, tmp_path):
     with pytest.raises(WMRInputError, match="variants"):
         c_folder.write_codegen(out_dir=tmp_path / "x", loop=loop, variants={"x": learned_cfg})
     assert not (tmp_path / "x" / "wmr.c").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# the single-precision folder generated/float (wmr all: wmr codegen --precision single
+# --cortex-m4f --out generated/float)
+# ---------------------------------------------------------------------------------------------
+
+FLOAT_FILES = ("README.md", "wmr.c", "wmr.h", "wmr.json", "wmr_guard.c", "wmr_guard.h",
+               "example/control_loop.c")
+
+
+@pytest.fixture(scope="module")
+def regenerated_float(tmp_path_factory):
+    """``wmr codegen --precision single [--cortex-m4f]`` through the CLI; without the cross
+    toolchain (outside CI) the README's Cortex-M4F numbers cannot be compared and the README
+    is left out of the comparison."""
+    from wmr_symbolic.studies.c_target import missing_tools
+    out = tmp_path_factory.mktemp("regen_float") / "float"
+    target = [] if missing_tools() else ["--cortex-m4f"]
+    assert cli_main(["codegen", "--quiet", "--precision", "single", *target,
+                     "--out", str(out)]) == 0
+    return out, bool(target)
+
+
+@pytest.mark.slow
+def test_float_folder_files_are_exactly_the_listed_ones(regenerated_float):
+    out, _ = regenerated_float
+    found = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    assert found == sorted(FLOAT_FILES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rel", FLOAT_FILES)
+def test_committed_float_folder_is_current(regenerated_float, rel):
+    out, target = regenerated_float
+    if rel == "README.md" and not target:
+        pytest.skip("the README's Cortex-M4F numbers need arm-none-eabi-gcc and qemu-system-arm")
+    committed = GENERATED / "float" / rel
+    assert committed.is_file(), (f"generated/float/{rel} missing: run `wmr codegen --precision "
+                                 f"single --cortex-m4f --out generated/float`")
+    assert committed.read_bytes() == (out / rel).read_bytes(), (
+        f"generated/float/{rel} is stale: run `wmr codegen --precision single --cortex-m4f "
+        f"--out generated/float`")
+
+
+def test_cortex_m4f_needs_single_precision(tmp_path, capsys):
+    assert cli_main(["codegen", "--cortex-m4f", "--out", str(tmp_path / "g")]) == 2
+    assert "--precision single" in capsys.readouterr().err and not (tmp_path / "g").exists()

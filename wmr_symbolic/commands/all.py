@@ -16,6 +16,10 @@ STEPS = (
     ("derive", "derive", ["--out", "derivations"]),
     ("simulate", None, None),
     ("codegen", "codegen", ["--out", "generated"]),
+    # the Cortex-M4F table needs arm-none-eabi-gcc and qemu-system-arm: without them the step
+    # writes the float C without it and says so (_argv)
+    ("codegen-float", "codegen", ["--precision", "single", "--cortex-m4f",
+                                  "--out", "generated/float"]),
     ("sweep", "sweep", ["--out", "reports/sweep"]),
     ("roa", "roa", ["--out", "reports/roa"]),
     # after roa: its verdict table shows the region-of-attraction areas roa mapped
@@ -46,6 +50,22 @@ def _sub_args(command, argv, quiet):
     return mod, p.parse_args(argv + (["--quiet"] if quiet else []))
 
 
+def _argv(step: str, argv: list) -> list:
+    """The arguments of a step on this machine: the float C's Cortex-M4F table (sizes, stack,
+    emulated instruction counts) only where the cross toolchain and the emulator are installed;
+    without them the step says so on stderr (quiet or not) and writes the float C without it."""
+    if step != "codegen-float" or "--cortex-m4f" not in argv:
+        return argv
+    from wmr_symbolic.studies.c_target import missing_tools
+    missing = missing_tools()
+    if not missing:
+        return argv
+    sys.stderr.write(f"wmr all: {', '.join(missing)} not found: generated/float/README.md is "
+                     "written without the Cortex-M4F table (install gcc-arm-none-eabi, "
+                     "libnewlib-arm-none-eabi and qemu-system-arm for it)\n")
+    return [a for a in argv if a != "--cortex-m4f"]
+
+
 def run(args) -> int:
     from wmr_symbolic.core.artifacts import probe_writable
     from wmr_symbolic.studies.simulate import write_simulation_reports
@@ -63,6 +83,7 @@ def run(args) -> int:
             write_simulation_reports(out_dir=args.reports, quiet=args.quiet,
                                      build_cache=build_cache)
         else:
+            argv = _argv(step, argv)
             mod, sub = _sub_args(command, argv + (cache_args if command in CACHED else []),
                                  args.quiet)
             sub.build_cache = getattr(args, "build_cache", None)  # $WMR_BUILD_CACHE, read once

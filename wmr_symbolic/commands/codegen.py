@@ -35,6 +35,19 @@ def add_arguments(parser):
                                                            PRESETS.items())
                         + " (default: the config file's 'preset', else paper); exports that "
                         "one configuration")
+    parser.add_argument("--precision", choices=("double", "single"), default="double",
+                        help="double (default): the folder above; single: float C for FPUs "
+                        "without double precision (Cortex-M4F): wmr.c, wmr.h, wmr.json, "
+                        "wmr_guard.c, wmr_guard.h with float math functions and literals and "
+                        "32-bit casadi_int, example/control_loop.c and a README.md with the "
+                        "float-against-double errors and the closed loop in float (wmr all "
+                        "writes it to generated/float)")
+    parser.add_argument("--cortex-m4f", action="store_true",
+                        help="with --precision single: also cross-compile for a Cortex-M4F "
+                        "(arm-none-eabi-gcc) and run on qemu-system-arm, and write the code "
+                        "size, stack and instructions per call into the README (without it the "
+                        "README says how to measure them; needs the Debian packages "
+                        "gcc-arm-none-eabi, libnewlib-arm-none-eabi, qemu-system-arm)")
     parser.add_argument("--out", metavar="DIR", default="generated",
                         help="output folder (default: generated)")
     add_cache_arguments(parser, what="the rewritten controller graphs")
@@ -47,12 +60,32 @@ def run(args) -> int:
     from wmr_symbolic.studies.simulate import load_config
     from wmr_symbolic.studies.c_check import CodegenCheckFailure
     from wmr_symbolic.studies.c_folder import write_codegen
+    if args.cortex_m4f and args.precision != "single":
+        sys.stderr.write("wmr codegen: --cortex-m4f: expected --precision single, found "
+                         f"--precision {args.precision}\n")
+        return 2
+    if args.cortex_m4f:
+        from wmr_symbolic.studies.c_target import missing_tools
+        if missing_tools():
+            sys.stderr.write(f"wmr codegen: --cortex-m4f: expected {', '.join(missing_tools())} "
+                             f"on PATH (Debian packages gcc-arm-none-eabi, "
+                             f"libnewlib-arm-none-eabi, qemu-system-arm), found them missing; "
+                             f"nothing written\n")
+            return 2
     configured = args.config is not None or args.preset is not None
     cfg = load_config(config=args.config, preset=args.preset) if configured else None
     probe_writable(args.out)
     cache = build_cache_from_arguments(args)  # the rewritten graphs are build products
 
     say = Progress(None, "wmr codegen", enabled=not args.quiet)   # one line per message
+    if args.precision == "single":
+        from wmr_symbolic.studies.c_float import write_codegen_single
+        manifest = write_codegen_single(out_dir=args.out, config=cfg, progress=say, cache=cache,
+                                        variants={} if configured else None,
+                                        cortex_m4f=args.cortex_m4f)
+        say.update(0, f"wrote {', '.join(sorted(manifest['files'].values()))}, "
+                      f"example/control_loop.c, README.md (single precision) to {args.out}")
+        return 0
     try:
         # a configuration is exported exactly as configured, without the learned variant
         manifest = write_codegen(out_dir=args.out, config=cfg, progress=say, cache=cache,

@@ -10,7 +10,9 @@ there is no fallback.  On top of it:
 * :func:`exported_symbols` -- the global symbols of a shared object (``nm``);
 * :func:`compiled_library` -- Functions into a library in a private temporary folder;
 * :func:`load_library`, :func:`compile_function` -- Functions compiled and loaded with
-  ``casadi.external``, through a :class:`~wmr_symbolic.core.cache.BuildCache`.
+  ``casadi.external``, through a :class:`~wmr_symbolic.core.cache.BuildCache`;
+* :func:`load_source` -- the same for a C text written by hand or post-processed (e.g. a
+  double-precision wrapper around single-precision code), several functions of one library.
 
 The build cache
 ---------------
@@ -52,7 +54,7 @@ from wmr_symbolic.core.errors import WMRError, WMRInputError, WMRTypeError
 __all__ = ["CodegenError", "CompileError", "DEFAULT_FLAGS", "SANITIZE_FLAGS", "HIDE_FLAGS",
            "run_tool", "run_compiler", "compiler_version", "c_source", "library_key",
            "compile_shared", "exported_symbols", "compiled_library", "load_library",
-           "compile_function"]
+           "compile_function", "load_source"]
 
 #: Default warning and standard flags of :func:`compile_shared` (every warning is an error).
 DEFAULT_FLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror")
@@ -423,16 +425,21 @@ def load_library(functions, *, name: str, flags=("-O2",), build_cache=None,
     return loaded
 
 
+def _compile_in(folder, src: str, *, name: str, flags: tuple, compiler: str) -> str:
+    """Write ``src`` to ``folder/<name>.c`` and compile it to ``folder/<name>.so`` (its path)."""
+    c_file = os.path.join(folder, f"{name}.c")
+    with open(c_file, "w", encoding="utf-8") as fh:
+        fh.write(src)
+    out = os.path.join(folder, f"{name}.so")
+    _compile_library(c_file, out, compiler=compiler, flags=flags, timeout=600.0)
+    return out
+
+
 def _compile_into(cache, lib: Path, src: str, *, name: str, flags: tuple, compiler: str) -> None:
     """Compile ``src`` in a private folder beside ``lib`` and store it there (hash first)."""
     tmp = tempfile.mkdtemp(prefix=f".{name}_", dir=lib.parent)
     try:
-        c_file = os.path.join(tmp, f"{name}.c")
-        with open(c_file, "w", encoding="utf-8") as fh:
-            fh.write(src)
-        out = os.path.join(tmp, f"{name}.so")
-        _compile_library(c_file, out, compiler=compiler, flags=flags, timeout=600.0)
-        cache.store_file(out, lib)
+        cache.store_file(_compile_in(tmp, src, name=name, flags=flags, compiler=compiler), lib)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -469,3 +476,66 @@ def compile_function(f: ca.Function, *, name: str | None = None, flags=("-O2",),
     """
     return load_library([f], name=name or f.name(), flags=flags, build_cache=build_cache,
                         compiler=compiler)
+
+
+def load_source(src: str, *, names, name: str, flags=("-O2",), build_cache=None,
+                compiler: str = "cc") -> dict:
+    """``casadi.external`` of the functions ``names`` of the C text ``src``, through the cache.
+
+    Like :func:`load_library`, for a C file that is not CasADi's output for a set of Functions
+    (it must define CasADi's external API for each name: ``<name>``, ``<name>_n_in``,
+    ``<name>_sparsity_in`` ...).  The library is named by :func:`library_key` of ``src``.
+
+    Parameters
+    ----------
+    src : str
+        The C text (one translation unit, no include of a local file).
+    names : sequence of str
+        The functions to load.
+    name : str
+        Stem of the C file and of the library (a C identifier).
+    flags : sequence of str
+        Compiler flags besides ``-fPIC -shared``.
+    build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
+    compiler : str
+
+    Returns
+    -------
+    dict of str to casadi.Function
+        ``{name: function}`` in the order of ``names``.
+
+    Raises
+    ------
+    CompileError
+        No working C compiler, or the compiler rejects ``src``.
+    """
+    if not isinstance(src, str):
+        raise WMRTypeError(f"src: expected a str, found {type(src).__name__}")
+    names = tuple(names)
+    if not names or not all(isinstance(n, str) and n for n in names):
+        raise WMRInputError(f"names: expected a non-empty sequence of function names, found "
+                            f"{names!r}")
+    cache = as_build_cache(build_cache)
+    flags = tuple(flags)
+    if shutil.which(compiler) is None:  # the same error as a compilation would raise
+        run_compiler([compiler, "--version"], what=f"compiling {name}.c", timeout=60.0)
+    key = library_key(src, flags, compiler)
+    loaded = cache.recall(key)
+    if loaded is not None:
+        return dict(loaded)
+    if cache.folder is None:
+        folder = tempfile.mkdtemp(prefix=f"{name}_")
+        try:
+            lib = _compile_in(folder, src, name=name, flags=flags, compiler=compiler)
+            loaded = {n: ca.external(n, lib) for n in names}
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+    else:
+        lib = cache.path("lib", f"{name}_{key[:40]}.so")
+        if not cache.checked_file(lib):
+            with cache.lock("lib", lib.stem, what="a library"):
+                if not cache.checked_file(lib, warn=False):  # not built by another process
+                    _compile_into(cache, lib, src, name=name, flags=flags, compiler=compiler)
+        loaded = {n: ca.external(n, str(lib)) for n in names}
+    cache.remember(key, tuple(loaded.items()))
+    return loaded

@@ -129,7 +129,7 @@ from wmr_symbolic.engines.build import (  # the compile layer (its home is engin
 __all__ = [
     "CodegenError", "CompileError", "API_SUFFIXES", "FILE_SYMBOLS", "DEFAULT_FLAGS",
     "CASADI_REAL", "CASADI_INT", "generate_c", "expected_symbols", "compile_shared",
-    "exported_symbols", "count_c_statements", "EXTRA_CASADI_OPTIONS",
+    "exported_symbols", "count_c_statements", "EXTRA_CASADI_OPTIONS", "PRECISIONS",
 ]
 
 #: Suffixes of the per-function entry points CasADi 3.8.2 exports (``""`` is the function).
@@ -142,6 +142,12 @@ FILE_SYMBOLS = ("casadi_version", "casadi_int_size", "casadi_real_size")
 CASADI_REAL = "double"
 #: Integer type of the generated code (the one the Python build of CasADi uses, 8 bytes).
 CASADI_INT = "long long int"
+#: ``casadi_real`` and ``casadi_int`` of each precision of :func:`generate_c`: ``"double"``
+#: is what :func:`casadi.external` loads; ``"single"`` is for FPUs without double precision
+#: (float data, float math functions and literals, :mod:`wmr_symbolic.engines.cfloat`) with
+#: 32-bit integers (CasADi's sparsity patterns and work sizes fit in ``int``); a single-precision
+#: library is called through :mod:`ctypes` (``casadi.external`` cannot load it).
+PRECISIONS = {"double": (CASADI_REAL, CASADI_INT), "single": ("float", "int")}
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _DEFAULT_NAME = re.compile(r"^[io][0-9]+$")
@@ -301,7 +307,8 @@ EXTRA_CASADI_OPTIONS = ("avoid_stack", "max_declarations_per_line",
 
 
 def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: str = "wmr_",
-               command: str = "wmr codegen", inputs=None, casadi_options=None) -> dict:
+               command: str = "wmr codegen", inputs=None, casadi_options=None,
+               precision: str = "double", floors=None) -> dict:
     """Generate one C99 source file and header for a set of CasADi functions.
 
     Writes ``<basename>.c``, ``<basename>.h`` and ``<basename>.json`` (the manifest).  The C
@@ -332,6 +339,14 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         Further ``casadi.CodeGenerator`` options from :data:`EXTRA_CASADI_OPTIONS` (e.g.
         ``{"avoid_stack": True}``: work variables in ``w`` instead of local variables);
         recorded under ``options``.
+    precision : {"double", "single"}
+        Floating-point type of the code (:data:`PRECISIONS`).  ``"single"``: float data and
+        32-bit ``casadi_int``, the text rewritten by
+        :func:`wmr_symbolic.engines.cfloat.single_precision_text` (float math functions and
+        literals); recorded in the manifest as ``precision``.
+    floors : dict of float to float, optional
+        For ``"single"``: double constants of the graph that do not exist in float and their
+        single-precision values (:func:`~wmr_symbolic.engines.cfloat.single_precision_text`).
 
     Returns
     -------
@@ -361,7 +376,12 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         raise WMRTypeError(f"command: expected a non-empty str, found {command!r}")
     funcs = normalize_functions(functions, prefix=prefix)
 
-    options = {"casadi_real": CASADI_REAL, "casadi_int": CASADI_INT, "with_header": True,
+    if precision not in PRECISIONS:
+        raise WMRInputError(f"precision: expected one of {list(PRECISIONS)}, found {precision!r}")
+    if floors is not None and precision != "single":
+        raise WMRInputError(f"floors: expected None for precision {precision!r}, found {floors!r}")
+    real, integer = PRECISIONS[precision]
+    options = {"casadi_real": real, "casadi_int": integer, "with_header": True,
                "with_mem": False, "main": False, "mex": False, "verbose": True,
                "prefix": _casadi_prefix(prefix)}
     if casadi_options is not None:
@@ -381,6 +401,10 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         cg.generate(tmp + os.sep)
         c_body = Path(tmp, basename + ".c").read_text(encoding="utf-8")
         h_body = Path(tmp, basename + ".h").read_text(encoding="utf-8")
+    single = None
+    if precision == "single":
+        from wmr_symbolic.engines.cfloat import single_precision_text
+        c_body, single = single_precision_text(c_body, floors=floors)
 
     allocs = sorted(set(_ALLOC.findall(c_body)))
     if allocs:
@@ -404,11 +428,14 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
                            f"{ca.__version__} changed its API?)")
 
     entries = {name: _function_entry(name, f, c_body) for name, f in funcs.items()}
-    digest = artifacts.inputs_hash({
+    hashed = {
         "inputs": inputs, "options": options, "prefix": prefix, "basename": basename,
         "functions": entries,
         "casadi_text_sha256": hashlib.sha256((c_body + h_body).encode()).hexdigest(),
-    })
+    }
+    if single is not None:   # (the double hash stays what it was before precisions existed)
+        hashed["precision"] = precision
+    digest = artifacts.inputs_hash(hashed)
     head = artifacts.commented_header(command, digest, "c")
     c_text = head + _PRAGMA_PUSH + c_body + _PRAGMA_POP
     h_text = head + h_body
@@ -418,6 +445,7 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         "inputs_sha256": digest,
         "generated_by": artifacts.header_text(command, digest)[0],
         "prefix": prefix,
+        "precision": precision,
         "options": options,
         "files": {"c": basename + ".c", "h": basename + ".h", "manifest": basename + ".json"},
         "functions": entries,
@@ -425,6 +453,10 @@ def generate_c(functions, *, out_dir, basename: str = "wmr_controller", prefix: 
         "stateless": True,
         "compile_flags_hint": list(DEFAULT_FLAGS) + ["-fPIC", "-shared", *HIDE_FLAGS, "-lm"],
     }
+    if single is not None:
+        manifest["single_precision"] = {"math_functions": dict(sorted(single["functions"].items())),
+                                        "float_literals": single["literals"],
+                                        "floors": single["floors"]}
     json_text = artifacts.json_text(manifest)
 
     def write(stage):

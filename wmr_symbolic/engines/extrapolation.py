@@ -50,9 +50,17 @@ import numpy as np
 from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import ParameterError, ShapeError, WMRTypeError
 
-__all__ = ["ExtrapolationSettings", "extrapolation_terms", "bellman_error_at_point"]
+__all__ = ["ExtrapolationSettings", "extrapolation_terms", "bellman_error_at_point",
+           "REGULARIZATION_FLOORS"]
 
 _TINY = float(np.finfo(float).tiny)
+#: The floor of the scale of ε_S per floating-point precision: in double the smallest normal
+#: double (the graph's constant); in single precision, where that constant is 0, 2**-86, so
+#: that ε·floor stays a normal float for every ε >= 1e-12 (FLT_MIN itself would make ε_S
+#: subnormal, flushed to 0 by an FPU in flush-to-zero mode, and the Cholesky factor of 0·I
+#: divides 0 by 0).  The single-precision C export writes the second value in place of the
+#: first (:func:`wmr_symbolic.engines.cfloat.single_precision_text`, ``floors``).
+REGULARIZATION_FLOORS = {"double": _TINY, "single": 2.0 ** -86}
 
 
 def _point_array(value, name: str) -> np.ndarray:

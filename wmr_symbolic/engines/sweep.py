@@ -32,6 +32,8 @@ import io
 import json
 import math
 import os
+import shutil
+import sys
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -196,27 +198,47 @@ def _read_parts(parts_dir: Path) -> dict[str, dict]:
     return rows
 
 
-def _check_state(out: Path, run_fn_name: str) -> None:
-    """Raise ConfigError if ``out`` holds the parts of another run function (reads only)."""
+def _check_state(out: Path, run_fn_name: str, code: str | None) -> bool:
+    """Whether the parts in ``out`` may be resumed (reads only).
+
+    Raises ConfigError if ``out`` holds the parts of another run function; returns False when
+    they were computed by other code (``code``, the hash of the run function's source, differs
+    or was not recorded), so that they are computed again instead of mixed with new ones."""
     state = out / "parts" / "state.json"
-    if state.exists():
-        try:
-            old = json.loads(state.read_text(encoding="utf-8")).get("run_fn")
-        except (OSError, ValueError, AttributeError):
-            old = None
-        if old is not None and old != run_fn_name:
-            raise ConfigError(f"output folder {str(out)!r}: holds results of run_fn {old!r}, found "
-                              f"run_fn {run_fn_name!r}; use a fresh folder or delete it")
+    if not state.exists():
+        return True
+    try:
+        recorded = json.loads(state.read_text(encoding="utf-8"))
+        old, old_code = recorded.get("run_fn"), recorded.get("code")
+    except (OSError, ValueError, AttributeError):
+        old = old_code = None
+    if old is not None and old != run_fn_name:
+        raise ConfigError(f"output folder {str(out)!r}: holds results of run_fn {old!r}, found "
+                          f"run_fn {run_fn_name!r}; use a fresh folder or delete it")
+    return code is None or old_code == code
 
 
-def _write_state(out: Path, run_fn_name: str) -> Path:
-    """Create ``out/parts`` and record the run function there (once)."""
+def _code_hash(fn) -> str | None:
+    """SHA-256 of the source of the run function's module and of what it imports of its
+    package (:func:`~wmr_symbolic.core.cache.source_hash`); None for a function without a
+    source file."""
+    import sys
+
+    from wmr_symbolic.core.cache import source_hash
+    mod = sys.modules.get(getattr(getattr(fn, "func", fn), "__module__", None) or "")
+    if mod is None or getattr(mod, "__file__", None) is None:
+        return None
+    return source_hash(mod)
+
+
+def _write_state(out: Path, run_fn_name: str, code: str | None = None) -> Path:
+    """Create ``out/parts`` and record the run function and its code there (once)."""
     parts_dir = check_writable(out) / "parts"
     parts_dir.mkdir(exist_ok=True)
     state = parts_dir / "state.json"
     if not state.exists():
         with writing(state):
-            state.write_text(json_text({"run_fn": run_fn_name}), encoding="utf-8")
+            state.write_text(json_text({"run_fn": run_fn_name, "code": code}), encoding="utf-8")
     return parts_dir
 
 
@@ -614,16 +636,23 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
     out = Path(out_dir)
     parts_dir = out / "parts"
     name = _fn_name(run_fn)
-    _check_state(out, name)
+    code = _code_hash(run_fn)
+    resumable = _check_state(out, name, code)
 
     items = spec.runs()
-    done = _read_parts(parts_dir)
+    done = _read_parts(parts_dir) if resumable else {}
     pending = [it for it in items if it.run_id not in done]
     client = cluster = None
     if pending and scheduler != "serial":
         client, cluster = _make_client(scheduler, n_workers, worker_env)
     try:
-        _write_state(out, name)
+        if not resumable:   # parts of other code: not mixed with new ones in one table
+            if not quiet:
+                sys.stderr.write(f"sweep: {out / 'parts'} holds runs of other code; computing "
+                                 "every run again\n")
+            with writing(parts_dir):
+                shutil.rmtree(parts_dir)
+        _write_state(out, name, code)
     except BaseException:
         _close_client(client, cluster)
         raise

@@ -259,7 +259,8 @@ def _macro(prefix: str, what: str) -> str:
     return prefix.upper() + what
 
 
-def guard_source(updates, *, settings, labels, digest: str, command: str = COMMAND) -> tuple:
+def guard_source(updates, *, settings, labels, digest: str, command: str = COMMAND,
+                 precision: str = "double") -> tuple:
     """C99 text of ``wmr_guard.c`` and ``wmr_guard.h``: one guarded entry point per prefix.
 
     Parameters
@@ -276,12 +277,19 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
         Inputs hash for the headers.
     command : str
         Command recorded in the headers.
+    precision : {"double", "single"}
+        ``"single"``: the text rewritten to float functions and literals
+        (:func:`wmr_symbolic.engines.cfloat.single_precision_text`), for the single-precision
+        ``wmr.c``.
 
     Returns
     -------
     (str, str)
         The ``.c`` and the ``.h`` text.
     """
+    if precision not in codegen.PRECISIONS:
+        raise WMRInputError(f"precision: expected one of {list(codegen.PRECISIONS)}, found "
+                            f"{precision!r}")
     if set(updates) != set(settings) or set(updates) != set(labels):
         raise WMRInputError(f"settings, labels: expected the prefixes {sorted(updates)}, found "
                             f"{sorted(settings)} and {sorted(labels)}")
@@ -308,8 +316,8 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
             f"margin on |det kappa| */\n"
             f"WMR_GUARD_EXPORT int {fn}({params});\n")
         ptrs = [n for n, _, k in inputs if k != "scalar"] + ["tau"]
-        finite = [f"!wmr_guard_all_finite({n}, {k})" if kind != "scalar" else f"!isfinite({n})"
-                  for n, k, kind in inputs] + ["!isfinite(dt)"]
+        finite = [f"wmr_guard_nan_sum({n}, {k})" if kind != "scalar" else f"{n} * 0.0"
+                  for n, k, kind in inputs] + ["dt * 0.0"]
         body = [f"\n/* {labels[prefix]}: see {GUARD_BASENAME}.h */",
                 f"WMR_GUARD_EXPORT int {fn}({params}) {{",
                 f"  const casadi_real* arg[WMR_GUARD_MAX1({up}_SZ_ARG)];",
@@ -320,13 +328,15 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
                 f"  casadi_real tau_new[{nnz_out['tau']}], tau_raw[{nnz_out['tau_raw']}], "
                 f"det_kappa;"]
         body += [f"  casadi_real {n}_next[{nnz_out[n + '_next']}];" for n in states]
-        body += ["  int i, mem, flag;",
+        body += ["  casadi_real nan_sum;  /* 0 if every input is finite, else NaN */",
+                 "  int i, mem, flag;",
                  "  if (tau == 0) return WMR_GUARD_BAD_ARGUMENT;",
                  f"  for (i = 0; i < {nnz_out['tau']}; ++i) tau[i] = 0.0;  /* the safe torque "
                  f"until the sample is accepted */",
                  "  if (" + " || ".join(f"{n} == 0" for n in ptrs[:-1]) + ") return "
                  "WMR_GUARD_BAD_ARGUMENT;",
-                 "  if (" + "\n      || ".join(finite) + ") return WMR_GUARD_NONFINITE_INPUT;",
+                 "  nan_sum = " + "\n      + ".join(finite) + ";",
+                 "  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_INPUT;",
                  "  if (dt < 0) return WMR_GUARD_BAD_ARGUMENT;"]
         for i, (n, _, kind) in enumerate(inputs):
             body.append(f"  arg[{i}] = {'&' if kind == 'scalar' else ''}{n};")
@@ -341,11 +351,12 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
                  "  if (flag != 0) return WMR_GUARD_EVAL_FAILED;",
                  "  if (!isfinite(det_kappa)) return WMR_GUARD_NONFINITE_OUTPUT;",
                  f"  if (fabs(det_kappa) < {dmar}) return WMR_GUARD_SINGULAR_KAPPA;",
-                 "  if (" + "\n      || ".join(
-                     [f"!wmr_guard_all_finite(tau_new, {nnz_out['tau']})",
-                      f"!wmr_guard_all_finite(tau_raw, {nnz_out['tau_raw']})"]
-                     + [f"!wmr_guard_all_finite({n}_next, {nnz_out[n + '_next']})"
-                        for n in states]) + ") return WMR_GUARD_NONFINITE_OUTPUT;"]
+                 "  nan_sum = " + "\n      + ".join(
+                     [f"wmr_guard_nan_sum(tau_new, {nnz_out['tau']})",
+                      f"wmr_guard_nan_sum(tau_raw, {nnz_out['tau_raw']})"]
+                     + [f"wmr_guard_nan_sum({n}_next, {nnz_out[n + '_next']})"
+                        for n in states]) + ";",
+                 "  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_OUTPUT;"]
         for n in states:
             body.append(f"  for (i = 0; i < {nnz_out[n + '_next']}; ++i) {n}[i] = {n}_next[i];")
         body += ["  flag = WMR_GUARD_OK;",
@@ -361,6 +372,9 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
                       functions="\n".join(functions))
     h = fill_template("wmr_guard.h.in", header=header, basename=BASENAME, status_macros=status,
                       declarations="".join(declarations))
+    if precision == "single":
+        from wmr_symbolic.engines.cfloat import single_precision_text
+        c, h = (single_precision_text(text)[0] for text in (c, h))
     return c, h
 
 

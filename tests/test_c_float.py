@@ -1,0 +1,111 @@
+"""Single-precision C: the text rewrite, the floor, the float build against double."""
+
+import numpy as np
+import pytest
+
+from wmr_symbolic.engines import cfloat
+from wmr_symbolic.engines.build import CodegenError, run_compiler
+from wmr_symbolic.engines.extrapolation import REGULARIZATION_FLOORS
+
+TEXT = """/* CasADi 3.8.2. */
+#if __STDC_VERSION__ < 199901L
+casadi_real casadi_fmax(casadi_real x, casadi_real y) { return fmax(x, y); }
+#endif
+static int f(const casadi_real** arg, casadi_real** res) {
+  casadi_real a0, a1;
+  a0=1.0000000000000001e-01;
+  a1=sin(a0); a1=sqrt(a1); a0=casadi_fmax(a1,a0);
+  a1=2.2250738585072014e-308;
+  const char* s = "1.5 sin(";
+  return 0;
+}
+"""
+
+
+def test_float_functions_and_literals():
+    out, stats = cfloat.single_precision_text(TEXT, floors={REGULARIZATION_FLOORS["double"]:
+                                                            REGULARIZATION_FLOORS["single"]})
+    assert "sinf(a0)" in out and "sqrtf(a1)" in out and "fmaxf(x, y)" in out
+    assert "casadi_fmax(a1,a0)" in out            # an identifier ending in a name stays
+    assert "a0=1.e-01f;" in out and "CasADi 3.8.2." in out and '"1.5 sin("' in out
+    assert "e-308" not in out and stats["floors"] == {"2.2250738585072014e-308": "1.2924697e-26f"}
+
+
+def test_constant_without_float_is_an_error():
+    with pytest.raises(CodegenError, match="2.2250738585072014e-308"):
+        cfloat.single_precision_text(TEXT)
+
+
+def test_single_floor_keeps_eps_normal():
+    """epsilon_S = eps * floor must be a normal float for the smallest allowed eps = 1e-12."""
+    assert np.float32(1e-12) * np.float32(REGULARIZATION_FLOORS["single"]) >= np.finfo(
+        np.float32).tiny
+    assert REGULARIZATION_FLOORS["double"] == np.finfo(float).tiny   # the double graph's value
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory, build_cache):
+    from wmr_symbolic.studies.c_float import write_codegen_single
+    out = tmp_path_factory.mktemp("float")
+    m = write_codegen_single(out_dir=out, cache=build_cache, readme=False)
+    return out, m, m.pop("_functions")
+
+
+def test_float_code_compiles_under_double_promotion_warnings(single, tmp_path):
+    folder, m, _ = single
+    assert m["precision"] == "single" and m["options"]["casadi_int"] == "int"
+    text = (folder / "wmr.c").read_text()
+    assert "e-308" not in text and "sin(" not in text.replace("sinf(", "")
+    for src in ("wmr.c", "wmr_guard.c"):
+        run_compiler(["cc", "-std=c99", "-pedantic", "-Wall", "-Wextra", *cfloat.FLOAT_WARNINGS,
+                      "-Werror", "-O2", f"-I{folder}", "-c", folder / src, "-o",
+                      tmp_path / (src + ".o")], what=f"compiling {src}")
+
+
+def test_float_torque_error_targets(single, tmp_path):
+    from wmr_symbolic.studies.c_float import float_errors
+    folder, m, funcs = single
+    margins = {"wmr_": m["parameters"]["guard"]["det_kappa_margin"],
+               "wmr_learned_": m["parameters"]["variants"]["learned"]["guard"]["det_kappa_margin"]}
+    names = ("wmr_controller_step", "wmr_learned_controller_step", "wmr_controller_update")
+    e = float_errors(folder, {n: funcs[n] for n in names} | {
+        "wmr_learned_controller_update": funcs["wmr_learned_controller_update"]}, manifest=m,
+        n_samples=2000, det_kappa_margin=margins)
+    for n in ("wmr_controller_step", "wmr_learned_controller_step"):
+        assert e[n]["tau"]["median"] <= 1e-6 and e[n]["tau"]["p99"] <= 1e-5
+        assert e[n]["near_singular"]["n"] > 0          # the singular set is sampled, apart
+
+
+def test_float_loop_harness_with_the_double_controller_is_the_simulator(build_cache):
+    """The harness of the float closed loop (measurement, plant, cost, RK4 around a controller
+    function) given the double controller reproduces WMRClosedLoop to rounding."""
+    import dataclasses
+
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN, with_preset
+    from wmr_symbolic.studies.c_float import _loop_with_controller
+    cfg = dataclasses.replace(with_preset(BUILTIN["switch_disturbed"], "learned"), t_final=2.0)
+    loop = WMRClosedLoop(cfg, build_cache=build_cache)
+    Z1, M1, _ = loop.trajectory()
+    Z2, M2, _ = _loop_with_controller(loop, loop.controller).trajectory()
+    assert Z1.shape == Z2.shape and np.abs(Z1 - Z2).max() < 1e-10 and np.abs(M1 - M2).max() < 1e-9
+
+
+def test_float_closed_loop_targets(single, build_cache):
+    """The float controller driving the double plant: same status and outcome, cost within
+    1e-3 relative, final tracking error within 0.1 mm (both presets, the disturbed switch)."""
+    from wmr_symbolic.studies.c_export import default_variants, export_config
+    from wmr_symbolic.robot.scenarios import with_preset
+    from wmr_symbolic.studies.c_float import LOOP_TARGETS, closed_loop_table
+    folder, m, _ = single
+    cfg = with_preset(export_config(None), "paper")
+    rows = closed_loop_table(folder, manifest=m, configs={
+        "wmr_": cfg, "wmr_learned_": default_variants(cfg)["learned"]},
+        scenarios=["switch_disturbed"], build_cache=build_cache)
+    assert [r["preset"] for r in rows] == ["paper", "learned"]
+    for r in rows:
+        assert r["status"] == ("ok", "ok") and r["outcome"][0] == r["outcome"][1]
+        assert r["cost_rel"] <= LOOP_TARGETS["cost_rtol"]
+        assert r["final_error_diff"] <= LOOP_TARGETS["final_error_atol"]
+        assert r["cost_rel"] > 0      # the float controller really ran (not the double one)
+        assert r["met"]

@@ -1,0 +1,151 @@
+"""The single-precision controller cross-compiled for a Cortex-M4F and run on QEMU.
+
+In CI (environment CI=true) a missing cross toolchain or emulator fails (``.ci/run`` installs
+them); elsewhere these tests skip, naming the missing tool.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from wmr_symbolic.studies import c_target
+
+MISSING = c_target.missing_tools()
+if MISSING and os.environ.get("CI") == "true":
+    raise RuntimeError(f"CI: expected {MISSING} (installed by .ci/run), found them missing")
+pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"missing tools: {MISSING}")
+
+
+@pytest.fixture(scope="module")
+def float_folder(tmp_path_factory, build_cache):
+    from wmr_symbolic.studies.c_float import write_codegen_single
+    out = tmp_path_factory.mktemp("float")
+    m = write_codegen_single(out_dir=out, cache=build_cache, readme=False)
+    funcs = m.pop("_functions")
+    return out, m, funcs
+
+
+def test_soft_double_helpers_are_recognised():
+    undefined = ["sinf", "__aeabi_dadd", "__aeabi_f2d", "sqrt", "memcpy", "__aeabi_fadd"]
+    assert c_target.double_references(undefined) == ["__aeabi_dadd", "__aeabi_f2d", "sqrt"]
+
+
+def test_cortex_m4f_build_has_no_double_and_fits(float_folder, tmp_path):
+    folder, m, funcs = float_folder
+    names = list(funcs) + ["wmr_controller_guarded"]
+    r = c_target.cross_compile(folder, out_dir=tmp_path, functions=names)
+    assert r["double_references"] == []
+    assert "sinf" in r["undefined"] and "sin" not in r["undefined"]
+    step = r["functions"]["wmr_controller_step"]
+    assert step["text_bytes"] <= 4096 and step["stack_bytes"] <= 1024
+
+
+def test_double_code_for_the_m4f_calls_soft_double(tmp_path):
+    """The check is not blind: the double wmr.c compiled for the M4F references __aeabi_d*."""
+    from pathlib import Path
+    gen = Path(__file__).resolve().parents[1] / "generated"
+    r = c_target.cross_compile(gen, out_dir=tmp_path, functions=["wmr_controller_step"],
+                                strict=False)
+    assert any(s.startswith("__aeabi_d") for s in r["double_references"])
+
+
+def test_qemu_outputs_equal_host_float_build(float_folder, tmp_path):
+    folder, m, funcs = float_folder
+    from wmr_symbolic.engines import build
+    from wmr_symbolic.studies.c_float import _samples
+    rng = np.random.default_rng(3)
+    cases = {}
+    for name in ("wmr_controller_step", "wmr_controller_update"):
+        ins = _samples(funcs[name], name, 16, rng, False)
+        cases[name] = [[a[k] for a in ins] for k in range(16)]
+    src = c_target.target_program_source(cases, layout=m["functions"], repeats=200)
+    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path)
+    host = c_target.build_host_program(folder, source=src, out_dir=tmp_path)
+    got = c_target.parse_outputs(c_target.run_on_qemu(elf))
+    ref = c_target.parse_outputs(build.run_compiler([host], what="host program").stdout)
+    assert set(got["values"]) == set(ref["values"]) and len(ref["values"]) == 32
+    # The basic float operations are the same IEEE operations on both sides
+    # (-ffp-contract=off): outputs that pass through no libm call (W_next of the update) are
+    # bit-identical.  sinf/cosf come from newlib on the target and glibc on the host and may
+    # differ by an ulp, which cancellation amplifies to more than 4 ulp of small outputs (a
+    # finding: measured up to ~5e3 ulp of values near 0); their difference stays below 1e-5
+    # relative to max(1, |b|).
+    e = m["functions"]["wmr_controller_update"]["outputs"]
+    names = [o["name"] for o in e]
+    start = sum(o["nnz"] for o in e[:names.index("W_next")])
+    for k in range(16):
+        a = got["values"][("wmr_controller_update", k)][start:start + 10]
+        b = ref["values"][("wmr_controller_update", k)][start:start + 10]
+        assert np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    counts = c_target.instruction_counts(got["ticks"], repeats=200)
+    assert 100 < counts["wmr_controller_step"] < 20000
+    _QEMU_RUN.update(got=got, ref=ref)
+
+
+_QEMU_RUN = {}
+
+
+@pytest.mark.xfail(strict=True, reason="finding: QEMU (newlib sinf/cosf) and the host float "
+                   "build (glibc) differ by more than 4 ulp on outputs near 0; the whole "
+                   "difference is the math library (test_qemu_difference_is_the_math_library)")
+def test_qemu_outputs_within_4_ulp_of_host():
+    if not _QEMU_RUN:
+        pytest.skip("needs test_qemu_outputs_equal_host_float_build first")
+    got, ref = _QEMU_RUN["got"], _QEMU_RUN["ref"]
+    ulps = max(int(np.abs(got["values"][k].view(np.int32).astype(np.int64)
+                          - ref["values"][k].view(np.int32).astype(np.int64)).max())
+               for k in ref["values"])
+    assert ulps <= 4
+
+
+def test_qemu_difference_is_the_math_library(float_folder, tmp_path):
+    """The emulator's outputs differ from the host float build only through sinf/cosf (newlib
+    against glibc): (a) the two libraries give other values for some of the headings the
+    controller takes sin and cos of; (b) a host build whose sinf/cosf return the target's
+    values reproduces the emulator's outputs bit for bit."""
+    from wmr_symbolic.engines import build
+    from wmr_symbolic.studies.c_float import _samples
+    folder, m, funcs = float_folder
+    rng = np.random.default_rng(3)
+    cases = {}
+    for name in ("wmr_controller_step", "wmr_controller_update"):
+        ins = _samples(funcs[name], name, 16, rng, False)
+        cases[name] = [[a[k] for a in ins] for k in range(16)]
+    theta = np.array([s[0][2] for c in cases.values() for s in c], dtype=np.float32)
+    # the target's sinf and cosf of every heading, through a program of the same kind
+    probe = ("#include <math.h>\n#include <string.h>\n#include \"wmr_target.h\"\n"
+             "static const float th[] = {" + ", ".join(f"{float(v)!r}f" for v in theta)
+             + "};\nstatic void hex(float v) { unsigned int b, i; char s[10]; memcpy(&b, &v, 4);"
+             " for (i = 0; i < 8; ++i) s[i] = \"0123456789abcdef\"[(b >> (28 - 4 * i)) & 15u];"
+             " s[8] = ' '; s[9] = 0; wmr_target_write(s); }\n"
+             "int main(void) { unsigned int k; for (k = 0; k < " + str(theta.size)
+             + "u; ++k) { hex(sinf(th[k])); hex(cosf(th[k])); wmr_target_write(\"\\n\"); }"
+             " return 0; }\n")
+    assert np.array_equal(np.array([float(f"{float(v)!r}") for v in theta], np.float32), theta)
+    elf = c_target.build_target_program(folder, source=probe, out_dir=tmp_path, name="probe")
+    lines = [ln.split() for ln in c_target.run_on_qemu(elf, icount=False).splitlines()
+             if len(ln.split()) == 2]
+    target = np.array([[int(h, 16) for h in ln] for ln in lines], np.uint32).view(np.float32)
+    host = np.stack([np.sin(theta.astype(np.float64)), np.cos(theta.astype(np.float64))], 1)
+    assert target.shape == (theta.size, 2)
+    # (a) newlib is not correctly rounded everywhere: it differs from the rounded double sin/cos
+    assert np.any(target != host.astype(np.float32))
+    table = ("#include <string.h>\n#include <stdlib.h>\nstatic const unsigned int tab[][3] = {"
+             + ", ".join(f"{{0x{a:08x}u, 0x{b:08x}u, 0x{c:08x}u}}" for a, (b, c) in
+                         zip(theta.view(np.uint32), target.view(np.uint32)))
+             + "};\nstatic float look(float x, int k) { unsigned int b, i; float r; "
+             "memcpy(&b, &x, 4); for (i = 0; i < sizeof tab / sizeof tab[0]; ++i) "
+             "if (tab[i][0] == b) { memcpy(&r, &tab[i][k], 4); return r; } abort(); }\n"
+             "float wmr_math_sinf(float x) { return look(x, 1); }\n"
+             "float wmr_math_cosf(float x) { return look(x, 2); }\n")
+    src = c_target.target_program_source(cases, layout=m["functions"])
+    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path)
+    got = c_target.parse_outputs(c_target.run_on_qemu(elf, icount=False))["values"]
+    plain = c_target.build_host_program(folder, source=src, out_dir=tmp_path, name="plain")
+    ref = c_target.parse_outputs(build.run_compiler([plain], what="host").stdout)["values"]
+    subst = c_target.build_host_program(folder, source=src, out_dir=tmp_path, name="subst",
+                                        math_source=table)
+    same = c_target.parse_outputs(build.run_compiler([subst], what="host").stdout)["values"]
+    assert max(c_target.ulp_differences(got, ref).values()) > 4      # the raw difference
+    assert max(c_target.ulp_differences(got, same).values()) == 0    # all of it is sinf/cosf

@@ -1,0 +1,602 @@
+"""The single-precision C export (``wmr codegen --precision single``) and its check on the host.
+
+:func:`write_codegen_single` writes the same functions as
+:func:`wmr_symbolic.studies.c_folder.write_codegen` in single precision
+(:func:`wmr_symbolic.engines.codegen.generate_c` with ``precision="single"``: float data, float
+math functions and literals, 32-bit ``casadi_int``), with the guarded entry points in float,
+into its own folder (``generated/float``: ``wmr.c``, ``wmr.h``, ``wmr.json``, ``wmr_guard.c``,
+``wmr_guard.h``).  The double folder stays what it was, byte for byte: the two precisions are
+two folders with the same file names and the same API, so a project compiles one or the other
+(a Cortex-M4F the float one) without renaming anything.
+
+The regularisation floor of the learned critic's Gauss-Newton step (the smallest normal double
+in the graph, 0 in float) is written as its single-precision value
+(:data:`wmr_symbolic.engines.extrapolation.REGULARIZATION_FLOORS`); any other constant that
+does not exist in float stops the export.
+
+:func:`float_errors` compares the float build (compiled for the host with the flags of the
+target, :data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS`, and evaluated by the program of
+:func:`~wmr_symbolic.studies.c_target.target_program_source`) with the in-memory double
+functions on the same (float-rounded) inputs: per function and output the median, 99th
+percentile and maximum of ``|a - b| / max(1, |b|)``, with the samples near the singular set
+(``|det κ| < 10 × det_kappa_margin``) reported apart.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from wmr_symbolic.core import artifacts
+from wmr_symbolic.core.errors import WMRInputError
+from wmr_symbolic.core.progress import check_progress, report
+from wmr_symbolic.engines import codegen
+from wmr_symbolic.engines.cfloat import float_literal
+from wmr_symbolic.engines.extrapolation import REGULARIZATION_FLOORS
+from wmr_symbolic.studies.c_export import (
+    BASENAME,
+    COMMAND,
+    INPUT_RANGES,
+    PREFIX,
+    VARIANT_PREFIXES,
+    _canonical,
+    build_functions,
+    default_variants,
+    export_loop,
+    variant_loops,
+)
+from wmr_symbolic.studies.c_folder import codegen_inputs, guard_source
+from wmr_symbolic.studies.c_guard import GUARD_BASENAME, guard_settings, guard_signature
+
+__all__ = ["FLOORS", "write_codegen_single", "float_errors", "SINGULAR_FACTOR"]
+
+#: The double constants of the exported graphs that have no float, with their float values.
+FLOORS = {REGULARIZATION_FLOORS["double"]: REGULARIZATION_FLOORS["single"]}
+#: Samples with ``|det κ| < SINGULAR_FACTOR × det_kappa_margin`` are "near the singular set".
+SINGULAR_FACTOR = 10.0
+
+
+def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, variants=None,
+                         command: str = COMMAND + " --precision single", progress=None,
+                         cache=None, readme: bool = True, cortex_m4f: bool = False) -> dict:
+    """Write the single-precision C code and guarded entry points into ``out_dir``.
+
+    Files: ``wmr.c``, ``wmr.h``, ``wmr.json`` (``precision: "single"``), ``wmr_guard.c``,
+    ``wmr_guard.h``, ``example/control_loop.c`` and (``readme``) ``README.md``; all or nothing,
+    byte-identical for the same inputs (and tools).  Parameters as in
+    :func:`wmr_symbolic.studies.c_folder.write_codegen`, and:
+
+    readme : bool
+        Write ``README.md`` with the float-against-double error table and the closed loop in
+        float (:func:`float_errors`, :func:`closed_loop_table`; deterministic: seeded inputs,
+        no timing).
+    cortex_m4f : bool
+        Also cross-compile for the Cortex-M4F and run on QEMU
+        (:func:`wmr_symbolic.studies.c_target.target_report`: sizes, stack, instructions per
+        call under ``-icount``) and write them into the README; needs ``arm-none-eabi-gcc``
+        and ``qemu-system-arm`` (a :class:`~wmr_symbolic.engines.build.CompileError` naming
+        them when missing, before anything is written).  Without it the README says how to
+        measure them.
+
+    Returns
+    -------
+    dict
+        The manifest (also written as ``wmr.json``).
+    """
+    artifacts.probe_writable(out_dir)
+    check_progress(progress)
+    if cortex_m4f:
+        from wmr_symbolic.studies import c_target
+        if c_target.missing_tools():
+            raise codegen.CompileError(f"--cortex-m4f: expected {c_target.missing_tools()} on "
+                                       f"PATH (Debian packages gcc-arm-none-eabi, "
+                                       f"libnewlib-arm-none-eabi, qemu-system-arm), found them "
+                                       f"missing")
+    if loop is None:
+        report(progress, 0, "building the closed loop (model derivation) ...")
+        loop = export_loop(config)
+    cfg = loop.config
+    if variants is None:
+        variants = default_variants(cfg)
+    loops = variant_loops(variants)
+    funcs = build_functions(loop=loop, variants=loops, cache=cache)
+    inputs = codegen_inputs(cfg, variants=loops)
+    configs = {PREFIX: (cfg.preset, cfg)}
+    configs.update({VARIANT_PREFIXES[n]: (n, vl.config) for n, vl in loops.items()})
+    report(progress, 0, "generating single-precision C code ...")
+    with artifacts.staged_output(out_dir) as stage:
+        manifest = codegen.generate_c(funcs, out_dir=stage, basename=BASENAME, prefix=PREFIX,
+                                      command=command, inputs=inputs, precision="single",
+                                      floors=FLOORS)
+        digest = manifest["inputs_sha256"]
+        updates = {p: funcs[p + "controller_update"] for p in configs}
+        settings = {p: guard_settings(c) for p, (_, c) in configs.items()}
+        labels = {p: f"configuration \"{n}\" (scenario {c.name}, prefix {p}, single precision)"
+                  for p, (n, c) in configs.items()}
+        guard_c, guard_h = guard_source(updates, settings=settings, labels=labels,
+                                        digest=digest, command=command, precision="single")
+        manifest["parameters"] = inputs
+        manifest["guard"] = {p: {"function": p + "controller_guarded",
+                                 "update": p + "controller_update",
+                                 "parameters": guard_signature(u, p)[0]}
+                             for p, u in updates.items()}
+        manifest["files"].update({"guard_c": GUARD_BASENAME + ".c",
+                                  "guard_h": GUARD_BASENAME + ".h"})
+        stage.write_text(BASENAME + ".json", artifacts.json_text(manifest))
+        stage.write_text(GUARD_BASENAME + ".c", guard_c)
+        stage.write_text(GUARD_BASENAME + ".h", guard_h)
+        from wmr_symbolic.studies.c_folder import fill_template
+        from wmr_symbolic.studies.c_target import ARM_FLAGS
+        stage.write_text("example/control_loop.c", fill_template(
+            "example_control_loop.c.in", header=artifacts.commented_header(command, digest, "c"),
+            rate_hz=f"{1 / cfg.dt:g}", arm_flags=" ".join(ARM_FLAGS),
+            w0=", ".join(float_literal(v) for v in cfg.W0), dt=float_literal(cfg.dt)))
+        if readme:
+            stage.write_text("README.md", _readme(stage.root, manifest, funcs, configs, cfg,
+                                                  command=command, cache=cache,
+                                                  cortex_m4f=cortex_m4f, progress=progress))
+    manifest["_functions"] = funcs
+    return manifest
+
+
+# ----------------------------------------------------------------------------------------------
+# float against double on the host
+# ----------------------------------------------------------------------------------------------
+
+def _samples(f, name: str, n: int, rng, wide: bool) -> list:
+    """``n`` input sets of ``f`` (per-row ranges of INPUT_RANGES), rounded to float; ``wide``
+    widens the reference ahead of the robot so that some samples come near det κ = 0."""
+    spec = dict(INPUT_RANGES.get(name, INPUT_RANGES.get(_canonical(name), {})))
+    if wide and "ref" in spec:
+        spec["ref"] = [(-0.05, 0.35)] + list(spec["ref"][1:])
+    out = []
+    for i in range(f.n_in()):
+        r = int(f.nnz_in(i))
+        rng_i = spec.get(f.name_in(i), [(-1.0, 1.0)])
+        if r % len(rng_i):
+            raise WMRInputError(f"INPUT_RANGES[{name!r}][{f.name_in(i)!r}]: expected 1 pair or "
+                                f"one per row, found {len(rng_i)} for {r} nonzeros")
+        rng_i = list(rng_i) * (r // len(rng_i))   # one pair per row, repeated per column
+        lo = np.array([a for a, _ in rng_i])
+        hi = np.array([b for _, b in rng_i])
+        out.append((lo + (hi - lo) * rng.uniform(size=(n, r))).astype(np.float32))
+    return out
+
+
+def _columns(a, shape) -> np.ndarray:
+    """(n, rows·cols) samples of dense nonzeros (column-major) -> (rows, n·cols) for ``map``."""
+    rows, cols = shape
+    n = a.shape[0]
+    return a.astype(float).reshape(n, cols, rows).transpose(2, 0, 1).reshape(rows, n * cols)
+
+
+def float_errors(folder, functions, *, manifest, n_samples: int = 2000, seed: int = 0,
+                 det_kappa_margin: dict, out_dir=None, compiler: str = "cc") -> dict:
+    """Float build against the in-memory double functions, per function and output.
+
+    Parameters
+    ----------
+    folder : path-like
+        The single-precision folder (:func:`write_codegen_single`).
+    functions : dict of str to casadi.Function
+        The double functions (:func:`~wmr_symbolic.studies.c_export.build_functions`).
+    manifest : dict
+        The float manifest (sizes of the generated code).
+    n_samples : int
+        Random input sets per function (half of them with the reference widened towards the
+        singular set, for the controller functions).
+    seed : int
+    det_kappa_margin : dict of str to float
+        ``{prefix: margin}`` of the guard settings.
+    out_dir : path-like, optional
+        Folder of the host program (default: a temporary folder).
+    compiler : str
+
+    Returns
+    -------
+    dict
+        ``{function: {output: {"median", "p99", "max", "n"}, "near_singular": {...}}}`` with
+        ``|a - b| / max(1, |b|)``; the controller functions split at ``|det κ| =
+        SINGULAR_FACTOR × margin`` (``near_singular`` holds the samples below, and their
+        ``n``).
+    """
+    from wmr_symbolic.studies import c_target
+    import casadi as ca
+    if n_samples < 2:
+        raise WMRInputError(f"n_samples: expected >= 2, found {n_samples!r}")
+    rng = np.random.default_rng(seed)
+    cases, refs, dets = {}, {}, {}
+    for name, f in functions.items():
+        half = n_samples // 2
+        ins = [np.vstack([a, b]) for a, b in zip(_samples(f, name, half, rng, False),
+                                                 _samples(f, name, n_samples - half, rng, True))]
+        cases[name] = [[a[k] for a in ins] for k in range(n_samples)]
+        fm = f.map(n_samples)
+        res = fm(*[ca.DM(_columns(a, f.size_in(i))) for i, a in enumerate(ins)])
+        res = [res] if f.n_out() == 1 else list(res)
+        refs[name] = [np.array(r, dtype=float).T for r in res]
+        prefix = next((p for p in sorted(det_kappa_margin, key=len, reverse=True)
+                       if name.startswith(p)), None)
+        upd = functions.get(f"{prefix}controller_update") if prefix else None
+        if upd is not None and name in (f"{prefix}controller_step", f"{prefix}controller_update"):
+            uin = ins[:5] + [np.full((n_samples, 1), 0.001, np.float32),
+                             np.full((n_samples, 1), 1e3, np.float32)] if name.endswith(
+                "step") else ins
+            d = upd.map(n_samples)(*[ca.DM(a.astype(float).T) for a in uin])[-1]   # vectors
+            dets[name] = np.abs(np.array(d, dtype=float).ravel()) / det_kappa_margin[prefix]
+    layout = manifest["functions"]
+    with tempfile.TemporaryDirectory(prefix="wmr-float-") as tmp:
+        where = Path(out_dir) if out_dir is not None else Path(tmp)
+        src = c_target.target_program_source(cases, layout=layout)
+        exe = c_target.build_host_program(folder, source=src, out_dir=where, compiler=compiler)
+        from wmr_symbolic.engines import build
+        got = c_target.parse_outputs(build.run_compiler([exe], what="running the float "
+                                                        "program on the host").stdout)["values"]
+    out = {}
+    for name, f in functions.items():
+        sizes = [int(f.nnz_out(j)) for j in range(f.n_out())]
+        vals = np.array([got[(name, k)] for k in range(n_samples)], dtype=float)
+        near = dets.get(name, np.full(n_samples, np.inf)) < SINGULAR_FACTOR
+        entry, pos = {"n": int((~near).sum()), "near_singular": {"n": int(near.sum())}}, 0
+        for j, nnz in enumerate(sizes):
+            a, b = vals[:, pos:pos + nnz], refs[name][j].reshape(n_samples, nnz)
+            pos += nnz
+            err = (np.abs(a - b) / np.maximum(1.0, np.abs(b))).max(axis=1)
+            for key, mask in (("away", ~near), ("near", near)):
+                e = err[mask]
+                stats = ({"median": float(np.median(e)), "p99": float(np.quantile(e, 0.99)),
+                          "max": float(e.max())} if e.size else None)
+                if key == "away":
+                    entry[f.name_out(j)] = stats
+                else:
+                    entry["near_singular"][f.name_out(j)] = stats
+        out[name] = entry
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the float controller driving the double plant
+# ----------------------------------------------------------------------------------------------
+
+def _sparsity_array(n: int) -> str:
+    """CasADi's compressed column storage of a dense n-by-1 column."""
+    return ", ".join(str(v) for v in [n, 1, 0, n] + list(range(n)))
+
+
+def double_wrapper_source(c_text: str, *, functions: dict) -> str:
+    """C text of a library that calls single-precision functions through CasADi's double API.
+
+    ``c_text`` (the single-precision ``wmr.c``) followed by, for each function, a wrapper
+    ``<name>_double`` with CasADi's external API in double precision (``casadi_int`` of the
+    Python build, ``long long``): each input is rounded to float (a null pointer is zeros),
+    the float function is called, and each output is widened to double.  Loaded with
+    :func:`casadi.external` (:func:`wmr_symbolic.engines.build.load_source`), the float
+    controller can then drive the double plant of a CasADi graph.
+
+    Parameters
+    ----------
+    c_text : str
+        The single-precision C file (its ``casadi_real`` is ``float``, ``casadi_int`` ``int``).
+    functions : dict of str to dict
+        ``{C name: manifest entry}`` (dense column inputs and outputs; ``sz_*`` of the C code).
+
+    Returns
+    -------
+    str
+    """
+    out = [c_text, "", "/* double-precision CasADi API around the single-precision functions "
+           "(wmr_symbolic.studies.c_float.double_wrapper_source) */"]
+    for name, e in functions.items():
+        ins, outs = e["inputs"], e["outputs"]
+        for io in ins + outs:
+            if not io["dense"] or io["shape"][1] != 1:
+                raise WMRInputError(f"functions[{name!r}]: expected dense column inputs and "
+                                    f"outputs, found {io['name']} {io['shape']}")
+        w = f"{name}_double"
+        n_in, n_out = [i["nnz"] for i in ins], [o["nnz"] for o in outs]
+        out += [f"static const long long {w}_sp_in{i}[] = {{{_sparsity_array(n)}}};"
+                for i, n in enumerate(n_in)]
+        out += [f"static const long long {w}_sp_out{j}[] = {{{_sparsity_array(n)}}};"
+                for j, n in enumerate(n_out)]
+        out += [f"long long {w}_n_in(void) {{ return {len(ins)}; }}",
+                f"long long {w}_n_out(void) {{ return {len(outs)}; }}",
+                f"const long long* {w}_sparsity_in(long long i) {{",
+                "  switch (i) {"]
+        out += [f"    case {i}: return {w}_sp_in{i};" for i in range(len(ins))]
+        out += ["    default: return 0;", "  }", "}",
+                f"const long long* {w}_sparsity_out(long long i) {{", "  switch (i) {"]
+        out += [f"    case {j}: return {w}_sp_out{j};" for j in range(len(outs))]
+        out += ["    default: return 0;", "  }", "}",
+                f"int {w}_work(long long* sz_arg, long long* sz_res, long long* sz_iw, "
+                f"long long* sz_w) {{",
+                f"  if (sz_arg) *sz_arg = {len(ins)};", f"  if (sz_res) *sz_res = {len(outs)};",
+                "  if (sz_iw) *sz_iw = 0;", "  if (sz_w) *sz_w = 0;", "  return 0;", "}",
+                f"int {w}(const double** arg, double** res, long long* iw, double* w, int mem) {{",
+                f"  float x[{max(1, sum(n_in))}], y[{max(1, sum(n_out))}];",
+                f"  const float* a[{max(1, e['sz_arg'])}];", f"  float* r[{max(1, e['sz_res'])}];",
+                f"  int fiw[{max(1, e['sz_iw'])}];", f"  float fw[{max(1, e['sz_w'])}];",
+                "  int k;", "  (void)iw; (void)w; (void)mem;"]
+        pos = 0
+        for i, n in enumerate(n_in):
+            out.append(f"  for (k = 0; k < {n}; ++k) x[{pos} + k] = arg[{i}] ? "
+                       f"(float)arg[{i}][k] : 0.0f;")
+            out.append(f"  a[{i}] = x + {pos};")
+            pos += n
+        pos = 0
+        for j, n in enumerate(n_out):
+            out.append(f"  r[{j}] = y + {pos};")
+            pos += n
+        out.append(f"  if ({name}(a, r, fiw, fw, 0) != 0) return 1;")
+        pos = 0
+        for j, n in enumerate(n_out):
+            out.append(f"  if (res[{j}]) for (k = 0; k < {n}; ++k) res[{j}][k] = "
+                       f"(double)y[{pos} + k];")
+            pos += n
+        out += ["  return 0;", "}", ""]
+    return "\n".join(out)
+
+
+def load_float_controllers(folder, *, manifest, names, build_cache=None,
+                           compiler: str = "cc") -> dict:
+    """The float functions ``names`` of a single-precision folder as double-API CasADi
+    functions (:func:`double_wrapper_source`), compiled for the host with the flags of the
+    target (:data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS`).
+
+    Returns
+    -------
+    dict of str to casadi.Function
+        ``{name: function}`` (the CasADi name is ``<name>_double``).
+    """
+    from wmr_symbolic.engines import build
+    from wmr_symbolic.studies.c_target import TARGET_FLAGS
+    if manifest.get("precision") != "single":
+        raise WMRInputError(f"manifest: expected a single-precision manifest, found precision "
+                            f"{manifest.get('precision')!r}")
+    missing = [n for n in names if n not in manifest["functions"]]
+    if missing:
+        raise WMRInputError(f"names: expected functions of the manifest, found {missing}")
+    text = (Path(folder) / manifest["files"]["c"]).read_text(encoding="utf-8")
+    src = double_wrapper_source(text, functions={n: manifest["functions"][n] for n in names})
+    loaded = build.load_source(src, names=[n + "_double" for n in names], name="wmr_float",
+                               flags=TARGET_FLAGS, build_cache=build_cache, compiler=compiler)
+    return {n: loaded[n + "_double"] for n in names}
+
+
+def _loop_with_controller(loop, controller):
+    """A copy of ``loop`` whose RK4 step calls ``controller`` (a function with the signature
+    of ``loop.controller``) in place of the loop's own controller: the same measurement,
+    plant rates, cost rate, monitor and RK4 step as ``WMRClosedLoop`` (an MX graph, evaluated
+    by CasADi's virtual machine)."""
+    import copy
+
+    import casadi as ca
+
+    from wmr_symbolic.engines.integrate import rk4_step
+    from wmr_symbolic.robot.closedloop import StepFunctions
+    from wmr_symbolic.robot.plant import ETA, NZ, WEIGHTS, XP, join_state, measurement, \
+        monitor, plant_rates
+    cfg, m = loop.config, loop.model
+    p_true = ca.DM(cfg.plant_params.vector())
+    p_nom = ca.DM(cfg.params.vector())
+    names = ["z", "t", "ref", "slip_rate", "slip_acc", "tau_d"]
+    z, t = ca.MX.sym("z", NZ), ca.MX.sym("t")
+    ref, sr, sa, td = loop.fns.signals(t)
+    meas = measurement(z[XP], sr, p_true)
+    tau, W_dot, eta_dot, u_r, d_hat, x = controller(meas, ref, z[WEIGHTS], z[ETA], t)
+    xp_dot, J_dot = plant_rates(z[XP], tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
+                                Q=cfg.controller.Q, R=cfg.controller.R)
+    mon = monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat, det_kappa=m.det_kappa(x, p_nom),
+                  omega=meas[5])
+    rhs = ca.Function("closed_loop_rhs", [z, t], [join_state(xp_dot, W_dot, eta_dot, J_dot),
+                                                  mon], names[:2], ["z_dot", "monitor"])
+    zs, ts, dt = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
+    z_next, (mon0,) = rk4_step(rhs, zs, dt, t=ts)
+    step = ca.Function("closed_loop_step", [zs, ts, dt], [z_next, mon0], ["z", "t", "dt"],
+                       ["z_next", "monitor"])
+    other = copy.copy(loop)
+    other.__dict__.pop("horizon", None)
+    other.fns = StepFunctions(rhs=rhs, step=step, signals=loop.fns.signals)
+    return other
+
+
+#: Targets of the closed loop in float against double: the same outcome, the running cost
+#: within this relative difference, the final tracking error within this many metres.
+LOOP_TARGETS = {"cost_rtol": 1e-3, "final_error_atol": 1e-4}
+
+
+def float_closed_loop(config, *, controller, build_cache=None) -> dict:
+    """One scenario in double and with the float controller driving the double plant.
+
+    Parameters
+    ----------
+    config : wmr_symbolic.robot.scenarios.ScenarioConfig
+        The scenario (its preset applied); its nominal parameters and controller settings must
+        be those of the exported controller (the caller checks).
+    controller : casadi.Function
+        The float controller through the double API (:func:`load_float_controllers`),
+        ``(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)``.
+    build_cache : optional
+        For the double run's compiled step.
+
+    Returns
+    -------
+    dict
+        ``{"double": SimulationResult, "float": SimulationResult}`` (the float run's method is
+        ``"rk4, float controller"``).
+    """
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.results import SimulationResult
+    loop = WMRClosedLoop(config, build_cache=build_cache)
+    double = loop.simulate()
+    fl = _loop_with_controller(loop, controller)
+    Z, MON, _ = fl.trajectory()
+    single = SimulationResult.from_run(loop=fl, Z=Z, MON=MON, wall_time=0.0,
+                                       method="rk4, float controller")
+    return {"double": double, "float": single}
+
+
+def closed_loop_table(folder, *, manifest, configs, scenarios=None, build_cache=None) -> list:
+    """The float closed loop against the double one, every scenario and preset.
+
+    Parameters
+    ----------
+    folder : path-like
+        The single-precision folder.
+    manifest : dict
+        Its manifest.
+    configs : dict of str to ScenarioConfig
+        ``{prefix: exported configuration}`` (``"wmr_"``: paper, ``"wmr_learned_"``: learned):
+        the controller of each scenario must have the same nominal parameters and controller
+        settings.
+    scenarios : sequence of str or ScenarioConfig, optional
+        Built-in scenarios by name, or configurations (default all built-in scenarios).
+    build_cache : optional
+
+    Returns
+    -------
+    list of dict
+        One row per (scenario, preset): ``scenario``, ``preset``, ``status`` and ``outcome``
+        (double, float), ``cost`` (double, float) and ``cost_rel``, ``final_error`` [m]
+        (double, float) and ``final_error_diff``, and ``met`` (the targets of
+        :data:`LOOP_TARGETS`).
+    """
+    from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, with_preset
+    names = list(BUILTIN) if scenarios is None else list(scenarios)
+    unknown = [n for n in names if not isinstance(n, ScenarioConfig) and n not in BUILTIN]
+    if unknown:
+        raise WMRInputError(f"scenarios: expected built-in scenarios {list(BUILTIN)}, found "
+                            f"{unknown}")
+    ctrl = load_float_controllers(folder, manifest=manifest,
+                                  names=[p + "controller_step" for p in configs],
+                                  build_cache=build_cache)
+    rows = []
+    for scen in names:
+        for prefix, exported in configs.items():
+            cfg = with_preset(scen if isinstance(scen, ScenarioConfig) else BUILTIN[scen],
+                              exported.preset)
+            scen = cfg.name if isinstance(scen, ScenarioConfig) else scen
+            if cfg.params != exported.params or cfg.controller != exported.controller:
+                raise WMRInputError(f"scenario {scen}, preset {exported.preset}: expected the "
+                                    f"exported controller's parameters and settings, found "
+                                    f"others (export this scenario's controller first)")
+            r = float_closed_loop(cfg, controller=ctrl[prefix + "controller_step"],
+                                  build_cache=build_cache)
+            md, mf = r["double"].metrics, r["float"].metrics
+            cost_rel = abs(mf["running_cost"] - md["running_cost"]) / abs(md["running_cost"])
+            diff = abs(mf["final_error"] - md["final_error"])
+            rows.append({
+                "scenario": scen, "preset": exported.preset,
+                "status": (md["status"], mf["status"]), "outcome": (md["outcome"], mf["outcome"]),
+                "cost": (md["running_cost"], mf["running_cost"]), "cost_rel": cost_rel,
+                "final_error": (md["final_error"], mf["final_error"]), "final_error_diff": diff,
+                "met": bool(md["outcome"] == mf["outcome"] and md["status"] == mf["status"]
+                            and cost_rel <= LOOP_TARGETS["cost_rtol"]
+                            and diff <= LOOP_TARGETS["final_error_atol"])})
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# the README of the single-precision folder
+# ----------------------------------------------------------------------------------------------
+
+#: Input sets per function of the README's error table and its seed.
+README_SAMPLES = {"n_samples": 2000, "seed": 0}
+
+
+def _g(x) -> str:
+    return "-" if x is None else f"{x:.2g}"
+
+
+def _error_rows(errors: dict) -> str:
+    rows = []
+    for name, e in errors.items():
+        near = e["near_singular"]
+        outs = [k for k in e if k not in ("n", "near_singular")]
+        for o in outs:
+            st, ns = e[o], near.get(o)
+            rows.append(f"| `{name}` | `{o}` | {_g(st['median'])} | {_g(st['p99'])} | "
+                        f"{_g(st['max'])} | {near['n']} | {_g(ns['max'] if ns else None)} |")
+    return "\n".join(rows)
+
+
+def _loop_rows(rows) -> str:
+    return "\n".join(
+        f"| `{r['scenario']}` | {r['preset']} | {r['status'][0]} / {r['status'][1]} | "
+        f"{r['cost'][0]:.7g} | {r['cost'][1]:.7g} | {r['cost_rel']:.1g} | "
+        f"{r['final_error'][0]:.2g} | {r['final_error'][1]:.2g} | "
+        f"{'yes' if r['met'] else 'no'} |" for r in rows)
+
+
+def _target_section(report) -> str:
+    from wmr_symbolic.studies.c_target import REPEATS
+    if report is None:
+        return ("Not measured in this export: `wmr codegen --precision single --cortex-m4f` "
+                "cross-compiles the folder with `arm-none-eabi-gcc` and runs it on "
+                "`qemu-system-arm` (Debian packages `gcc-arm-none-eabi`, "
+                "`libnewlib-arm-none-eabi`, `qemu-system-arm`) and writes the code size, stack "
+                "and instructions per call here.")
+    b = report["build"]
+    rows = "\n".join(f"| `{n}` | {v['text_bytes']} | {v['stack_bytes']} | "
+                      f"{report['instructions'][n]:.0f} |" if n in report["instructions"] else
+                      f"| `{n}` | {v['text_bytes']} | {v['stack_bytes']} | - |"
+                      for n, v in b["functions"].items())
+    dref = ", ".join(b["double_references"]) or "none"
+    ulp = ", ".join(f"`{n}` {u}" for n, u in report["ulp"].items())
+    return (f"`{b['compiler']}`, `{' '.join(b['flags'])}`.  Code size: the `.text` of the "
+            f"function and of the body it calls; stack: `-fstack-usage` of both; instructions "
+            f"per call: `{report['emulator']}`, machine `{report['machine']}` (a Cortex-M4F), "
+            f"`-icount shift=0`, {REPEATS} calls between two SysTick readings (QEMU's count of "
+            f"executed instructions, not a cycle model of a real core).\n\n"
+            f"| function | .text [bytes] | stack [bytes] | instructions per call |\n"
+            f"|---|---|---|---|\n{rows}\n\n"
+            f"Soft-double helpers (`__aeabi_d*`) or double math functions referenced: {dref}.  "
+            f"The emulator against the host float build on the same inputs (largest "
+            f"difference in units in the last place over the outputs): {ulp}.")
+
+
+def _readme(folder, manifest, funcs, configs, cfg, *, command, cache, cortex_m4f,
+            progress) -> str:
+    import tempfile as _tmp
+
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.c_folder import fill_template
+    from wmr_symbolic.studies.c_target import ARM_FLAGS, TARGET_FLAGS
+    margins = {p: guard_settings(c).det_kappa_margin for p, (_, c) in configs.items()}
+    names = [n for n in funcs if n.endswith(("controller_step", "controller_update"))
+             or n in ("wmr_policy", "wmr_critic_value", "wmr_observer")]
+    report(progress, 0, "float against double on the host ...")
+    errors = float_errors(folder, {n: funcs[n] for n in names}, manifest=manifest,
+                          det_kappa_margin=margins, **README_SAMPLES)
+    report(progress, 0, "closed loop in float, every scenario and preset ...")
+    from wmr_symbolic.studies.c_export import DEFAULT_SCENARIO
+    default = BUILTIN[DEFAULT_SCENARIO]
+    scenarios = (None if (cfg.params, cfg.controller) == (default.params, default.controller)
+                 else [cfg])
+    rows = closed_loop_table(folder, manifest=manifest,
+                             configs={p: c for p, (_, c) in configs.items()},
+                             scenarios=scenarios, build_cache=cache)
+    target = None
+    if cortex_m4f:
+        from wmr_symbolic.studies import c_target
+        report(progress, 0, "Cortex-M4F: cross-compiling and running on QEMU ...")
+        rng = np.random.default_rng(README_SAMPLES["seed"])
+        run = [n for n in funcs if n.endswith(("controller_step", "controller_update"))]
+        samples = {}
+        for n in run:
+            ins = _samples(funcs[n], n, c_target.TARGET_SAMPLES, rng, False)
+            samples[n] = [[a[k] for a in ins] for k in range(c_target.TARGET_SAMPLES)]
+        with _tmp.TemporaryDirectory(prefix="wmr-m4f-") as tmp:
+            target = c_target.target_report(folder, manifest=manifest, functions=run,
+                                            samples=samples, out_dir=tmp)
+    floor = next(iter(manifest["single_precision"]["floors"].values()), "-")
+    return fill_template(
+        "README_float.md.in", header=artifacts.commented_header(command,
+                                                                manifest["inputs_sha256"], "md"),
+        floor=f"`{floor}`", command=command, arm_flags=" ".join(ARM_FLAGS),
+        target_flags=" ".join(TARGET_FLAGS), rate_hz=f"{1 / cfg.dt:g}",
+        target_section=_target_section(target), n_samples=README_SAMPLES["n_samples"],
+        seed=README_SAMPLES["seed"], singular_factor=f"{SINGULAR_FACTOR:g}",
+        error_rows=_error_rows(errors), cost_rtol=f"{LOOP_TARGETS['cost_rtol']:g}",
+        error_atol_mm=f"{LOOP_TARGETS['final_error_atol'] * 1e3:g}", loop_rows=_loop_rows(rows))
