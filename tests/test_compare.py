@@ -381,3 +381,27 @@ def test_compare_figures_name_what_they_draw(small_result):
         assert "J* (optimal cost)" in legend and not any("NMPC" in t for t in legend)
         assert axx.get_xlabel().startswith("x") and "[m" in axx.get_xlabel()
         assert axx.get_ylabel()
+
+
+def test_verdict_takes_the_roa_area_of_each_map(small_result, tmp_path):
+    """``--roa``: a built-in scenario's map is (scenario, preset) or (scenario, lqr); a
+    configuration's own map is (its name, configured) and its robot's LQR (name, lqr)."""
+    import copy
+
+    from wmr_symbolic.studies.compare_markdown import compare_markdown
+    rep = copy.deepcopy(small_result.report)
+    roa = {("line_nominal", "paper"): {"area": 1.111}, ("line_nominal", "lqr"): {"area": 2.222}}
+    md = compare_markdown(report=rep, header="", roa=roa)
+    assert "| line_nominal | ADP paper | " in md
+    def area(md, label):   # the ROA column of a verdict row
+        row = next(ln for ln in md.splitlines() if ln.startswith(f"| line_nominal | {label} |"))
+        return row.split("|")[7].strip()
+    assert area(md, "ADP paper") == "1.111" and area(md, "LQR") == "2.222"
+    assert area(md, "ADP learned") == "—" and area(md, "ADP paper frozen") == "—"
+    mine = rep["scenarios"]["line_nominal"]
+    mine["controllers"]["learned"].update(name="mine_learned", source="mine.toml")
+    mine["controllers"]["paper"].update(name="mine", source="mine.toml")
+    roa = {("mine_learned", "configured"): {"area": 3.333}, ("mine", "lqr"): {"area": 4.444}}
+    md = compare_markdown(report=rep, header="", roa=roa)
+    assert area(md, "ADP mine_learned") == "3.333" and area(md, "LQR") == "4.444"
+    assert area(md, "ADP mine") == "—"          # no map of this one

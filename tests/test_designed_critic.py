@@ -51,7 +51,7 @@ def test_designed_critic_beats_lqr_and_stays_above_the_continuous_optimum(build_
     design = lqr_design(cfg)
     dc = design_critic(cfg=cfg, design=design)
     assert dc.design.converged and dc.n_weights == 65
-    assert dc.design.hjb_held_out.median_rel < 0.01          # the target
+    assert dc.design.hjb_held_out.median_rel < 0.01          # the design target for the critic
     frozen = _scored_config(cfg, learning=False)
     J = closed_loop_cost(loop=WMRClosedLoop(frozen, policy=dc.policy, build_cache=build_cache),
                          design=design)
@@ -65,5 +65,5 @@ def test_designed_critic_beats_lqr_and_stays_above_the_continuous_optimum(build_
     J0, err = js.limit, js.limit_error
     assert J.cost < J_lqr.cost
     assert J.cost >= J0 - 2 * err - 1e-6 * J0
-    assert J.cost / J0 < 1.004                               # the target, own pose
+    assert J.cost / J0 < 1.004                               # the design target, own pose
     assert js.observed_order == pytest.approx(2.0, abs=0.1)

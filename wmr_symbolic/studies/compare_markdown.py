@@ -83,6 +83,23 @@ def _ref(rep: dict) -> str:
         "ratio_reference", "J_star")]
 
 
+def _roa_keys(rep: dict, skey: str) -> list:
+    """The keys ``(scenario, controller)`` of ``wmr roa``'s maps
+    (:func:`~wmr_symbolic.studies.roa_report.load_roa_areas`) that map the controller of
+    status key ``skey`` of a scenario report: a built-in scenario's preset or ``lqr``; a
+    configuration's own map (``configured``, the learning run only) or its robot's ``lqr``."""
+    ctrls = rep["controllers"]
+    if skey == "LQR":
+        names = [rep["scenario"]] + [c["name"] for c in ctrls.values()]
+        return [(n, "lqr") for n in names]
+    for preset, c in ctrls.items():
+        if skey == "ADP" + ("" if preset == "paper" else f"_{preset}"):
+            if c["source"] == "built-in":
+                return [(rep["scenario"], preset)]
+            return [(c["name"], "configured")]
+    return []
+
+
 def _pose_ratios(rep: dict, key: str) -> list:
     return [e["ratios"][key] for e in rep["initial_states"]]
 
@@ -150,8 +167,8 @@ def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
                 own += f" → {_fmt(_pose_ratios(t, key)[0], '.4f')}"
                 status += f" → {t['initial_states'][0]['statuses'].get(skey) or '—'}"
             area = None
-            if roa is not None and skey != "J_star":
-                area = roa.get((rep["scenario"], label.removeprefix("ADP ").lower()))
+            if roa is not None:
+                area = next((roa[k] for k in _roa_keys(rep, skey) if k in roa), None)
             scen = name + (f" (→ {twin})" if twin else "")
             if n_ran == 1 and len(r) > 1:
                 mean = mx = "own pose only"
