@@ -109,3 +109,30 @@ def test_float_closed_loop_targets(single, build_cache):
         assert r["final_error_diff"] <= LOOP_TARGETS["final_error_atol"]
         assert r["cost_rel"] > 0      # the float controller really ran (not the double one)
         assert r["met"]
+
+
+def test_float_sampled_loop_targets(single, build_cache):
+    """The float controller_update once per sample (torque held, float W and eta carried from
+    call to call) against the same sampled loop with the double controller_update: the targets
+    of the float closed loop (both presets, the disturbed switch); and the double sampled loop
+    against the simulator's double run: the same status, the cost and the final error within
+    the zero-order-hold difference (measured: 2.5e-4 and 8.4e-4 relative, ~1 um), not equal
+    (the torque is really held, W and eta really updated once per sample)."""
+    from wmr_symbolic.robot.scenarios import with_preset
+    from wmr_symbolic.studies.c_export import default_variants, export_config
+    from wmr_symbolic.studies.c_float_loop import SAMPLED_TARGETS, sampled_table
+    folder, m, _ = single
+    cfg = with_preset(export_config(None), "paper")
+    rows = sampled_table(folder, manifest=m, configs={
+        "wmr_": cfg, "wmr_learned_": default_variants(cfg)["learned"]},
+        scenarios=["switch_disturbed"], build_cache=build_cache)
+    assert [r["preset"] for r in rows] == ["paper", "learned"]
+    for r in rows:
+        assert r["status"] == ("ok", "ok") and r["outcome"][0] == r["outcome"][1]
+        assert r["cost_rel"] <= SAMPLED_TARGETS["cost_rtol"]
+        assert r["final_error_diff"] <= SAMPLED_TARGETS["final_error_atol"]
+        assert r["cost_rel"] > 0      # the float controller really ran (not the double one)
+        assert r["met"]
+        assert r["simulator_status"] == r["status"][0]
+        assert 1e-5 < r["hold_cost_rel"] <= 2e-3
+        assert r["hold_final_error_diff"] <= 1e-5

@@ -20,6 +20,11 @@ target, :data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS`, and evaluated by th
 functions on the same (float-rounded) inputs: per function and output the median, 99th
 percentile and maximum of ``|a - b| / max(1, |b|)``, with the samples near the singular set
 (``|det κ| < 10 × det_kappa_margin``) reported apart.
+
+:func:`closed_loop_table` evaluates the float ``controller_step`` inside the simulator's RK4
+(``W``, ``eta`` integrated in double);
+:func:`wmr_symbolic.studies.c_float_loop.sampled_table` runs the float ``controller_update``
+once per sample as on the chip (torque held, float ``W``, ``eta`` carried).
 """
 
 from __future__ import annotations
@@ -70,8 +75,9 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
 
     readme : bool
         Write ``README.md`` with the float-against-double error table and the closed loop in
-        float (:func:`float_errors`, :func:`closed_loop_table`; deterministic: seeded inputs,
-        no timing).
+        float (:func:`float_errors`, :func:`closed_loop_table`, and the loop sampled as on the
+        chip, :func:`wmr_symbolic.studies.c_float_loop.sampled_table`; deterministic: seeded
+        inputs, no timing).
     cortex_m4f : bool
         Also cross-compile for the Cortex-M4F and run on QEMU
         (:func:`wmr_symbolic.studies.c_target.target_report`: sizes, stack, instructions per
@@ -468,9 +474,10 @@ def closed_loop_table(folder, *, manifest, configs, scenarios=None, build_cache=
     if unknown:
         raise WMRInputError(f"scenarios: expected built-in scenarios {list(BUILTIN)}, found "
                             f"{unknown}")
-    ctrl = load_float_controllers(folder, manifest=manifest,
-                                  names=[p + "controller_step" for p in configs],
-                                  build_cache=build_cache)
+    # the same library as the sampled loop's (c_float_loop.sampled_table): compiled once
+    ctrl = load_float_controllers(folder, manifest=manifest, build_cache=build_cache,
+                                  names=[p + s for p in configs
+                                         for s in ("controller_update", "controller_step")])
     rows = []
     for scen in names:
         for prefix, exported in configs.items():
@@ -529,6 +536,15 @@ def _loop_rows(rows) -> str:
         f"{'yes' if r['met'] else 'no'} |" for r in rows)
 
 
+def _sampled_rows(rows) -> str:
+    return "\n".join(
+        f"| `{r['scenario']}` | {r['preset']} | {r['status'][0]} / {r['status'][1]} | "
+        f"{r['cost'][0]:.7g} | {r['cost'][1]:.7g} | {r['cost_rel']:.1g} | "
+        f"{r['final_error'][0]:.2g} | {r['final_error'][1]:.2g} | "
+        f"{'yes' if r['met'] else 'no'} | {r['simulator_status']}, {r['simulator_cost']:.7g} | "
+        f"{r['hold_cost_rel']:.1g} | {r['hold_final_error_diff']:.1g} |" for r in rows)
+
+
 def _target_section(report) -> str:
     from wmr_symbolic.studies.c_target import REPEATS
     if report is None:
@@ -577,6 +593,11 @@ def _readme(folder, manifest, funcs, configs, cfg, *, command, cache, cortex_m4f
     rows = closed_loop_table(folder, manifest=manifest,
                              configs={p: c for p, (_, c) in configs.items()},
                              scenarios=scenarios, build_cache=cache)
+    report(progress, 0, "closed loop in float, sampled as on the chip ...")
+    from wmr_symbolic.studies.c_float_loop import sampled_table
+    sampled = sampled_table(folder, manifest=manifest,
+                            configs={p: c for p, (_, c) in configs.items()},
+                            scenarios=scenarios, build_cache=cache)
     target = None
     if cortex_m4f:
         from wmr_symbolic.studies import c_target
@@ -599,4 +620,5 @@ def _readme(folder, manifest, funcs, configs, cfg, *, command, cache, cortex_m4f
         target_section=_target_section(target), n_samples=README_SAMPLES["n_samples"],
         seed=README_SAMPLES["seed"], singular_factor=f"{SINGULAR_FACTOR:g}",
         error_rows=_error_rows(errors), cost_rtol=f"{LOOP_TARGETS['cost_rtol']:g}",
-        error_atol_mm=f"{LOOP_TARGETS['final_error_atol'] * 1e3:g}", loop_rows=_loop_rows(rows))
+        error_atol_mm=f"{LOOP_TARGETS['final_error_atol'] * 1e3:g}", loop_rows=_loop_rows(rows),
+        dt_ms=f"{cfg.dt * 1e3:g}", sampled_rows=_sampled_rows(sampled))
