@@ -20,7 +20,7 @@ over the sample.  :func:`sampled_step` is one such sample as a CasADi step ``(z,
   precision's ``<prefix>controller_step`` at the sample).
 
 :func:`sampled_table` runs it with the float functions of a single-precision folder
-(:func:`wmr_symbolic.studies.c_float.load_float_controllers`) and with the double functions
+(:func:`wmr_symbolic.studies.c_float_host.load_float_controllers`) and with the double functions
 of the same configuration, so that the two runs differ only in the precision of the
 controller; each row also gives the double sampled run against the simulator's double run
 (the zero-order hold and the once-per-sample Euler update of ``W``, ``eta``).
@@ -150,7 +150,7 @@ def sampled_table(folder, *, manifest, configs, scenarios=None, build_cache=None
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, with_preset
     from wmr_symbolic.studies.c_export import controller_update_function
-    from wmr_symbolic.studies.c_float import load_float_controllers
+    from wmr_symbolic.studies.c_float_host import load_float_controllers
     names = list(BUILTIN) if scenarios is None else list(scenarios)
     unknown = [n for n in names if not isinstance(n, ScenarioConfig) and n not in BUILTIN]
     if unknown:
