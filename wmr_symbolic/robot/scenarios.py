@@ -20,6 +20,12 @@ TOML layout (every key optional except where noted)::
     [controller.extrapolation]  Bellman-error extrapolation (ExtrapolationSettings keys:
                   region, radius, n_points, seed, symmetric, points, offsets, gain, rate,
                   normalization, regularization, trajectory_term); absent = the paper's (18)
+                  (with the learned preset: the preset's settings)
+
+Every table overrides what it is based on key by key: the base scenario, then the preset (a
+``[controller.extrapolation]`` table with ``rate`` only keeps the preset's region, centre and
+points).  A run of a preset other than ``paper`` is named ``<name>_<preset>``
+(:func:`preset_name`), whatever the file calls it.
     [disturbance] tau_d = [amp_R, amp_L], tau_d_frequency, slip_long = [amp_R, amp_L],
                   slip_lat, slip_frequency, onset
     [params]      robot parameters of the controller's nominal model (WMRParams keys)
