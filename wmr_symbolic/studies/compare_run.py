@@ -398,7 +398,7 @@ def run_compare(*, scenarios=None, configs=(), settings: CompareSettings | None 
         NMPC closed loops (:func:`~wmr_symbolic.studies.compare_study.cached_rhc_run`), the
         horizon study and the compiled closed loops that an earlier run with exactly the same
         inputs and code stored there, and store the new ones.  None of them depends on the
-        critic, so after a change of a critic gain only the ADP and LQR closed loops run again
+        critic, so after a change of a critic gain only the closed loops run again
         (after an observer gain, also the NMPC loops and the study; ``J*`` does not depend on
         any controller).  The result is the same with or without it, number for number;
         ``result.cache_counts`` gives ``(reused, computed)`` (with ``workers > 1``, the
