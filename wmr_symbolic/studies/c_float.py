@@ -52,7 +52,12 @@ from wmr_symbolic.studies.c_export import (
     export_loop,
     variant_loops,
 )
-from wmr_symbolic.studies.c_float_host import load_float_controllers
+from wmr_symbolic.studies.c_float_host import (
+    LOOP_TARGETS,
+    exported_cases,
+    float_library,
+    precision_row,
+)
 from wmr_symbolic.studies.c_folder import codegen_inputs, guard_source
 from wmr_symbolic.studies.c_guard import GUARD_BASENAME, guard_settings, guard_signature
 
@@ -304,11 +309,6 @@ def _loop_with_controller(loop, controller):
     return other
 
 
-#: Targets of the closed loop in float against double: the same outcome, the running cost
-#: within this relative difference, the final tracking error within this many metres.
-LOOP_TARGETS = {"cost_rtol": 1e-3, "final_error_atol": 1e-4}
-
-
 def float_closed_loop(config, *, controller, build_cache=None) -> dict:
     """One scenario in double and with the float controller driving the double plant.
 
@@ -318,7 +318,8 @@ def float_closed_loop(config, *, controller, build_cache=None) -> dict:
         The scenario (its preset applied); its nominal parameters and controller settings must
         be those of the exported controller (the caller checks).
     controller : casadi.Function
-        The float controller through the double API (:func:`load_float_controllers`),
+        The float controller through the double API
+        (:func:`~wmr_symbolic.studies.c_float_host.load_float_controllers`),
         ``(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)``.
     build_cache : optional
         For the double run's compiled step.
@@ -365,39 +366,14 @@ def closed_loop_table(folder, *, manifest, configs, scenarios=None, build_cache=
         (double, float) and ``final_error_diff``, and ``met`` (the targets of
         :data:`LOOP_TARGETS`).
     """
-    from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, with_preset
-    names = list(BUILTIN) if scenarios is None else list(scenarios)
-    unknown = [n for n in names if not isinstance(n, ScenarioConfig) and n not in BUILTIN]
-    if unknown:
-        raise WMRInputError(f"scenarios: expected built-in scenarios {list(BUILTIN)}, found "
-                            f"{unknown}")
     # the same library as the sampled loop's (c_float_loop.sampled_table): compiled once
-    ctrl = load_float_controllers(folder, manifest=manifest, build_cache=build_cache,
-                                  names=[p + s for p in configs
-                                         for s in ("controller_update", "controller_step")])
+    ctrl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
     rows = []
-    for scen in names:
-        for prefix, exported in configs.items():
-            cfg = with_preset(scen if isinstance(scen, ScenarioConfig) else BUILTIN[scen],
-                              exported.preset)
-            scen = cfg.name if isinstance(scen, ScenarioConfig) else scen
-            if cfg.params != exported.params or cfg.controller != exported.controller:
-                raise WMRInputError(f"scenario {scen}, preset {exported.preset}: expected the "
-                                    f"exported controller's parameters and settings, found "
-                                    f"others (export this scenario's controller first)")
-            r = float_closed_loop(cfg, controller=ctrl[prefix + "controller_step"],
-                                  build_cache=build_cache)
-            md, mf = r["double"].metrics, r["float"].metrics
-            cost_rel = abs(mf["running_cost"] - md["running_cost"]) / abs(md["running_cost"])
-            diff = abs(mf["final_error"] - md["final_error"])
-            rows.append({
-                "scenario": scen, "preset": exported.preset,
-                "status": (md["status"], mf["status"]), "outcome": (md["outcome"], mf["outcome"]),
-                "cost": (md["running_cost"], mf["running_cost"]), "cost_rel": cost_rel,
-                "final_error": (md["final_error"], mf["final_error"]), "final_error_diff": diff,
-                "met": bool(md["outcome"] == mf["outcome"] and md["status"] == mf["status"]
-                            and cost_rel <= LOOP_TARGETS["cost_rtol"]
-                            and diff <= LOOP_TARGETS["final_error_atol"])})
+    for label, prefix, exported, cfg in exported_cases(configs=configs, scenarios=scenarios):
+        r = float_closed_loop(cfg, controller=ctrl[prefix + "controller_step"],
+                              build_cache=build_cache)
+        rows.append(precision_row(label=label, preset=exported.preset,
+                                  double=r["double"].metrics, single=r["float"].metrics))
     return rows
 
 

@@ -5,7 +5,9 @@
 folder; :func:`load_float_controllers` compiles it for the host with the target's flags and
 loads it as CasADi functions, so that the float controller can be compared with the double
 one (:mod:`wmr_symbolic.studies.c_float`) and run in a closed loop
-(:mod:`wmr_symbolic.studies.c_float_loop`).
+(:mod:`wmr_symbolic.studies.c_float_loop`).  The two closed-loop tables share the cases they
+run (:func:`exported_cases`), the library they load (:func:`float_library`) and the row that
+compares a float run with its double twin (:func:`precision_row`, :data:`LOOP_TARGETS`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,13 @@ from pathlib import Path
 
 from wmr_symbolic.core.errors import WMRInputError
 
-__all__ = ["double_wrapper_source", "load_float_controllers"]
+__all__ = ["LOOP_TARGETS", "double_wrapper_source", "load_float_controllers", "exported_cases",
+           "float_library", "precision_row"]
+
+#: Targets of a closed loop with the float controller against the same loop in double: the
+#: same status, the running cost within this relative difference, the final tracking error
+#: within this many metres.
+LOOP_TARGETS = {"cost_rtol": 1e-3, "final_error_atol": 1e-4}
 
 
 def _sparsity_array(n: int) -> str:
@@ -119,3 +127,76 @@ def load_float_controllers(folder, *, manifest, names, build_cache=None,
     loaded = build.load_source(src, names=[n + "_double" for n in names], name="wmr_float",
                                flags=TARGET_FLAGS, build_cache=build_cache, compiler=compiler)
     return {n: loaded[n + "_double"] for n in names}
+
+
+def exported_cases(*, configs, scenarios=None):
+    """The (scenario, preset) cases of a closed-loop table, checked against the export.
+
+    Parameters
+    ----------
+    configs : dict of str to ScenarioConfig
+        ``{prefix: exported configuration}`` (``"wmr_"``: paper, ``"wmr_learned_"``: learned).
+    scenarios : sequence of str or ScenarioConfig, optional
+        Built-in scenarios by name, or configurations (default all built-in scenarios).
+
+    Returns
+    -------
+    list of (str, str, ScenarioConfig, ScenarioConfig)
+        ``(label, prefix, exported, cfg)``: ``cfg`` is the scenario with the exported preset.
+
+    Raises
+    ------
+    WMRInputError
+        An unknown scenario name, or a scenario whose controller (nominal parameters and
+        settings) is not the exported one.
+    """
+    from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, with_preset
+    names = list(BUILTIN) if scenarios is None else list(scenarios)
+    unknown = [n for n in names if not isinstance(n, ScenarioConfig) and n not in BUILTIN]
+    if unknown:
+        raise WMRInputError(f"scenarios: expected built-in scenarios {list(BUILTIN)}, found "
+                            f"{unknown}")
+    cases = []
+    for scen in names:
+        for prefix, exported in configs.items():
+            cfg = with_preset(scen if isinstance(scen, ScenarioConfig) else BUILTIN[scen],
+                              exported.preset)
+            label = cfg.name if isinstance(scen, ScenarioConfig) else scen
+            if cfg.params != exported.params or cfg.controller != exported.controller:
+                raise WMRInputError(f"scenario {label}, preset {exported.preset}: expected the "
+                                    f"exported controller's parameters and settings, found "
+                                    f"others (export this scenario's controller first)")
+            cases.append((label, prefix, exported, cfg))
+    return cases
+
+
+def float_library(folder, *, manifest, configs, build_cache=None) -> dict:
+    """``controller_update`` and ``controller_step`` of every exported prefix
+    (:func:`load_float_controllers`): one library for both closed-loop tables."""
+    return load_float_controllers(folder, manifest=manifest, build_cache=build_cache,
+                                  names=[p + s for p in configs
+                                         for s in ("controller_update", "controller_step")])
+
+
+def precision_row(*, label: str, preset: str, double, single, targets=LOOP_TARGETS) -> dict:
+    """One row of a closed-loop table: a run with the float controller (``single``) against
+    its double twin (``double``), both metric dicts of a
+    :class:`~wmr_symbolic.robot.results.SimulationResult`.
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``preset``, ``status`` and ``outcome`` (double, float), ``cost`` (double,
+        float) and ``cost_rel``, ``final_error`` [m] (double, float) and ``final_error_diff``,
+        and ``met`` (``targets``).
+    """
+    md, mf = double, single
+    cost_rel = abs(mf["running_cost"] - md["running_cost"]) / abs(md["running_cost"])
+    diff = abs(mf["final_error"] - md["final_error"])
+    return {"scenario": label, "preset": preset,
+            "status": (md["status"], mf["status"]), "outcome": (md["outcome"], mf["outcome"]),
+            "cost": (md["running_cost"], mf["running_cost"]), "cost_rel": cost_rel,
+            "final_error": (md["final_error"], mf["final_error"]), "final_error_diff": diff,
+            "met": bool(md["outcome"] == mf["outcome"] and md["status"] == mf["status"]
+                        and cost_rel <= targets["cost_rtol"]
+                        and diff <= targets["final_error_atol"])}

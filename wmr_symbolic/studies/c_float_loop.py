@@ -29,13 +29,18 @@ controller; each row also gives the double sampled run against the simulator's d
 from __future__ import annotations
 
 from wmr_symbolic.core.errors import WMRInputError
+from wmr_symbolic.studies.c_float_host import (
+    LOOP_TARGETS,
+    exported_cases,
+    float_library,
+    precision_row,
+)
 
 __all__ = ["SAMPLED_TARGETS", "sampled_step", "sampled_run", "sampled_table"]
 
-#: Targets of the sampled loop in float against the sampled loop in double (as
-#: :data:`wmr_symbolic.studies.c_float.LOOP_TARGETS`): the same status, the running cost within
-#: this relative difference, the final tracking error within this many metres.
-SAMPLED_TARGETS = {"cost_rtol": 1e-3, "final_error_atol": 1e-4}
+#: Targets of the sampled loop in float against the sampled loop in double: those of every
+#: float closed loop (:data:`~wmr_symbolic.studies.c_float_host.LOOP_TARGETS`).
+SAMPLED_TARGETS = LOOP_TARGETS
 
 
 def sampled_step(loop, *, update, step):
@@ -148,47 +153,22 @@ def sampled_table(folder, *, manifest, configs, scenarios=None, build_cache=None
         ``hold_final_error_diff`` [m].
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig, with_preset
     from wmr_symbolic.studies.c_export import controller_update_function
-    from wmr_symbolic.studies.c_float_host import load_float_controllers
-    names = list(BUILTIN) if scenarios is None else list(scenarios)
-    unknown = [n for n in names if not isinstance(n, ScenarioConfig) and n not in BUILTIN]
-    if unknown:
-        raise WMRInputError(f"scenarios: expected built-in scenarios {list(BUILTIN)}, found "
-                            f"{unknown}")
-    fl = load_float_controllers(folder, manifest=manifest, build_cache=build_cache,
-                                names=[p + s for p in configs
-                                       for s in ("controller_update", "controller_step")])
+    fl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
     rows = []
-    for scen in names:
-        for prefix, exported in configs.items():
-            cfg = with_preset(scen if isinstance(scen, ScenarioConfig) else BUILTIN[scen],
-                              exported.preset)
-            label = cfg.name if isinstance(scen, ScenarioConfig) else scen
-            if cfg.params != exported.params or cfg.controller != exported.controller:
-                raise WMRInputError(f"scenario {label}, preset {exported.preset}: expected the "
-                                    f"exported controller's parameters and settings, found "
-                                    f"others (export this scenario's controller first)")
-            loop = WMRClosedLoop(cfg, jit=False)
-            upd = controller_update_function(loop, name=prefix + "controller_update")
-            double = sampled_run(loop, update=upd, step=loop.controller,
-                                 method="sampled, double controller_update")
-            single = sampled_run(loop, update=fl[prefix + "controller_update"],
-                                 step=fl[prefix + "controller_step"],
-                                 method="sampled, float controller_update")
-            sim = WMRClosedLoop(cfg, build_cache=build_cache).simulate().metrics
-            md, mf = double.metrics, single.metrics
-            cost_rel = _rel(mf["running_cost"], md["running_cost"])
-            diff = abs(mf["final_error"] - md["final_error"])
-            rows.append({
-                "scenario": label, "preset": exported.preset,
-                "status": (md["status"], mf["status"]), "outcome": (md["outcome"], mf["outcome"]),
-                "cost": (md["running_cost"], mf["running_cost"]), "cost_rel": cost_rel,
-                "final_error": (md["final_error"], mf["final_error"]), "final_error_diff": diff,
-                "met": bool(md["outcome"] == mf["outcome"] and md["status"] == mf["status"]
-                            and cost_rel <= SAMPLED_TARGETS["cost_rtol"]
-                            and diff <= SAMPLED_TARGETS["final_error_atol"]),
-                "simulator_status": sim["status"], "simulator_cost": sim["running_cost"],
-                "hold_cost_rel": _rel(md["running_cost"], sim["running_cost"]),
-                "hold_final_error_diff": abs(md["final_error"] - sim["final_error"])})
+    for label, prefix, exported, cfg in exported_cases(configs=configs, scenarios=scenarios):
+        loop = WMRClosedLoop(cfg, jit=False)
+        upd = controller_update_function(loop, name=prefix + "controller_update")
+        double = sampled_run(loop, update=upd, step=loop.controller,
+                             method="sampled, double controller_update")
+        single = sampled_run(loop, update=fl[prefix + "controller_update"],
+                             step=fl[prefix + "controller_step"],
+                             method="sampled, float controller_update")
+        sim = WMRClosedLoop(cfg, build_cache=build_cache).simulate().metrics
+        md = double.metrics
+        rows.append({**precision_row(label=label, preset=exported.preset, double=md,
+                                     single=single.metrics, targets=SAMPLED_TARGETS),
+                     "simulator_status": sim["status"], "simulator_cost": sim["running_cost"],
+                     "hold_cost_rel": _rel(md["running_cost"], sim["running_cost"]),
+                     "hold_final_error_diff": abs(md["final_error"] - sim["final_error"])})
     return rows
