@@ -402,27 +402,9 @@ def load_library(functions, *, name: str, flags=("-O2",), build_cache=None,
         No working C compiler (also when the library is already at hand: the same error
         everywhere).
     """
-    cache = as_build_cache(build_cache)
-    flags = tuple(flags)
-    if shutil.which(compiler) is None:  # the same error as a compilation would raise
-        run_compiler([compiler, "--version"], what=f"compiling {name}.c", timeout=60.0)
-    src = c_source(functions, name=name)
-    key = library_key(src, flags, compiler)
-    loaded = cache.recall(key)
-    if loaded is not None:
-        return loaded
-    if cache.folder is None:
-        with compiled_library(functions, name=name, flags=flags, compiler=compiler) as lib:
-            loaded = ca.external(functions[0].name(), lib)
-    else:
-        lib = cache.path("lib", f"{name}_{key[:40]}.so")
-        if not cache.checked_file(lib):
-            with cache.lock("lib", lib.stem, what="a library"):
-                if not cache.checked_file(lib, warn=False):  # not built by another process
-                    _compile_into(cache, lib, src, name=name, flags=flags, compiler=compiler)
-        loaded = ca.external(functions[0].name(), str(lib))
-    cache.remember(key, loaded)
-    return loaded
+    first = functions[0].name()
+    return load_source(c_source(functions, name=name), names=[first], name=name, flags=flags,
+                       build_cache=build_cache, compiler=compiler)[first]
 
 
 def _compile_in(folder, src: str, *, name: str, flags: tuple, compiler: str) -> str:
@@ -482,9 +464,10 @@ def load_source(src: str, *, names, name: str, flags=("-O2",), build_cache=None,
                 compiler: str = "cc") -> dict:
     """``casadi.external`` of the functions ``names`` of the C text ``src``, through the cache.
 
-    Like :func:`load_library`, for a C file that is not CasADi's output for a set of Functions
-    (it must define CasADi's external API for each name: ``<name>``, ``<name>_n_in``,
-    ``<name>_sparsity_in`` ...).  The library is named by :func:`library_key` of ``src``.
+    The one path from C text to loaded functions: :func:`load_library` calls it with CasADi's
+    output for a set of Functions; any other C file must define CasADi's external API for
+    each name (``<name>``, ``<name>_n_in``, ``<name>_sparsity_in`` ...).  The library is named
+    by :func:`library_key` of ``src``.
 
     Parameters
     ----------
