@@ -570,7 +570,7 @@ def test_sweep_run_function_binds_the_build_cache_for_the_workers(tmp_path):
     import pickle
 
     from wmr_symbolic.core.cache import BuildCache, ResultCache
-    from wmr_symbolic.engines.sweep import _fn_name
+    from wmr_symbolic.engines.sweep_parts import run_fn_name_of as _fn_name
     from wmr_symbolic.studies.robustness import run_closed_loop_batch, sweep_run_function
     assert sweep_run_function(None) is run_closed_loop_batch
     fn = sweep_run_function(ResultCache(tmp_path / "c"))

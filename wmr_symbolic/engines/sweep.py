@@ -27,14 +27,12 @@ The throughput of a sweep on LocalClusters of different sizes is measured by
 from __future__ import annotations
 
 import csv
-import hashlib
 import io
 import json
 import math
 import os
 import shutil
 import sys
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from numbers import Integral, Real
@@ -44,7 +42,6 @@ from typing import Callable, Mapping
 import numpy as np
 
 from wmr_symbolic.core.artifacts import (
-    check_writable,
     header_text,
     inputs_hash,
     json_text,
@@ -54,6 +51,14 @@ from wmr_symbolic.core.artifacts import (
 )
 from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
 from wmr_symbolic.core.progress import Progress
+from wmr_symbolic.engines.sweep_parts import (
+    check_state,
+    code_hash,
+    read_parts,
+    run_fn_name_of,
+    write_part,
+    write_state,
+)
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS, RunItem, SweepSpec
 
 __all__ = ["SweepResult", "run_sweep", "shared_scheduler", "check_scheduler", "load_runs",
@@ -157,101 +162,6 @@ def _run_batch(run_fn, items: list, vectorized: bool = False) -> list[dict]:
     if vectorized:
         return _run_vectorized(run_fn, items)
     return [_run_one(run_fn, item) for item in items]
-
-
-# ====================================================================== part files
-def _write_part(parts_dir: Path, rows: list[dict]) -> Path:
-    """Atomically write one part file (temp file + os.replace); the name hashes its run ids."""
-    digest = hashlib.sha256(";".join(r["run_id"] for r in rows).encode()).hexdigest()[:16]
-    dest = parts_dir / f"part-{digest}.json"
-    with writing(dest):  # a full disk is an OutputError naming the file, not a traceback
-        fd, tmp = tempfile.mkstemp(prefix=".part-", suffix=".tmp", dir=parts_dir)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(json.dumps({"rows": rows}, sort_keys=True, allow_nan=False))
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, dest)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-    return dest
-
-
-def _read_parts(parts_dir: Path) -> dict[str, dict]:
-    """Rows of all part files by run id (first part in name order wins; unreadable parts skipped)."""
-    rows: dict[str, dict] = {}
-    if not parts_dir.is_dir():
-        return rows
-    for p in sorted(parts_dir.glob(".part-*.tmp")):   # leftovers of a killed writer
-        p.unlink(missing_ok=True)
-    for p in sorted(parts_dir.glob("part-*.json")):
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-            part_rows = data["rows"]
-        except (OSError, ValueError, KeyError, TypeError):
-            continue   # its runs are simply redone
-        for r in part_rows:
-            if isinstance(r, dict) and isinstance(r.get("run_id"), str):
-                rows.setdefault(r["run_id"], r)
-    return rows
-
-
-def _check_state(out: Path, run_fn_name: str, code: str | None) -> bool:
-    """Whether the parts in ``out`` may be resumed (reads only).
-
-    Raises ConfigError if ``out`` holds the parts of another run function; returns False when
-    they were computed by other code (``code``, the hash of the run function's source, differs
-    or was not recorded), so that they are computed again instead of mixed with new ones."""
-    state = out / "parts" / "state.json"
-    if not state.exists():
-        return True
-    try:
-        recorded = json.loads(state.read_text(encoding="utf-8"))
-        old, old_code = recorded.get("run_fn"), recorded.get("code")
-    except (OSError, ValueError, AttributeError):
-        old = old_code = None
-    if old is not None and old != run_fn_name:
-        raise ConfigError(f"output folder {str(out)!r}: holds results of run_fn {old!r}, found "
-                          f"run_fn {run_fn_name!r}; use a fresh folder or delete it")
-    return code is None or old_code == code
-
-
-def _code_hash(fn) -> str | None:
-    """SHA-256 of the source of the run function's module and of what it imports of its
-    package (:func:`~wmr_symbolic.core.cache.source_hash`); None for a function without a
-    source file."""
-    import sys
-
-    from wmr_symbolic.core.cache import source_hash
-    mod = sys.modules.get(getattr(getattr(fn, "func", fn), "__module__", None) or "")
-    if mod is None or getattr(mod, "__file__", None) is None:
-        return None
-    return source_hash(mod)
-
-
-def _write_state(out: Path, run_fn_name: str, code: str | None = None) -> Path:
-    """Create ``out/parts`` and record the run function and its code there (once)."""
-    parts_dir = check_writable(out) / "parts"
-    parts_dir.mkdir(exist_ok=True)
-    state = parts_dir / "state.json"
-    if not state.exists():
-        with writing(state):
-            state.write_text(json_text({"run_fn": run_fn_name, "code": code}), encoding="utf-8")
-    return parts_dir
-
-
-def _fn_name(fn) -> str:
-    """The run function's name in ``state.json`` and ``runs.json``: module and qualified name
-    (a ``functools.partial`` is named by its function), followed by ``[<sweep_identity>]`` when
-    the function carries a string attribute ``sweep_identity`` (what its bound arguments
-    change in the results, e.g. a hash of bound configurations), so that a folder made with
-    other bound arguments is not resumed into."""
-    ident = getattr(fn, "sweep_identity", None)
-    fn = getattr(fn, "func", fn)
-    name = f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
-    return name if not isinstance(ident, str) else f"{name}[{ident}]"
 
 
 # ====================================================================== result table
@@ -635,12 +545,12 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
     probe_writable(out_dir)
     out = Path(out_dir)
     parts_dir = out / "parts"
-    name = _fn_name(run_fn)
-    code = _code_hash(run_fn)
-    resumable = _check_state(out, name, code)
+    name = run_fn_name_of(run_fn)
+    code = code_hash(run_fn)
+    resumable = check_state(out, name, code)
 
     items = spec.runs()
-    done = _read_parts(parts_dir) if resumable else {}
+    done = read_parts(parts_dir) if resumable else {}
     pending = [it for it in items if it.run_id not in done]
     client = cluster = None
     if pending and scheduler != "serial":
@@ -652,7 +562,7 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
                                  "every run again\n")
             with writing(parts_dir):
                 shutil.rmtree(parts_dir)
-        _write_state(out, name, code)
+        write_state(out, name, code)
     except BaseException:
         _close_client(client, cluster)
         raise
@@ -664,7 +574,7 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
 
     def store(rows):
         if rows:
-            _write_part(parts_dir, rows)
+            write_part(parts_dir, rows)
             done.update((r["run_id"], r) for r in rows)
 
     if pending and scheduler == "serial":
