@@ -8,7 +8,7 @@ their reports (:mod:`wmr_symbolic.studies.roa_report`):
 Region of attraction (``roa_runs/``, ``roa.md``, ``roa_maps.png``)
     A grid over the initial heading error θ0 − θ_T(0) in (−π, π] and the lateral offset of the
     tracked point from the reference (± ``lateral_max``), at a fixed longitudinal offset, for
-    every controller of :data:`~wmr_symbolic.studies.robustness.CONTROLLERS` (the list is
+    every controller of :data:`~wmr_symbolic.studies.sweep_controllers.CONTROLLERS` (the list is
     data: a new entry there is a new map here).  Every run is classified by its status (ok,
     not_converged, singular_kappa, torque_bound, non_finite_state).
 
@@ -86,7 +86,7 @@ class ROASettings:
     scenario : str
         Built-in scenario of the maps (default ``circle_nominal``: no disturbance).
     controllers : tuple of str
-        Names in :data:`~wmr_symbolic.studies.robustness.CONTROLLERS` (default: all of them).
+        Names in :data:`~wmr_symbolic.studies.sweep_controllers.CONTROLLERS` (default: all of them).
     n_heading, n_lateral : int
         Grid points (>= 2) over the heading error in (−π, π] and the lateral offset (default
         26 x 25: an even heading count puts 0 on the grid).

@@ -55,11 +55,10 @@ from __future__ import annotations
 import logging
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from functools import lru_cache
 from numbers import Integral, Real
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -79,6 +78,13 @@ from wmr_symbolic.robot.batch_inputs import (  # noqa: F401 - part of this modul
 )
 from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, OUTCOME_TEXT
 from wmr_symbolic.studies.robustness_report import write_failure_regions
+from wmr_symbolic.studies.sweep_controllers import (  # noqa: F401 - part of this module's API
+    CONFIG_CONTROLLERS,
+    CONFIGURED,
+    CONTROLLERS,
+    Controller,
+    controller_of,
+)
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
@@ -159,68 +165,6 @@ _SCALE_KEYS = ("slip_scale", "tau_d_scale")
 _POSITIVE_KEYS = ("mass_scale", "inertia_scale", "q_scale", "r_scale", "lam", "alpha1",
                   "observer_gain", "t_final", "torque_bound", "slip_frequency", "tau_d_frequency")
 _RELATIVE_POSE_KEYS = ("heading_error0", "lateral_offset0", "longitudinal_offset0")
-
-
-# ====================================================================== controllers
-def _frozen_critic(cfg):
-    # the critic does not act (fixed policy, W frozen): no extrapolation to build
-    return replace(cfg, controller=replace(cfg.controller, learning=False, extrapolation=None))
-
-
-def _learned_preset(cfg):
-    from wmr_symbolic.robot.scenarios import PRESETS
-    return replace(cfg, controller=replace(cfg.controller, **PRESETS["learned"][1]))
-
-
-def _lqr_policy(cfg):
-    from wmr_symbolic.studies.benchmark_problem import lqr_design
-    return lqr_design(cfg).policy
-
-
-@dataclass(frozen=True, kw_only=True)
-class Controller:
-    """A controller the sweeps and region-of-attraction maps can compare.
-
-    Attributes
-    ----------
-    description : str
-        One line for the reports.
-    configure : callable
-        ``configure(cfg) -> cfg``: the scenario's settings for this controller (e.g. a
-        frozen critic, another preset of ADP settings).
-    policy : callable
-        ``policy(cfg) -> casadi.Function or None``: a fixed law replacing the critic's policy
-        (19), as ``WMRClosedLoop(policy=...)``; None keeps the critic.
-    """
-
-    description: str
-    configure: Callable = lambda cfg: cfg
-    policy: Callable = lambda cfg: None
-
-
-#: Controllers by name (the ``controller`` sweep key, and one map each in ``wmr roa``); all use
-#: the scenario's observer (22) and compensation (21).  One more controller is one more entry
-#: (the batched loop handles every ADP setting but ``weight_bound``).
-CONTROLLERS: dict[str, Controller] = {
-    "paper": Controller(description="the paper's online ADP, update law (18), policy (19)"),
-    "learned": Controller(description="the learned preset: law (18) + Bellman-error "
-                                      "extrapolation with a Gauss-Newton gain",
-                          configure=_learned_preset),
-    "lqr": Controller(description="LQR of (9) linearised at x = 0, omega = omega_ref (critic "
-                                  "frozen)", configure=_frozen_critic, policy=_lqr_policy),
-}
-
-#: The controller of a user configuration: its own settings, exactly as configured.
-CONFIGURED = "configured"
-_CONFIG_CONTROLLERS: dict[str, Controller] = {
-    CONFIGURED: Controller(description="the configuration's own controller, exactly as "
-                                       "configured (gains, extrapolation, observer)"),
-    "lqr": CONTROLLERS["lqr"],
-}
-
-
-def _controller(name: str) -> Controller:
-    return _CONFIG_CONTROLLERS[name] if name == CONFIGURED else CONTROLLERS[name]
 
 
 def _config_table(configs) -> dict:
@@ -329,13 +273,13 @@ def configured_scenario(scenario: str, controller: str, *, configs=None):
         what = "the configurations" if configs else "the built-in scenarios"
         raise ConfigError(f"sweep key scenario: expected one of {what} {', '.join(table)}, "
                           f"found {scenario!r}")
-    return _controller(controller).configure(table[scenario])
+    return controller_of(controller).configure(table[scenario])
 
 
 def controller_name(inputs: dict, *, configs=None) -> str:
     """The ``controller`` sweep key of ``inputs``, checked: one of :data:`CONTROLLERS`
     (default ``paper``), or with user ``configs`` ``configured`` (the default) or ``lqr``."""
-    allowed = _CONFIG_CONTROLLERS if configs else CONTROLLERS
+    allowed = CONFIG_CONTROLLERS if configs else CONTROLLERS
     name = inputs.get("controller", CONFIGURED if configs else "paper")
     if name not in allowed:
         why = (" (a user configuration runs its own controller, 'configured', or 'lqr')"
@@ -364,7 +308,7 @@ def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
     WMRClosedLoop
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    return WMRClosedLoop(cfg, jit=jit, policy=_controller(controller).policy(cfg))
+    return WMRClosedLoop(cfg, jit=jit, policy=controller_of(controller).policy(cfg))
 
 
 @lru_cache(maxsize=8)
@@ -390,7 +334,7 @@ def batched_loop(key, controller: str = "paper", jit: bool = True, build_cache=N
     BatchedClosedLoop
     """
     from wmr_symbolic.robot.batch import BatchedClosedLoop
-    return BatchedClosedLoop(key, policy=_controller(controller).policy(key), jit=jit,
+    return BatchedClosedLoop(key, policy=controller_of(controller).policy(key), jit=jit,
                              build_cache=build_cache)
 
 
