@@ -21,10 +21,13 @@ from wmr_symbolic.robot.batch import (
     run_inputs,
 )
 from wmr_symbolic.robot.closedloop import WMRClosedLoop
-from wmr_symbolic.robot.plant import NZ
 from wmr_symbolic.robot.scenarios import BUILTIN, DisturbanceSpec
 
-BASE = replace(BUILTIN["circle_disturbed"], t_final=2.0)
+#: The stop rule of the actuator (a run stops with torque_bound where a torque exceeds the
+#: bound), so that every status is exercised; the saturating actuator (the default) against the
+#: single loop is in tests/test_actuator.py.
+BASE = replace(BUILTIN["circle_disturbed"], t_final=2.0,
+               controller=replace(BUILTIN["circle_disturbed"].controller, actuator="stop"))
 
 
 def _cfg(*, pose0=None, scale=(), dist=None, **ctrl):
@@ -54,7 +57,8 @@ CASES = {
 }
 
 METRICS = ("t_end", "convergence_time", "final_error", "rms_error_after_convergence",
-           "max_error_after_convergence", "running_cost", "peak_torque", "observer_error_rms")
+           "max_error_after_convergence", "running_cost", "peak_torque", "saturation_time",
+           "observer_error_rms")
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +176,9 @@ def test_bad_inputs_name_the_quantity(batched):
     with pytest.raises(WMRTypeError, match="config"):
         BatchedClosedLoop("circle_disturbed")
     assert set(RUN_INPUTS) == set(good) and all(v.shape[0] == 2 for v in good.values())
-    assert NZ == 18
+    assert loop.layout.nz == 18 and good["W0"].shape == (2, 10)
+    with pytest.raises(ShapeError, match="W0"):      # W0 of the loop's basis (10), not 65
+        loop.simulate(inputs={**good, "W0": np.zeros((2, 65))})
 
 
 def test_fixed_policy_with_nominal_compensation_equals_closed_loop():
@@ -203,5 +209,8 @@ def test_bench_batch_reports_its_figures():
     out = bench_batch(n_runs=3, t_final=0.01, width=2)
     assert out["n_runs"] == 3 and out["steps"] == 10 and out["n_ok"] == 3
     assert out["runs_per_s"] > 0 and out["runs_per_cpu_s"] > 0 and out["compile_s"] >= 0
+    assert out["single_simulate_cpu_s"] >= out["single_run_cpu_s"] > 0
+    assert out["per_run_speedup"] == pytest.approx(
+        out["single_run_cpu_s"] * out["runs_per_cpu_s"])
     with pytest.raises(ParameterError, match="n_runs"):
         bench_batch(n_runs=0)

@@ -14,7 +14,10 @@ from wmr_symbolic.studies import c_target
 MISSING = c_target.missing_tools()
 if MISSING and os.environ.get("CI") == "true":
     raise RuntimeError(f"CI: expected {MISSING} (installed by .ci/run), found them missing")
-pytestmark = pytest.mark.skipif(bool(MISSING), reason=f"missing tools: {MISSING}")
+# one worker for the module (pytest-xdist --dist loadgroup): its float folder is built once, and
+# the 4-ulp record reads the emulator run of the test before it
+pytestmark = [pytest.mark.skipif(bool(MISSING), reason=f"missing tools: {MISSING}"),
+              pytest.mark.xdist_group("c_target")]
 
 
 @pytest.fixture(scope="module")
@@ -149,3 +152,30 @@ def test_qemu_difference_is_the_math_library(float_folder, tmp_path):
     same = c_target.parse_outputs(build.run_compiler([subst], what="host").stdout)["values"]
     assert max(c_target.ulp_differences(got, ref).values()) > 4      # the raw difference
     assert max(c_target.ulp_differences(got, same).values()) == 0    # all of it is sinf/cosf
+
+
+def test_sizes_follow_the_calls(tmp_path):
+    """A function's code, stack and tables include what it calls in its object (an MX
+    function's code is spread over several static functions, not one body)."""
+    folder = tmp_path / "src"
+    folder.mkdir()
+    (folder / "wmr.c").write_text(
+        "static const float table[64] = {1.0f, 2.0f};\n"
+        "__attribute__((noinline)) static float leaf(const float* x) {\n"
+        "  volatile float buf[32]; int i; float s = 0.0f;\n"
+        "  for (i = 0; i < 32; ++i) buf[i] = x[i] * table[i];\n"
+        "  for (i = 0; i < 32; ++i) s += buf[i];\n  return s;\n}\n"
+        "__attribute__((noinline)) static float middle(const float* x) {\n"
+        "  return leaf(x) + leaf(x + 1);\n}\n"
+        "float wmr_top(const float* x);\n"
+        "float wmr_top(const float* x) { return middle(x) * 2.0f; }\n"
+        "float wmr_alone(float x);\nfloat wmr_alone(float x) { return x + 1.0f; }\n")
+    (folder / "wmr_guard.c").write_text("typedef int wmr_guard_empty;\n")
+    r = c_target.cross_compile(folder, out_dir=tmp_path / "obj",
+                               functions=["wmr_top", "wmr_alone"])
+    top, alone = r["functions"]["wmr_top"], r["functions"]["wmr_alone"]
+    # the leaf's 32-float buffer is on the stack of the chain top -> middle -> leaf
+    assert top["stack_bytes"] >= 128 > alone["stack_bytes"]
+    assert top["rodata_bytes"] == 256 and alone["rodata_bytes"] == 0
+    # three functions of code against one
+    assert top["text_bytes"] > 3 * alone["text_bytes"]

@@ -91,7 +91,7 @@ def test_literal_mode_stops_at_singular_kappa():
 def test_torque_bound_status():
     # the initial torque is 13.5 N m; a bound of 14 N m is first exceeded when a torque
     # disturbance pushes the controller later in the run
-    cfg = _cfg("line_disturbed", t_final=8.0, torque_bound=14.0)
+    cfg = _cfg("line_disturbed", t_final=8.0, torque_bound=14.0, actuator="stop")
     cfg = replace(cfg, disturbance=replace(cfg.disturbance, tau_d=(30.0, 30.0), onset=1.0))
     r = WMRClosedLoop(cfg, jit=False).simulate()
     assert r.status == "torque_bound"
@@ -181,16 +181,18 @@ def test_state_and_monitor_layout_cover_the_vectors_once():
     """The layout of z and of the monitor is defined once (wmr_symbolic.robot.plant): its
     blocks tile the vectors in order, and the loop's z0 and step follow it."""
     from wmr_symbolic.robot import plant
-    for blocks, n in ((plant.STATE_BLOCKS, plant.NZ), (plant.MONITOR_BLOCKS, plant.N_MONITOR)):
+    lay = plant.state_layout(10)     # the quadratic basis of the paper's controller
+    for blocks, n in ((lay.blocks, lay.nz), (plant.MONITOR_BLOCKS, plant.N_MONITOR)):
         stops = [0] + [b.stop for b in blocks.values()]
         assert [b.start for b in blocks.values()] == stops[:-1] and stops[-1] == n
-    assert (plant.NZ, plant.N_MONITOR, plant.J_INDEX) == (18, 12, 17)
+    assert (lay.nz, plant.N_MONITOR, lay.J) == (18, 12, 17)
     cfg = replace(BUILTIN["line_disturbed"], d_hat0=(0.3, -0.2))
     loop = WMRClosedLoop(cfg, jit=False)
+    assert loop.layout == lay
     z0 = loop.z0()
-    assert z0.shape == (plant.NZ,) and z0[plant.J_INDEX] == 0.0
-    np.testing.assert_array_equal(z0[plant.XP], np.r_[cfg.pose0, cfg.wheel_speeds0])
-    np.testing.assert_array_equal(z0[plant.WEIGHTS], cfg.W0)
+    assert z0.shape == (lay.nz,) and z0[lay.J] == 0.0
+    np.testing.assert_array_equal(z0[lay.xp], np.r_[cfg.pose0, cfg.wheel_speeds0])
+    np.testing.assert_array_equal(z0[lay.W], cfg.W0)
     z1, mon = (np.array(v).ravel() for v in loop.fns.step(z0, 0.0, cfg.dt))
     assert mon.size == plant.N_MONITOR
     np.testing.assert_allclose(mon[plant.MONITOR_BLOCKS["d_hat"]], cfg.d_hat0, rtol=1e-12)

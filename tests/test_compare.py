@@ -84,12 +84,14 @@ def test_scenario_names_and_progress_steps():
         check_scenarios(scenarios=["line_nominal", "nope"], name="--scenarios")
     with pytest.raises(ConfigError, match="found none"):
         check_scenarios(scenarios=[])
-    # nominal: poses x 2 + RHC + HJB + 2 slices + horizon study; disturbed: no slices
+    # nominal: poses x (J*, closed loops, NMPC) + HJB + 2 slices + horizon study; disturbed:
+    # no slices, no study
     from wmr_symbolic.studies.compare_settings import EXTRA_POSES
     n = 1 + len(EXTRA_POSES)
-    assert progress_steps(scenarios=["line_nominal"]) == 2 * n + 5
+    assert progress_steps(scenarios=["line_nominal"]) == 3 * n + 4
+    assert progress_steps(scenarios=["line_nominal"], with_rhc=False) == 2 * n + 3
     assert progress_steps(scenarios=["line_nominal", "circle_disturbed"],
-                          settings=CompareSettings()) == 2 * n + 5 + 2 * n + 2
+                          settings=CompareSettings()) == 3 * n + 4 + 3 * n + 1
 
 
 def _oc(cost, horizon, interval):
@@ -227,12 +229,15 @@ def test_write_compare_from_loaded_result(small_result, tmp_path):
 
 def test_closed_loop_cost_scores_the_run_as_simulate_does():
     """The lightweight scoring of compare equals SimulationResult's, for a run that finishes
-    and one that stops (torque bound), bit for bit (same samples, same failure check)."""
+    and one that stops (torque bound: the actuator's stop rule), bit for bit (same samples,
+    same failure check)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     from wmr_symbolic.robot.scenarios import BUILTIN
     from wmr_symbolic.studies.benchmark_problem import lqr_design
     from wmr_symbolic.studies.compare import _scored_config, closed_loop_cost
-    cfg = _scored_config(replace(BUILTIN["line_disturbed"], t_final=5.0))
+    base = BUILTIN["line_disturbed"]
+    cfg = _scored_config(replace(base, t_final=5.0,
+                                 controller=replace(base.controller, actuator="stop")))
     design = lqr_design(cfg)
     loop = WMRClosedLoop(cfg)
     statuses = []
@@ -405,3 +410,73 @@ def test_verdict_takes_the_roa_area_of_each_map(small_result, tmp_path):
     md = compare_markdown(report=rep, header="", roa=roa)
     assert area(md, "ADP mine_learned") == "3.333" and area(md, "LQR") == "4.444"
     assert area(md, "ADP mine") == "—"          # no map of this one
+
+
+def test_nmpc_is_scored_from_every_pose_with_the_cost_of_that_pose(tmp_path, build_cache):
+    """The NMPC ran from the own pose only, so its mean and max were missing from the verdict.
+    Now every pose scored has J_NMPC and an outcome (robot/outcome.py), and the cost is the one
+    *from that pose*: the RTI with a 2 s horizon reproduces J*(h) of each pose (the own pose's
+    run reused elsewhere would be off by the difference of the poses' J*, 4.596 against
+    0.714); one progress step per pose for it, as progress_steps counts."""
+    from wmr_symbolic.core.cache import ResultCache
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.compare_run import _steps_of
+    from wmr_symbolic.studies.compare_scenario import compare_scenario
+
+    class Count:
+        def __init__(self):
+            self.n, self.notes = 0, []
+
+        def update(self, n=1, note=""):
+            self.n += n
+            self.notes.append(note)
+
+    cfg = BUILTIN["line_nominal"]
+    extra = ((-0.45, 0.0, 0.0),)
+    st = CompareSettings(grid=StudyGrid(extra_poses=extra, slice_points=0, hjb_samples=10,
+                                        study_scenario=None))
+    count = Count()
+    res = compare_scenario(cfg=cfg, controllers={"paper": cfg}, settings=st, progress=count,
+                           store=ResultCache(tmp_path, build=build_cache)).to_json()
+    states = res["initial_states"]
+    assert [tuple(e["pose0"]) for e in states] == [tuple(cfg.pose0), *extra]
+    ratios = []
+    for e in states:
+        assert e["statuses"]["NMPC"] == "ok", e["pose0"]
+        assert e["costs"]["J_NMPC"] is not None, e["pose0"]
+        ratios.append(e["costs"]["J_NMPC"] / e["costs"]["J_star"])
+    # measured 1.000025 (own pose) and 0.999995: the integration error of the prediction
+    # model and the 2 s horizon (1.0018 from (-0.15, 0.3, 0.4), where the horizon is short
+    # for the turn); the poses differ in J* by 6x, so a cost from another pose fails by far
+    np.testing.assert_allclose(ratios, 1.0, atol=1e-4)
+    assert "rhc" in states[0] and not any("rhc" in e for e in states[1:])
+    assert count.notes.count("line_nominal: NMPC") == len(states)
+    assert count.n == _steps_of(st, len(states), True, False, cfg.name)
+
+
+def test_verdict_gives_the_nmpc_mean_and_max_over_every_pose(small_result):
+    """The NMPC row said "own pose only" for its mean and max.  With a run from every pose it
+    has them like every other row; a report where it ran from fewer poses than scored says so
+    instead of averaging the poses it has."""
+    import copy
+
+    from wmr_symbolic.studies.compare_markdown import compare_markdown
+    rep = copy.deepcopy(small_result.report)
+    line = rep["scenarios"]["line_nominal"]
+    other = copy.deepcopy(line["initial_states"][0])
+    for k in ("rhc", "J_star_check"):
+        other.pop(k)
+    other["pose0"] = [-0.45, 0.0, 0.0]
+    other["costs"]["J_NMPC"], other["ratios"]["J_NMPC"] = 4.8, 4.8 / 4.6
+    line["initial_states"].append(other)
+
+    def nmpc_cells(md):
+        row = next(ln for ln in md.splitlines() if ln.startswith("| line_nominal | NMPC |"))
+        return [c.strip() for c in row.split("|")[3:6]]
+    md = compare_markdown(report=rep, header="", roa=None)
+    assert nmpc_cells(md) == ["1.0000", f"{(1 + 4.8 / 4.6) / 2:.4f}", f"{4.8 / 4.6:.4f}"]
+    assert "NMPC** (the real-time NMPC): 1.0000–1.0435 × J*(h) (mean 1.0217) over 2 poses" in md
+    other["statuses"]["NMPC"] = None
+    other["costs"]["J_NMPC"] = other["ratios"]["J_NMPC"] = None
+    md = compare_markdown(report=rep, header="", roa=None)
+    assert nmpc_cells(md) == ["1.0000", "ran from 1 of 2 poses", "ran from 1 of 2 poses"]

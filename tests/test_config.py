@@ -77,7 +77,7 @@ def test_examples_load_and_share_one_section():
     (own,) = compare_entries(configs=[learned])
     assert list(own.controllers) == ["learned"] and own.controllers["learned"] is not None
     (b,) = compare_entries(scenarios=["line_nominal"])
-    assert list(b.controllers) == ["paper", "learned"]
+    assert list(b.controllers) == ["paper", "learned", "designed"]
 
 
 def test_sections_of_different_scenarios_stay_apart(tmp_path):

@@ -228,6 +228,10 @@ def test_an_exogenous_signal_per_point_and_held_out_given_points():
     per_point = d.design(settings=s, W0=W0, points=pts, w=np.full((100, 1), 0.4))
     assert const.converged and per_point.converged
     np.testing.assert_allclose(per_point.W, const.W, rtol=1e-12)
+    # a signal per point with no held-out states: nothing to tile over the empty held-out set
+    none_out = d.design(settings=CriticDesignSettings(held_out=0), W0=W0, points=pts,
+                        w=np.full((100, 1), 0.4))
+    assert none_out.converged and none_out.held_out.shape == (0, 2)
     W_ric = quadratic_basis(2).weights_from_matrix(lqr(A + 0.4 * J, B, np.eye(2), np.eye(1)).P)
     assert rel(const.W, W_ric) < 1e-8
     assert rel(W0, W_ric) > 1e-2                          # the signal matters

@@ -25,7 +25,7 @@ from wmr_symbolic.studies.simulate import (
 
 
 def test_presets_by_name_and_errors(tmp_path):
-    assert list(PRESETS) == ["paper", "learned"]
+    assert list(PRESETS) == ["paper", "learned", "designed"]
     c = with_preset(BUILTIN["circle_disturbed"], "learned")
     assert (c.name, c.preset, c.controller.extrapolation) == (
         "circle_disturbed_learned", "learned", LEARNED_EXTRAPOLATION)
@@ -34,7 +34,7 @@ def test_presets_by_name_and_errors(tmp_path):
     assert c.to_dict()["controller"]["extrapolation"]["radius"] == 0.3
     assert c.to_dict()["controller"]["extrapolation"]["centre"] == [0.15, 0.0, 0.0, 0.0]
     assert BUILTIN["line_nominal"].to_dict()["controller"]["extrapolation"] is None
-    with pytest.raises(ConfigError, match="^preset: expected one of paper, learned, found 'fast'$"):
+    with pytest.raises(ConfigError, match="^preset: expected one of paper, learned, designed, found 'fast'$"):
         with_preset(BUILTIN["line_nominal"], "fast")
     # TOML: preset first, then the file's overrides of the extrapolation table
     cfg = scenario_from_mapping({"base": "line_nominal", "preset": "learned",

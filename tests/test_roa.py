@@ -24,31 +24,37 @@ from wmr_symbolic.studies.robustness import (
     relative_pose,
     run_closed_loop_batch,
 )
+from wmr_symbolic.studies.robustness_report import write_paired_report
 
 #: one worker runs this module, so its module fixtures are built once (--dist loadgroup)
 pytestmark = pytest.mark.xdist_group("roa")
 
 ROOT = Path(__file__).resolve().parents[1]
-#: 4 x 3 map points per controller, 16 Monte Carlo samples, short horizons: a few seconds.
+#: 4 x 3 map points per controller, 16 paired Monte Carlo samples, 4 ablation samples, short
+#: horizons.
 TINY = roa.ROASettings(n_heading=4, n_lateral=3, t_final=2.0, mc_samples=16, mc_t_final=2.0,
-                       batch_size=8)
-REPORT_FILES = ("roa.md", "roa_maps.png", "montecarlo.md", "montecarlo_sensitivity.png")
+                       ablation_samples=4, ablation_scenarios=("circle_disturbed",), batch_size=8)
+REPORT_FILES = ("roa.md", "roa_maps.png", "montecarlo.md", "montecarlo_sensitivity.png",
+                "paired.md", "paired.json", "paired_cost_ecdf.png")
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory, build_cache):
     out = tmp_path_factory.mktemp("roa")
-    roa_res, mc_res = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial",
-                                            quiet=True, build_cache=build_cache)
-    return out, roa_res, mc_res
+    roa_res, mc_res, scen_res, abl_res = roa.write_roa_reports(
+        out_dir=out, settings=TINY, scheduler="serial", quiet=True, build_cache=build_cache)
+    return out, roa_res, mc_res, scen_res, abl_res
 
 
 def test_settings_are_validated():
     assert roa.ROASettings().controllers == tuple(CONTROLLERS)      # data-driven list
     d = roa.ROASettings()
-    assert d.n_heading >= 25 and d.n_lateral >= 25 and d.mc_samples >= 1000
+    # the paired study runs every sample with every controller: 256 samples x 5 controllers
+    # (1024 samples of the paper's controller alone before)
+    assert d.n_heading >= 25 and d.n_lateral >= 25 and d.mc_samples >= 256
+    assert d.ablation_samples >= 32
     with pytest.raises(ConfigError, match="controllers: expected distinct names"):
-        roa.ROASettings(controllers=("paper", "nmpc"))
+        roa.ROASettings(controllers=("paper", "pid"))
     with pytest.raises(WMRTypeError, match="controllers"):
         roa.ROASettings(controllers="paper")
     with pytest.raises(ConfigError, match="n_heading: expected an integer >= 2, found 1"):
@@ -88,11 +94,11 @@ def test_relative_pose_places_the_tracked_point():
 
 
 def test_tiny_study_writes_maps_table_and_monte_carlo(tiny):
-    out, roa_res, mc_res = tiny
+    out, roa_res, mc_res = tiny[:3]
     assert all((out / f).is_file() for f in REPORT_FILES)
     assert roa_res.counts["n_runs"] == 4 * 3 * len(CONTROLLERS)
-    assert mc_res.counts["n_runs"] == 16
-    # 16 distinct samples (no reuse)
+    assert mc_res.counts["n_runs"] == 16 * len(CONTROLLERS)
+    # 16 distinct samples (no reuse), each run by every controller
     assert len({tuple(r[k] for k in roa.MC_INPUTS) for r in mc_res.rows}) == 16
     md = (out / "roa.md").read_text()
     for c in CONTROLLERS:
@@ -101,24 +107,30 @@ def test_tiny_study_writes_maps_table_and_monte_carlo(tiny):
     assert "nan" not in text.lower() and "inf " not in text.lower()
     mc = (out / "montecarlo.md").read_text()
     assert "95 % Wilson" in mc and "## Sensitivities" in mc and "## Worst cases" in mc
-    n_ok = mc_res.counts["n_ok"]
-    if n_ok:
-        assert f"| `ok` | {n_ok} | {100 * n_ok / 16:.1f} % [" in mc
-    # statuses are the closed loop's classification
+    for c in CONTROLLERS:
+        assert f"## `{c}`" in mc
+        n_ok = sum(r["status"] == "ok" for r in mc_res.rows if r["controller"] == c)
+        if n_ok:
+            assert f"| `ok` | {n_ok} | {100 * n_ok / 16:.1f} % [" in mc
+    # statuses are the closed loops' classification (the NMPC's own: solver_failed)
     allowed = {"ok", "not_converged", "singular_kappa", "torque_bound", "non_finite_state"}
-    assert {r["status"] for r in roa_res.rows} <= allowed
+    assert {r["status"] for r in roa_res.rows if r["controller"] != "nmpc"} <= allowed
+    assert {r["status"] for r in roa_res.rows if r["controller"] == "nmpc"} <= allowed | {
+        "solver_failed"}
 
 
 def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path, build_cache):
-    out, roa_res, mc_res = tiny
+    out, roa_res, mc_res, scen_res, abl_res = tiny
     write_roa_report(roa_res, tmp_path, settings=TINY)
     write_montecarlo_report(mc_res, tmp_path, settings=TINY, inputs=roa.MC_INPUTS)
+    write_paired_report(mc_res, scen_res, abl_res, tmp_path, settings=TINY, inputs=roa.MC_INPUTS,
+                        variants=roa.ABLATION_VARIANTS)
     for f in REPORT_FILES:
         assert (tmp_path / f).read_bytes() == (out / f).read_bytes(), f
     again = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial", quiet=True,
                                   build_cache=build_cache)
     assert again[0].counts["n_skipped"] == again[0].counts["n_runs"]
-    assert again[1].counts["n_executed"] == 0
+    assert all(a.counts["n_executed"] == 0 for a in again[1:])
     assert [r["status"] for r in again[0].rows] == [r["status"] for r in roa_res.rows]
 
 
@@ -144,7 +156,8 @@ def test_committed_roa_report_is_fresh(tmp_path):
     if not (committed / "roa.md").is_file():
         pytest.skip("reports/roa not generated yet: run `wmr roa --out reports/roa`")
     settings = roa.ROASettings()
-    tables = {"roa_runs": roa.roa_spec(settings), "montecarlo_runs": roa.montecarlo_spec(settings)}
+    tables = dict(zip(roa.RUN_FOLDERS, (roa.roa_spec(settings), roa.montecarlo_spec(settings),
+                                        *roa.ablation_specs(settings))))
     results = {}
     import json
     for sub, spec in tables.items():
@@ -155,6 +168,9 @@ def test_committed_roa_report_is_fresh(tmp_path):
     write_roa_report(results["roa_runs"], tmp_path, settings=settings)
     write_montecarlo_report(results["montecarlo_runs"], tmp_path, settings=settings,
                             inputs=roa.MC_INPUTS)
+    write_paired_report(results["montecarlo_runs"], results["ablation_scenario_runs"],
+                        results["ablation_runs"], tmp_path, settings=settings,
+                        inputs=roa.MC_INPUTS, variants=roa.ABLATION_VARIANTS)
     stale = [f"{f}: {bad}" for f in REPORT_FILES
              for bad in [compare_file(tmp_path / f, committed / f)] if bad]
     assert not stale, f"reports/roa is stale, rerun `wmr roa --out reports/roa`: {stale}"
@@ -173,9 +189,74 @@ def test_committed_roa_report_is_fresh(tmp_path):
 
 def test_rerun_writes_the_trajectory_of_one_run(tiny):
     import json
-    out, roa_res, _ = tiny
+    out, roa_res = tiny[:2]
     row = next(r for r in roa_res.rows if r["status"] not in ("ok", "not_converged"))
     folder = roa.rerun_report(out_dir=out, run_id=row["run_id"], quiet=True)
     m = json.loads((folder / "metrics.json").read_text())["metrics"]
     assert m["status"] == row["sim_status"] and m["t_end"] == pytest.approx(row["t_end"])
     assert (folder / "trajectory.png").is_file()
+
+
+def test_paired_study_has_every_controller_on_the_same_samples(tiny):
+    """Surprise: the Monte Carlo study ran the paper's controller only; "A is better than B"
+    had no interval."""
+    import json
+    from wmr_symbolic.studies.paired import metric_values, pair_rows
+    out, _, mc_res, scen_res, abl_res = tiny
+    doc = json.loads((out / "paired.json").read_text())
+    (group,) = doc["groups"]
+    assert sorted(group["controllers"]) == sorted(CONTROLLERS)
+    # exact pairing: sample i of every controller has the same draw and the same initial state
+    by_sample: dict = {}
+    for r in mc_res.rows:
+        by_sample.setdefault(r["sample"], []).append(r)
+    assert len(by_sample) == 16
+    for rows in by_sample.values():
+        assert sorted(r["controller"] for r in rows) == sorted(CONTROLLERS)
+        assert len({tuple(r[k] for k in roa.MC_INPUTS) for r in rows}) == 1
+        assert len({r["j_lqr"] for r in rows}) == 1
+    # every difference is computed from the paired differences of the rows
+    aligned = pair_rows(mc_res.rows, controllers=tuple(CONTROLLERS), inputs=list(roa.MC_INPUTS))
+    n_pairs = len(CONTROLLERS) * (len(CONTROLLERS) - 1) // 2
+    assert len(group["differences"]) == n_pairs
+    for d in group["differences"]:
+        a = metric_values(aligned[d["a"]], "cost_ratio_lqr")
+        b = metric_values(aligned[d["b"]], "cost_ratio_lqr")
+        both = np.isfinite(a) & np.isfinite(b)
+        diff = a[both] - b[both]
+        cm = d["cost_ratio"]["mean"]
+        assert cm["n"] == both.sum() and cm["estimate"] == pytest.approx(diff.mean(), rel=1e-12)
+        assert cm["low"] <= cm["estimate"] <= cm["high"]
+        assert d["cost_ratio"]["a_lower"] == int((diff < 0).sum())
+        if np.ptp(diff) > 0:
+            assert cm["low"] < cm["high"]
+    md = (out / "paired.md").read_text()
+    assert "Wilcoxon" in md and "bootstrap" in md and "why this range" in md
+    assert "(-0.5, -0.5, 0)" in md                       # the pose every sample starts from
+    # the ablation: every controller with every variant, on the design and on the scenario
+    variants = {(r["controller"], r["observer"], r["compensate_nominal"]) for r in abl_res.rows}
+    assert variants == {(c, o, n) for c in CONTROLLERS for o, n in roa.ABLATION_VARIANTS.values()}
+    assert len({r["sample"] for r in abl_res.rows}) == 4
+    assert scen_res.counts["n_runs"] == len(CONTROLLERS) * len(roa.ABLATION_VARIANTS)
+    assert {(e["controller"], e["variant"]) for e in doc["ablation"]["montecarlo"]} == {
+        (c, v) for c in CONTROLLERS for v in roa.ABLATION_VARIANTS}
+
+
+def test_cli_sample_counts_are_settings(tmp_path, capsys, monkeypatch):
+    """`wmr roa --mc-samples N --ablation-samples M` sizes the designs; a bad size exits 2 with
+    one line and writes nothing."""
+    from wmr_symbolic.cli import main
+    out = tmp_path / "out"
+    assert main(["roa", "--quiet", "--mc-samples", "0", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "mc_samples: expected an integer >= 1" in err
+    assert not out.exists()
+    seen = {}
+
+    def fake(**kw):
+        seen.update(kw)
+    monkeypatch.setattr(roa, "write_roa_reports", fake)
+    assert main(["roa", "--quiet", "--mc-samples", "32", "--ablation-samples", "8",
+                 "--out", str(out)]) == 0
+    assert (seen["settings"].mc_samples, seen["settings"].ablation_samples) == (32, 8)
+    assert roa.montecarlo_spec(seen["settings"]).n_runs == 32 * len(CONTROLLERS)

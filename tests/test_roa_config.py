@@ -25,7 +25,8 @@ from wmr_symbolic.studies.roa_report import (
 pytestmark = pytest.mark.xdist_group("roa")
 
 #: the small, fast settings of tests/test_roa.py
-TINY = dict(n_heading=4, n_lateral=3, t_final=2.0, mc_samples=16, mc_t_final=2.0, batch_size=8)
+TINY = dict(n_heading=4, n_lateral=3, t_final=2.0, mc_samples=16, mc_t_final=2.0,
+            ablation_samples=4, ablation_scenarios=("circle_disturbed",), batch_size=8)
 
 #: a 20 % heavier robot, and the same robot with other critic gains (the same LQR map)
 HEAVY = 'base = "circle_nominal"\nname = "heavy"\n[plant_scale]\nm_G = 1.2\n'
@@ -50,18 +51,20 @@ def study(tmp_path_factory, configs, build_cache):
     users = ws.load_user_scenarios(configs)
     settings = roa.ROASettings(**TINY, configs=users)
     out = tmp_path_factory.mktemp("roa_config")
-    roa_res, mc_res = roa.write_roa_reports(out_dir=out, settings=settings, scheduler="serial",
-                                            quiet=True, build_cache=build_cache)
-    return out, settings, roa_res, mc_res
+    roa_res, mc_res, scen_res, abl_res = roa.write_roa_reports(
+        out_dir=out, settings=settings, scheduler="serial", quiet=True, build_cache=build_cache)
+    return out, settings, roa_res, mc_res, scen_res, abl_res
 
 
 def test_maps_run_each_configuration_with_its_own_controller(study, configs):
     """Surprise: `wmr roa` mapped the built-in controllers only."""
-    out, settings, roa_res, mc_res = study
-    # one map per configuration (its own controller), LQR once: both share robot and reference
+    out, settings, roa_res, mc_res = study[:4]
+    # one map per configuration (its own controller), LQR and NMPC once: both configurations
+    # share robot and reference
     assert roa.roa_maps(settings) == [("heavy", "configured"), ("heavy_gains", "configured"),
-                                      ("heavy", "lqr")]
-    assert roa_res.counts["n_runs"] == 3 * 4 * 3 and mc_res.counts["n_runs"] == 2 * 16
+                                      ("heavy", "lqr"), ("heavy", "nmpc")]
+    # the paired Monte Carlo study: each configuration with its own controller, LQR and NMPC
+    assert roa_res.counts["n_runs"] == 4 * 4 * 3 and mc_res.counts["n_runs"] == 2 * 3 * 16
     assert {r["scenario"] for r in roa_res.rows} == {"heavy", "heavy_gains"}
     doc = json.loads((out / "roa.json").read_text())
     maps = {(m["scenario"], m["controller"]): m for m in doc["maps"]}
@@ -90,18 +93,22 @@ def test_maps_run_each_configuration_with_its_own_controller(study, configs):
     assert "User configurations (`--config`)" in md and configs[0] in md
     assert "| `configured` | `heavy_gains` |" in md and "| `lqr` | `heavy` |" in md
     mc = (out / "montecarlo.md").read_text()
-    assert "## Configuration `heavy`" in mc and "## Configuration `heavy_gains`" in mc
+    for name in ("heavy · configured", "heavy · lqr", "heavy · nmpc", "heavy_gains · configured"):
+        assert f"## `{name}`" in mc
+    paired_md = (out / "paired.md").read_text()
+    assert "## Per controller: `heavy`" in paired_md and "| `configured` | `lqr` |" in paired_md
+    assert "### The configurations from their own pose" in paired_md
 
 
 def test_roa_json_round_trip_and_errors(study, tmp_path):
-    out, settings, roa_res, _ = study
+    out, settings, roa_res = study[:3]
     doc = json.loads((out / "roa.json").read_text())
     assert set(ROA_JSON_KEYS) <= set(doc) and doc["_keys"] == ROA_JSON_KEYS
     assert doc["_generated_by"] == "wmr roa" and len(doc["_inputs_sha256"]) == 64
     areas = load_roa_areas(out)
     assert areas == load_roa_areas(out / "roa.json")
     assert set(areas) == {("heavy", "configured"), ("heavy_gains", "configured"),
-                          ("heavy", "lqr")}
+                          ("heavy", "lqr"), ("heavy", "nmpc")}
     md = (out / "roa.md").read_text()
     for (scen, ctrl), a in areas.items():
         ok = sum(1 for r in roa_res.rows
@@ -125,8 +132,8 @@ def test_roa_json_round_trip_and_errors(study, tmp_path):
 
 def test_builtin_study_writes_roa_json_with_effective_settings(tmp_path, build_cache):
     settings = roa.ROASettings(**TINY, controllers=("paper", "learned"))
-    res, _ = roa.write_roa_reports(out_dir=tmp_path, settings=settings, scheduler="serial",
-                                   quiet=True, build_cache=build_cache)
+    res = roa.write_roa_reports(out_dir=tmp_path, settings=settings, scheduler="serial",
+                                quiet=True, build_cache=build_cache)[0]
     areas = load_roa_areas(tmp_path)
     assert set(areas) == {("circle_nominal", "paper"), ("circle_nominal", "learned")}
     doc = json.loads((tmp_path / "roa.json").read_text())
@@ -147,6 +154,7 @@ def test_cli_roa_config_runs_the_configuration(tmp_path, configs, monkeypatch, c
         t_final: float = TINY["t_final"]
         mc_samples: int = TINY["mc_samples"]
         mc_t_final: float = TINY["mc_t_final"]
+        ablation_samples: int = TINY["ablation_samples"]
         batch_size: int = TINY["batch_size"]
 
     monkeypatch.setattr(roa, "ROASettings", Tiny)
@@ -154,7 +162,8 @@ def test_cli_roa_config_runs_the_configuration(tmp_path, configs, monkeypatch, c
     assert main(["roa", "--quiet", "--scheduler", "serial", "--config", configs[1],
                  "--out", str(out)]) == 0
     areas = load_roa_areas(out)
-    assert set(areas) == {("heavy_gains", "configured"), ("heavy_gains", "lqr")}
+    assert set(areas) == {("heavy_gains", "configured"), ("heavy_gains", "lqr"),
+                          ("heavy_gains", "nmpc")}
     assert f"`heavy_gains` (`{configs[1]}`)" in (out / "roa.md").read_text()
     # a map run reruns with the same --config (and not without it)
     from wmr_symbolic.engines.sweep import load_runs
@@ -237,15 +246,15 @@ def test_sweep_config_rejects_a_preset_controller(tmp_path, configs, capsys):
     assert main(["sweep", "--quiet", "--scheduler", "serial", "--spec", str(spec),
                  "--config", configs[0], "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
-    assert "its own controller, 'configured', or 'lqr'" in err and len(err.splitlines()) == 1
+    assert "its own controller, 'configured', 'lqr' or 'nmpc'" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
 
 
 # ------------------------------------------------------------------ one "ok"
 def test_reports_use_the_one_definition_of_ok(study, tmp_path, build_cache):
     """Surprise: "ok" meant different things in summary.md and roa.md."""
-    out, settings, roa_res, mc_res = study
-    for name in ("roa.md", "montecarlo.md"):
+    out, settings, roa_res, mc_res = study[:4]
+    for name in ("roa.md", "montecarlo.md", "paired.md"):
         assert OUTCOME_TEXT in (out / name).read_text(), name
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC)
@@ -257,12 +266,15 @@ def test_reports_use_the_one_definition_of_ok(study, tmp_path, build_cache):
 
 def test_a_stopped_run_shows_no_cost(tmp_path):
     """Surprise: a run stopped at the torque bound showed a cost (0) it never reached."""
-    row = ws.run_closed_loop({"scenario": "line_nominal", "t_final": 2.0, "torque_bound": 0.5})
+    row = ws.run_closed_loop({"scenario": "line_nominal", "t_final": 2.0, "torque_bound": 0.5,
+                              "actuator": "stop"})
     assert row["status"] == "torque_bound"
     assert row["cost"] is None and row["cost_ratio_lqr"] is None
     fake = type("R", (), {"rows": ({**row, "run_id": "0123456789abcdef", "run_index": 0,
+                                    "controller": "paper",
                                     **{k: 1.0 for k in roa.MC_INPUTS}},) * 4})()
-    write_montecarlo_report(fake, tmp_path, settings=roa.ROASettings(**TINY),
+    write_montecarlo_report(fake, tmp_path,
+                            settings=roa.ROASettings(**TINY, controllers=("paper",)),
                             inputs=roa.MC_INPUTS)
     md = (tmp_path / "montecarlo.md").read_text()
     assert "| `0123456789abcdef` | torque_bound | " in md
@@ -282,7 +294,7 @@ def _unit(label: str) -> bool:
 
 def test_roa_and_montecarlo_figures_are_labelled(study, tmp_path):
     """Surprise: figures without units, legends that miss lines, overlapping tick labels."""
-    out, settings, roa_res, mc_res = study
+    out, settings, roa_res, mc_res = study[:4]
     figs: list = []
     write_roa_report(roa_res, tmp_path, settings=replace(settings), figures=figs)
     write_montecarlo_report(mc_res, tmp_path, settings=settings, inputs=roa.MC_INPUTS,
@@ -303,9 +315,12 @@ def test_roa_and_montecarlo_figures_are_labelled(study, tmp_path):
     # the pixel sizes of the built-in figures are kept (the staleness tests compare them)
     from PIL import Image
     builtin = roa.ROASettings(**TINY)
-    assert Image.open(tmp_path / "roa_maps.png").size == (480 * 3, 440)
+    assert Image.open(tmp_path / "roa_maps.png").size == (480 * 4, 440)
     write_montecarlo_report(mc_res, tmp_path / "b", settings=builtin, inputs=roa.MC_INPUTS)
-    assert Image.open(tmp_path / "b" / "montecarlo_sensitivity.png").size == (1020, 530)
+    # one 530 px panel per controller that has rows (here lqr and nmpc of the configurations)
+    panels = len({r["controller"] for r in mc_res.rows} & set(builtin.controllers))
+    assert panels == 2
+    assert Image.open(tmp_path / "b" / "montecarlo_sensitivity.png").size == (1020, 530 * panels)
 
 
 def test_sweep_figures_are_labelled(tmp_path, build_cache):

@@ -33,9 +33,11 @@ def _cfg(name="line_nominal", t_final=1.0, **controller):
 @pytest.fixture(scope="module")
 def runs(build_cache):
     """A finished run that has not settled (1 s), and one stopped at the torque bound at t = 0
-    (R = 0.001 I asks for 135 N m > 100 N m)."""
+    (R = 0.001 I asks for 135 N m > 100 N m; the actuator's stop rule: the default saturating
+    actuator runs on)."""
     return {"short": run_config(_cfg(), build_cache=build_cache),
-            "stopped": run_config(_cfg(R_diag=(0.001, 0.001)), build_cache=build_cache)}
+            "stopped": run_config(_cfg(R_diag=(0.001, 0.001), actuator="stop"),
+                                  build_cache=build_cache)}
 
 
 # ------------------------------------------------------------------------------ one cost

@@ -89,7 +89,9 @@ def test_regeneration_in_process_is_byte_identical(tmp_path, loop, regenerated, 
 
 def test_manifest_lists_functions_parameters_options_and_hash(regenerated, functions):
     m = json.loads((regenerated / "wmr.json").read_text())
-    assert list(m["functions"]) == sorted(c_export.function_names(["learned"]))
+    assert list(m["functions"]) == sorted([*c_export.function_names(["learned", "designed"])]
+                                          + ["wmr_designed_critic_step"])
+    assert m["critic_interval"]["wmr_designed_"]["interval"] == 10
     for name, f in functions.items():
         e = m["functions"][name]
         assert [i["name"] for i in e["inputs"]] == list(f.name_in())
@@ -105,7 +107,9 @@ def test_manifest_lists_functions_parameters_options_and_hash(regenerated, funct
     assert m["parameters"]["function_options"] == {"cse": True}
     assert m["parameters"]["rewritten"] == ["wmr_controller_step", "wmr_controller_update",
                                             "wmr_learned_controller_step",
-                                            "wmr_learned_controller_update"]
+                                            "wmr_learned_controller_update",
+                                            "wmr_designed_controller_step",
+                                            "wmr_designed_controller_update"]
     assert m["parameters"]["guard"] == {"tau_bound": 100.0, "kappa_margin": 0.01,
                                         "det_kappa_margin": 0.15 ** 2 * 0.01 / (2 * 0.75)}
     assert m["guard"]["wmr_"]["function"] == "wmr_controller_guarded"
@@ -174,11 +178,13 @@ def test_every_c_file_compiles_strict_c99(regenerated, tmp_path):
 
 
 def test_exported_symbols_are_exactly_the_documented_ones(shared_lib, regenerated):
-    # `wmr codegen` exports the paper controller and its learned preset (default_variants)
-    names = c_export.function_names(["learned"])
+    # `wmr codegen` exports the paper controller and its learned and designed presets
+    # (default_variants); the designed one's multi-rate critic has a critic step of its own
+    names = [*c_export.function_names(["learned", "designed"]), "wmr_designed_critic_step"]
     documented = codegen.expected_symbols(names, prefix="wmr_")
     assert codegen.exported_symbols(shared_lib) == sorted(
-        documented + ["wmr_controller_guarded", "wmr_learned_controller_guarded"])
+        documented + ["wmr_controller_guarded", "wmr_learned_controller_guarded",
+                      "wmr_designed_controller_guarded"])
     assert json.loads((regenerated / "wmr.json").read_text())["exported_symbols"] == documented
     readme = (regenerated / "README.md").read_text()
     for name in names:
@@ -333,12 +339,20 @@ def test_build_functions_rejects_a_jit_loop():
 
 def test_bench_codegen_reports_all_times(loop):
     r = bench_c.bench_codegen(n_calls=20000, n_python_calls=200, repeats=3, loop=loop)
-    for key in ("c_ns_per_call", "c_ns_min", "c_guarded_ns_per_call", "python_ns_per_call",
-                "python_external_ns_per_call", "codegen_s", "compile_s"):
+    for key in ("c_ns_per_call", "c_ns_min", "c_update_ns_per_call", "c_guarded_ns_per_call",
+                "python_ns_per_call", "python_external_ns_per_call", "codegen_s", "compile_s"):
         assert np.isfinite(r[key]) and r[key] > 0, key
+    assert r["c_guarded_over_step"] == r["c_guarded_ns_per_call"] / r["c_ns_per_call"]
     assert len(r["c_ns_repeats"]) == 3 and r["c_ns_min"] == min(r["c_ns_repeats"])
     assert r["c_ns_per_call"] < r["python_ns_per_call"]
     assert r["build_s"] is None
+    # the designed preset's step (65 weights, W held) and its critic step, in the same run:
+    # the critic step (the nlms update at 7 points) is much more work than the step
+    d = r["designed"]
+    assert d["n_weights"] == 65 and d["critic_interval"] == 10
+    assert 0 < d["c_step_ns_per_call"] < d["c_critic_step_ns_per_call"]
+    assert d["c_ns_per_sample_mean"] == pytest.approx(
+        d["c_step_ns_per_call"] + d["c_critic_step_ns_per_call"] / 10, rel=1e-12)
     assert r["c_statements"] == r["c_instructions"] - 22      # 22 output nonzeros
     assert isinstance(ca.__version__, str)
 
@@ -479,6 +493,12 @@ def _special_cases(loop):
     # finite inputs whose torque or next state overflows
     cases.append(("overflow W", dict(base, W=np.full(10, 1e300)), 1e-3))
     cases.append(("overflow dt", base, 1e308))
+    # finite inputs whose sum overflows: the guard's one-sum check must look at them one by one
+    # and not reject them as non-finite (here the next state then overflows)
+    cases.append(("input sum overflows", dict(base, t=1e308), 1e308))
+    far = dict(base, meas=base["meas"] + [0, 1e308, 0, 0, 0, 0, 0, 0],
+               ref=base["ref"] + [0, 1e308, 0, 0, 0, 0])      # the same error state, far away
+    cases.append(("input sum overflows, accepted", far, 1e-3))
     return cases
 
 
@@ -529,7 +549,9 @@ def test_guard_special_inputs(guard_driver, functions, loop):
     want = {"ok": "WMR_GUARD_OK", "singular": "WMR_GUARD_SINGULAR_KAPPA",
             "inside margin": "WMR_GUARD_SINGULAR_KAPPA", "outside margin": "WMR_GUARD_OK",
             "saturated": "WMR_GUARD_SATURATED", "negative dt": "WMR_GUARD_BAD_ARGUMENT",
-            "overflow W": "WMR_GUARD_NONFINITE_OUTPUT", "overflow dt": "WMR_GUARD_NONFINITE_OUTPUT"}
+            "overflow W": "WMR_GUARD_NONFINITE_OUTPUT", "overflow dt": "WMR_GUARD_NONFINITE_OUTPUT",
+            "input sum overflows": "WMR_GUARD_NONFINITE_OUTPUT",
+            "input sum overflows, accepted": "WMR_GUARD_OK"}
     for label, r in by_label.items():
         name = want.get(label, "WMR_GUARD_NONFINITE_INPUT")
         assert r["status"] == GUARD[name], (label, r["status"])

@@ -87,7 +87,9 @@ def test_run_closed_loop_ok_and_failure_rows():
     assert ok["cost_ratio_lqr"] == pytest.approx(ok["cost"] / ok["j_lqr"])
     assert set(ws.OUTPUT_KEYS) | {"status", "error"} == set(ok)
     # a failing configuration is a row, not an exception
-    bad = ws.run_closed_loop({"scenario": "line_nominal", "t_final": 2.0, "torque_bound": 0.5})
+    # (the old stop rule: with the default saturating actuator the same run finishes)
+    bad = ws.run_closed_loop({"scenario": "line_nominal", "t_final": 2.0, "torque_bound": 0.5,
+                              "actuator": "stop"})
     assert bad["status"] == "torque_bound" and bad["sim_status"] == "torque_bound"
     assert "exceeds torque_bound" in bad["error"] and bad["t_end"] < 0.1
     short = ws.run_closed_loop({"scenario": "line_nominal", "t_final": 1.0})
@@ -153,7 +155,7 @@ def test_controller_and_relative_pose_keys():
     assert cfg.pose0[1] + L * np.sin(th) == pytest.approx(-0.4)
     cfg2, _ = ws.scenario_config({"slip_frequency": 2.0, "tau_d_frequency": 3.0})
     assert (cfg2.disturbance.slip_frequency, cfg2.disturbance.tau_d_frequency) == (2.0, 3.0)
-    with pytest.raises(ConfigError, match="controller: expected one of paper, learned, lqr"):
+    with pytest.raises(ConfigError, match="controller: expected one of paper, learned, designed, lqr, nmpc"):
         ws.scenario_config({"controller": "pid"})
 
 

@@ -76,12 +76,22 @@ class OnlineADP:
                                                           extrapolation included)
     hjb_residual : ``(x, W, wn) -> hjb_residual``         (∂V̂/∂x)ᵀ(f + g u_r) + xᵀQx + u_rᵀRu_r
     bellman_error : ``(x, W, wn) -> (sigma, delta)``      σ̂ (N×1) and δ = σ̂ᵀW + r at x
+    bellman_error_f : ``(x, W, wn, f) -> (sigma, delta)`` the same with the drift f as an
+                                                          input (the extrapolation's)
     trajectory_information : ``(x, W, wn) -> info``       σ̂σ̂ᵀ/(1 + σ̂ᵀσ̂)² (N×N)
     extrapolation_rate : ``(x, W, wn) -> W_dot_ext``      extrapolation term alone (None if off)
     extrapolation_information : ``(x, W, wn) -> info``    Σ_i ω_iω_iᵀ/ρ_i² (N×N; None if off)
     probe : ``(t) -> u_probe``                            probing signal (zero when disabled)
     closed_loop : ``(x, W, wn, t) -> (x_dot, W_dot, u)``  rhs with u = u_r + probe(t)
     rk4_step : ``(x, W, wn, t, dt) -> (x_next, W_next, u)`` one RK4 step (u at step start)
+    critic_step : ``(x, W, wn, h) -> W_next``             one explicit Euler step of the critic,
+                                                          W + h·W_dot (clipped to the weight
+                                                          bound, if any): the multi-rate critic,
+                                                          W held over k control samples of dt
+                                                          and advanced by ``critic_step`` with
+                                                          h = k·dt at every k-th sample, from
+                                                          that sample's x and w, before the
+                                                          policy uses it
 
     Other attributes: ``extrapolation_points`` (numpy array (P_fixed, n), the fixed
     extrapolation states, (0, n) if off), ``extrapolation_offsets`` ((M, n)),
@@ -124,6 +134,7 @@ class OnlineADP:
         delta_F = ca.dot(sigma_F, W) + cost
         self._bellman_error_f = ca.Function("bellman_error_f", [x, W, w, F], [sigma_F, delta_F],
                                             ["x", "W", wn, "f"], ["sigma", "delta"])
+        self.bellman_error_f = self._bellman_error_f
         sigma, e_bellman = ca.substitute([sigma_F, delta_F], [F], [f])
         term1 = -s.alpha1 * sigma / (ca.dot(sigma, sigma) + 1) ** 2 * e_bellman
         term2 = 0.5 * s.alpha2 * ca.mtimes([Phi_x, g, Rinv, g.T, x])
@@ -187,6 +198,13 @@ class OnlineADP:
             W_next = ca.fmin(ca.fmax(W_next, -s.weight_bound), s.weight_bound)
         self.rk4_step = ca.Function("rk4_step", [x, W, w, t, dt], [x_next, W_next, u0],
                                     ["x", "W", wn, "t", "dt"], ["x_next", "W_next", "u"])
+        # the critic at a lower rate than the control sample: one explicit Euler step of h
+        h = ca.SX.sym("h")
+        W_step = W + h * W_dot
+        if s.weight_bound is not None:
+            W_step = ca.fmin(ca.fmax(W_step, -s.weight_bound), s.weight_bound)
+        self.critic_step = ca.Function("critic_step", [x, W, w, h], [W_step],
+                                       ["x", "W", wn, "h"], ["W_next"])
         self._loops: dict[int, ca.Function] = {}
 
     @property
@@ -225,6 +243,11 @@ class OnlineADP:
                        r"\sum_i \frac{\omega_i \delta_i}{\rho_i}, \quad "
                        r"S = \sum_i \frac{\omega_i \omega_i^\top}{\rho_i}, \quad "
                        r"\varepsilon_S = \varepsilon \frac{\operatorname{tr} S}{N}")
+            elif ext.gain == "nlms":
+                lines.append(f"Normalised least-mean-squares gain, α = {ext.rate:g} 1/s, "
+                             f"ν = {ext.normalization:g} (no extra state, no solve):")
+                law = (r"\dot W_{ext} = -\alpha \frac{\sum_i \omega_i \delta_i / \rho_i}"
+                       r"{\sum_i \omega_i^\top \omega_i / \rho_i}")
             else:
                 lines.append(f"Normalised gradient gain, α = {ext.rate:g} 1/s, "
                              f"ν = {ext.normalization:g}:")

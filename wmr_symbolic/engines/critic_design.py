@@ -458,6 +458,8 @@ class CriticDesigner:
             source.update(held_out_source="region", held_out_seed=s.held_out_seed)
         elif s.held_out == 0:
             Xh = np.zeros((0, n))
+            if held_out_w is None:      # no held-out states: no signal there (w may be per point)
+                return X, Wx, Xh, Wx[:0], source
         else:                           # hold out some of the given points
             if s.held_out >= X.shape[0]:
                 raise ParameterError(f"held_out: expected fewer than the {X.shape[0]} given "

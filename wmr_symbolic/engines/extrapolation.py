@@ -13,7 +13,7 @@ there and the current exogenous signal w (no probing, no disturbance):
     ρ_i = 1 + ν ω_iᵀ ω_i                                            (normalisation)
 
 Because u_i minimises the Hamiltonian, ∂δ_i/∂W = ω_i exactly (the u-dependence drops out), so
-ω_i is the Jacobian of the residual δ_i.  Two gain laws:
+ω_i is the Jacobian of the residual δ_i.  Three gain laws:
 
 * ``"gauss_newton"`` (default), the normalised Gauss–Newton step on ½ Σ_i δ_i²/ρ_i:
 
@@ -31,13 +31,27 @@ Because u_i minimises the Hamiltonian, ∂δ_i/∂W = ω_i exactly (the u-depend
 
       Ẇ_ext = −(α/P) Σ_i ω_i δ_i / ρ_i².
 
+* ``"nlms"``, the normalised least-mean-squares step (the Gauss–Newton step with S replaced by
+  its trace, i.e. by tr(S)·I; Kaczmarz's block step), as cheap as ``"gradient"`` (no N×N
+  matrix, no solve):
+
+      Ẇ_ext = −α b / max(tr S, 2.2e-308),   tr S = Σ_i ω_iᵀω_i / ρ_i,   b as above.
+
+  Linearised, Ẇ_ext = −α (S / tr S)(W − W*): the rates α λ_j(S)/tr S lie in (0, α] whatever
+  the scale of the x_i (no |x|⁴ stall of the fastest direction, unlike ``"gradient"``), the
+  slow directions converge at α λ_j/tr S, and an explicit Euler step of length h of the law is
+  stable for α h < 2 (λ_max(S) <= tr S), which a critic updated at a lower rate than the
+  control sample needs (:attr:`~wmr_symbolic.engines.adp.OnlineADP.critic_step`).  The floor
+  only avoids 0/0 when every ω_i is 0 (then b = 0 and the step is 0).
+
 The full law is Ẇ = [(18) if ``trajectory_term``] + Ẇ_ext, then the weight-bound projection
 (if any).  Its rank condition is checkable: with the points in general position
 λ_min(Σ_i ω_i ω_iᵀ/ρ_i²) > 0 (see :func:`wmr_symbolic.engines.excitation.excitation_diagnostics`).
 
 The settings are :class:`ExtrapolationSettings` (``ADPSettings(extrapolation=...)``);
 :func:`extrapolation_terms` builds Ẇ_ext and the information matrix as SX expressions for
-:class:`wmr_symbolic.engines.adp.OnlineADP`.
+:class:`wmr_symbolic.engines.adp.OnlineADP`.  :func:`looped_extrapolation_rate` is the same
+Ẇ_ext as an MX function whose generated C loops over the points instead of unrolling them.
 """
 
 from __future__ import annotations
@@ -51,7 +65,7 @@ from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import ParameterError, ShapeError, WMRTypeError
 
 __all__ = ["ExtrapolationSettings", "extrapolation_terms", "bellman_error_at_point",
-           "REGULARIZATION_FLOORS"]
+           "looped_extrapolation_rate", "REGULARIZATION_FLOORS"]
 
 _TINY = float(np.finfo(float).tiny)
 #: The floor of the scale of ε_S per floating-point precision: in double the smallest normal
@@ -74,7 +88,7 @@ def _point_array(value, name: str) -> np.ndarray:
 
 
 _REGIONS = ("box", "ball")
-_GAINS = ("gauss_newton", "gradient")
+_GAINS = ("gauss_newton", "gradient", "nlms")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -121,8 +135,10 @@ class ExtrapolationSettings:
         Explicit fixed points [units of x], used besides the random set.
     offsets : array_like, shape (M, n), optional
         Offsets o_j [units of x] of the state-following set x + o_j (StaF-like).  Default none.
-    gain : {"gauss_newton", "gradient"}
-        Gain law.  Default ``"gauss_newton"`` (the rate does not vanish near the origin).
+    gain : {"gauss_newton", "gradient", "nlms"}
+        Gain law.  Default ``"gauss_newton"`` (the rate does not vanish near the origin; an
+        N×N Cholesky per evaluation).  ``"nlms"`` costs what ``"gradient"`` costs and its
+        fastest direction converges at α whatever the scale of the points.
     rate : float
         Rate α > 0 [1/s] of the extrapolation term.  Default 2: with Gauss–Newton the residual
         decays like e^{−αt}, so the weights settle to 0.1 % in about ln(1000)/α ≈ 3.5 s, fast
@@ -399,6 +415,10 @@ def extrapolation_terms(ext: ExtrapolationSettings, *, system, bellman_error: ca
         b = ca.mtimes(Om_w, De.T)
         eps_s = ext.regularization * ca.fmax(ca.trace(S) / N, _TINY)
         W_ext = -ext.rate * _spd_solve(S + eps_s * ca.SX.eye(N), b)
+    elif ext.gain == "nlms":
+        b = ca.mtimes(Om / ca.repmat(rho, N, 1), De.T)
+        trace = ca.sum2(ca.sum1(Om * Om) / rho)
+        W_ext = -ext.rate * b / ca.fmax(trace, _TINY)
     else:
         W_ext = -(ext.rate / P) * ca.mtimes(Om, (De / rho ** 2).T)
     return W_ext, info, fixed, offsets
@@ -423,3 +443,108 @@ def bellman_error_at_point(system, bellman_error_f: ca.Function):
         return bellman_error_f(xi, W_, w_, f_i)
 
     return at_point
+
+
+def looped_extrapolation_rate(ext: ExtrapolationSettings, *, system,
+                              bellman_error_f: ca.Function, name: str = "extrapolation_rate",
+                              transform=None):
+    """Ẇ_ext of :func:`extrapolation_terms` as an MX function with loops instead of unrolling.
+
+    The same law for a fixed point set, in a form whose generated C has one body for a point
+    and a loop over the points instead of P unrolled copies, and a factorisation with loops
+    instead of an unrolled Cholesky (for the C export of a microcontroller: the SX form of the
+    24 points of the ``learned`` preset is tens of kB of code; the in-memory closed loop keeps
+    the SX form, the faster of the two there):
+
+    * per point, the contribution ``(lower triangle of ω_i ω_iᵀ/ρ_i, ω_i δ_i/ρ_i)`` (Gauss–Newton)
+      or ``ω_i δ_i/ρ_i²`` (gradient) as one SX function of ``(d_i, W, w)``, where ``d_i`` is x_i
+      and the parts of the point's graph that depend on x_i alone (``casadi.extract_parametric``
+      of the graph at a symbolic x_i, with the drift folded to its affine form in w as in
+      :func:`bellman_error_at_point`), evaluated once per point: the numbers the SX form has as
+      constants;
+    * the sums over the points by ``Function.map(P, "serial")`` with reduced outputs (a loop
+      in C), the data ``d_i`` a constant matrix (n_d × P);
+    * Gauss–Newton: ``ε_S`` as in :func:`extrapolation_terms` and the solve of
+      ``(S + ε_S I) y = b`` by CasADi's sparse LDLᵀ (``casadi.solve(..., "ldl")``, no
+      pivoting: S + ε_S I is positive definite; loops in C) instead of the unrolled Cholesky.
+
+    The sums are those of the SX form in the same order (the same bits), the factorisation is
+    another one: the two forms agree to rounding, not bitwise.
+
+    Parameters
+    ----------
+    ext : ExtrapolationSettings
+        Without ``offsets`` (the state-following set), at least 2 fixed points.
+    system : wmr_symbolic.engines.control_affine.ControlAffineSystem
+    bellman_error_f : casadi.Function
+        ``(x, W, w, f) -> (sigma, delta)``, as for :func:`extrapolation_terms`.
+    name : str
+        Name of the returned function.
+    transform : callable, optional
+        Applied to the per-point SX function before it is mapped (e.g. a graph rewrite that
+        keeps its values); it must return a function of the same signature.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, W, <w>) -> W_dot_ext`` (MX; ``x`` is not used, kept for the signature of
+        :attr:`~wmr_symbolic.engines.adp.OnlineADP.extrapolation_rate`).
+
+    Raises
+    ------
+    ParameterError
+        A state-following set, or fewer than 2 fixed points (nothing to loop over).
+    """
+    if not isinstance(ext, ExtrapolationSettings):
+        raise WMRTypeError(f"ext: expected ExtrapolationSettings, found {type(ext).__name__}")
+    n, w = system.n, system.w
+    if ext.offsets is not None:
+        raise ParameterError("ext.offsets: expected none (the looped form covers fixed points "
+                             f"only), found {ext.offsets.shape[0]} offsets")
+    fixed = ext.fixed_points(n)
+    P = fixed.shape[0]
+    if P < 2:
+        raise ParameterError(f"extrapolation points: expected at least 2 fixed points for a "
+                             f"loop, found {P}")
+    N = bellman_error_f.size1_in(1)
+    xs = ca.SX.sym("x_i", n)
+    W = ca.SX.sym("W", N)
+    ws = ca.SX.sym("w", w.sparsity())
+    f = ca.substitute(system.f, ca.vertcat(system.x, w), ca.vertcat(xs, ws))
+    J = ca.jacobian(f, ws)
+    if not ca.depends_on(J, ws):
+        f = ca.substitute(f, ws, ca.DM.zeros(ws.sparsity())) + ca.mtimes(J, ws)
+    om, de = bellman_error_f(xs, W, ws, f)
+    rho = 1 + ext.normalization * ca.dot(om, om)
+    gauss_newton = ext.gain == "gauss_newton"
+    if gauss_newton:
+        om_w = om / rho
+        # the nonzeros of the lower triangle, column by column (Sparsity.lower(N)); entry
+        # (i, j) as in _lower_gram
+        lower = [om_w[i] * om[j] for j in range(N) for i in range(j, N)]
+        contrib, names = [ca.vertcat(*lower), om_w * de], ["S_lower", "b"]
+    elif ext.gain == "nlms":
+        contrib, names = [om * (de / rho), ca.dot(om, om) / rho], ["b", "trace"]
+    else:
+        contrib, names = [om * (de / rho ** 2)], ["g"]
+    expr, symbols, parametric = ca.extract_parametric(contrib, xs)
+    d = ca.vertcat(xs, *symbols)               # x_i itself where it enters as it is
+    data_fn = ca.Function("point_data", [xs], [ca.vertcat(xs, *parametric)])
+    data = ca.horzcat(*[data_fn(ca.DM(xi)) for xi in fixed])          # (n_d, P)
+    point = ca.Function("extrapolation_point", [d, W, ws], expr, ["d", "W", "w"], names,
+                        {"cse": True})
+    if transform is not None:
+        point = transform(point)
+    sums = point.map("extrapolation_points", "serial", P, [1, 2], list(range(len(names))))
+    Xm, Wm = ca.MX.sym("x", n), ca.MX.sym("W", N)
+    wm = ca.MX.sym(system.w_name, w.sparsity())
+    out = sums.call([ca.DM(data), Wm, wm])
+    if gauss_newton:
+        S = ca.tril2symm(ca.MX(ca.Sparsity.lower(N), out[0]))
+        eps_s = ext.regularization * ca.fmax(ca.trace(S) / N, _TINY)
+        W_ext = -ext.rate * ca.solve(S + eps_s * ca.MX.eye(N), out[1], "ldl")
+    else:
+        W_ext = -(ext.rate / P) * out[0]
+    if ext.gain == "nlms":
+        W_ext = -ext.rate * out[0] / ca.fmax(out[1], _TINY)
+    return ca.Function(name, [Xm, Wm, wm], [W_ext], ["x", "W", system.w_name], ["W_dot_ext"])

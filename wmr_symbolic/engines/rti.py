@@ -69,7 +69,10 @@ order of magnitude faster for the same closed-loop cost to rounding.
 
 Failure
 -------
-A QP that fails (infeasible, iteration limit, non-finite or artificially bounded step) is
+QP data that are not finite (a linearisation at a point where the model is NaN or infinite,
+or a non-finite measured state) are not handed to the QP solver (HPIPM's interface rejects
+them with an exception): the sample fails with the status ``"qp_non_finite_data"``.  A QP
+that fails (infeasible, iteration limit, non-finite or artificially bounded step) is
 recorded in :attr:`RealTimeNMPC.history` with ``success=False`` and a status that names the
 solver's return code; the step is discarded (the iterate is not updated).  With
 ``raise_on_failure=True`` (default) :class:`~wmr_symbolic.core.errors.NumericalFailure`
@@ -320,6 +323,15 @@ class RealTimeNMPC:
         ubx = ca.vertcat(d0, ca.DM(self._ub_abs[n:]) - z[n:])
         self._bounds_fn = ca.Function("rti_bounds", [z, x], [lbx, ubx], ["z", "x"],
                                       ["lbx", "ubx"])
+        # whether the QP data are finite (a sum keeps a NaN or an infinity; NaN < inf is false)
+        sym = {nm: ca.MX.sym(nm, self.linearization.sparsity_out(nm))
+               for nm in ("h", "a", "g", "b")}
+        lb, ub = ca.MX.sym("lbx", self.nz), ca.MX.sym("ubx", self.nz)
+        # the bounds are -inf/+inf where a variable is unbounded: only a NaN counts there
+        bounds = [ca.if_else(ca.fabs(v) == np.inf, 0, v) for v in (lb, ub)]
+        total = sum(ca.sum1(ca.sum2(ca.fabs(v))) for v in [*sym.values(), *bounds])
+        self._finite_fn = ca.Function("rti_qp_data_finite", [*sym.values(), lb, ub],
+                                      [total < np.inf], [*sym, "lbx", "ubx"], ["finite"])
         # new iterate; x_0 = x exactly, not xbar_0 + (x - xbar_0) in floating point
         self._update_fn = ca.Function("rti_update", [z, dz, x],
                                       [ca.vertcat(x, z[n:] + dz[n:])], ["z", "dz", "x"],
@@ -477,6 +489,8 @@ class RealTimeNMPC:
         """Solve the QP at the iterate from state ``x``: ``(ok, status, dz, model cost change)``."""
         h, a, g, b, _ = self._qp_data
         lbx, ubx = self._bounds_fn(self._zdm, x)
+        if not bool(self._finite_fn(h, a, g, b, lbx, ubx)):
+            return False, "qp_non_finite_data", None, None
         sol = self.qp(h=h, g=g, a=a, lba=b, uba=b, lbx=lbx, ubx=ubx)
         stats = self.qp.stats()
         if not stats.get("success", False):

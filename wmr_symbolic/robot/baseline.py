@@ -7,7 +7,9 @@ functions from :func:`sympy.lambdify` on the sympy source of truth
 numpy, and the time loop in :func:`scipy.integrate.solve_ivp` (adaptive, one Python call of the
 right-hand side per stage).  No CasADi is used in :func:`simulate_baseline`.
 
-Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` as in :mod:`wmr_symbolic.robot.closedloop`.
+Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` as in :mod:`wmr_symbolic.robot.closedloop`
+(:func:`~wmr_symbolic.robot.plant.state_layout` of 10 weights).  The baseline has the quadratic
+basis only (its Jacobian is written by hand); another ``controller.critic`` is an error.
 
 What is evaluated where (``p_nom`` = ``config.params``, ``p_true`` = ``config.plant_params``):
 
@@ -18,7 +20,10 @@ What is evaluated where (``p_nom`` = ``config.params``, ``p_true`` = ``config.pl
   r, b (κ and ξ1 only contain L, r, b: r, b enter through the measured pose rate), so it equals
   the derivative of e_p along the measured pose rate, as in ``error_state_from_pose``.  The
   yaw rate ω is the true θ̇;
-* controller model: f = (x2 − λ x1, E (x2 − λ x1)), g_u = (0, Z) with ``p_nom``.
+* controller model: f = (x2 − λ x1, E (x2 − λ x1)), g_u = (0, Z) with ``p_nom``;
+* actuator: with ``controller.actuator = "saturate"`` the torque is clipped to
+  ``±controller.torque_bound`` before the plant and the observer get it (a non-finite torque is
+  passed on), as in :func:`~wmr_symbolic.robot.plant.applied_torque`.
 
 Only the default controller options are supported (no ``compensate_nominal``, probing,
 stabilizing switch or weight bound); others raise :class:`~wmr_symbolic.core.errors.ParameterError`.
@@ -37,12 +42,14 @@ from wmr_symbolic.core.checks import as_array, check_real
 from wmr_symbolic.core.errors import ParameterError, WMRTypeError
 from wmr_symbolic.robot import derivation as D
 from wmr_symbolic.robot.params import PARAM_NAMES
-from wmr_symbolic.robot.plant import ETA, J_INDEX, WEIGHTS, XP
+from wmr_symbolic.robot.plant import XP, state_layout
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
 __all__ = ["simulate_baseline", "numeric_model", "signals", "BaselineRHS"]
 
 _XP = [D.x_M, D.y_M, D.theta, D.dphi_R, D.dphi_L]
+#: The state layout of the baseline: the quadratic basis (10 weights).
+_LAYOUT = state_layout(10)
 _EP = [D.e_p1, D.e_p2]
 _P = list(D.PARAMS)
 _IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
@@ -165,10 +172,12 @@ def _check_supported(config: ScenarioConfig) -> None:
         bad.append("stabilizing_switch = true")
     if c.weight_bound is not None:
         bad.append(f"weight_bound = {c.weight_bound:g}")
+    if not c.critic.quadratic:
+        bad.append(f"critic = {c.critic.to_dict()} ({c.critic.n_weights} weights)")
     if bad:
         raise ParameterError("controller: the numpy baseline supports only the default controller "
                              "options (compensate_nominal false, no probing, no stabilizing switch, "
-                             f"no weight bound), found {', '.join(bad)}")
+                             f"no weight bound, the quadratic critic basis), found {', '.join(bad)}")
 
 
 class BaselineRHS:
@@ -202,6 +211,8 @@ class BaselineRHS:
         self.Rinv = np.linalg.inv(c.R)
         self.alpha1, self.alpha2 = c.alpha1, c.alpha2
         self.k_obs = c.observer_gain
+        self.saturate = c.actuator == "saturate"
+        self.torque_bound = c.torque_bound
         self.learning = c.learning
         self.nfev = 0
 
@@ -217,7 +228,7 @@ class BaselineRHS:
     def __call__(self, t, z):
         self.nfev += 1
         fn = self.fn
-        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+        xp, W, eta = z[XP], z[_LAYOUT.W], z[_LAYOUT.eta]
         ref, sr, sa, td = signals(self.config, t)
         x, omega, prate = self.measure(xp, ref, sr)
         e_p, x2 = x[0:2], x[2:4]
@@ -240,6 +251,8 @@ class BaselineRHS:
         # observer (22) with rho = k x2 and compensation (21)
         d_hat = eta + self.k_obs * x2
         tau = u_r - np.linalg.solve(Z, d_hat)
+        if self.saturate and np.all(np.isfinite(tau)):   # the actuator: plant and observer
+            tau = np.clip(tau, -self.torque_bound, self.torque_bound)   # get the applied torque
         eta_dot = -self.k_obs * (d_hat + f[2:4] + Z @ tau)
         # plant
         rest = fn["residual"](xp, tau, td, sr, sa, omega, self.p_true)[:, 0]
@@ -340,7 +353,8 @@ def simulate_baseline(config: ScenarioConfig, *, method: str = "RK45", rtol: flo
     wall = time.perf_counter() - t0
     t = np.concatenate(ts)
     Zt = np.hstack(zs).T
-    return dict(t=t, z=Zt, xp=Zt[:, XP], W=Zt[:, WEIGHTS], eta=Zt[:, ETA], J=Zt[:, J_INDEX],
+    return dict(t=t, z=Zt, xp=Zt[:, XP], W=Zt[:, _LAYOUT.W], eta=Zt[:, _LAYOUT.eta],
+                J=Zt[:, _LAYOUT.J],
                 wall_time=wall, build_time=build, nfev=rhs.nfev, status=status, message=message,
                 method=method, rtol=rtol, atol=atol)
 

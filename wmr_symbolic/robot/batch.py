@@ -23,8 +23,10 @@ Run inputs (one value per run, :data:`RUN_INPUTS`)
 
 Compile time (one value per :class:`BatchedClosedLoop`)
     the reference (kind, speed, radius, ...), ``dt``, ``Q``, ``R``, the critic basis, the
-    controller's nominal parameters (``params``: also λ and L), ``compensate_nominal``,
-    ``learning``, probing, ``stabilizing_switch`` and a replacement ``policy`` (e.g. LQR).
+    controller's nominal parameters (``params``: also λ and L), the ``actuator``, ``compensate_nominal``,
+    ``learning``, probing, ``stabilizing_switch``, ``critic_interval`` (multi-rate: the
+    critic's Euler step at the samples whose index, carried in the state, is a multiple of
+    it) and a replacement ``policy`` (e.g. LQR).
     ``weight_bound`` is not supported (the projection makes (18) nonlinear in α1, α2).
     ``t_final`` is a per-call argument (every run of a call has the same horizon).
 
@@ -43,9 +45,13 @@ How the gains become inputs
 
 Status and metrics
     Codes :data:`STATUS`: a run stops at the first step ``k`` at which its state or controller
-    output is non-finite, ``|e_p1 + L| < kappa_margin`` or ``max |τ_i| > torque_bound`` (in
-    this priority), or when the next state is non-finite (then at ``k + 1``) — the definitions
-    of :func:`~wmr_symbolic.robot.results.check_failures`.  The metrics of
+    output is non-finite, ``|e_p1 + L| < kappa_margin`` or, with ``controller.actuator =
+    "stop"``, ``max |τ_i| > torque_bound`` (in this priority), or when the next state is
+    non-finite (then at ``k + 1``) — the definitions of
+    :func:`~wmr_symbolic.robot.results.check_failures`.  With the default ``"saturate"`` the
+    applied torque is clipped to ``±torque_bound`` (:func:`~wmr_symbolic.robot.plant.saturate`,
+    as the single loop and the guarded C controller) and ``saturation_time`` counts the time
+    at the bound.  The metrics of
     :func:`~wmr_symbolic.robot.results.compute_metrics` that need no stored trajectory are
     accumulated in the state over the valid samples (``observer_error_rms_last_10s`` is not).
     The outcome of a run (``ok``, ``not_converged`` or the cause) is
@@ -55,7 +61,7 @@ Status and metrics
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import fields, replace
 from numbers import Integral
 
 import casadi as ca
@@ -72,32 +78,31 @@ from wmr_symbolic.robot.control import (
 )
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.plant import (
-    ETA,
-    J_INDEX,
     MONITOR_BLOCKS,
     N_MONITOR,
-    NZ,
-    WEIGHTS,
-    XP,
+    StateLayout,
+    applied_torque,
     join_state,
     measurement,
     monitor,
     plant_rates,
+    saturated,
+    state_layout,
 )
 from wmr_symbolic.robot.batch_inputs import (
-    INIT_SLICES,
     INITIAL_KEYS,
-    N_INIT,
     N_THETA,
     RUN_INPUTS,
     THETA_KEYS,
     THETA_SLICES,
     check_inputs,
     compile_key,
+    init_layout,
     inputs_for_key,
     run_inputs,
 )
-from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, run_outcome
+from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS
+from wmr_symbolic.robot.results import BatchResult
 from wmr_symbolic.robot.scenarios import DisturbanceSpec, ScenarioConfig, disturbance_signals
 
 __all__ = ["RUN_INPUTS", "STATUS", "BatchedClosedLoop", "BatchResult", "run_inputs",
@@ -106,11 +111,10 @@ __all__ = ["RUN_INPUTS", "STATUS", "BatchedClosedLoop", "BatchResult", "run_inpu
 #: Status codes of the batched runs (index = code).
 STATUS = ("ok", "non_finite_state", "singular_kappa", "torque_bound")
 
-# augmented state: z (18), then the run's bookkeeping
+# augmented state: z (nz = N + 8 for N critic weights), then the run's bookkeeping
 _AUX = ("k", "k_end", "status", "k_fail", "J_valid", "peak_tau", "err_sq", "last_out", "err_sq_out",
-        "max_after", "last_err", "obs_sq", "d_hat_last1", "d_hat_last2", "tau_fail")
-_A = {name: NZ + i for i, name in enumerate(_AUX)}
-NS = NZ + len(_AUX)
+        "max_after", "last_err", "obs_sq", "d_hat_last1", "d_hat_last2", "tau_fail", "sat_steps",
+        "sat_last")
 
 
 # ====================================================================== signals
@@ -130,83 +134,6 @@ def _all_finite(v):
     for f in flags[1:]:
         out = ca.logic_and(out, f)
     return out
-
-
-# ====================================================================== result
-@dataclass(frozen=True, kw_only=True, eq=False)
-class BatchResult:
-    """Outcome of :meth:`BatchedClosedLoop.simulate` (one entry per run, arrays of length n).
-
-    Attributes
-    ----------
-    status : numpy.ndarray of str
-        ``ok`` or the failure cause (:data:`STATUS`).
-    failure_time : numpy.ndarray of float
-        Time [s] of the first failure (NaN for ``ok`` runs; never written to a report).
-    metrics : dict
-        name -> array: ``t_end``, ``convergence_time`` (NaN = never), ``final_error``,
-        ``rms_error_after_convergence`` (NaN = never converged), ``max_error_after_convergence``,
-        ``running_cost``, ``peak_torque``, ``observer_error_rms`` — as
-        :func:`~wmr_symbolic.robot.results.compute_metrics` defines them.
-    x0 : numpy.ndarray, shape (n, 4)
-        The controller's initial error state.
-    z_final : numpy.ndarray, shape (n, 18)
-        State at ``t_final``, or for a failed run the state at which it stopped: the sample
-        at ``failure_time`` (one after the last valid sample; the last valid state of a
-        ``non_finite_state`` run).
-    t_final : float
-        Horizon [s].
-    wall_time : float
-        Wall-clock time of the integration [s] (not a metric of the runs).
-    inputs : dict
-        The run inputs (:data:`RUN_INPUTS`, arrays ``(n, size)``).
-    tau_at_failure : numpy.ndarray
-        max |τ_i| [N m] at the failing step (0 where none failed that way).
-    L : float
-        Offset of the tracked point of the controller [m] (for the singular_kappa message).
-    """
-
-    status: np.ndarray
-    failure_time: np.ndarray
-    metrics: dict
-    x0: np.ndarray
-    z_final: np.ndarray
-    t_final: float
-    wall_time: float
-    inputs: dict
-    tau_at_failure: np.ndarray
-    L: float
-
-    @property
-    def n_runs(self) -> int:
-        return int(self.status.size)
-
-    def sweep_status(self) -> np.ndarray:
-        """The outcome of every run (:func:`wmr_symbolic.robot.outcome.run_outcome`, the one
-        definition of ``ok``): ``ok``, ``not_converged`` or the failure cause."""
-        tc = self.metrics["convergence_time"]
-        return np.array([run_outcome(str(st), float(t)) for st, t in zip(self.status, tc)],
-                        dtype=str)
-
-    def failure_message(self, i: int) -> str | None:
-        """The failure of run ``i`` in words (as the sweep's ``error`` column), or None.
-
-        Worded as :func:`~wmr_symbolic.robot.results.check_failures` words its failures.
-        """
-        st = str(self.status[i])
-        m = {k: float(v[i]) for k, v in self.metrics.items()}
-        if st == "ok":
-            if not np.isfinite(m["convergence_time"]):
-                return (f"|e_p| = {m['final_error']:.3g} m at t = {m['t_end']:g} s: did not "
-                        f"settle below {CONVERGENCE_RADIUS:g} m")
-            return None
-        why = {"non_finite_state": "the closed-loop state or controller output turned non-finite",
-               "singular_kappa": f"|e_p1 + L| < kappa_margin = "
-                                 f"{float(self.inputs['kappa_margin'][i, 0]):g} m "
-                                 f"(det kappa near 0; L = {self.L:g} m)",
-               "torque_bound": f"|tau| = {float(self.tau_at_failure[i]):.4g} N m exceeds "
-                               f"torque_bound = {float(self.inputs['torque_bound'][i, 0]):g} N m"}[st]
-        return f"{st}: {why}, at t = {float(self.failure_time[i]):.6g} s"
 
 
 # ====================================================================== the loop
@@ -235,7 +162,8 @@ class BatchedClosedLoop:
     observer_error : bool
         Accumulate ``observer_error_rms`` (default).  The true lumped disturbance ``d`` costs
         more operations than the rest of a step's monitor, so ``False`` (e.g. for
-        region-of-attraction maps) makes a step cheaper; the metric is then NaN.
+        region-of-attraction maps) does not compute it and makes a step cheaper; the metric is
+        then NaN.
     build_cache : wmr_symbolic.core.cache.BuildCache or ResultCache, optional
         Where the compiled fold is kept and found again, and the derived model loaded from
         (:func:`wmr_symbolic.engines.build.compile_function`); default: compiled once per
@@ -245,7 +173,8 @@ class BatchedClosedLoop:
     ----------
     rhs : ``batch_rhs(z, t, theta) -> (z_dot, monitor)``
         The closed-loop right-hand side with the run parameters ``theta`` as an input;
-        ``monitor = (tau, u_r, x, d_hat, det_kappa, omega, d)`` (14).
+        ``monitor = (tau, u_r, x, d_hat, det_kappa, omega, d)`` (14), ``tau`` the applied
+        torque, ``d`` zeros without ``observer_error``.
     step : ``batch_step(s) -> s_next``
         One RK4 step of the augmented state ``s = (z, bookkeeping, theta)``.
     initial : ``batch_initial(init, theta) -> (s0, x0)``
@@ -282,12 +211,19 @@ class BatchedClosedLoop:
         unit = replace(self.key, controller=replace(self.key.controller, alpha1=1.0, alpha2=0.0,
                                                      observer_gain=1.0))
         self._adp1, self.observer1 = controller_parts(unit)             # T1 + E
+        #: where xp, W, eta and J are in z (N = the critic's basis size)
+        self.layout: StateLayout = state_layout(self._adp1.N)
+        #: indices of the bookkeeping in the augmented state, and its size
+        self._A = {name: self.layout.nz + i for i, name in enumerate(_AUX)}
+        self.NS = self.layout.nz + len(_AUX)
         self._adp12, _ = controller_parts(replace(unit, controller=replace(unit.controller,
                                                                            alpha2=1.0)))  # T1+T2+E
         self._adp2, _ = controller_parts(replace(unit, controller=replace(unit.controller,
                                                                           alpha1=2.0)))   # 2 T1 + E
         self.interface = control_interface(unit, self.observer1)
         self._check_linearity()
+        self.signals = self._signals()
+        self.rhs_signals = self._rhs_signals()
         self.rhs = self._rhs()
         self.bookkeeping = self._bookkeeping()
         self.step = self._step()
@@ -302,7 +238,7 @@ class BatchedClosedLoop:
         adp_k, obs_k = controller_parts(replace(self.key, controller=c))
         rng = np.random.default_rng(0)
         for _ in range(n_points):
-            x, W = rng.standard_normal(4) * 0.5, rng.standard_normal(10)
+            x, W = rng.standard_normal(4) * 0.5, rng.standard_normal(self.layout.n_weights)
             om, eta, tau = rng.standard_normal(), rng.standard_normal(2), rng.standard_normal(2)
             A = np.array(self._adp1.weight_rate(x, W, om)).ravel()
             T1 = np.array(self._adp2.weight_rate(x, W, om)).ravel() - A
@@ -322,18 +258,38 @@ class BatchedClosedLoop:
                     raise ConfigError(f"batched loop: expected the {what} to be linear in the "
                                       f"gains, found a mismatch {np.max(np.abs(a - b)):.3g}")
 
+    def _signals(self) -> ca.Function:
+        """``batch_signals(t, theta) -> (ref, slip_rate, slip_acc, tau_d)``: the reference and
+        the run's disturbance signals at time ``t``."""
+        t = ca.SX.sym("t")
+        th = ca.SX.sym("theta", N_THETA)
+        sr, sa, td = _disturbance(t, th)
+        return ca.Function("batch_signals", [t, th], [self.key.reference.expression(t), sr, sa, td],
+                           ["t", "theta"], ["ref", "slip_rate", "slip_acc", "tau_d"])
+
     def _rhs(self) -> ca.Function:
-        """``batch_rhs(z, t, theta) -> (z_dot, monitor)``: WMRClosedLoop's rhs, parametric."""
+        """``batch_rhs(z, t, theta) -> (z_dot, monitor)``: WMRClosedLoop's rhs, parametric
+        (:attr:`rhs_signals` at the signals of :attr:`signals`)."""
+        z = ca.SX.sym("z", self.layout.nz)
+        t = ca.SX.sym("t")
+        th = ca.SX.sym("theta", N_THETA)
+        out = self.rhs_signals(z, t, th, *self.signals(t, th))
+        return ca.Function("batch_rhs", [z, t, th], out, ["z", "t", "theta"],
+                           ["z_dot", "monitor"])
+
+    def _rhs_signals(self) -> ca.Function:
+        """``batch_rhs_signals(z, t, theta, ref, slip_rate, slip_acc, tau_d) -> (z_dot,
+        monitor)``: the right-hand side with the signals as inputs."""
         key, m = self.key, self.model
         p_nom = ca.DM(key.params.vector())
-        z = ca.SX.sym("z", NZ)
+        z = ca.SX.sym("z", self.layout.nz)
         t = ca.SX.sym("t")
         th = ca.SX.sym("theta", N_THETA)
         p_true = th[THETA_SLICES["p_plant"]]
         k_obs, a1, a2 = th[THETA_SLICES["observer_gain"]], th[THETA_SLICES["alpha1"]], th[THETA_SLICES["alpha2"]]
-        ref = key.reference.expression(t)
-        sr, sa, td = _disturbance(t, th)
-        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+        ref = ca.SX.sym("ref", 6)
+        sr, sa, td = ca.SX.sym("slip_rate", 3), ca.SX.sym("slip_acc", 3), ca.SX.sym("tau_d", 2)
+        xp, W, eta = z[self.layout.xp], z[self.layout.W], z[self.layout.eta]
         meas = measurement(xp, sr, p_true)
         x_pre = self.interface(meas, ref, ca.DM.zeros(2))[0]
         rho1 = self.observer1.rho_function(x_pre)
@@ -343,33 +299,75 @@ class BatchedClosedLoop:
             u_r = self._adp1.policy(x, W, omega)
         else:
             u_r = policy_control(self.policy, x, omega)
-        tau = u_r + u_d + self._adp1.probe(t)
-        if key.controller.learning and self.policy is None:
-            A = self._adp1.weight_rate(x, W, omega)
-            T1 = self._adp2.weight_rate(x, W, omega) - A
-            T2 = self._adp12.weight_rate(x, W, omega) - A
-            W_dot = a1 * T1 + a2 * T2 + (A - T1)
-        else:
-            W_dot = ca.SX.zeros(10)
+        # the actuator (clipped to ±torque_bound of the run, or as commanded): the plant and
+        # the observer get the applied torque
+        tau = applied_torque(u_r + u_d + self._adp1.probe(t), actuator=key.controller.actuator,
+                             torque_bound=th[THETA_SLICES["torque_bound"]])
+        if key.controller.learning and self.policy is None and not self.multirate:
+            W_dot = self._weight_rate(x, W, omega, a1, a2)
+        else:   # frozen, or multi-rate: W held between the critic's updates (_critic_update)
+            W_dot = ca.SX.zeros(self.layout.n_weights)
         eta_dot = k_obs * self.observer1.eta_rate(x, tau, eta_in, w_obs)
         xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
                                     Q=key.controller.Q, R=key.controller.R)
-        d_true = m.d(xp, ref, sr, sa, td, p_true)
-        if key.controller.compensate_nominal:
-            d_true = d_true - m.d_nominal(xp, ref, p_nom)
+        if self.observer_error:
+            d_true = m.d(xp, ref, sr, sa, td, p_true)
+            if key.controller.compensate_nominal:
+                d_true = d_true - m.d_nominal(xp, ref, p_nom)
+        else:
+            d_true = ca.SX.zeros(2)   # not accumulated: not computed
         mon = ca.vertcat(monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat,
                                  det_kappa=m.det_kappa(x, p_nom), omega=omega), d_true)
-        return ca.Function("batch_rhs", [z, t, th], [join_state(xp_dot, W_dot, eta_dot, J_dot), mon],
-                           ["z", "t", "theta"], ["z_dot", "monitor"])
+        return ca.Function("batch_rhs_signals", [z, t, th, ref, sr, sa, td],
+                           [join_state(xp_dot, W_dot, eta_dot, J_dot), mon],
+                           ["z", "t", "theta", "ref", "slip_rate", "slip_acc", "tau_d"],
+                           ["z_dot", "monitor"])
+
+    def _weight_rate(self, x, W, omega, a1, a2):
+        """Ẇ = α1 T1 + α2 T2 + E of the run's gains (the module docstring)."""
+        A = self._adp1.weight_rate(x, W, omega)
+        T1 = self._adp2.weight_rate(x, W, omega) - A
+        T2 = self._adp12.weight_rate(x, W, omega) - A
+        return a1 * T1 + a2 * T2 + (A - T1)
+
+    @property
+    def multirate(self) -> bool:
+        """The critic learns every ``controller.critic_interval`` > 1 samples (as
+        :attr:`WMRClosedLoop.multirate <wmr_symbolic.robot.closedloop.WMRClosedLoop.multirate>`)."""
+        c = self.key.controller
+        return c.critic_interval > 1 and c.learning and self.policy is None
+
+    def _critic_update(self) -> ca.Function:
+        """``batch_critic_update(s, theta) -> s``: at the samples whose index (carried in
+        ``s``) is a multiple of ``critic_interval`` = k, W advanced by one Euler step of length
+        k·dt from the sample's measurement (``OnlineADP.critic_step``, the run's gains), as the
+        single loop does before the sample's RK4 step; ``s`` unchanged at the others."""
+        s = ca.SX.sym("s", self.NS)
+        th = ca.SX.sym("theta", N_THETA)
+        k_int, dt = self.key.controller.critic_interval, self.key.dt
+        kk = s[self._A["k"]]
+        ref, sr = self.signals(kk * dt, th)[0:2]
+        xp, W = s[self.layout.xp], s[self.layout.W]
+        meas = measurement(xp, sr, th[THETA_SLICES["p_plant"]])
+        x, omega = self.interface(meas, ref, ca.DM.zeros(2))[0:2]
+        W_dot = self._weight_rate(x, W, omega, th[THETA_SLICES["alpha1"]],
+                                  th[THETA_SLICES["alpha2"]])
+        W_new = ca.if_else(ca.fmod(kk, k_int) == 0, W + (k_int * dt) * W_dot, W)
+        s_new = ca.vertcat(s[0:self.layout.W.start], W_new, s[self.layout.W.stop:])
+        return ca.Function("batch_critic_update", [s, th], [s_new], ["s", "theta"],
+                           ["s_updated"], {"cse": True})
 
     def _step(self) -> ca.Function:
         """``batch_step(s) -> s_next``: one RK4 step with the run's bookkeeping.
 
-        ``s = (z (18), bookkeeping, theta)`` with ``theta`` passed through unchanged.
+        ``s = (z (nz), bookkeeping, theta)`` with ``theta`` passed through unchanged.  Multi-rate:
+        the RK4 step starts from :meth:`_critic_update` of ``s``; the bookkeeping keeps the
+        state before the update for a run that stops at this sample.
         """
-        s = ca.SX.sym("s", NS)
+        s = ca.SX.sym("s", self.NS)
         th = ca.SX.sym("theta", N_THETA)
-        s_next = self.bookkeeping(s, th, *self._rk4(s, th, self.rhs))
+        s_rk = self._critic_update()(s, th) if self.multirate else s
+        s_next = self.bookkeeping(s, th, *self._rk4(s_rk, th, self.rhs))
         # theta rides along in the folded state (mapaccum would repeat it per step otherwise)
         s_full = ca.vertcat(s, th)
         return ca.Function("batch_step", [s_full], [s_next], ["s"], ["s_next"], {"cse": True})
@@ -377,42 +375,77 @@ class BatchedClosedLoop:
     def _rk4(self, s, th, rhs):
         """``(z_next, monitor)``: one RK4 step of ``rhs`` from the state in ``s`` (SX or MX)."""
         dt = self.key.dt
-        z = s[0:NZ]
-        t = s[_A["k"]] * dt
+        z = s[0:self.layout.nz]
+        t = s[self._A["k"]] * dt
         z_next, (mon,) = rk4_step(rhs, z, dt, t=t, args=(th,))
         return z_next, mon
 
     def _compiled_step(self) -> ca.Function:
-        """:attr:`step` as an MX graph of four calls to the right-hand side (with common
+        """:attr:`step` as an MX graph of calls to SX functions (each with common
         subexpressions merged) and one to :attr:`bookkeeping`: the same operations, but its C
-        holds the right-hand side once, so it compiles several times faster (``wmr bench`` measures
-        it) and runs about as fast."""
-        rhs = ca.Function("batch_rhs", self.rhs.sx_in(), self.rhs.call(self.rhs.sx_in()),
-                          self.rhs.name_in(), self.rhs.name_out(), {"cse": True})
-        S = ca.MX.sym("s", NS + N_THETA)
-        s, th = S[:NS], S[NS:]
-        return ca.Function("batch_step", [S], [self.bookkeeping(s, th, *self._rk4(s, th, rhs))],
+        holds the right-hand side once, so it compiles several times faster than the flattened
+        step (``wmr bench`` measures it).
+
+        The signals (:attr:`signals`: the reference and the disturbance, sines and cosines of
+        the time) are evaluated once per distinct stage time, ``t``, ``t + dt/2`` and
+        ``t + dt``, and only the first stage computes the monitor (``batch_stage1``; the true
+        disturbance ``d`` of the observer error costs more than the rate), the three others
+        the rate alone (``batch_rate``): a called function computes every output, so this
+        does not depend on the compiler finding the unused monitors (gcc -O3 does, by cloning
+        the function for a null output).  The same operations as :attr:`step`, so the same
+        bits."""
+        sx_in = self.rhs_signals.sx_in()
+        z_dot, mon = self.rhs_signals.call(sx_in)
+        names, opts = self.rhs_signals.name_in(), {"cse": True}
+        first = ca.Function("batch_stage1", sx_in, [z_dot, mon], names, ["z_dot", "monitor"],
+                            opts)
+        rate = ca.Function("batch_rate", sx_in, [z_dot], names, ["z_dot"], opts)
+        signals = ca.Function("batch_signals", self.signals.sx_in(),
+                              self.signals.call(self.signals.sx_in()), self.signals.name_in(),
+                              self.signals.name_out(), opts)
+
+        def stage(z, t, th, is_first, sig):
+            return first(z, t, th, *sig) if is_first else (rate(z, t, th, *sig),)
+
+        S = ca.MX.sym("s", self.NS + N_THETA)
+        s, th = S[:self.NS], S[self.NS:]
+        dt = self.key.dt
+        # multi-rate: the RK4 step from the critic's update of the sample (as _step)
+        z = (self._critic_update()(s, th) if self.multirate else s)[0:self.layout.nz]
+        t = s[self._A["k"]] * dt
+        # the stage times exactly as rk4_step forms them
+        sig = [signals(t, th), signals(t + dt / 2, th), signals(t + dt, th)]
+        z_next, (mon0,) = rk4_step(stage, z, dt, t=t, args=(th,),
+                                   stage_args=((True, sig[0]), (False, sig[1]),
+                                               (False, sig[2])))
+        return ca.Function("batch_step", [S], [self.bookkeeping(s, th, z_next, mon0)],
                            ["s"], ["s_next"])
 
     def _bookkeeping(self) -> ca.Function:
         """``batch_bookkeeping(s, theta, z_next, monitor) -> s_next``: the failure checks,
         accumulated metrics and the frozen state of a failed run around one RK4 step."""
         L = self.key.params.L
-        s = ca.SX.sym("s", NS)
+        s = ca.SX.sym("s", self.NS)
         th = ca.SX.sym("theta", N_THETA)
-        z_next = ca.SX.sym("z_next", NZ)
+        z_next = ca.SX.sym("z_next", self.layout.nz)
         mon = ca.SX.sym("monitor", self.rhs.size1_out(1))
-        z = s[0:NZ]
-        kk = s[_A["k"]]
+        z = s[0:self.layout.nz]
+        kk = s[self._A["k"]]
         tau, x, d_hat = (mon[MONITOR_BLOCKS[k]] for k in ("tau", "x", "d_hat"))
         d_true = mon[N_MONITOR:N_MONITOR + 2]
-        alive = ca.logic_and(s[_A["status"]] == 0, kk < s[_A["k_end"]])
+        alive = ca.logic_and(s[self._A["status"]] == 0, kk < s[self._A["k_end"]])
         fin = _all_finite(ca.vertcat(z, mon[0:N_MONITOR]))
         sing = ca.fabs(x[0] + L) < th[THETA_SLICES["kappa_margin"]]
         tmax = ca.fmax(ca.fabs(tau[0]), ca.fabs(tau[1]))
-        over = tmax > th[THETA_SLICES["torque_bound"]]
-        event = ca.logic_or(ca.logic_not(fin), ca.logic_or(sing, over))
-        cause = ca.if_else(ca.logic_not(fin), 1, ca.if_else(sing, 2, 3))
+        bound = th[THETA_SLICES["torque_bound"]]
+        if self.key.controller.actuator == "stop":
+            over = tmax > bound
+            event = ca.logic_or(ca.logic_not(fin), ca.logic_or(sing, over))
+            cause = ca.if_else(ca.logic_not(fin), 1, ca.if_else(sing, 2, 3))
+        else:   # a saturating actuator never stops a run
+            event = ca.logic_or(ca.logic_not(fin), sing)
+            cause = ca.if_else(ca.logic_not(fin), 1, 2)
+        sat = saturated(tau, bound)
         next_fin = _all_finite(z_next)
         fail_now = ca.logic_and(alive, event)
         fail_next = ca.logic_and(alive, ca.logic_and(ca.logic_not(event), ca.logic_not(next_fin)))
@@ -428,26 +461,30 @@ class BatchedClosedLoop:
         e2 = err ** 2
         o2 = ca.sumsqr(d_hat - d_true) if self.observer_error else ca.SX(0.0)
         outside = err >= CONVERGENCE_RADIUS
-        S = s[_A["err_sq"]]
+        S = s[self._A["err_sq"]]
         new = {
             "k": sel(advance, kk + 1, kk),
-            "k_end": s[_A["k_end"]],
-            "status": sel(fail_now, cause, sel(fail_next, 1, s[_A["status"]])),
-            "k_fail": sel(fail_now, kk, sel(fail_next, kk + 1, s[_A["k_fail"]])),
-            "J_valid": sel(record, z[J_INDEX], s[_A["J_valid"]]),
-            "peak_tau": sel(record, ca.fmax(s[_A["peak_tau"]], tmax), s[_A["peak_tau"]]),
+            "k_end": s[self._A["k_end"]],
+            "status": sel(fail_now, cause, sel(fail_next, 1, s[self._A["status"]])),
+            "k_fail": sel(fail_now, kk, sel(fail_next, kk + 1, s[self._A["k_fail"]])),
+            "J_valid": sel(record, z[self.layout.J], s[self._A["J_valid"]]),
+            "peak_tau": sel(record, ca.fmax(s[self._A["peak_tau"]], tmax), s[self._A["peak_tau"]]),
             "err_sq": sel(record, S + e2, S),
-            "last_out": sel(ca.logic_and(record, outside), kk, s[_A["last_out"]]),
-            "err_sq_out": sel(ca.logic_and(record, outside), S + e2, s[_A["err_sq_out"]]),
-            "max_after": sel(record, sel(outside, 0, ca.fmax(s[_A["max_after"]], err)),
-                             s[_A["max_after"]]),
-            "last_err": sel(record, err, s[_A["last_err"]]),
-            "obs_sq": sel(record, s[_A["obs_sq"]] + o2, s[_A["obs_sq"]]),
-            "d_hat_last1": sel(record, d_hat[0], s[_A["d_hat_last1"]]),
-            "d_hat_last2": sel(record, d_hat[1], s[_A["d_hat_last2"]]),
-            "tau_fail": sel(fail_now, tmax, s[_A["tau_fail"]]),
+            "last_out": sel(ca.logic_and(record, outside), kk, s[self._A["last_out"]]),
+            "err_sq_out": sel(ca.logic_and(record, outside), S + e2, s[self._A["err_sq_out"]]),
+            "max_after": sel(record, sel(outside, 0, ca.fmax(s[self._A["max_after"]], err)),
+                             s[self._A["max_after"]]),
+            "last_err": sel(record, err, s[self._A["last_err"]]),
+            "obs_sq": sel(record, s[self._A["obs_sq"]] + o2, s[self._A["obs_sq"]]),
+            "d_hat_last1": sel(record, d_hat[0], s[self._A["d_hat_last1"]]),
+            "d_hat_last2": sel(record, d_hat[1], s[self._A["d_hat_last2"]]),
+            "tau_fail": sel(fail_now, tmax, s[self._A["tau_fail"]]),
+            # saturated samples; the last one is taken off in _result when the run failed (the
+            # step from it does not end at a valid sample)
+            "sat_steps": sel(record, s[self._A["sat_steps"]] + sat, s[self._A["sat_steps"]]),
+            "sat_last": sel(record, sat, s[self._A["sat_last"]]),
         }
-        z_new = ca.vertcat(*[sel(advance, z_next[i], z[i]) for i in range(NZ)])
+        z_new = ca.vertcat(*[sel(advance, z_next[i], z[i]) for i in range(self.layout.nz)])
         s_next = ca.vertcat(z_new, *[new[a] for a in _AUX], th)
         return ca.Function("batch_bookkeeping", [s, th, z_next, mon], [s_next],
                            ["s", "theta", "z_next", "monitor"], ["s_next"])
@@ -455,6 +492,7 @@ class BatchedClosedLoop:
     def _initial(self) -> ca.Function:
         """``batch_initial(init, theta) -> (s0, x0)``: as ``WMRClosedLoop.z0`` (η0 from d̂(0))."""
         key, m = self.key, self.model
+        INIT_SLICES, N_INIT = init_layout(self.layout.n_weights)
         ini = ca.SX.sym("init", N_INIT)
         th = ca.SX.sym("theta", N_THETA)
         t0 = ca.SX(0.0)
@@ -478,8 +516,17 @@ class BatchedClosedLoop:
         """
         if "chunk" not in self._compiled:
             step = self._compiled_step() if self.jit else self.step
-            mapped = step.fold(self.chunk).map(self.width)
-            s = ca.MX.sym("s", NS + N_THETA, self.width)
+            # the fold keeps every intermediate state of its function (mapaccum), so it folds
+            # a few steps per call (the largest of 10, 5, 4, 2, 1 that divides the chunk): the
+            # same steps in the same order, fewer copies of the state
+            unroll = next(u for u in (10, 5, 4, 2, 1) if self.chunk % u == 0)
+            S = ca.MX.sym("s", self.NS + N_THETA)
+            out = S
+            for _ in range(unroll):
+                out = step(out)
+            steps = ca.Function(f"batch_steps_{unroll}", [S], [out], ["s"], ["s_next"])
+            mapped = steps.fold(self.chunk // unroll).map(self.width)
+            s = ca.MX.sym("s", self.NS + N_THETA, self.width)
             chunk = ca.Function("batch_chunk", [s], [mapped(s)], ["s"], ["s_next"])
             if self.jit:
                 from wmr_symbolic.engines.build import compile_function
@@ -526,7 +573,7 @@ class BatchedClosedLoop:
                                   f"{sorted({c.t_final for c in configs})}")
             if t_final is None:
                 t_final = configs[0].t_final
-        inputs, n = check_inputs(inputs)
+        inputs, n = check_inputs(inputs, n_weights=self.layout.n_weights)
         t_final = self.config.t_final if t_final is None else t_final
         dt = self.key.dt
         if isinstance(t_final, bool) or not isinstance(t_final, (int, float)) or not t_final > 0:
@@ -541,7 +588,7 @@ class BatchedClosedLoop:
         f = NumpyFunction(self.compiled())
         t0 = time.perf_counter()
         S = np.vstack([s0, theta])
-        S[_A["k_end"]] = steps
+        S[self._A["k_end"]] = steps
         W = self.width
         live = np.arange(n)
         for _ in range(-(-steps // self.chunk)):
@@ -552,57 +599,62 @@ class BatchedClosedLoop:
                 idx = live[b:b + W]
                 pad = np.r_[idx, np.full(W - idx.size, idx[-1])]
                 S[:, idx] = f(S[:, pad])[0][:, :idx.size]
-            live = live[S[_A["status"], live] == 0]
+            live = live[S[self._A["status"], live] == 0]
             if live.size == 0:
                 break
         wall = time.perf_counter() - t0
-        return self._result(S[:NS], x0.T, theta, steps, wall, inputs)
+        return self._result(S[:self.NS], x0.T, theta, steps, wall, inputs)
 
     def _result(self, S, x0, theta, steps, wall, inputs) -> BatchResult:
         dt = self.key.dt
-        code = S[_A["status"]].astype(int)
+        code = S[self._A["status"]].astype(int)
         ok = code == 0
-        k_fail = S[_A["k_fail"]]
+        k_fail = S[self._A["k_fail"]]
         K = np.where(ok, steps + 1, np.maximum(k_fail, 1))          # valid samples
         t_end = (K - 1) * dt
-        last_out = S[_A["last_out"]]
-        last_err = S[_A["last_err"]]
+        last_out = S[self._A["last_out"]]
+        last_err = S[self._A["last_err"]]
         # the final sample repeats the last controller output (as SimulationResult.from_run)
         extra_e2 = np.where(ok, last_err ** 2, 0.0)
-        err_sq = S[_A["err_sq"]] + extra_e2
+        err_sq = S[self._A["err_sq"]] + extra_e2
         never_out = last_out < 0
         tc = np.where(never_out, 0.0, np.where(ok & (last_out < steps - 1),
                                                (last_out + 1) * dt, np.nan))
         # samples after convergence: all of them (tc = 0) or those after the last outside step
         n_after = np.where(never_out, K, K - (last_out + 1))
-        sum_after = np.where(never_out, err_sq, err_sq - S[_A["err_sq_out"]])
+        sum_after = np.where(never_out, err_sq, err_sq - S[self._A["err_sq_out"]])
         with np.errstate(invalid="ignore", divide="ignore"):
             rms_after = np.where(np.isfinite(tc), np.sqrt(np.maximum(sum_after, 0) / n_after), np.nan)
-        max_after = np.where(np.isfinite(tc), np.maximum(S[_A["max_after"]],
+        max_after = np.where(np.isfinite(tc), np.maximum(S[self._A["max_after"]],
                                                          np.where(ok, last_err, 0.0)), np.nan)
         # observer error at the final sample of finished runs: d at the final state
-        obs_sq = S[_A["obs_sq"]].copy()
+        obs_sq = S[self._A["obs_sq"]].copy()
         if ok.any() and self.observer_error:
-            z_fin = S[:NZ]
+            z_fin = S[:self.layout.nz]
             d_fin = np.array(self._d_final().map(S.shape[1])(z_fin, steps * dt, theta))
-            dh = np.vstack([S[_A["d_hat_last1"]], S[_A["d_hat_last2"]]])
+            dh = np.vstack([S[self._A["d_hat_last1"]], S[self._A["d_hat_last2"]]])
             obs_sq = obs_sq + np.where(ok, np.sum((dh - d_fin) ** 2, axis=0), 0.0)
-        cost = np.where(ok, S[J_INDEX], S[_A["J_valid"]])
+        cost = np.where(ok, S[self.layout.J], S[self._A["J_valid"]])
+        # steps 0 .. K - 2 that start saturated (as compute_metrics): every recorded sample of a
+        # finished run, all but the last of a failed one
+        sat_steps = S[self._A["sat_steps"]] - np.where(ok, 0.0, S[self._A["sat_last"]])
         metrics = {
             "t_end": t_end, "convergence_time": tc, "final_error": last_err,
             "rms_error_after_convergence": rms_after, "max_error_after_convergence": max_after,
-            "running_cost": cost, "peak_torque": S[_A["peak_tau"]],
+            "running_cost": cost, "peak_torque": S[self._A["peak_tau"]],
+            "saturation_time": sat_steps * dt,
             "observer_error_rms": np.sqrt(obs_sq / K) if self.observer_error else np.full(K.size, np.nan),
         }
         return BatchResult(status=np.array([STATUS[c] for c in code]),
                            failure_time=np.where(ok, np.nan, k_fail * dt), metrics=metrics,
-                           x0=x0, z_final=S[:NZ].T.copy(), t_final=steps * dt, wall_time=wall,
-                           inputs=inputs, tau_at_failure=S[_A["tau_fail"]].copy(),
+                           x0=x0, z_final=S[:self.layout.nz].T.copy(), t_final=steps * dt,
+                           wall_time=wall,
+                           inputs=inputs, tau_at_failure=S[self._A["tau_fail"]].copy(),
                            L=float(self.key.params.L))
 
     def _d_final(self) -> ca.Function:
         if "d_final" not in self._compiled:
-            z = ca.SX.sym("z", NZ)
+            z = ca.SX.sym("z", self.layout.nz)
             t = ca.SX.sym("t")
             th = ca.SX.sym("theta", N_THETA)
             self._compiled["d_final"] = ca.Function(
@@ -612,5 +664,8 @@ class BatchedClosedLoop:
 
 
 #: Compiler flags of the batched fold (``-O3``: it is compiled once per process, or once per
-#: build cache, and runs for every run of a sweep).
-COMPILE_FLAGS = ("-O3",)
+#: build cache, and runs for every run of a sweep).  ``-fno-semantic-interposition``: the
+#: library is built with ``-fPIC``, where gcc otherwise may not inline CasADi's small global
+#: helpers (``casadi_sq``, ``casadi_fabs``, ...) into the step, a call each; inlined, a step
+#: takes about a fifth less time, with the same operations and so the same bits.
+COMPILE_FLAGS = ("-O3", "-fno-semantic-interposition")

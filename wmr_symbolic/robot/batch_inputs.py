@@ -5,8 +5,9 @@
 input) and takes the run inputs (:data:`RUN_INPUTS`) per run.  This module says which settings
 are which, turns configurations into input arrays (:func:`run_inputs`, :func:`inputs_for_key`)
 and checks arrays given directly (:func:`check_inputs`).  The run inputs form two vectors per
-run: the initial state ``init`` (:data:`INITIAL_KEYS`, layout :data:`INIT_SLICES`) and the
-parameters ``theta`` (:data:`THETA_KEYS`, layout :data:`THETA_SLICES`).
+run: the initial state ``init`` (:data:`INITIAL_KEYS`, layout :func:`init_layout` of the number
+of critic weights) and the parameters ``theta`` (:data:`THETA_KEYS`, layout
+:data:`THETA_SLICES`).
 
 Also here, what the sweeps and maps derive their runs' inputs from: a user's scenario files
 checked for the batched loop (:class:`UserScenario`, :func:`load_user_scenarios`), the initial
@@ -28,16 +29,18 @@ from wmr_symbolic.core.errors import ConfigError, ParameterError, ShapeError, WM
 from wmr_symbolic.robot.params import PARAM_NAMES
 from wmr_symbolic.robot.scenarios import ControllerSettings, DisturbanceSpec, ScenarioConfig
 
-__all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "INIT_SLICES", "THETA_SLICES", "N_INIT",
-           "N_THETA", "compile_key", "run_inputs", "inputs_for_key", "check_inputs",
+__all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "THETA_SLICES", "N_THETA", "input_size",
+           "init_layout", "compile_key", "run_inputs", "inputs_for_key", "check_inputs",
            "UserScenario", "load_user_scenarios", "configs_digest", "relative_pose",
            "lqr_reference"]
 
 #: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
+#: The size of ``W0`` is ``None``: the number N of critic weights of the loop's basis
+#: (:func:`input_size`).
 RUN_INPUTS: dict = {
     "pose0": (3, "m, m, rad", "initial pose (x_M, y_M, theta)"),
     "wheel_speeds0": (2, "rad/s", "initial wheel speeds"),
-    "W0": (10, "-", "initial critic weights"),
+    "W0": (None, "-", "initial critic weights (one per basis function of controller.critic)"),
     "d_hat0": (2, "N m", "initial disturbance estimate"),
     "p_plant": (10, "SI", "the plant's true parameter vector WMRParams.vector() (model error)"),
     "tau_d": (2, "N m", "amplitudes (A_R, A_L) of the torque disturbance"),
@@ -49,7 +52,8 @@ RUN_INPUTS: dict = {
     "observer_gain": (1, "1/s", "observer gain k (rho(x) = k x2)"),
     "alpha1": (1, "-", "critic learning rate alpha1 of (18)"),
     "alpha2": (1, "-", "stabilizing gain alpha2 of (18)"),
-    "torque_bound": (1, "N m", "a run stops when max |tau_i| exceeds it"),
+    "torque_bound": (1, "N m", "the actuator's bound on |tau_i| (controller.actuator: clipped to "
+                               "it, or a run stops when max |tau_i| exceeds it)"),
     "kappa_margin": (1, "m", "a run stops when |e_p1 + L| is below it"),
 }
 #: The run inputs that make the initial state ``init``, in its order.
@@ -61,18 +65,29 @@ _POSITIVE = ("tau_d_frequency", "slip_frequency", "observer_gain", "alpha1", "to
 _NONNEGATIVE = ("onset", "alpha2")
 
 
-def _offsets(keys):
+def input_size(key: str, n_weights: int) -> int:
+    """The size of the run input ``key`` for a critic of ``n_weights`` weights."""
+    size = RUN_INPUTS[key][0]
+    return n_weights if size is None else size
+
+
+def _offsets(keys, n_weights=None):
     out, i = {}, 0
     for k in keys:
-        n = RUN_INPUTS[k][0]
+        n = input_size(k, n_weights)
         out[k] = slice(i, i + n)
         i += n
     return out, i
 
 
-#: Slices of each run input in ``theta`` and in ``init``, and the sizes of the two vectors.
+#: Slices of each run input in ``theta``, and its size.
 THETA_SLICES, N_THETA = _offsets(THETA_KEYS)
-INIT_SLICES, N_INIT = _offsets(INITIAL_KEYS)
+
+
+def init_layout(n_weights: int) -> tuple:
+    """``(slices, size)`` of the initial-state vector ``init`` (:data:`INITIAL_KEYS`) for a
+    critic of ``n_weights`` weights."""
+    return _offsets(INITIAL_KEYS, int(n_weights))
 
 
 def compile_key(config: ScenarioConfig) -> ScenarioConfig:
@@ -89,7 +104,8 @@ def compile_key(config: ScenarioConfig) -> ScenarioConfig:
                    observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
                    kappa_margin=c0.kappa_margin)
     return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
-                   wheel_speeds0=(0.0, 0.0), W0=(0.0,) * 10, d_hat0=(0.0, 0.0),
+                   wheel_speeds0=(0.0, 0.0), W0=(0.0,) * config.controller.critic.n_weights,
+                   d_hat0=(0.0, 0.0),
                    disturbance=DisturbanceSpec(), plant_scale=(), controller=ctrl)
 
 
@@ -124,10 +140,10 @@ def run_inputs(configs) -> dict:
     return {k: np.vstack(v) for k, v in rows.items()}
 
 
-def check_inputs(inputs) -> tuple[dict, int]:
+def check_inputs(inputs, *, n_weights: int) -> tuple[dict, int]:
     """``(inputs, n_runs)``: run inputs given as arrays, checked (every key of
-    :data:`RUN_INPUTS`, one row per run, finite, the bounds of each input) and as 2-D float
-    arrays."""
+    :data:`RUN_INPUTS`, one row per run, ``W0`` of ``n_weights`` entries, finite, the bounds of
+    each input) and as 2-D float arrays."""
     if not isinstance(inputs, dict):
         raise WMRTypeError(f"inputs: expected a dict name -> array, found {type(inputs).__name__}")
     unknown = sorted(set(inputs) - set(RUN_INPUTS))
@@ -139,7 +155,8 @@ def check_inputs(inputs) -> tuple[dict, int]:
                           + (f"missing {', '.join(map(repr, missing))}" if missing else ""))
     n = -1   # the first input fixes the number of runs
     out = {}
-    for k, (size, unit, _) in RUN_INPUTS.items():
+    for k, (_, unit, _) in RUN_INPUTS.items():
+        size = input_size(k, n_weights)
         a = inputs[k]
         if size == 1 and np.ndim(a) == 1:
             a = np.reshape(a, (-1, 1))
@@ -302,21 +319,10 @@ def relative_pose(reference, L: float, heading_error: float, lateral: float,
     return (px - L * math.cos(th), py - L * math.sin(th), th)
 
 
-@lru_cache(maxsize=32)
 def _care(params_vector: tuple, Q_diag: tuple, R_diag: tuple) -> tuple:
-    import casadi as ca
-
-    from wmr_symbolic.engines.lqr import lqr
-    from wmr_symbolic.robot.model import build_model
-    m = build_model()
-    p = ca.DM(list(params_vector))
-    x = ca.SX.sym("x", 4)
-    A = np.array(ca.Function("A0", [x], [ca.jacobian(m.f(x, 0.0, p), x)])(np.zeros(4)))
-    B = np.array(m.g_u(np.zeros(4), p))
-    res = lqr(A, B, np.diag(Q_diag), np.diag(R_diag))
-    P = np.array(res.P)
-    P.setflags(write=False)
-    return A, B, P
+    """``(A, B, P)`` of the linearisation at x = 0, ω = 0 (:func:`wmr_symbolic.robot.critic.lqr_solution`)."""
+    from wmr_symbolic.robot.critic import _care as care
+    return care(params_vector, Q_diag, R_diag, 0.0)
 
 
 def lqr_reference(cfg) -> np.ndarray:
@@ -337,4 +343,5 @@ def lqr_reference(cfg) -> np.ndarray:
     numpy.ndarray, shape (4, 4)
         ``P`` (read-only); ``x0ᵀ P x0`` is the LQR-predicted optimal cost from ``x0``.
     """
-    return _care(tuple(cfg.params.vector()), cfg.controller.Q_diag, cfg.controller.R_diag)[2]
+    from wmr_symbolic.robot.critic import lqr_solution
+    return lqr_solution(cfg, omega=0.0)

@@ -2,11 +2,20 @@
 
 The controller measures the pose, its rate and the wheel speeds; from them it forms the error
 state x = (e_p, ė_p + λ e_p) and the yaw rate ω exactly (a measurement, so with the plant's
-true kinematics).  Its *model* f(x, ω), g_u(x) uses the nominal parameters.  The applied torque
-is τ = u_r + u_d (+ probing, if enabled), u_r from the critic (19), u_d = −Z⁻¹ d̂ (21).
+true kinematics).  Its *model* f(x, ω), g_u(x) uses the nominal parameters.  The controller's
+torque is τ = u_r + u_d (+ probing, if enabled), u_r from the critic (19), u_d = −Z⁻¹ d̂ (21);
+the actuator applies it clipped to ±``torque_bound`` (``controller.actuator = "saturate"``, as
+the guarded C controller) or as it is (``"stop"``: the run stops where it exceeds the bound),
+and the plant and the observer get the applied torque.
 
-Simulation state ``z = (xp (5), W (10), eta (2), J (1))`` (:mod:`wmr_symbolic.robot.plant`,
-whose measurement and plant rates the loop is built from); J accumulates ∫ xᵀQx + u_rᵀRu_r dt.
+Simulation state ``z = (xp (5), W (N), eta (2), J (1))``, N the size of the critic's basis
+(``controller.critic``; :attr:`WMRClosedLoop.layout`, :func:`wmr_symbolic.robot.plant.state_layout`;
+:mod:`wmr_symbolic.robot.plant`, whose measurement and plant rates the loop is built from); J
+accumulates ∫ xᵀQx + u_rᵀRu_r dt.
+With ``controller.critic_interval = k > 1`` (multi-rate) W is held in the RK4 state (Ẇ = 0)
+and advanced by :attr:`WMRClosedLoop.critic_step` (an Euler step of length k·dt) at the samples
+j = 0, k, 2k, ... before the policy of that sample uses it: ``Z[:, j + 1]`` holds the updated
+weights, ``Z[:, j]`` those before the update (:func:`update_flags`, the step's ``update`` input).
 The time loop is a CasADi RK4 step (:func:`wmr_symbolic.engines.integrate.rk4_step`) folded
 with ``mapaccum`` over the horizon (:meth:`WMRClosedLoop.simulate`); an adaptive CVODES mode
 (:meth:`WMRClosedLoop.simulate_cvodes`) is used to show that the fixed-step result is converged.
@@ -34,14 +43,13 @@ from wmr_symbolic.robot.control import (
 )
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.plant import (
-    ETA,
-    NZ,
-    WEIGHTS,
-    XP,
+    StateLayout,
+    applied_torque,
     join_state,
     measurement,
     monitor,
     plant_rates,
+    state_layout,
 )
 from wmr_symbolic.robot.results import SimulationResult
 from wmr_symbolic.robot.scenarios import ScenarioConfig
@@ -59,7 +67,9 @@ class StepFunctions:
     """Named CasADi functions of one closed loop."""
 
     rhs: ca.Function        # (z, t) -> (z_dot, tau, u_r, x, d_hat, det_kappa, omega)
-    step: ca.Function       # (z, t, dt) -> (z_next, monitor)
+    #: (z, t, dt) -> (z_next, monitor); multi-rate (critic_interval > 1, learning):
+    #: (z, t, dt, update) -> ..., the critic's Euler step first where update != 0
+    step: ca.Function
     signals: ca.Function    # t -> (ref, slip_rate, slip_acc, tau_d)
     #: the step folded over n steps (``WMRClosedLoop._fold``), by n
     folds: dict = field(default_factory=dict, compare=False, repr=False)
@@ -69,10 +79,32 @@ def _rk4_step(rhs: ca.Function, sym) -> ca.Function:
     """``closed_loop_step(z, t, dt) -> (z_next, monitor)``: one RK4 step of ``rhs(z, t)``,
     flattened into one SX graph (``sym = casadi.SX``) or as four calls to ``rhs`` (``casadi.MX``);
     ``monitor`` is taken at the start of the step."""
-    z, t, dt = sym.sym("z", NZ), sym.sym("t"), sym.sym("dt")
+    z, t, dt = sym.sym("z", rhs.size1_in(0)), sym.sym("t"), sym.sym("dt")
     z_next, (mon0,) = rk4_step(rhs, z, dt, t=t)
     return ca.Function("closed_loop_step", [z, t, dt], [z_next, mon0],
                        ["z", "t", "dt"], ["z_next", "monitor"])
+
+
+def _multirate_step(rhs: ca.Function, update: ca.Function, sym) -> ca.Function:
+    """``closed_loop_step(z, t, dt, update) -> (z_next, monitor)``: the multi-rate step.
+
+    Where ``update`` (the sample's flag, 1 at the critic's update samples) is nonzero, the state
+    is first replaced by ``critic_update(z, t, dt)`` (the critic's Euler step from the
+    measurement at ``t``); then one RK4 step of ``rhs`` (whose ``W_dot`` is 0) from that state,
+    as :func:`_rk4_step`, so the policy of the sample already uses the updated weights."""
+    z, t, dt, flag = (sym.sym("z", rhs.size1_in(0)), sym.sym("t"), sym.sym("dt"),
+                      sym.sym("update"))
+    z1 = ca.if_else(flag != 0, update(z, t, dt), z)
+    z_next, (mon0,) = rk4_step(rhs, z1, dt, t=t)
+    return ca.Function("closed_loop_step", [z, t, dt, flag], [z_next, mon0],
+                       ["z", "t", "dt", "update"], ["z_next", "monitor"])
+
+
+def update_flags(start: int, n: int, interval: int) -> np.ndarray:
+    """The critic's update flags of samples ``start .. start + n − 1``: 1.0 where the sample
+    index is a multiple of ``interval`` (the first update at sample 0, t = 0), else 0.0;
+    shape (1, n)."""
+    return ((start + np.arange(n)) % interval == 0).astype(float)[None, :]
 
 
 class WMRClosedLoop:
@@ -95,6 +127,11 @@ class WMRClosedLoop:
         and load it from there when the same step is compiled again; without it the library is
         compiled in a temporary folder (once per process).  Nothing
         is written to the working directory either way.
+
+    Attributes
+    ----------
+    layout : wmr_symbolic.robot.plant.StateLayout
+        Where ``xp``, ``W``, ``eta`` and ``J`` are in ``z`` (N = the critic's basis size).
     """
 
     def __init__(self, config: ScenarioConfig, *, jit: bool = True, policy: ca.Function | None = None,
@@ -110,34 +147,92 @@ class WMRClosedLoop:
         self.policy = check_policy(policy)
         self.model = build_model(cache=build_cache)
         self.adp, self.observer = controller_parts(config)
+        self.layout: StateLayout = state_layout(self.adp.N)
         #: measurement and compensation, shared with every other closed loop of the toolkit
         self.interface = control_interface(config, self.observer)
         self.fns = self._build()
 
     # ------------------------------------------------------------------ construction
-    def _controller(self) -> ca.Function:
-        """The controller as one function of what it measures (nominal parameters baked in).
-
-        ``controller(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)`` with
-        ``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)`` (pose, pose rate, wheel speeds).
-        """
-        cfg = self.config
-        meas = ca.SX.sym("meas", 8)
-        ref = ca.SX.sym("ref", 6)
-        W = ca.SX.sym("W", 10)
-        eta = ca.SX.sym("eta", 2)
-        t = ca.SX.sym("t")
+    def _control_expressions(self, meas, ref, W, eta, t) -> dict:
+        """The controller's expressions at symbols ``meas, ref, W, eta, t``: ``tau`` (the
+        controller's torque ``u_r + u_d`` + probing, before the actuator), ``W_dot``, ``u_r``,
+        ``d_hat``, ``x`` and the observer's inputs ``w_obs``."""
         x, omega, u_d, d_hat, w_obs = self.interface(meas, ref, eta)
         if self.policy is None:
             u_r = self.adp.policy(x, W, omega)
         else:
             u_r = policy_control(self.policy, x, omega)
         tau = u_r + u_d + self.adp.probe(t)
-        learning = cfg.controller.learning and self.policy is None
-        W_dot = self.adp.weight_rate(x, W, omega) if learning else ca.SX.zeros(10)
-        eta_dot = self.observer.eta_rate(x, tau, eta, w_obs)
+        learning = self.config.controller.learning and self.policy is None
+        # multi-rate: W is held between the critic's updates (critic_step), so no rate here
+        continuous = learning and not self.multirate
+        W_dot = self.adp.weight_rate(x, W, omega) if continuous else ca.SX.zeros(W.numel())
+        return {"tau": tau, "W_dot": W_dot, "u_r": u_r, "d_hat": d_hat, "x": x, "w_obs": w_obs}
+
+    @property
+    def critic_interval(self) -> int:
+        """``controller.critic_interval``: control samples per critic update (1: continuous)."""
+        return self.config.controller.critic_interval
+
+    @property
+    def multirate(self) -> bool:
+        """Whether the critic learns at a lower rate than the control sample: it learns
+        (``controller.learning``, no replacement policy) and ``critic_interval > 1``."""
+        return (self.critic_interval > 1 and self.config.controller.learning
+                and self.policy is None)
+
+    def _critic_step(self) -> ca.Function:
+        """The multi-rate critic update as a function of what the controller measures.
+
+        ``critic_step(meas, ref, W, eta, h) -> W_next``: the error state and ω from the
+        measurement (the controller's interface; ``eta`` does not enter them, it is an input so
+        that the call matches the controller step's), then
+        :attr:`wmr_symbolic.engines.adp.OnlineADP.critic_step` of length ``h`` [s] (``h =
+        critic_interval · dt`` in the loops and the exported C).
+        """
+        meas = ca.SX.sym("meas", 8)
+        ref = ca.SX.sym("ref", 6)
+        W = ca.SX.sym("W", self.layout.n_weights)
+        eta = ca.SX.sym("eta", 2)
+        h = ca.SX.sym("h")
+        x, omega = self.interface(meas, ref, eta)[0:2]
+        return ca.Function("critic_step", [meas, ref, W, eta, h],
+                           [self.adp.critic_step(x, W, omega, h)],
+                           ["meas", "ref", "W", "eta", "h"], ["W_next"])
+
+    def _critic_update(self, signals: ca.Function) -> ca.Function:
+        """``critic_update(z, t, dt) -> z_updated``: ``z`` with W advanced by :attr:`critic_step` of
+        length ``critic_interval · dt`` from the measurement at ``t`` (plant's true kinematics
+        and slip, as the right-hand side measures)."""
+        lay = self.layout
+        z, t, dt = ca.SX.sym("z", lay.nz), ca.SX.sym("t"), ca.SX.sym("dt")
+        ref, sr = signals(t)[0:2]
+        xp, W, eta = z[lay.xp], z[lay.W], z[lay.eta]
+        meas = measurement(xp, sr, ca.DM(self.config.plant_params.vector()))
+        W_next = self.critic_step(meas, ref, W, eta, self.critic_interval * dt)
+        return ca.Function("critic_update", [z, t, dt],
+                           [join_state(xp, W_next, eta, z[lay.J])], ["z", "t", "dt"],
+                           ["z_updated"])
+
+    def _controller(self) -> ca.Function:
+        """The controller as one function of what it measures (nominal parameters baked in).
+
+        ``controller(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)`` with
+        ``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)`` (pose, pose rate, wheel speeds):
+        the controller's own torque (before the actuator, as the exported
+        ``wmr_controller_step``) and the observer rate of that torque.  The closed loop
+        (:meth:`_rhs_signals`) feeds the plant and the observer the applied torque
+        (:func:`~wmr_symbolic.robot.plant.applied_torque`).
+        """
+        meas = ca.SX.sym("meas", 8)
+        ref = ca.SX.sym("ref", 6)
+        W = ca.SX.sym("W", self.layout.n_weights)
+        eta = ca.SX.sym("eta", 2)
+        t = ca.SX.sym("t")
+        c = self._control_expressions(meas, ref, W, eta, t)
+        eta_dot = self.observer.eta_rate(c["x"], c["tau"], eta, c["w_obs"])
         return ca.Function("controller", [meas, ref, W, eta, t],
-                           [tau, W_dot, eta_dot, u_r, d_hat, x],
+                           [c["tau"], c["W_dot"], eta_dot, c["u_r"], c["d_hat"], c["x"]],
                            ["meas", "ref", "W", "eta", "t"],
                            ["tau", "W_dot", "eta_dot", "u_r", "d_hat", "x"])
 
@@ -146,20 +241,29 @@ class WMRClosedLoop:
 
         ``closed_loop_rhs_signals(z, t, ref, slip_rate, slip_acc, tau_d) -> (z_dot, monitor)``;
         shared by the simulator (signals from the scenario) and the C code generator (signals
-        as inputs).
+        as inputs).  The plant and the observer get the torque the actuator applies
+        (``controller.actuator``, :func:`~wmr_symbolic.robot.plant.applied_torque`), which the
+        monitor reports as ``tau``.
         """
         cfg, m = self.config, self.model
         p_true = ca.DM(cfg.plant_params.vector())
         p_nom = ca.DM(cfg.params.vector())
-        z = ca.SX.sym("z", NZ)
+        lay = self.layout
+        z = ca.SX.sym("z", lay.nz)
         t = ca.SX.sym("t")
         ref = ca.SX.sym("ref", 6)
         sr = ca.SX.sym("slip_rate", 3)
         sa = ca.SX.sym("slip_acc", 3)
         td = ca.SX.sym("tau_d", 2)
-        xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+        xp, W, eta = z[lay.xp], z[lay.W], z[lay.eta]
         meas = measurement(xp, sr, p_true)
-        tau, W_dot, eta_dot, u_r, d_hat, x = self.controller(meas, ref, W, eta, t)
+        c = self._control_expressions(meas, ref, W, eta, t)
+        u_r, d_hat, x, W_dot = c["u_r"], c["d_hat"], c["x"], c["W_dot"]
+        # the actuator (clipped to ±torque_bound, or as commanded): the plant and the observer
+        # get the applied torque
+        tau = applied_torque(c["tau"], actuator=cfg.controller.actuator,
+                             torque_bound=cfg.controller.torque_bound)
+        eta_dot = self.observer.eta_rate(x, tau, eta, c["w_obs"])
         xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
                                     Q=cfg.controller.Q, R=cfg.controller.R)
         z_dot = join_state(xp_dot, W_dot, eta_dot, J_dot)
@@ -178,18 +282,27 @@ class WMRClosedLoop:
                               ["ref", "slip_rate", "slip_acc", "tau_d"])
         self.controller = self._controller()
         self.rhs_signals = self._rhs_signals()
-        z = ca.SX.sym("z", NZ)
+        z = ca.SX.sym("z", self.layout.nz)
         z_dot, mon = self.rhs_signals(z, t, ref, sr, sa, td)
         rhs = ca.Function("closed_loop_rhs", [z, t], [z_dot, mon], ["z", "t"], ["z_dot", "monitor"])
+        #: the multi-rate critic update (meas, ref, W, eta, h) -> W_next; None when the critic's
+        #: law is continuous (critic_interval = 1) or it does not learn
+        self.critic_step = self._critic_step() if self.multirate else None
+        update = self._critic_update(signals) if self.multirate else None
+
+        def form(sym):
+            if update is None:
+                return _rk4_step(rhs, sym)
+            return _multirate_step(rhs, update, sym)
         if self.jit:
             # the RK4 step as an MX graph of four calls to the SX right-hand side: its C holds
             # the right-hand side once, so gcc -O1 compiles it in a fraction of the time of the
             # flattened step (bit for bit the same results)
             from wmr_symbolic.engines.build import compile_function
-            step = compile_function(_rk4_step(rhs, ca.MX), name="wmr_closed_loop_step",
+            step = compile_function(form(ca.MX), name="wmr_closed_loop_step",
                                     flags=COMPILE_FLAGS, build_cache=self.build_cache)
         else:
-            step = _rk4_step(rhs, ca.SX)
+            step = form(ca.SX)
         return StepFunctions(rhs=rhs, step=step, signals=signals)
 
     def with_initial_state(self, *, pose0=None, W0=None) -> "WMRClosedLoop":
@@ -203,8 +316,8 @@ class WMRClosedLoop:
         ----------
         pose0 : array_like, shape (3,), optional
             Initial pose (x_M, y_M, θ) [m, m, rad].
-        W0 : array_like, shape (10,), optional
-            Initial critic weights.
+        W0 : array_like, shape (N,), optional
+            Initial critic weights (N = ``layout.n_weights``).
 
         Returns
         -------
@@ -214,7 +327,8 @@ class WMRClosedLoop:
         if pose0 is not None:
             changes["pose0"] = tuple(float(v) for v in as_array(pose0, "pose0", (3,)))
         if W0 is not None:
-            changes["W0"] = tuple(float(v) for v in as_array(W0, "W0", (10,)))
+            changes["W0"] = tuple(float(v) for v in as_array(W0, "W0",
+                                                             (self.layout.n_weights,)))
         other = copy.copy(self)
         other.__dict__.pop("horizon", None)
         other.config = replace(self.config, **changes)
@@ -263,7 +377,7 @@ class WMRClosedLoop:
         Returns
         -------
         (numpy.ndarray, numpy.ndarray, float)
-            ``Z`` (NZ, K) simulation states from t = 0 (it ends early at the first non-finite
+            ``Z`` (nz, K) simulation states from t = 0 (it ends early at the first non-finite
             chunk; :func:`~wmr_symbolic.robot.results.check_failures` finds the failure),
             ``MON`` (12, K - 1) monitor per step and the wall-clock time [s].
         """
@@ -279,7 +393,11 @@ class WMRClosedLoop:
         while done < steps:
             n = min(chunk, steps - done)
             tgrid = (done + np.arange(n)) * dt
-            zn, mon = self._fold(n)(z, tgrid, dt)
+            if self.fns.step.n_in() == 4:   # multi-rate: the critic's flags of the samples
+                zn, mon = self._fold(n)(z, tgrid, dt,
+                                        update_flags(done, n, self.critic_interval))
+            else:
+                zn, mon = self._fold(n)(z, tgrid, dt)
             zs.append(zn)
             mons.append(mon)
             z = zn[:, -1]
@@ -295,9 +413,16 @@ class WMRClosedLoop:
     def simulate_cvodes(self, *, t_final=None, rtol=1e-9, atol=1e-9, samples=None):
         """Adaptive-step reference solution (CVODES) sampled on the fixed-step grid.
 
-        Returns the state matrix ``(NZ, K)`` at ``t = 0, dt, ...`` up to ``t_final``.
+        Returns the state matrix ``(nz, K)`` at ``t = 0, dt, ...`` up to ``t_final``.
+        The critic's law must be continuous (``critic_interval = 1`` or no learning): the
+        multi-rate update is a discrete map of the control samples, not an ODE.
         """
+        if self.multirate:
+            from wmr_symbolic.core.errors import ConfigError
+            raise ConfigError(f"controller.critic_interval: expected 1 (a continuous critic "
+                              f"law) for the CVODES reference, found {self.critic_interval}")
         cfg = self.config
+        NZ = self.layout.nz
         t_final = cfg.t_final if t_final is None else t_final
         z = ca.SX.sym("z", NZ)
         t = ca.SX.sym("t")

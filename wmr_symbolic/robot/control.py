@@ -29,13 +29,14 @@ import numpy as np
 
 from wmr_symbolic.core.errors import WMRTypeError
 from wmr_symbolic.engines.adp import OnlineADP
-from wmr_symbolic.engines.basis import quadratic_basis
 from wmr_symbolic.engines.control_affine import ControlAffineSystem
 from wmr_symbolic.engines.observer import DisturbanceObserver
+from wmr_symbolic.robot.critic import basis_of, nominal_system
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
-__all__ = ["controller_parts", "control_interface", "check_policy", "policy_control"]
+__all__ = ["nominal_system", "controller_parts", "control_interface", "check_policy",
+           "policy_control"]
 
 
 def controller_parts(cfg: ScenarioConfig):
@@ -44,19 +45,16 @@ def controller_parts(cfg: ScenarioConfig):
     Returns
     -------
     (OnlineADP, DisturbanceObserver)
-        The critic of system (9) with the scenario's gains, and the observer; with
-        ``compensate_nominal`` the observer's model is ``ẋ = f + g_d d_nominal + g_u u + g_d d``
-        with ``d_nominal`` a measured signal, so that it estimates the unknown rest only.
+        The critic of system (9) with the scenario's gains and basis
+        (``controller.critic``, :func:`wmr_symbolic.robot.critic.basis_of`), and the observer;
+        with ``compensate_nominal`` the observer's model is
+        ``ẋ = f + g_d d_nominal + g_u u + g_d d`` with ``d_nominal`` a measured signal, so that
+        it estimates the unknown rest only.
     """
-    model = build_model()
-    p_nom = ca.DM(cfg.params.vector())
-    x = ca.SX.sym("x", 4)
-    omega = ca.SX.sym("omega")
-    f = model.f(x, omega, p_nom)
-    g_u = model.g_u(x, p_nom)
-    system = ControlAffineSystem(x=x, f=f, g=g_u, w=omega, w_name="omega")
+    system = nominal_system(cfg.params.vector())
+    x, omega, f, g_u = system.x, system.w, system.f, system.g
     c = cfg.controller
-    adp = OnlineADP(system=system, basis=quadratic_basis(4), settings=c.adp_settings())
+    adp = OnlineADP(system=system, basis=basis_of(c.critic), settings=c.adp_settings())
     g_d = np.vstack([np.zeros((2, 2)), np.eye(2)])
     if c.compensate_nominal:
         w_obs = ca.SX.sym("w_obs", 3)

@@ -1,4 +1,5 @@
-"""Closed-loop results: a documented object with metrics, save/load (NPZ + JSON) and plots."""
+"""Closed-loop results: a documented object with metrics, save/load (NPZ + JSON) and plots
+(:class:`SimulationResult`), and the outcome of the batched loop's runs (:class:`BatchResult`)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,13 @@ from wmr_symbolic.core.artifacts import read_result_files, result_files
 from wmr_symbolic.core.errors import NumericalFailure
 from wmr_symbolic.engines.evaluate import NumpyFunction
 from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, OUTCOME_TEXT, run_outcome
-from wmr_symbolic.robot.plant import ETA, J_INDEX, MONITOR_BLOCKS, WEIGHTS, XP
+from wmr_symbolic.robot.plant import MONITOR_BLOCKS, XP, saturated, state_layout
 
 #: Time buckets of a plotted line (:func:`envelope_indices`): a figure 7 in wide at 90 dpi has
 #: 630 pixel columns, so 2000 buckets keep every column's extremes.
 PLOT_BUCKETS = 2000
+#: Up to this many critic weights :meth:`SimulationResult.plot_weights` names every one.
+LEGEND_WEIGHTS = 20
 
 
 def envelope_indices(*ys, buckets: int = PLOT_BUCKETS) -> np.ndarray:
@@ -46,6 +49,11 @@ def envelope_indices(*ys, buckets: int = PLOT_BUCKETS) -> np.ndarray:
     return out[out < n]
 
 
+def _degree(label: str) -> int:
+    """Total degree of a monomial label (``x1^2*x3`` -> 3)."""
+    return sum(int(p.split("^")[1]) if "^" in p else 1 for p in label.split("*"))
+
+
 def _line(ax, t, y, *args, **kwargs):
     """``ax.plot`` of the :func:`envelope_indices` samples of ``(t, y)``."""
     k = envelope_indices(y)
@@ -55,11 +63,12 @@ def _line(ax, t, y, *args, **kwargs):
 #: (:func:`reached_metrics`); ``metrics.json`` keeps their values over the valid samples.
 UNREACHED_WHEN_STOPPED = ("convergence_time", "final_error", "rms_error_after_convergence",
                           "max_error_after_convergence", "running_cost", "peak_torque",
-                          "observer_error_rms", "observer_error_rms_last_10s")
+                          "saturation_time", "observer_error_rms", "observer_error_rms_last_10s")
 
 METRIC_KEYS = {
     "status": "'ok' (reached t_final without numerical failure) or the failure cause "
-              "(non_finite_state, singular_kappa, torque_bound)",
+              "(non_finite_state, singular_kappa; torque_bound only with controller.actuator "
+              "= 'stop')",
     "outcome": "what the reports call success: " + OUTCOME_TEXT
                + " (wmr_symbolic.robot.outcome.run_outcome)",
     "failure": "message of the failure (time, place, cause) or null",
@@ -72,10 +81,16 @@ METRIC_KEYS = {
     "running_cost": "int_0^T x'Qx + u_r'Ru_r dt of this run as configured (up to the last valid "
                     "sample); the compare's J adds x(T)'Px(T) and runs with compensate_nominal "
                     "= true",
-    "peak_torque": "max |tau_i| over the valid samples [N m]",
+    "peak_torque": "max |tau_i| of the applied torque over the valid samples [N m] (at most "
+                   "controller.torque_bound)",
+    "saturation_time": "time the actuator spent at its bound [s]: dt times the number of steps "
+                       "between valid samples that start with max |tau_i| >= "
+                       "controller.torque_bound (the controller's torque clipped; 0 with "
+                       "controller.actuator = 'stop' before the run stops)",
     "observer_error_rms": "RMS of |d_hat - d| over the run [m/s^2] (d known in simulation)",
     "observer_error_rms_last_10s": "RMS of |d_hat - d| over the last 10 s [m/s^2]",
-    "final_weights": "critic weights W at the end (quadratic basis, see wmr_symbolic.engines.basis)",
+    "final_weights": "critic weights W at the end (in the order of the critic's basis, "
+                     "config.controller.critic; see wmr_symbolic.robot.critic)",
     "wall_time": "wall-clock time of the closed-loop integration [s]",
     "realtime_factor": "simulated seconds per wall-clock second",
     "method": "integrator: rk4 (fixed step) or cvodes",
@@ -98,8 +113,8 @@ class SimulationResult:
         Time [s].
     xp : ndarray (K, 5)
         Plant state (x_M, y_M, θ, φ̇_R, φ̇_L).
-    W : ndarray (K, 10)
-        Critic weights.
+    W : ndarray (K, N)
+        Critic weights (N = the size of the critic's basis, ``config["controller"]["critic"]``).
     eta : ndarray (K, 2)
         Observer state.
     J : ndarray (K,)
@@ -107,7 +122,8 @@ class SimulationResult:
     x : ndarray (K, 4)
         Error state (e_p, x2).
     tau, u_r, d_hat, d : ndarray (K, 2)
-        Applied torque, optimal part, disturbance estimate, and the true value the observer
+        Applied torque (after the actuator, ``controller.actuator``), optimal part,
+        disturbance estimate, and the true value the observer
         estimates: the lumped disturbance d of (6), or d − d_nominal when the controller
         compensates d_nominal from the model.
     ref : ndarray (K, 6)
@@ -161,19 +177,21 @@ class SimulationResult:
 
         ref, sr, sa, td = mapped(loop.fns.signals)(t)
         p_true = cfg.plant_params.vector()
-        xp = Z[XP]
+        lay = state_layout(loop.layout.n_weights)
+        xp = Z[lay.xp]
         d = mapped(loop.model.d, shared=(5,))(xp, ref, sr, sa, td, p_true)[0]
         if cfg.controller.compensate_nominal:
             # the observer estimates only what the model does not know: d − d_nominal
             d = d - mapped(loop.model.d_nominal, shared=(2,))(xp, ref, cfg.params.vector())[0]
         pose_rate = mapped(loop.model.pose_rate, shared=(2,))(xp, sr, p_true)[0]
         mb = MONITOR_BLOCKS
-        res = dict(t=t, xp=xp.T, W=Z[WEIGHTS].T, eta=Z[ETA].T, J=Z[J_INDEX], x=M[mb["x"]].T,
+        res = dict(t=t, xp=xp.T, W=Z[lay.W].T, eta=Z[lay.eta].T, J=Z[lay.J], x=M[mb["x"]].T,
                    tau=M[mb["tau"]].T, u_r=M[mb["u_r"]].T, d_hat=M[mb["d_hat"]].T, d=d.T,
                    ref=ref.T, pose_rate=pose_rate.T)
         status = "ok" if failure is None else failure.cause
         metrics = compute_metrics(res, status=status, failure=failure, wall_time=wall_time,
-                                  method=method, dt=cfg.dt)
+                                  method=method, dt=cfg.dt,
+                                  torque_bound=cfg.controller.torque_bound)
         return cls(name=cfg.name, status=status, metrics=metrics, config=cfg.to_dict(), **res)
 
     # ------------------------------------------------------------------ save / load
@@ -287,16 +305,30 @@ class SimulationResult:
             a.legend(fontsize=8, loc="upper right")
         return fig
 
+    @property
+    def weight_labels(self) -> tuple:
+        """One label per critic weight (``x1^2``, ``x1*x2``, ...: the monomials of the basis the
+        run was configured with, :attr:`config`), in the order of :attr:`W`."""
+        from wmr_symbolic.robot.critic import critic_from_mapping
+        spec = critic_from_mapping(self.config["controller"]["critic"],
+                                   where="config.controller.critic")
+        return spec.labels
+
     def plot_weights(self):
-        """Critic weights over time, one line per basis monomial (labels as in the paper)."""
-        from wmr_symbolic.engines.basis import quadratic_basis
-        labels = quadratic_basis(4).labels
-        fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ")
-        for i in range(self.W.shape[1]):
-            _line(axs[0], self.t, self.W[:, i], label=labels[i])
+        """Critic weights over time, one line per basis monomial (labels as in the paper; a
+        basis of more than :data:`LEGEND_WEIGHTS` functions names its quadratic ones only)."""
+        labels = self.weight_labels
+        n = self.W.shape[1]
+        fig, axs = self._axes(1, f"{self.name}: critic weights Ŵ"
+                              + ("" if n <= LEGEND_WEIGHTS else f" ({n} weights)"))
+        for i in range(n):
+            named = n <= LEGEND_WEIGHTS or _degree(labels[i]) == 2
+            _line(axs[0], self.t, self.W[:, i], label=labels[i] if named else "_nolegend_",
+                  **({} if named else {"lw": 0.5, "color": "0.6"}))
         axs[0].set_ylabel("weight Ŵ_k [cost/φ_k]")
         axs[0].legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                      title="φ_k", title_fontsize=7)
+                      title="φ_k" if n <= LEGEND_WEIGHTS else "φ_k (quadratic; others grey)",
+                      title_fontsize=7)
         return fig
 
     def plot_disturbance(self):
@@ -318,6 +350,83 @@ class SimulationResult:
         axs[0].set_ylabel("torque τ [N·m]")
         axs[0].legend(fontsize=8, loc="upper right")
         return fig
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class BatchResult:
+    """Outcome of :meth:`wmr_symbolic.robot.batch.BatchedClosedLoop.simulate` (one entry per
+    run, arrays of length n).
+
+    Attributes
+    ----------
+    status : numpy.ndarray of str
+        ``ok`` or the failure cause (:data:`wmr_symbolic.robot.batch.STATUS`).
+    failure_time : numpy.ndarray of float
+        Time [s] of the first failure (NaN for ``ok`` runs; never written to a report).
+    metrics : dict
+        name -> array: ``t_end``, ``convergence_time`` (NaN = never), ``final_error``,
+        ``rms_error_after_convergence`` (NaN = never converged), ``max_error_after_convergence``,
+        ``running_cost``, ``peak_torque``, ``saturation_time``, ``observer_error_rms`` — as
+        :func:`~wmr_symbolic.robot.results.compute_metrics` defines them.
+    x0 : numpy.ndarray, shape (n, 4)
+        The controller's initial error state.
+    z_final : numpy.ndarray, shape (n, nz)
+        State at ``t_final``, or for a failed run the state at which it stopped: the sample
+        at ``failure_time`` (one after the last valid sample; the last valid state of a
+        ``non_finite_state`` run).
+    t_final : float
+        Horizon [s].
+    wall_time : float
+        Wall-clock time of the integration [s] (not a metric of the runs).
+    inputs : dict
+        The run inputs (:data:`wmr_symbolic.robot.batch_inputs.RUN_INPUTS`, arrays ``(n, size)``).
+    tau_at_failure : numpy.ndarray
+        max |τ_i| [N m] at the failing step (0 where none failed that way).
+    L : float
+        Offset of the tracked point of the controller [m] (for the singular_kappa message).
+    """
+
+    status: np.ndarray
+    failure_time: np.ndarray
+    metrics: dict
+    x0: np.ndarray
+    z_final: np.ndarray
+    t_final: float
+    wall_time: float
+    inputs: dict
+    tau_at_failure: np.ndarray
+    L: float
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.status.size)
+
+    def sweep_status(self) -> np.ndarray:
+        """The outcome of every run (:func:`wmr_symbolic.robot.outcome.run_outcome`, the one
+        definition of ``ok``): ``ok``, ``not_converged`` or the failure cause."""
+        tc = self.metrics["convergence_time"]
+        return np.array([run_outcome(str(st), float(t)) for st, t in zip(self.status, tc)],
+                        dtype=str)
+
+    def failure_message(self, i: int) -> str | None:
+        """The failure of run ``i`` in words (as the sweep's ``error`` column), or None.
+
+        Worded as :func:`~wmr_symbolic.robot.results.check_failures` words its failures.
+        """
+        st = str(self.status[i])
+        m = {k: float(v[i]) for k, v in self.metrics.items()}
+        if st == "ok":
+            if not np.isfinite(m["convergence_time"]):
+                return (f"|e_p| = {m['final_error']:.3g} m at t = {m['t_end']:g} s: did not "
+                        f"settle below {CONVERGENCE_RADIUS:g} m")
+            return None
+        why = {"non_finite_state": "the closed-loop state or controller output turned non-finite",
+               "singular_kappa": f"|e_p1 + L| < kappa_margin = "
+                                 f"{float(self.inputs['kappa_margin'][i, 0]):g} m "
+                                 f"(det kappa near 0; L = {self.L:g} m)",
+               "torque_bound": f"|tau| = {float(self.tau_at_failure[i]):.4g} N m exceeds "
+                               f"torque_bound = {float(self.inputs['torque_bound'][i, 0]):g} N m"}[st]
+        return f"{st}: {why}, at t = {float(self.failure_time[i]):.6g} s"
 
 
 def reached_metrics(metrics: dict) -> dict:
@@ -347,8 +456,15 @@ def _rms(a):
     return float(np.sqrt(np.mean(a ** 2))) if a.size else None
 
 
-def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dict:
-    """Metrics of :data:`METRIC_KEYS` from the arrays of a run (all finite by construction)."""
+def compute_metrics(res: dict, *, status, failure, wall_time, method, dt,
+                    torque_bound) -> dict:
+    """Metrics of :data:`METRIC_KEYS` from the arrays of a run (all finite by construction).
+
+    ``res`` holds the K valid samples (``t``, ``x``, ``tau``: the applied torque, ...);
+    ``torque_bound`` [N m] is the actuator's bound (``controller.torque_bound``), for
+    ``saturation_time``: the steps between the valid samples, ``0 .. K - 2``, that start
+    saturated (:func:`~wmr_symbolic.robot.plant.saturated`), times ``dt``.
+    """
     t = res["t"]
     err = np.hypot(res["x"][:, 0], res["x"][:, 1])
     outside = np.flatnonzero(err >= CONVERGENCE_RADIUS)
@@ -373,6 +489,8 @@ def compute_metrics(res: dict, *, status, failure, wall_time, method, dt) -> dic
         "max_error_after_convergence": float(after.max()) if after.size else None,
         "running_cost": float(res["J"][-1]),
         "peak_torque": float(np.abs(res["tau"]).max()),
+        "saturation_time": float(dt * np.count_nonzero(saturated(res["tau"][:-1].T,
+                                                                 torque_bound))),
         "observer_error_rms": _rms(obs_err),
         "observer_error_rms_last_10s": _rms(obs_err[last]),
         "final_weights": [float(w) for w in res["W"][-1]],
@@ -390,12 +508,15 @@ def check_failures(*, t, Z, MON, config):
     ----------
     t : numpy.ndarray, shape (K,)
         Sample times [s].
-    Z : numpy.ndarray, shape (18, K)
-        Closed-loop states ``z = (xp, W, eta, J)``, one column per sample.
+    Z : numpy.ndarray, shape (nz, K)
+        Closed-loop states ``z = (xp, W, eta, J)``, one column per sample
+        (:func:`~wmr_symbolic.robot.plant.state_layout`; only ``xp`` is read by position).
     MON : numpy.ndarray, shape (12, K - 1) or (12, K)
         Controller monitor ``(tau, u_r, x, d_hat, det_kappa, omega)`` per step.
     config : wmr_symbolic.robot.scenarios.ScenarioConfig
-        The scenario (``params.L``, ``controller.kappa_margin`` and ``controller.torque_bound``).
+        The scenario (``params.L``, ``controller.kappa_margin``, and with
+        ``controller.actuator = "stop"`` ``controller.torque_bound``: a saturating actuator
+        never stops a run).
 
     Returns
     -------
@@ -420,7 +541,8 @@ def check_failures(*, t, Z, MON, config):
     if sing.size:
         events.append((sing[0], "singular_kappa", f"|e_p1 + L| < kappa_margin = {c.kappa_margin:g} m "
                        f"(det kappa near 0; L = {L:g} m)"))
-    over = np.flatnonzero(tau[:K - 1] > c.torque_bound)
+    over = (np.flatnonzero(tau[:K - 1] > c.torque_bound) if c.actuator == "stop"
+            else np.zeros(0, dtype=int))
     if over.size:
         events.append((over[0], "torque_bound", f"|tau| = {tau[over[0]]:.4g} N m exceeds "
                        f"torque_bound = {c.torque_bound:g} N m"))

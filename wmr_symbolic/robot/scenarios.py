@@ -7,20 +7,28 @@ and overrides any key.  Unknown keys are rejected by name.
 TOML layout (every key optional except where noted)::
 
     base = "circle_disturbed"        # built-in scenario to start from (default: line_nominal)
-    preset = "paper" | "learned"     # controller preset (PRESETS), applied before the overrides
+    preset = "paper" | "learned" | "designed"   # controller preset (PRESETS), applied first
     name = "my_run"
     t_final = 30.0                   # [s]
     dt = 0.001                       # [s] fixed step (1 kHz)
     [reference]   kind = "line" | "circle" | "switch", speed, radius, heading, start, switch_time
-    [initial]     pose = [x_M, y_M, theta], wheel_speeds = [.., ..], weights = [...10...],
-                  d_hat = [.., ..]
+    [initial]     pose = [x_M, y_M, theta], wheel_speeds = [.., ..], weights = [... N ...],
+                  d_hat = [.., ..]    (weights: one per basis function of the critic; absent =
+                  the critic's default, wmr_symbolic.robot.critic.default_weights)
     [controller]  Q_diag = [4 values], R_diag = [2 values], alpha1, alpha2, observer_gain,
                   compensate_nominal, stabilizing_switch, probe_amplitude, probe_frequencies,
-                  probe_t_end, weight_bound, torque_bound, kappa_margin
+                  probe_t_end, weight_bound, torque_bound, kappa_margin,
+                  actuator = "saturate" | "stop"   (a torque beyond torque_bound is clipped,
+                  as the guarded C controller does, or stops the run),
+                  critic_interval = 10   (the critic updated every 10th control sample; 1 =
+                  the continuous law, default)
     [controller.extrapolation]  Bellman-error extrapolation (ExtrapolationSettings keys:
                   region, radius, n_points, seed, symmetric, points, offsets, gain, rate,
                   normalization, regularization, trajectory_term); absent = the paper's (18)
                   (with the learned preset: the preset's settings)
+    [controller.critic]  the critic's basis (wmr_symbolic.robot.critic.CriticSpec):
+                  degrees = [2, 3, 4] or monomials = [[e1, e2, e3, e4], ...], design = false;
+                  absent = the quadratic basis of 10 weights (degrees = [2])
 
 Every table overrides what it is based on key by key: the base scenario, then the preset (a
 ``[controller.extrapolation]`` table with ``rate`` only keeps the preset's region, centre and
@@ -35,6 +43,7 @@ points).  A run of a preset other than ``paper`` is named ``<name>_<preset>``
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
+from numbers import Integral
 
 import casadi as ca
 import numpy as np
@@ -44,6 +53,7 @@ from wmr_symbolic.core.errors import ConfigError, ParameterError, WMRTypeError
 from wmr_symbolic.core.tomlio import load_toml
 from wmr_symbolic.engines.adp_settings import ADPSettings
 from wmr_symbolic.engines.extrapolation import ExtrapolationSettings
+from wmr_symbolic.robot.critic import DEFAULT_W0, CriticSpec, critic_from_mapping, default_weights
 from wmr_symbolic.robot.params import PARAM_NAMES, WMRParams
 
 
@@ -235,6 +245,12 @@ def _extrapolation_dict(e: ExtrapolationSettings | None):
     return {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
 
 
+#: What the actuator does with a torque beyond ``controller.torque_bound``
+#: (:attr:`ControllerSettings.actuator`): clip it (``saturate``, as the guarded C controller) or
+#: stop the run (``stop``, status ``torque_bound``).
+ACTUATORS = ("saturate", "stop")
+
+
 @dataclass(frozen=True, kw_only=True)
 class ControllerSettings:
     """ADP + observer settings of the WMR closed loop.
@@ -256,16 +272,36 @@ class ControllerSettings:
         Options of :class:`wmr_symbolic.engines.adp.ADPSettings` beyond the paper (off by default).
     learning : bool
         False freezes the critic (Ẇ = 0): the policy (19) with fixed weights W0.
+    critic : wmr_symbolic.robot.critic.CriticSpec
+        The critic's basis Φ(x) (default: the quadratic basis of 10 weights); in TOML a
+        ``[controller.critic]`` table (``degrees``, ``monomials``, ``design``).
     extrapolation : wmr_symbolic.engines.extrapolation.ExtrapolationSettings or None
         Beyond the paper: model-based Bellman-error extrapolation with a Gauss–Newton gain
         (see :mod:`wmr_symbolic.engines.extrapolation`).  None (default) is the paper's (18)
         alone.  In TOML a ``[controller.extrapolation]`` table with the keys of
         ``ExtrapolationSettings`` (points and offsets as arrays of rows).
     torque_bound : float
-        A run stops with status ``torque_bound`` when |τ_i| exceeds this [N m].
+        The actuator's bound on each wheel torque |τ_i| [N m] (see ``actuator``).
+    actuator : {"saturate", "stop"}
+        What the actuator does with a torque beyond ``torque_bound`` (:data:`ACTUATORS`):
+        ``"saturate"`` (default) applies it clipped to ±torque_bound element-wise, as the
+        exported guarded C controller does (:func:`wmr_symbolic.robot.plant.saturate`; the
+        plant and the observer get the applied torque, the run records the time spent in
+        saturation); ``"stop"`` applies it unclipped and stops the run with status
+        ``torque_bound`` at the first sample where it exceeds the bound.
     kappa_margin : float
         A run stops with status ``singular_kappa`` when |e_p1 + L| < kappa_margin [m], i.e.
         |det κ| < r² kappa_margin / (2b).
+    critic_interval : int
+        k >= 1, the critic's update interval in control samples.  1 (default): the critic's
+        law is an ODE integrated with the plant (Ẇ in the RK4 state), the paper's continuous
+        law.  k > 1 (multi-rate): W is held between updates (Ẇ = 0 in the RK4 state) and
+        advanced by one explicit Euler step of length k·dt,
+        ``W <- OnlineADP.critic_step(x, W, ω, k·dt)``, at every sample j with j % k == 0
+        (the first at t = 0), from that sample's measurement and *before* the policy of that
+        sample uses it; the same in the simulated loops and in the exported C (a separate
+        ``<prefix>critic_step`` the application calls every k-th sample).  Without learning
+        (``learning = false``, or a replacement policy) it changes nothing.
     """
 
     Q_diag: tuple = (20.0, 20.0, 1.0, 1.0)
@@ -280,9 +316,12 @@ class ControllerSettings:
     probe_t_end: float = 0.0
     weight_bound: float | None = None
     learning: bool = True
+    critic: CriticSpec = field(default_factory=CriticSpec)
     extrapolation: ExtrapolationSettings | None = None
     torque_bound: float = 100.0
+    actuator: str = "saturate"
     kappa_margin: float = 0.01
+    critic_interval: int = 1
 
     def __post_init__(self):
         q = _tuple(self.Q_diag, "controller.Q_diag", 4)
@@ -314,6 +353,21 @@ class ControllerSettings:
                            check_real(self.torque_bound, "controller.torque_bound", positive=True))
         object.__setattr__(self, "kappa_margin",
                            check_real(self.kappa_margin, "controller.kappa_margin", positive=True))
+        k = self.critic_interval
+        if isinstance(k, bool) or not isinstance(k, Integral) or k < 1:
+            raise ParameterError(f"controller.critic_interval: expected an integer >= 1 (control "
+                                 f"samples per critic update), found {k!r}")
+        object.__setattr__(self, "critic_interval", int(k))
+        if not isinstance(self.actuator, str) or self.actuator not in ACTUATORS:
+            raise ConfigError(f"controller.actuator: expected one of {', '.join(ACTUATORS)}, "
+                              f"found {self.actuator!r}")
+        critic = self.critic
+        if isinstance(critic, dict):
+            critic = critic_from_mapping(critic, where="controller.critic")
+        if not isinstance(critic, CriticSpec):
+            raise WMRTypeError("controller.critic: expected CriticSpec or a table, found "
+                               f"{type(critic).__name__}")
+        object.__setattr__(self, "critic", critic)
         if self.extrapolation is not None:
             e = self.extrapolation
             if isinstance(e, dict):
@@ -347,15 +401,19 @@ class ControllerSettings:
                               if f.name in mine})
 
 
-#: Default initial critic weights (quadratic basis of x, see wmr_symbolic.engines.basis): V0 = xᵀP0x with
-#: P0 = diag(1, 1, 1, 1), i.e. W0 = 1 on the squares, 0 on the cross terms.  A deliberately
-#: uninformed start (not the LQR solution) so that learning is visible.
-DEFAULT_W0 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
+#: Default initial critic weights of the quadratic basis (:data:`wmr_symbolic.robot.critic.DEFAULT_W0`,
+#: re-exported): V0 = |x|², a deliberately uninformed start so that learning is visible.
+DEFAULT_W0 = DEFAULT_W0
 
 
 @dataclass(frozen=True, kw_only=True)
 class ScenarioConfig:
-    """Everything one closed-loop run needs (see the module docstring for the TOML form)."""
+    """Everything one closed-loop run needs (see the module docstring for the TOML form).
+
+    ``W0`` (one weight per basis function of ``controller.critic``; ``None``: the critic's
+    default, :func:`wmr_symbolic.robot.critic.default_weights`, resolved here) is checked
+    against the basis: a list of another length is an error naming both lengths.
+    """
 
     name: str
     t_final: float = 30.0
@@ -363,7 +421,7 @@ class ScenarioConfig:
     reference: ReferenceSpec = field(default_factory=ReferenceSpec)
     pose0: tuple = (-0.5, -0.5, 0.0)
     wheel_speeds0: tuple = (0.0, 0.0)
-    W0: tuple = DEFAULT_W0
+    W0: tuple | None = None
     d_hat0: tuple = (0.0, 0.0)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     disturbance: DisturbanceSpec = field(default_factory=DisturbanceSpec)
@@ -384,7 +442,13 @@ class ScenarioConfig:
                                  f"found {self.t_final:g}")
         object.__setattr__(self, "pose0", _tuple(self.pose0, "initial.pose", 3))
         object.__setattr__(self, "wheel_speeds0", _tuple(self.wheel_speeds0, "initial.wheel_speeds", 2))
-        object.__setattr__(self, "W0", _tuple(self.W0, "initial.weights", 10))
+        n_w = self.controller.critic.n_weights
+        if self.W0 is None:
+            object.__setattr__(self, "W0", default_weights(self))
+        elif np.size(self.W0) != n_w:
+            raise ParameterError(f"initial.weights: expected {n_w} weights (one per basis "
+                                 f"function of controller.critic), found {np.size(self.W0)}")
+        object.__setattr__(self, "W0", _tuple(self.W0, "initial.weights", n_w))
         object.__setattr__(self, "d_hat0", _tuple(self.d_hat0, "initial.d_hat", 2))
         scale = dict(self.plant_scale)
         check_keys(scale, PARAM_NAMES, "plant_scale", what="parameter key")
@@ -404,6 +468,7 @@ class ScenarioConfig:
     def to_dict(self) -> dict:
         d = asdict(replace(self, controller=replace(self.controller, extrapolation=None)))
         d["controller"]["extrapolation"] = _extrapolation_dict(self.controller.extrapolation)
+        d["controller"]["critic"] = self.controller.critic.to_dict()
         d["plant_scale"] = dict(self.plant_scale)
         return d
 
@@ -437,14 +502,64 @@ LEARNED_EXTRAPOLATION = ExtrapolationSettings(region="box", radius=0.3,
 SMALL_BOX = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0,
                                   symmetric=True, gain="gauss_newton", rate=10.0)
 
+#: The critic of the ``designed`` preset: the polynomial basis of degrees 2, 3 and 4 of x
+#: (4 + 10 + 20 + 35 = 65 weights; no constant or linear terms, which a value function that is
+#: zero with zero gradient at x = 0 does not have), its initial weights designed offline
+#: (:func:`wmr_symbolic.robot.critic.designed_weights`).  Frozen, it cost 1.0017–1.0024 × J*₀
+#: from the own pose of the nominal scenarios (the quadratic basis so designed 1.034 × J*(h)).
+DESIGNED_CRITIC = CriticSpec(degrees=(2, 3, 4), design=True)
+
+#: Online refinement of the ``designed`` preset: Bellman-error extrapolation alone (no
+#: trajectory term) at 7 points that follow the state, x + 0.2·{+e1, ±e2, ±e3, ±e4}, with the
+#: normalised least-mean-squares gain at rate 50 1/s, the critic updated every
+#: :data:`DESIGNED_CRITIC_INTERVAL` = 10 control samples (multi-rate,
+#: ``controller.critic_interval``).  Measured with the compare's functional on 10 poses
+#: (cost / J*₀, own pose / mean / max):
+#:
+#: * line_nominal 1.0011 / 1.0009 / 1.0026, circle_nominal 1.0009 / 1.0009 / 1.0029, against
+#:   1.0024 / 1.0029 / 1.0098 frozen; law (18) + 4 box points with the gradient gain at
+#:   rate 2 refines nothing (1.0024 own pose);
+#: * no −e1 offset: the pose set has e_p1 = −0.279 with L = 0.3, and x − 0.2 e1 lies past κ's
+#:   singular set e_p1 = −L (with the symmetric set those poses cost 1.0069 and 1.0043, with
+#:   this one 1.0005 and 1.0007);
+#: * nlms over the plain gradient (same cost per update, bounded step for any ω_i) and over
+#:   Gauss–Newton (a 65×65 solve: about 18 times the operations); rate 50 against 20 and 100:
+#:   the best mean and max; the Euler step of the multi-rate update is stable for
+#:   rate·h < 2 (here 50 · 0.01 = 0.5);
+#: * interval 10: any critic update at every 1 kHz sample breaks the budget of the C step
+#:   (the update alone is about 8000 instructions), and k = 10 costs the same as the
+#:   continuous law (1.00099 against 1.00102 with rate 20); k = 100 is worse (max 1.0040).
+DESIGNED_EXTRAPOLATION = ExtrapolationSettings(
+    region=None,
+    offsets=0.2 * np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, -1, 0, 0], [0, 0, 1, 0],
+                            [0, 0, -1, 0], [0, 0, 0, 1], [0, 0, 0, -1]]),
+    gain="nlms", rate=50.0, normalization=1.0, trajectory_term=False)
+
+#: Critic interval of the ``designed`` preset (control samples per critic update; see
+#: :data:`DESIGNED_EXTRAPOLATION`).
+DESIGNED_CRITIC_INTERVAL = 10
+
 #: Controller presets: name -> (description, controller changes).  ``paper`` is the paper's law
 #: (18) with its gains, as every built-in scenario; ``learned`` adds Bellman-error
-#: extrapolation with a least-squares gain, everything else unchanged.
+#: extrapolation with a least-squares gain, everything else unchanged; ``designed`` is a rich
+#: critic (65 weights) designed offline and refined online.  A preset sets the critic's basis,
+#: so applying one to a configuration of another basis starts from the new basis' default
+#: weights (:func:`with_preset`).
 PRESETS = {
-    "paper": ("the paper's update law (18) and gains", {"extrapolation": None}),
+    "paper": ("the paper's update law (18) and gains",
+              {"extrapolation": None, "critic": CriticSpec(), "critic_interval": 1}),
     "learned": ("law (18) + model-based Bellman-error extrapolation, Gauss-Newton gain "
                 "(24 points in the box |x - (0.15, 0, 0, 0)| <= 0.3, rate 20 1/s)",
-                {"extrapolation": LEARNED_EXTRAPOLATION}),
+                {"extrapolation": LEARNED_EXTRAPOLATION, "critic": CriticSpec(),
+                 "critic_interval": 1}),
+    "designed": ("a critic of 65 polynomial weights (degrees 2-4) designed offline by "
+                 "least-squares policy iteration, refined online by Bellman-error "
+                 "extrapolation alone (nlms gain, rate 50 1/s, 7 points x + 0.2 e_i following "
+                 "the state, no -e1: it would cross kappa's singular set from the poses at "
+                 "e_p1 = -0.28) every 10th control sample (the update costs about 8000 "
+                 "instructions; 10 samples give the continuous law's cost)",
+                 {"extrapolation": DESIGNED_EXTRAPOLATION, "critic": DESIGNED_CRITIC,
+                  "critic_interval": DESIGNED_CRITIC_INTERVAL}),
 }
 
 
@@ -456,8 +571,11 @@ def with_preset(cfg: ScenarioConfig, preset: str) -> ScenarioConfig:
     """
     if preset not in PRESETS:
         raise ConfigError(f"preset: expected one of {', '.join(PRESETS)}, found {preset!r}")
-    return replace(cfg, name=preset_name(cfg.name, preset), preset=preset,
-                   controller=replace(cfg.controller, **PRESETS[preset][1]))
+    controller = replace(cfg.controller, **PRESETS[preset][1])
+    # another basis has other initial weights: the new critic's default
+    W0 = cfg.W0 if controller.critic == cfg.controller.critic else None
+    return replace(cfg, name=preset_name(cfg.name, preset), preset=preset, controller=controller,
+                   W0=W0)
 
 
 def preset_name(name: str, preset: str) -> str:
@@ -522,6 +640,11 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
                 table["extrapolation"] = extrapolation_from_mapping(
                     table["extrapolation"], where=f"{source}: [controller.extrapolation]",
                     base=cfg.controller.extrapolation)
+            if key == "controller" and "critic" in table:
+                # key by key over the base's (the preset's) critic
+                table["critic"] = critic_from_mapping(
+                    table["critic"], where=f"{source}: [controller.critic]",
+                    base=cfg.controller.critic)
             try:
                 changes[key] = replace(getattr(cfg, key), **table)
             except TypeError as exc:
@@ -530,6 +653,10 @@ def scenario_from_mapping(data: dict, *, source: str = "config") -> ScenarioConf
         check_keys(data["initial"], _INITIAL_KEYS, f"{source}: [initial]")
         for k, v in data["initial"].items():
             changes[_INITIAL_KEYS[k]] = v
+    if "W0" not in changes:
+        # the critic's default for the final settings (its basis, and for a designed or LQR
+        # start the robot, Q and R of the file), unless the file gives [initial] weights
+        changes["W0"] = None
     if "params" in data:  # key by key over the base's parameters
         check_keys(data["params"], PARAM_NAMES, f"{source}: [params]", what="parameter key")
         changes["params"] = WMRParams.from_mapping(

@@ -162,6 +162,9 @@ def run_all(*, quiet: bool = False) -> dict:
     res["baseline"] = bench_baseline(BUILTIN["circle_disturbed"])
     say("NMPC (every mode, same problem, same run)")
     res["nmpc"] = bench_compare()
+    say("NMPC closed loop: Python real-time iteration vs the compiled loop, runs per CPU second")
+    from wmr_symbolic.studies.bench_nmpc import bench_nmpc
+    res["nmpc_loop"] = bench_nmpc()
     say("C code")
     res["codegen"] = bench_codegen()
     say("C code options")

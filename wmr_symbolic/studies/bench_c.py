@@ -22,7 +22,13 @@ from wmr_symbolic.studies.c_export import BASENAME, PREFIX, build_functions, exp
 from wmr_symbolic.studies.c_folder import write_codegen
 from wmr_symbolic.studies.c_guard import GUARD_BASENAME
 
-__all__ = ["bench_codegen", "bench_codegen_options", "BENCH_VARIANTS"]
+__all__ = ["bench_codegen", "bench_codegen_options", "BENCH_VARIANTS",
+           "GUARDED_OVER_STEP_TARGET", "DESIGNED_STEP_TARGET_NS"]
+
+#: Target of the guarded entry point's time over the plain step's in one run: checking the
+#: inputs and outputs for finiteness, det κ, the saturation and the Euler step should cost a
+#: fraction of the step, not double it.
+GUARDED_OVER_STEP_TARGET = 1.3
 
 
 def _bench_source(*, function: str, monitor: bool = True, repeats: int = 5) -> str:
@@ -68,6 +74,69 @@ int main(int argc, char** argv) {{
       meas[0] = -0.05 + 1e-9 * (double)(k & 1023);
       if ({function}(arg, res, iw, w, mem)) return 1;
       acc += tau[0] + W_dot[0] + eta_dot[1];
+    }}
+    t1 = now();
+    printf("%.6f ", 1e9 * (t1 - t0) / (double)n);
+  }}
+  {function}_release(mem);
+  {function}_decref();
+  printf("%ld %.17g\\n", n, acc);
+  return 0;
+}}
+"""
+
+
+def _c_array(values) -> str:
+    return "{" + ", ".join(repr(float(v)) for v in values) + "}"
+
+
+def _bench_function_source(*, function: str, inputs: dict, outputs: dict, vary: str,
+                           repeats: int = 1) -> str:
+    """C harness of any generated ``function``: its inputs (name -> values, in the function's
+    order) and outputs (name -> size), timed over ``n`` calls per repetition; ``vary`` is the
+    input whose first entry changes slightly every call (so that nothing is hoisted out of the
+    loop), and the checksum adds the first entry of every output."""
+    decl_in = "\n".join(f"  casadi_real {n}[{len(v)}] = {_c_array(v)};"
+                         for n, v in inputs.items())
+    decl_out = "\n".join(f"  casadi_real {n}[{max(int(k), 1)}];" for n, k in outputs.items())
+    set_args = " ".join(f"arg[{i}] = {n};" for i, n in enumerate(inputs))
+    set_res = " ".join(f"res[{i}] = {n};" for i, n in enumerate(outputs))
+    acc = " + ".join(f"{n}[0]" for n in outputs)
+    v0 = float(inputs[vary][0])
+    return f"""/* Timing harness of {function} (wmr_symbolic.studies.bench_c). */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "{BASENAME}.h"
+#define MAX1(n) ((n) > 0 ? (n) : 1)
+
+static double now(void) {{
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}}
+
+int main(int argc, char** argv) {{
+  const casadi_real* arg[MAX1({function}_SZ_ARG)];
+  casadi_real* res[MAX1({function}_SZ_RES)];
+  casadi_int iw[MAX1({function}_SZ_IW)];
+  casadi_real w[MAX1({function}_SZ_W)];
+{decl_in}
+{decl_out}
+  double t0, t1, acc = 0.0;
+  long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
+  int mem, rep;
+  {set_args}
+  {set_res}
+  {function}_incref();
+  mem = {function}_checkout();
+  for (rep = 0; rep < {repeats}; ++rep) {{
+    t0 = now();
+    for (k = 0; k < n; ++k) {{
+      {vary}[0] = {v0!r} + 1e-9 * (double)(k & 1023);
+      if ({function}(arg, res, iw, w, mem)) return 1;
+      acc += {acc};
     }}
     t1 = now();
     printf("%.6f ", 1e9 * (t1 - t0) / (double)n);
@@ -146,10 +215,15 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
     In one run: builds the functions (``jit=False``), generates the C code into a temporary
     folder (:func:`~wmr_symbolic.studies.c_folder.write_codegen`, the default options),
     compiles it as a shared library (``-O2``, timed) and with C timing harnesses (``-O2``) that
-    call ``wmr_controller_step`` and ``wmr_controller_guarded`` ``n_calls`` times per
-    repetition, and calls the in-memory CasADi function (virtual machine) and the compiled one
-    (``casadi.external``) from Python ``n_python_calls`` times each.
-    :func:`bench_codegen_options` compares options.
+    call ``wmr_controller_step``, ``wmr_controller_update`` and ``wmr_controller_guarded``
+    ``n_calls`` times per repetition (the three in turn, one repetition per process, so that
+    their ratios are of the same machine load), and calls the in-memory CasADi function
+    (virtual machine) and the compiled one (``casadi.external``) from Python
+    ``n_python_calls`` times each.  :func:`bench_codegen_options` compares options.
+
+    The guarded entry point costs the update (what it evaluates: the step's torque and rates,
+    the saturation, the observer rate of the applied torque, the Euler step and det κ) plus
+    its checks; ``c_update_ns_per_call`` separates the two.
 
     Parameters
     ----------
@@ -158,7 +232,7 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
     n_python_calls : int
         Calls from Python.
     repeats : int
-        Repetitions of the C timing loop (in the same process).
+        Repetitions of each C timing loop (one process each).
     config : wmr_symbolic.robot.scenarios.ScenarioConfig, optional
         Scenario (default ``line_nominal``).
     loop : wmr_symbolic.robot.closedloop.WMRClosedLoop, optional
@@ -170,7 +244,10 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
     -------
     dict
         ``c_ns_per_call`` (pure C loop, median of the repetitions), ``c_ns_min``,
-        ``c_ns_repeats`` (all), ``c_guarded_ns_per_call`` (``wmr_controller_guarded``, median),
+        ``c_ns_repeats`` (all), ``c_update_ns_per_call`` (``wmr_controller_update``, median),
+        ``c_guarded_ns_per_call`` (``wmr_controller_guarded``, median),
+        ``c_guarded_over_step`` (the ratio of the two medians) and
+        ``c_guarded_over_step_target`` (:data:`GUARDED_OVER_STEP_TARGET`),
         ``c_instructions`` (operations of ``wmr_controller_step``: CasADi instructions),
         ``c_statements`` (statements of its generated C body), ``python_ns_per_call``
         (in-memory ``casadi.Function`` from Python), ``python_external_ns_per_call`` (compiled
@@ -195,21 +272,44 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
         # benchmark compiles the code itself)
         manifest = write_codegen(out_dir=gen, loop=loop, variants={}, check=False)
         codegen_s = time.perf_counter() - t0
+        designed = _bench_designed(loop, Path(tmp, "designed"), n_calls=n_calls,
+                                   repeats=repeats, compiler=compiler)
         t0 = time.perf_counter()
         so = build.compile_shared(gen / (BASENAME + ".c"), out_dir=Path(tmp, "lib"),
                                     compiler=compiler)
         compile_s = time.perf_counter() - t0
+        # one repetition per process, the three harnesses in turn (a change of machine load
+        # affects all three alike: the ratios are of the same run)
         Path(tmp, "bench.c").write_text(
-            _bench_source(function="wmr_controller_step", repeats=repeats), encoding="utf-8")
-        Path(tmp, "bench_guard.c").write_text(_bench_guard_source(repeats=repeats),
-                                              encoding="utf-8")
+            _bench_source(function="wmr_controller_step", repeats=1), encoding="utf-8")
+        # the update (what the guarded entry point evaluates; dt = 0, every output computed,
+        # the state not fed back, as in the step's harness)
+        n_w = loop.layout.n_weights
+        Path(tmp, "bench_update.c").write_text(_bench_function_source(
+            function="wmr_controller_update", vary="meas",
+            inputs={"meas": [-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2],
+                    "ref": [0.0, 0.0, 0.5, 0.0, 0.0, 0.0], "W": list(loop.config.W0),
+                    "eta": [0.1, -0.1], "t": [0.0], "dt": [0.0], "tau_bound": [100.0]},
+            outputs={"tau": 2, "W_next": n_w, "eta_next": 2, "tau_raw": 2, "det_kappa": 1}),
+            encoding="utf-8")
+        Path(tmp, "bench_guard.c").write_text(_bench_guard_source(repeats=1), encoding="utf-8")
         exe = _compile([Path(tmp, "bench.c"), gen / (BASENAME + ".c")], out_dir=tmp,
                        name="bench", include=gen, optimize="-O2", compiler=compiler)
+        exe_u = _compile([Path(tmp, "bench_update.c"), gen / (BASENAME + ".c")], out_dir=tmp,
+                         name="bench_update", include=gen, optimize="-O2", compiler=compiler)
         exe_g = _compile([Path(tmp, "bench_guard.c"), gen / (BASENAME + ".c"),
                           gen / (GUARD_BASENAME + ".c")], out_dir=tmp, name="bench_guard",
                          include=gen, optimize="-O2", compiler=compiler)
-        times, checksum = _time(exe, n_calls)
-        times_g, _ = _time(exe_g, n_calls)
+        times, times_u, times_g, sums = [], [], [], set()
+        for _ in range(repeats):
+            for out, e in ((times, exe), (times_u, exe_u), (times_g, exe_g)):
+                t_run, checksum = _time(e, n_calls)
+                out += t_run
+                if e is exe:
+                    sums.add(checksum)
+        if len(sums) != 1:
+            raise codegen.CodegenError(f"bench: expected the same checksum in every run of the "
+                                       f"step harness, found {sorted(sums)}")
         ext = ca.external("wmr_controller_step", str(so))
         py = {}
         args = (np.array([-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2]),
@@ -224,12 +324,71 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
             py[key] = 1e9 * (time.perf_counter() - t0) / n_python_calls
         del ext
     ops = manifest["operations"]["wmr_controller_step"]
-    return {"c_ns_per_call": float(np.median(times)), "c_ns_min": float(min(times)),
-            "c_ns_repeats": times, "c_guarded_ns_per_call": float(np.median(times_g)),
+    step, guarded = float(np.median(times)), float(np.median(times_g))
+    return {"c_ns_per_call": step, "c_ns_min": float(min(times)),
+            "c_ns_repeats": times, "c_update_ns_per_call": float(np.median(times_u)),
+            "c_guarded_ns_per_call": guarded, "c_guarded_over_step": guarded / step,
+            "c_guarded_over_step_target": GUARDED_OVER_STEP_TARGET,
             "c_instructions": ops["instructions"], "c_statements": ops["c_statements"],
             **py, "build_s": build_s, "codegen_s": codegen_s, "compile_s": compile_s,
             "n_calls": n_calls, "n_python_calls": n_python_calls, "repeats": repeats,
-            "c_checksum": checksum, "target_ns": 60.0}
+            "c_checksum": checksum, "target_ns": 60.0,
+            "designed": {**designed, "step_over_paper_step":
+                         designed["c_step_ns_per_call"] / step,
+                         "target_step_ns": DESIGNED_STEP_TARGET_NS}}
+
+
+#: Target of the ``designed`` preset's C controller step [ns] (the policy of its 65-weight
+#: critic with W held, the measurement and the observer; its critic step runs every
+#: ``critic_interval``-th sample and is timed apart).
+DESIGNED_STEP_TARGET_NS = 300.0
+
+
+def _bench_designed(loop, folder, *, n_calls, repeats, compiler) -> dict:
+    """C time of the ``designed`` preset's controller step and critic step (generated into
+    ``folder`` as the variant ``wmr codegen`` exports), timed by the same harness pattern as
+    the paper's step, the two in turn."""
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import with_preset
+    from wmr_symbolic.studies.c_export import VARIANT_PREFIXES
+    cfg = with_preset(loop.config, "designed")
+    dloop = WMRClosedLoop(cfg, jit=False)
+    prefix = VARIANT_PREFIXES["designed"]
+    write_codegen(out_dir=folder, loop=loop, variants={"designed": dloop}, check=False)
+    meas = [-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2]
+    ref = [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+    W0 = list(cfg.W0)
+    common = {"meas": meas, "ref": ref, "W": W0, "eta": [0.1, -0.1]}
+    harnesses = {}
+    for fn, f, last in ((prefix + "controller_step", dloop.controller, ("t", [0.0])),
+                        (prefix + "critic_step", dloop.critic_step,
+                         ("h", [cfg.controller.critic_interval * cfg.dt]))):
+        if f is None:
+            raise codegen.CodegenError(f"bench: expected {fn} in the designed preset's export "
+                                       f"(a multi-rate critic), found none")
+        inputs = {**common, last[0]: last[1]}
+        if list(f.name_in()) != list(inputs):
+            raise codegen.CodegenError(f"bench: expected the inputs {list(inputs)} of {fn}, "
+                                       f"found {list(f.name_in())}")
+        outputs = {n: f.numel_out(i) for i, n in enumerate(f.name_out())}
+        src = Path(folder, f"bench_{fn}.c")
+        src.write_text(_bench_function_source(function=fn, inputs=inputs, outputs=outputs,
+                                              vary="meas"), encoding="utf-8")
+        harnesses[fn] = _compile([src, Path(folder, BASENAME + ".c")], out_dir=folder,
+                                 name=f"bench_{fn}", include=folder, optimize="-O2",
+                                 compiler=compiler)
+    times = {fn: [] for fn in harnesses}
+    # the critic step is ~30x the controller step: fewer calls for a similar time per repetition
+    calls = {prefix + "controller_step": n_calls, prefix + "critic_step": max(1, n_calls // 30)}
+    for _ in range(repeats):
+        for fn, exe in harnesses.items():
+            times[fn] += _time(exe, calls[fn])[0]
+    step = float(np.median(times[prefix + "controller_step"]))
+    critic = float(np.median(times[prefix + "critic_step"]))
+    k = cfg.controller.critic_interval
+    return {"n_weights": len(W0), "critic_interval": k, "c_step_ns_per_call": step,
+            "c_critic_step_ns_per_call": critic,
+            "c_ns_per_sample_mean": step + critic / k}
 
 
 #: The variants of :func:`bench_codegen_options`: label -> (graph, CasADi options, compiler

@@ -31,22 +31,32 @@ __all__ = ["bench_batch", "bench_baseline", "benchmark_scaling", "bench_sweep", 
 
 
 def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 2,
-                scenario: str = "circle_disturbed") -> dict:
-    """Throughput of the batched loop in this process (one core).
+                scenario: str = "circle_disturbed", repeats: int = 3) -> dict:
+    """Throughput of the batched loop in this process (one core), against the single loop.
 
     Builds the loop of the built-in ``scenario`` and compiles it (timed apart), then simulates
     ``n_runs`` distinct runs (mass error 0.8 ... 1.2, headings ±0.5 rad: all finish) of
-    ``t_final`` seconds at the scenario's ``dt``.
+    ``t_final`` seconds at the scenario's ``dt``, ``repeats`` times (the quickest counts).  In
+    the same call, the single compiled loop (:class:`~wmr_symbolic.robot.closedloop.
+    WMRClosedLoop`, JIT) runs one of those runs, ``repeats`` times: its trajectory alone (the
+    compiled fold, no result object) and :meth:`~wmr_symbolic.robot.closedloop.WMRClosedLoop.
+    simulate` (with the metrics, as the batch gives them).
 
     Returns
     -------
     dict
         ``runs_per_s`` (wall clock), ``runs_per_cpu_s`` (per core: CPU time of this process,
         insensitive to other load on the machine), ``compile_s``, ``n_runs``, ``t_final``,
-        ``steps``, ``n_ok``.
+        ``steps``, ``n_ok``; ``single_run_cpu_s`` and ``single_simulate_cpu_s`` (CPU seconds
+        of one run of the single loop: trajectory, and with its result) and
+        ``single_runs_per_cpu_s``; ``per_run_speedup``: single-loop trajectory time over the
+        batch's CPU time per run (>= 1: a batched run costs no more than a run alone).
     """
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
     if isinstance(n_runs, bool) or not isinstance(n_runs, Integral) or n_runs < 1:
         raise ParameterError(f"n_runs: expected an integer >= 1, found {n_runs!r}")
+    if isinstance(repeats, bool) or not isinstance(repeats, Integral) or repeats < 1:
+        raise ParameterError(f"repeats: expected an integer >= 1, found {repeats!r}")
     base = replace(BUILTIN[scenario], t_final=float(t_final))
     loop = BatchedClosedLoop(base, width=width)
     compile_s = loop.warm_up()
@@ -54,12 +64,26 @@ def bench_batch(*, n_runs: int = 64, t_final: float = 10.0, width: int = 2,
     cfgs = [replace(base, plant_scale=(("m_G", 0.8 + 0.4 * a),),
                     pose0=(base.pose0[0], base.pose0[1], base.pose0[2] - 0.5 + a)) for a in u]
     inputs = loop.inputs_for(cfgs)
-    c0, w0 = time.process_time(), time.perf_counter()
-    res = loop.simulate(inputs=inputs, t_final=float(t_final))
-    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    cpu = wall = float("inf")
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        res = loop.simulate(inputs=inputs, t_final=float(t_final))
+        cpu, wall = min(cpu, time.process_time() - c0), min(wall, time.perf_counter() - w0)
+    single = WMRClosedLoop(cfgs[n_runs // 2], jit=True)
+    single.trajectory()   # warm: the fold of its chunk length is built once
+    traj = sim = float("inf")
+    for _ in range(repeats):
+        c0 = time.process_time()
+        single.trajectory()
+        traj = min(traj, time.process_time() - c0)
+        c0 = time.process_time()
+        single.simulate()
+        sim = min(sim, time.process_time() - c0)
     return {"runs_per_s": n_runs / wall, "runs_per_cpu_s": n_runs / cpu, "compile_s": compile_s,
             "n_runs": n_runs, "t_final": float(t_final), "steps": int(round(t_final / base.dt)),
-            "n_ok": int(np.sum(res.status == "ok"))}
+            "n_ok": int(np.sum(res.status == "ok")), "single_run_cpu_s": traj,
+            "single_simulate_cpu_s": sim, "single_runs_per_cpu_s": 1.0 / traj,
+            "per_run_speedup": traj / (cpu / n_runs)}
 
 
 def bench_baseline(config: ScenarioConfig, *, method: str = "RK45", rtol: float = 1e-8,
@@ -242,8 +266,11 @@ def bench_roa(*, workers: int = 2, settings: ROASettings | None = None) -> dict:
     settings = settings or ROASettings()
     with tempfile.TemporaryDirectory(prefix="wmr-bench-roa-") as tmp:
         t0 = time.perf_counter()
-        roa, mc = write_roa_reports(out_dir=tmp, settings=settings, workers=workers, quiet=True)
+        roa, mc, *ablation = write_roa_reports(out_dir=tmp, settings=settings, workers=workers,
+                                               quiet=True)
         wall = time.perf_counter() - t0
-    n = roa.counts["n_runs"] + mc.counts["n_runs"]
+    n_abl = sum(a.counts["n_runs"] for a in ablation)
+    n = roa.counts["n_runs"] + mc.counts["n_runs"] + n_abl
     return {"wall_s": wall, "workers": workers, "n_map_runs": roa.counts["n_runs"],
-            "n_montecarlo_runs": mc.counts["n_runs"], "runs_per_s": n / wall}
+            "n_montecarlo_runs": mc.counts["n_runs"], "n_ablation_runs": n_abl,
+            "runs_per_s": n / wall}

@@ -33,6 +33,8 @@ def _sample(f, fname: str, n: int, rng) -> list[np.ndarray]:
     for i in range(f.n_in()):
         r, c = f.size_in(i)
         rng_i = spec.get(f.name_in(i), [(-1.0, 1.0)])
+        if callable(rng_i):   # ranges by the number of rows (the closed-loop state z)
+            rng_i = rng_i(r)
         if len(rng_i) == 1:
             rng_i = rng_i * r
         if len(rng_i) != r:

@@ -12,32 +12,42 @@ test driver :mod:`wmr_symbolic.studies.c_guard`, timing the code
 Exported functions (C name: inputs -> outputs, shapes in brackets)
 -----------------------------------------------------------------
 ``wmr_controller_step``
-    ``(meas[8], ref[6], W[10], eta[2], t) -> (tau[2], W_dot[10], eta_dot[2], u_r[2],
+    ``(meas[8], ref[6], W[N], eta[2], t) -> (tau[2], W_dot[N], eta_dot[2], u_r[2],
     d_hat[2], x[4])`` -- the whole controller of
     :class:`wmr_symbolic.robot.closedloop.WMRClosedLoop`
     (``meas = (x_M, y_M, θ, ẋ_M, ẏ_M, θ̇, φ̇_R, φ̇_L)``).
+``wmr_critic_step`` (only with ``controller.critic_interval`` = k > 1, also per variant)
+    ``(meas[8], ref[6], W[N], eta[2], h) -> W_next[N]`` -- the multi-rate critic update
+    (``WMRClosedLoop.critic_step``): one Euler step of length ``h = k·dt`` of the critic's law
+    from the sample's measurement.  The application calls it at the samples j = 0, k, 2k, ...
+    *before* that sample's controller step (or guarded call), which then holds W
+    (``W_dot = 0``, ``W_next = W``): the simulated loop's order.
 ``wmr_policy``
-    ``(x[4], W[10], omega) -> u_r[2]`` -- policy (19).
+    ``(x[4], W[N], omega) -> u_r[2]`` -- policy (19).
 ``wmr_critic_value``
-    ``(x[4], W[10]) -> V`` -- critic V̂ = WᵀΦ(x).
+    ``(x[4], W[N]) -> V`` -- critic V̂ = WᵀΦ(x).
 ``wmr_observer``
     ``(x[4], tau[2], eta[2], omega) -> (d_hat[2], eta_dot[2])`` -- observer (22).
 ``wmr_plant_rhs``
     ``(xp[5], tau[2], tau_d[2], slip_rate[3], slip_acc[3], p[10]) -> xp_dot[5]`` -- the plant,
     parameters as an input (``p`` last, :meth:`wmr_symbolic.robot.params.WMRParams.vector`).
 ``wmr_closed_loop_step``
-    ``(z[18], t, dt, ref[6x3], slip_rate[3x3], slip_acc[3x3], tau_d[2x3]) -> (z_next[18],
+    ``(z[N+8], t, dt, ref[6x3], slip_rate[3x3], slip_acc[3x3], tau_d[2x3]) -> (z_next[N+8],
     monitor[12])`` -- one classical RK4 step of plant + controller, ``z = (xp, W, eta, J)``
     and ``monitor = (tau, u_r, x, d_hat, det_kappa, omega)`` at the step start, exactly the
     formulation of ``WMRClosedLoop.fns.step``.
 ``wmr_controller_update``
-    ``(meas[8], ref[6], W[10], eta[2], t, dt, tau_bound) -> (tau[2], W_next[10], eta_next[2],
+    ``(meas[8], ref[6], W[N], eta[2], t, dt, tau_bound) -> (tau[2], W_next[N], eta_next[2],
     tau_raw[2], det_kappa)`` -- one controller sample without checks
     (:func:`controller_update_function`): the torque of ``wmr_controller_step`` saturated to
     ``±tau_bound``, the controller state
     advanced by one explicit Euler step of length ``dt`` with the observer fed the *applied*
     (saturated) torque, the unsaturated torque and det κ.  The guarded C entry point
     ``wmr_controller_guarded`` (``wmr_guard.c``, :mod:`wmr_symbolic.studies.c_guard`) wraps it.
+
+N is the number of critic weights of the configuration's basis (``controller.critic``: 10 for
+the quadratic basis of the ``paper`` and ``learned`` presets, 65 for ``designed``); ``wmr.json``
+records every size.
 
 Controller variants
 -------------------
@@ -83,10 +93,11 @@ from wmr_symbolic.engines import build, codegen, sxrewrite
 from wmr_symbolic.robot import plant
 from wmr_symbolic.robot.params import WMRParams
 
-__all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "NZ", "N_MONITOR",
+__all__ = ["BASENAME", "PREFIX", "COMMAND", "FUNCTION_NAMES", "SIGNAL_STAGES", "N_MONITOR",
            "INPUT_RANGES", "FUNCTION_OPTIONS", "VARIANT_PREFIXES", "VARIANT_FUNCTIONS",
            "REWRITTEN", "export_config", "export_loop", "function_names", "variant_configs",
-           "variant_loops", "default_variants", "controller_update_function", "build_functions",
+           "variant_loops", "default_variants", "controller_update_function", "looped_form",
+           "looped_controller_function", "build_functions", "critic_step_names",
            "rewritten", "verify_functions", "signals_function", "CodegenCheckFailure",
            "check_round_trip", "EXAMPLE_PREFIX", "EXAMPLE_BASENAME"]
 
@@ -101,7 +112,7 @@ FUNCTION_NAMES = ("wmr_controller_step", "wmr_policy", "wmr_critic_value", "wmr_
                   "wmr_plant_rhs", "wmr_closed_loop_step", "wmr_controller_update")
 #: Fixed symbol prefix of each controller configuration: ``paper`` is the primary one (all
 #: functions), the others export :data:`VARIANT_FUNCTIONS` only.
-VARIANT_PREFIXES = {"paper": "wmr_", "learned": "wmr_learned_"}
+VARIANT_PREFIXES = {"paper": "wmr_", "learned": "wmr_learned_", "designed": "wmr_designed_"}
 #: What a further variant exports (after its prefix), in file order.
 VARIANT_FUNCTIONS = ("controller_step", "controller_update")
 #: Functions (after the prefix) rewritten with
@@ -109,8 +120,6 @@ VARIANT_FUNCTIONS = ("controller_step", "controller_update")
 REWRITTEN = ("controller_step", "controller_update")
 #: Columns of the signal inputs of ``wmr_closed_loop_step``: signals at t, t + dt/2, t + dt.
 SIGNAL_STAGES = 3
-#: Size of the closed-loop state z = (xp 5, W 10, eta 2, J 1).
-NZ = plant.NZ
 #: Size of the monitor output (tau 2, u_r 2, x 4, d_hat 2, det_kappa 1, omega 1).
 N_MONITOR = plant.N_MONITOR
 #: Default scenario of ``wmr codegen`` and of the example.
@@ -124,8 +133,9 @@ EXAMPLE_BASENAME = "signals"
 _P_NOM = WMRParams().vector()   # Table 1
 
 #: Per-entry sampling ranges ``(low, high)`` of the verification inputs (one pair per row of the
-#: input, or one pair for all rows); a variant's functions use the ranges of the ``wmr_`` function
-#: of the same name.  They cover the robot near its reference, where the
+#: input, or one pair for all rows, or a function of the number of rows giving the pairs: the
+#: closed-loop state ``z``, whose size follows the critic's basis); a variant's functions use the
+#: ranges of the ``wmr_`` function of the same name.  They cover the robot near its reference, where the
 #: controller operates: pose within ±0.05 m of the origin and heading within ±0.5 rad, the
 #: reference point about L = 0.3 m ahead (0.3 ± 0.05 m, ±0.05 m), so that |e_p1 + L| >= ~0.1 m
 #: keeps det κ ∝ e_p1 + L away from its singularity (uniform samples over all poses hit
@@ -154,9 +164,14 @@ INPUT_RANGES = {
                       "slip_acc": [(-0.5, 0.5)],
                       "p": [(0.8 * v, 1.2 * v) for v in _P_NOM]},
     "wmr_example_signals": {"t": [(0.0, 60.0)]},
+    "wmr_critic_step": {
+        "meas": [(-0.05, 0.05), (-0.05, 0.05), (-0.5, 0.5), (-1.0, 1.0), (-1.0, 1.0), (-2.0, 2.0),
+                 (-10.0, 10.0), (-10.0, 10.0)],
+        "ref": [(0.25, 0.35), (-0.05, 0.05), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0)],
+        "W": [(-2.0, 2.0)], "eta": [(-5.0, 5.0)], "h": [(0.0, 0.1)]},
     "wmr_closed_loop_step": {
-        "z": [(-0.05, 0.05), (-0.05, 0.05), (-0.5, 0.5), (-5.0, 5.0), (-5.0, 5.0)] + [(-2.0, 2.0)] * 10
-             + [(-5.0, 5.0)] * 2 + [(0.0, 10.0)],
+        "z": lambda nz: ([(-0.05, 0.05), (-0.05, 0.05), (-0.5, 0.5), (-5.0, 5.0), (-5.0, 5.0)]
+                         + [(-2.0, 2.0)] * (nz - 8) + [(-5.0, 5.0)] * 2 + [(0.0, 10.0)]),
         "t": [(0.0, 30.0)], "dt": [(0.0, 0.01)],
         "ref": [(0.25, 0.35), (-0.05, 0.05), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0)],
         "slip_rate": [(-0.05, 0.05)], "slip_acc": [(-0.2, 0.2)], "tau_d": [(-2.0, 2.0)]},
@@ -219,7 +234,7 @@ def closed_loop_step_function(loop) -> ca.Function:
         ``(z, t, dt, ref, slip_rate, slip_acc, tau_d) -> (z_next, monitor)`` (SX).
     """
     rhs = loop.rhs_signals   # the simulator's own right-hand side, signals as inputs
-    z = ca.SX.sym("z", NZ)
+    z = ca.SX.sym("z", loop.layout.nz)   # (xp 5, W N, eta 2, J 1), N of the critic's basis
     t = ca.SX.sym("t")
     dt = ca.SX.sym("dt")
     S = SIGNAL_STAGES
@@ -311,7 +326,8 @@ def _canonical(fname: str) -> str:
     return fname
 
 
-def controller_update_function(loop, *, name: str = "wmr_controller_update") -> ca.Function:
+def controller_update_function(loop, *, name: str = "wmr_controller_update",
+                               controller=None) -> ca.Function:
     """One controller sample with saturation and an Euler state update (no checks).
 
     Built from the loop's controller ``(meas, ref, <states>, t) -> (tau, <state>_dot, ..., x)``
@@ -332,12 +348,15 @@ def controller_update_function(loop, *, name: str = "wmr_controller_update") -> 
         Built with ``jit=False``.
     name : str
         Function name (the C name).
+    controller : casadi.Function, optional
+        The controller to wrap instead of ``loop.controller``, with the same signature (the
+        looped form of :func:`looped_controller_function`).
 
     Returns
     -------
     casadi.Function
         ``(meas, ref, <states>, t, dt, tau_bound) -> (tau, <state>_next ..., tau_raw,
-        det_kappa)`` (SX).
+        det_kappa)`` (SX; MX around an MX ``controller``, which it calls).
 
     Raises
     ------
@@ -345,7 +364,7 @@ def controller_update_function(loop, *, name: str = "wmr_controller_update") -> 
         The controller does not have the expected inputs/outputs, or its observer rate is not
         affine in the torque with a slope that depends on the error state only.
     """
-    ctrl, obs = loop.controller, loop.observer
+    ctrl, obs = loop.controller if controller is None else controller, loop.observer
     names_in, names_out = list(ctrl.name_in()), list(ctrl.name_out())
     missing = [n for n in ("meas", "ref", "t") if n not in names_in] + [
         n for n in ("tau", "x") if n not in names_out]
@@ -353,11 +372,12 @@ def controller_update_function(loop, *, name: str = "wmr_controller_update") -> 
         raise codegen.CodegenError(f"{name}: expected controller inputs meas, ref, t and outputs "
                                    f"tau, x, found inputs {names_in} and outputs {names_out}")
     states = [n for n in names_in if n + "_dot" in names_out]
-    syms = {n: ca.SX.sym(n, ctrl.sparsity_in(i)) for i, n in enumerate(names_in)}
-    dt, bound = ca.SX.sym("dt"), ca.SX.sym("tau_bound")
+    sym = ca.MX.sym if ctrl.is_a("MXFunction") else ca.SX.sym
+    syms = {n: sym(n, ctrl.sparsity_in(i)) for i, n in enumerate(names_in)}
+    dt, bound = sym("dt"), sym("tau_bound")
     res = dict(zip(names_out, ctrl.call([syms[n] for n in names_in])))
     tau_raw = res["tau"]
-    tau = ca.fmin(ca.fmax(tau_raw, -bound), bound)
+    tau = plant.saturate(tau_raw, bound)   # the simulated actuator's expression
     xs = ca.SX.sym("x", obs.eta_rate.sparsity_in(0))
     ts = ca.SX.sym("tau", obs.eta_rate.sparsity_in(1))
     es = ca.SX.sym("eta", obs.eta_rate.sparsity_in(2))
@@ -428,13 +448,107 @@ def variant_loops(variants) -> dict:
     return {name: _variant_loop(name, value) for name, value in (variants or {}).items()}
 
 
+def looped_form(loop) -> bool:
+    """Whether the controller of ``loop`` is exported in the looped form
+    (:func:`looped_controller_function`): it learns with a Bellman-error extrapolation over
+    a fixed point set (at least 2 points, no state-following set) in its step (not in a
+    multi-rate critic step) and has no weight bound."""
+    c = loop.config.controller
+    ext = c.extrapolation
+    return (ext is not None and c.learning and loop.policy is None and ext.offsets is None
+            and getattr(loop, "critic_step", None) is None
+            and len(loop.adp.extrapolation_points) >= 2 and loop.adp.settings.weight_bound is None)
+
+
+def looped_controller_function(loop, *, name: str, transform=None) -> ca.Function:
+    """The controller of ``loop`` with its extrapolation term in loops, for C (MX).
+
+    The SX controller unrolls the Bellman error at every extrapolation point and the Cholesky
+    solve of its Gauss–Newton gain (24 points: tens of kB of microcontroller code).  This form
+    is the same controller as three functions: the controller of the same configuration
+    without extrapolation (its ``W_dot`` is law (18) alone) and ``omega``, one SX function;
+    the extrapolation term of
+    :func:`wmr_symbolic.engines.extrapolation.looped_extrapolation_rate` (one body per point in a
+    loop, a looped LDLᵀ solve); and their sum ``W_dot = (18) + Ẇ_ext`` (or ``Ẇ_ext`` alone
+    without ``trajectory_term``), as in :class:`~wmr_symbolic.engines.adp.OnlineADP`.  It
+    equals ``loop.controller`` to rounding (the solve is another factorisation), checked by
+    the tests; the closed loops of the simulator keep the SX form.
+
+    Parameters
+    ----------
+    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
+        ``jit=False``, :func:`looped_form` true.
+    name : str
+        Function name (the C name).
+    transform : callable, optional
+        Applied to the two SX parts (e.g. :func:`rewritten`).
+
+    Returns
+    -------
+    casadi.Function
+        The signature of ``loop.controller`` (MX).
+    """
+    from dataclasses import replace
+
+    from wmr_symbolic.engines.extrapolation import looped_extrapolation_rate
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    if not looped_form(loop):
+        raise codegen.CodegenError(f"{name}: expected a controller that learns with a fixed "
+                                   f"extrapolation set and no weight bound, found another one")
+    cfg, adp = loop.config, loop.adp
+    ext = cfg.controller.extrapolation
+    base = WMRClosedLoop(replace(cfg, controller=replace(cfg.controller, extrapolation=None)),
+                         jit=False).controller
+    names_in, names_out = list(base.name_in()), list(base.name_out())
+    if names_in != list(loop.controller.name_in()) or names_out != list(
+            loop.controller.name_out()):
+        raise codegen.CodegenError(f"{name}: expected the controller without extrapolation to "
+                                   f"have the signature of the controller, found {names_in} -> "
+                                   f"{names_out}")
+    sx = base.sx_in()
+    arg = dict(zip(names_in, sx))
+    omega = loop.interface(arg["meas"], arg["ref"], arg["eta"])[1]
+    front = ca.Function(name + "_law18", sx, base.call(sx) + [omega], names_in,
+                        names_out + ["omega"], dict(FUNCTION_OPTIONS))
+    rate = looped_extrapolation_rate(ext, system=adp.system,
+                                     bellman_error_f=adp.bellman_error_f,
+                                     name=name + "_extrapolation", transform=transform)
+    if transform is not None:
+        front = transform(front)
+    mx = [ca.MX.sym(n, base.sparsity_in(i)) for i, n in enumerate(names_in)]
+    res = front(*mx)
+    out = dict(zip(names_out, res[:-1]))
+    w_ext = rate(out["x"], mx[names_in.index("W")], res[-1])
+    out["W_dot"] = out["W_dot"] + w_ext if ext.trajectory_term else w_ext
+    return ca.Function(name, mx, [out[n] for n in names_out], names_in, names_out)
+
+
 def _controller_functions(loop, prefix: str, rewrite: bool, cache) -> dict:
+    # The looped form (looped_controller_function) is not the default: its C has a tenth of the
+    # code of the unrolled SX form but CasADi's serial map with summed outputs copies W per point
+    # and keeps every point's contribution in the work array (about 4000 entries of w against
+    # none), which the guarded entry point would put on its stack.
     step = _rename(prefix + "controller_step", loop.controller)
     update = controller_update_function(loop, name=prefix + "controller_update")
     out = {prefix + "controller_step": step, prefix + "controller_update": update}
     if rewrite:
         out = {k: rewritten(f, cache=cache) for k, f in out.items()}
+    if loop.critic_step is not None:   # multi-rate: the critic's update, called every k samples
+        out[prefix + "critic_step"] = _rename(prefix + "critic_step", loop.critic_step)
     return out
+
+
+def critic_step_names(loops) -> tuple:
+    """The ``<prefix>critic_step`` functions exported beside :func:`function_names`: one per
+    configuration with a multi-rate critic (``controller.critic_interval > 1``; its controller
+    step and update then hold W, ``W_dot = 0`` and ``W_next = W``).
+
+    Parameters
+    ----------
+    loops : dict of str to WMRClosedLoop
+        ``{prefix: loop}`` of the exported configurations (primary ``wmr_`` first).
+    """
+    return tuple(p + "critic_step" for p, lp in loops.items() if lp.critic_step is not None)
 
 
 def rewritten(f: ca.Function, *, cache=None) -> ca.Function:
@@ -526,4 +640,6 @@ def build_functions(*, config=None, loop=None, variants=None, rewrite: bool = Tr
     }
     for name, vloop in loops.items():
         out.update(_controller_functions(vloop, VARIANT_PREFIXES[name], rewrite, cache))
-    return {k: out[k] for k in function_names(loops)}
+    critic = critic_step_names({PREFIX: loop, **{VARIANT_PREFIXES[n]: lp
+                                                 for n, lp in loops.items()}})
+    return {k: out[k] for k in function_names(loops) + critic}

@@ -144,7 +144,8 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
         stage.write_text("example/control_loop.c", fill_template(
             "example_control_loop.c.in", header=artifacts.commented_header(command, digest, "c"),
             rate_hz=f"{1 / cfg.dt:g}", arm_flags=" ".join(ARM_FLAGS),
-            w0=", ".join(float_literal(v) for v in cfg.W0), dt=float_literal(cfg.dt)))
+            w0=", ".join(float_literal(v) for v in cfg.W0), dt=float_literal(cfg.dt),
+            n_weights=len(cfg.W0)))
         if readme:
             stage.write_text("README.md", _readme(stage.root, manifest, funcs, configs, cfg,
                                                   command=command, cache=cache,
@@ -167,6 +168,8 @@ def _samples(f, name: str, n: int, rng, wide: bool) -> list:
     for i in range(f.n_in()):
         r = int(f.nnz_in(i))
         rng_i = spec.get(f.name_in(i), [(-1.0, 1.0)])
+        if callable(rng_i):   # ranges by the number of rows (the closed-loop state z)
+            rng_i = rng_i(int(f.size1_in(i)))
         if r % len(rng_i):
             raise WMRInputError(f"INPUT_RANGES[{name!r}][{f.name_in(i)!r}]: expected 1 pair or "
                                 f"one per row, found {len(rng_i)} for {r} nonzeros")
@@ -283,9 +286,10 @@ def _loop_with_controller(loop, controller):
 
     from wmr_symbolic.engines.integrate import rk4_step
     from wmr_symbolic.robot.closedloop import StepFunctions
-    from wmr_symbolic.robot.plant import ETA, NZ, WEIGHTS, XP, join_state, measurement, \
-        monitor, plant_rates
+    from wmr_symbolic.robot.plant import join_state, measurement, monitor, plant_rates
     cfg, m = loop.config, loop.model
+    lay = loop.layout
+    NZ, XP, WEIGHTS, ETA = lay.nz, lay.xp, lay.W, lay.eta
     p_true = ca.DM(cfg.plant_params.vector())
     p_nom = ca.DM(cfg.params.vector())
     names = ["z", "t", "ref", "slip_rate", "slip_acc", "tau_d"]
@@ -299,10 +303,16 @@ def _loop_with_controller(loop, controller):
                   omega=meas[5])
     rhs = ca.Function("closed_loop_rhs", [z, t], [join_state(xp_dot, W_dot, eta_dot, J_dot),
                                                   mon], names[:2], ["z_dot", "monitor"])
-    zs, ts, dt = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
-    z_next, (mon0,) = rk4_step(rhs, zs, dt, t=ts)
-    step = ca.Function("closed_loop_step", [zs, ts, dt], [z_next, mon0], ["z", "t", "dt"],
-                       ["z_next", "monitor"])
+    if loop.multirate:
+        # the critic updated every critic_interval samples, as the simulated loop (the
+        # double critic step: the float one is not in this table)
+        from wmr_symbolic.robot.closedloop import _multirate_step
+        step = _multirate_step(rhs, loop._critic_update(loop.fns.signals), ca.MX)
+    else:
+        zs, ts, dt = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
+        z_next, (mon0,) = rk4_step(rhs, zs, dt, t=ts)
+        step = ca.Function("closed_loop_step", [zs, ts, dt], [z_next, mon0], ["z", "t", "dt"],
+                           ["z_next", "monitor"])
     other = copy.copy(loop)
     other.__dict__.pop("horizon", None)
     other.fns = StepFunctions(rhs=rhs, step=step, signals=loop.fns.signals)
@@ -434,12 +444,21 @@ def _target_section(report) -> str:
     dref = ", ".join(b["double_references"]) or "none"
     ulp = ", ".join(f"`{n}` {u}" for n, u in report["ulp"].items())
     return (f"`{b['compiler']}`, `{' '.join(b['flags'])}`.  Code size: the `.text` of the "
-            f"function and of the body it calls; stack: `-fstack-usage` of both; instructions "
+            f"function and of every function of `wmr.c` it calls; stack: `-fstack-usage` of "
+            f"the function and its deepest chain of calls; instructions "
             f"per call: `{report['emulator']}`, machine `{report['machine']}` (a Cortex-M4F), "
             f"`-icount shift=0`, {REPEATS} calls between two SysTick readings (QEMU's count of "
             f"executed instructions, not a cycle model of a real core).\n\n"
             f"| function | .text [bytes] | stack [bytes] | instructions per call |\n"
             f"|---|---|---|---|\n{rows}\n\n"
+            f"A controller with Bellman-error extrapolation (`wmr_learned_`) has the Bellman "
+            f"error of every extrapolation point and the Cholesky solve unrolled in its code.  "
+            f"Its looped form (`wmr_symbolic.studies.c_export.looped_controller_function`: one "
+            f"body per point in a loop, a looped LDL' solve; the same values to rounding) has a "
+            f"fraction of that code, but CasADi's serial map copies `W` for every point and "
+            f"keeps every point's contribution before it sums them, a work array `w` of "
+            f"thousands of entries instead of none, which the guarded entry point would put on "
+            f"its stack; the export keeps the unrolled form.\n\n"
             f"Soft-double helpers (`__aeabi_d*`) or double math functions referenced: {dref}.  "
             f"The emulator against the host float build on the same inputs (largest "
             f"difference in units in the last place over the outputs): {ulp}.")

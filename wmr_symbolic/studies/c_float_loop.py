@@ -58,15 +58,20 @@ def sampled_step(loop, *, update, step):
         ``(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)`` of the same
         precision (``<prefix>controller_step``), for the monitor and the cost.
 
+    With a multi-rate critic (``loop.multirate``) the step has a fourth input ``update`` (the
+    critic's flags, :func:`wmr_symbolic.robot.closedloop.update_flags`) and W is first advanced
+    by the loop's (double) ``critic_step`` of length ``critic_interval · dt`` where it is
+    nonzero, as the C application does before the sample's controller update.
+
     Returns
     -------
     casadi.Function
-        ``closed_loop_sampled_step(z (NZ), t, dt) -> (z_next (NZ), monitor (12))`` (MX).
+        ``closed_loop_sampled_step(z (nz), t, dt) -> (z_next (nz), monitor (12))`` (MX), ``nz``
+        of ``loop.layout`` (the size of the critic's basis + 8).
     """
     import casadi as ca
 
-    from wmr_symbolic.robot.plant import ETA, J_INDEX, NZ, WEIGHTS, XP, cost_rate, join_state, \
-        measurement, monitor
+    from wmr_symbolic.robot.plant import cost_rate, join_state, measurement, monitor
     from wmr_symbolic.studies.c_guard import guard_settings
     if update.n_in() != 7 or update.n_out() != 5:
         raise WMRInputError(f"update: expected (meas, ref, W, eta, t, dt, tau_bound) -> (tau, "
@@ -80,11 +85,16 @@ def sampled_step(loop, *, update, step):
     p_true = ca.DM(cfg.plant_params.vector())
     p_nom = ca.DM(cfg.params.vector())
     bound = guard_settings(cfg).tau_bound
-    z, t, dt = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
-    xp, W, eta = z[XP], z[WEIGHTS], z[ETA]
+    lay = loop.layout
+    z, t, dt = ca.MX.sym("z", lay.nz), ca.MX.sym("t"), ca.MX.sym("dt")
+    xp, W, eta = z[lay.xp], z[lay.W], z[lay.eta]
     sig = [loop.fns.signals(t + c * dt) for c in (0.0, 0.5, 1.0)]
     ref, sr, sa, td = sig[0]
     meas = measurement(xp, sr, p_true)
+    flag = ca.MX.sym("update")
+    if loop.multirate:
+        W = ca.if_else(flag != 0, loop.critic_step(meas, ref, W, eta, loop.critic_interval * dt),
+                       W)
     tau, W_next, eta_next, tau_raw, _ = update(meas, ref, W, eta, t, dt, bound)
     _, _, _, u_r, d_hat, x = step(meas, ref, W, eta, t)
 
@@ -97,12 +107,14 @@ def sampled_step(loop, *, update, step):
     k3 = rate(xp + dt / 2 * k2, 1)
     k4 = rate(xp + dt * k3, 2)
     xp_next = xp + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    J_next = z[J_INDEX] + dt * cost_rate(x, u_r, Q=cfg.controller.Q, R=cfg.controller.R)
+    J_next = z[lay.J] + dt * cost_rate(x, u_r, Q=cfg.controller.Q, R=cfg.controller.R)
     mon = monitor(tau=tau_raw, u_r=u_r, x=x, d_hat=d_hat, det_kappa=m.det_kappa(x, p_nom),
                   omega=meas[5])
-    return ca.Function("closed_loop_sampled_step", [z, t, dt],
+    ins, names = ([z, t, dt, flag], ["z", "t", "dt", "update"]) if loop.multirate else (
+        [z, t, dt], ["z", "t", "dt"])
+    return ca.Function("closed_loop_sampled_step", ins,
                        [join_state(xp_next, W_next, eta_next, J_next), mon],
-                       ["z", "t", "dt"], ["z_next", "monitor"])
+                       names, ["z_next", "monitor"])
 
 
 def sampled_run(loop, *, update, step, method: str):

@@ -5,11 +5,13 @@
 plus the manifest ``wmr.json`` (what the code is built from: :func:`codegen_inputs`), the
 guarded entry points ``wmr_guard.c`` / ``wmr_guard.h`` (:func:`guard_source`), the C API
 description ``README.md`` and a pure-C closed-loop example ``example/main.c``
-(:func:`example_source`) + ``Makefile``, all or nothing and byte-identical for the same inputs.
-The fixed text of those files (C, Makefile, Markdown) is package data,
-``wmr_symbolic/data/c/*.in`` with ``@key@`` placeholders that :func:`fill_template` fills;
-only what depends on the functions or the configuration is written here.
-:func:`build_example` and :func:`run_example` compile and run the example as its Makefile does.
+(:func:`~wmr_symbolic.studies.c_example.example_source`) + ``Makefile``, all or nothing and
+byte-identical for the same inputs.  The fixed text of those files (C, Makefile, Markdown) is
+package data, ``wmr_symbolic/data/c/*.in`` with ``@key@`` placeholders that
+:func:`~wmr_symbolic.studies.c_example.fill_template` fills; only what depends on the
+functions or the configuration is written here and in :mod:`wmr_symbolic.studies.c_example`
+(the example's sources, and :func:`build_example` / :func:`run_example`, which compile and run
+it as its Makefile does; re-exported here).
 Calling the guarded entry point from C is :mod:`wmr_symbolic.studies.c_guard`, timing the code
 :mod:`wmr_symbolic.studies.bench_c`.
 
@@ -29,35 +31,38 @@ codes are
 
 from __future__ import annotations
 
-import string
-from importlib.resources import files
-from pathlib import Path
-
 import casadi as ca
-import numpy as np
 
 from wmr_symbolic.core import artifacts
 from wmr_symbolic.core.errors import WMRInputError, WMRTypeError
 from wmr_symbolic.core.progress import check_progress, report
-from wmr_symbolic.engines import build, codegen, cverify
+from wmr_symbolic.engines import codegen
 from wmr_symbolic.studies.c_check import CHECK_SETTINGS, check_round_trip
+from wmr_symbolic.studies.c_example import (  # noqa: F401 - part of this module's API
+    _c,
+    _numbers,
+    _signals_text,
+    build_example,
+    build_guarded_example,
+    example_scenario_source,
+    example_source,
+    fill_template,
+    guarded_example_source,
+    run_example,
+    signals_source,
+)
 from wmr_symbolic.studies.c_export import (
     BASENAME,
     COMMAND,
     EXAMPLE_BASENAME,
-    EXAMPLE_PREFIX,
     FUNCTION_OPTIONS,
-    N_MONITOR,
-    NZ,
     PREFIX,
     REWRITTEN,
-    SIGNAL_STAGES,
     VARIANT_PREFIXES,
     build_functions,
     default_variants,
     export_config,
     export_loop,
-    signals_function,
     variant_configs,
     variant_loops,
 )
@@ -77,183 +82,6 @@ __all__ = ["write_codegen", "codegen_inputs", "example_source", "example_scenari
 # ----------------------------------------------------------------------------------------------
 # generated text: templates (package data wmr_symbolic/data/c), README, example, guard
 # ----------------------------------------------------------------------------------------------
-
-class _Template(string.Template):
-    """``@name@`` placeholders (as in autoconf's ``.in`` files): the C, Makefile and Markdown
-    text itself uses ``$``, ``{}`` and ``%``, and a lone ``@`` (``$@`` in the Makefile) stays."""
-
-    delimiter = "@"
-    flags = 0
-    pattern = (r"@(?:(?P<named>[a-z_][a-z0-9_]*)@|(?P<escaped>(?!))|(?P<braced>(?!))"
-               r"|(?P<invalid>(?!)))")
-
-
-def fill_template(name: str, **values) -> str:
-    """The package data file ``wmr_symbolic/data/c/<name>`` with its placeholders filled.
-
-    Parameters
-    ----------
-    name : str
-        File name in ``data/c`` (``README.md.in``, ``example_main.c.in``, ...).
-    **values : str
-        The text of every ``@key@`` placeholder of the file, by key.
-
-    Raises
-    ------
-    wmr_symbolic.core.errors.WMRInputError
-        The keys given are not exactly the placeholders of the file.
-    """
-    text = files("wmr_symbolic").joinpath("data", "c", name).read_text(encoding="utf-8")
-    template = _Template(text)
-    wanted = sorted(template.get_identifiers())
-    if wanted != sorted(values):
-        raise WMRInputError(f"{name}: expected values for the placeholders {wanted}, found "
-                            f"{sorted(values)}")
-    return template.substitute({k: str(v) for k, v in values.items()})
-
-
-def _c(x: float) -> str:
-    r = repr(float(x))
-    return r if ("." in r or "e" in r or "inf" in r or "nan" in r) else r + ".0"
-
-
-def _signals_text(cfg) -> str:
-    """The reference and disturbance of a scenario in a few words (example headers, README)."""
-    r = cfg.reference
-    ref = {"line": f"straight line at {r.speed:g} m/s",
-           "circle": f"circle of radius {r.radius:g} m at {r.speed:g} m/s",
-           "switch": f"straight line at {r.speed:g} m/s, then from t = {r.switch_time:g} s a "
-                     f"circle of radius {r.radius:g} m"}[r.kind]
-    d = cfg.disturbance
-    dist = (f"torque disturbance and wheel slip from t = {d.onset:g} s" if d.active
-            else "no disturbance")
-    return f"{ref}, {dist}"
-
-
-def _numbers(values) -> str:
-    return ", ".join(_c(v) for v in values)
-
-
-def _step_layout(loop) -> tuple:
-    """``(n_out, d_hat index)`` of the primary controller step, whose inputs the examples pass
-    as ``(meas, ref, W, eta, t)``."""
-    ctrl = loop.controller
-    if list(ctrl.name_in()) != ["meas", "ref", "W", "eta", "t"] or "d_hat" not in list(
-            ctrl.name_out()):
-        raise codegen.CodegenError(f"wmr_controller_step: expected inputs (meas, ref, W, eta, t) "
-                                   f"and an output d_hat for the examples, found "
-                                   f"{list(ctrl.name_in())} -> {list(ctrl.name_out())}")
-    return ctrl.n_out(), list(ctrl.name_out()).index("d_hat")
-
-
-def example_scenario_source(*, loop, digest: str, command: str = COMMAND) -> str:
-    """C99 text of ``example/scenario.h``: the configured scenario for both examples.
-
-    Its time step, initial state ``xp0``, ``W0``, ``d_hat0``, the true plant parameters, and
-    static helpers: the signals at the RK4 stage times (the generated
-    ``wmr_example_signals``, :func:`~wmr_symbolic.studies.c_export.signals_function`), the
-    plant rate, the measurement and the observer's initial state
-    ``eta0 = d_hat0 − rho(x0)`` computed from ``wmr_controller_step`` (its ``d_hat`` output
-    with ``eta = 0`` is ``rho(x0)``).
-
-    Parameters
-    ----------
-    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
-        The exported closed loop (any reference and disturbance).
-    digest : str
-        Inputs hash for the header.
-    command : str
-        Command recorded in the header.
-    """
-    cfg = loop.config
-    n_out, d_hat_index = _step_layout(loop)
-    return fill_template(
-        "example_scenario.h.in", header=artifacts.commented_header(command, digest, "c"),
-        scenario=cfg.name, stages=SIGNAL_STAGES, steps=cfg.steps, dt=_c(cfg.dt),
-        xp0=_numbers(list(cfg.pose0) + list(cfg.wheel_speeds0)), w0=_numbers(cfg.W0),
-        d_hat0=_numbers(cfg.d_hat0), p_plant=_numbers(cfg.plant_params.vector()),
-        step_n_out=n_out, d_hat_index=d_hat_index)
-
-
-def example_source(*, loop, digest: str, command: str = COMMAND) -> str:
-    """C99 source of ``example/main.c``: the configured closed loop in pure C.
-
-    The scenario's reference and disturbance (any kind) at the three RK4 stage times come from
-    ``wmr_example_signals`` (``example/signals.c``, generated from the configuration); the
-    observer's initial state from ``example/scenario.h`` (:func:`example_scenario_source`).
-
-    Parameters
-    ----------
-    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
-        The exported closed loop.
-    digest : str
-        Inputs hash for the header.
-    command : str
-        Command recorded in the header.
-
-    Returns
-    -------
-    str
-    """
-    cfg = loop.config
-    return fill_template(
-        "example_main.c.in", header=artifacts.commented_header(command, digest, "c"),
-        scenario=cfg.name, t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}",
-        signals_text=_signals_text(cfg), nz=NZ, n_monitor=N_MONITOR)
-
-
-def guarded_example_source(*, loop, digest: str, command: str = COMMAND) -> str:
-    """C99 source of ``example/guarded.c``: the guarded controller on the configured scenario.
-
-    One ``wmr_controller_guarded`` call per sample with the torque held over the sample and the
-    plant integrated by RK4 of ``wmr_plant_rhs``, the observer started at
-    ``eta0 = d_hat0 − rho(x0)``; CSV rows ``t, xp, tau, status``.
-
-    Parameters
-    ----------
-    loop : wmr_symbolic.robot.closedloop.WMRClosedLoop
-        The exported closed loop.
-    digest : str
-        Inputs hash for the header.
-    command : str
-        Command recorded in the header.
-    """
-    cfg = loop.config
-    return fill_template(
-        "example_guarded.c.in", header=artifacts.commented_header(command, digest, "c"),
-        scenario=cfg.name, t_final=f"{cfg.t_final:g}", rate_hz=f"{1 / cfg.dt:g}",
-        signals_text=_signals_text(cfg))
-
-
-def signals_source(*, loop, digest: str, command: str = COMMAND) -> tuple:
-    """C99 text of ``example/signals.c`` and ``signals.h``: ``wmr_example_signals``.
-
-    Generated with :func:`wmr_symbolic.engines.codegen.generate_c` (prefix
-    :data:`~wmr_symbolic.studies.c_export.EXAMPLE_PREFIX`, so no symbol clashes with ``wmr.c``)
-    from :func:`~wmr_symbolic.studies.c_export.signals_function`; the header records the
-    inputs hash ``digest`` of ``wmr.c``, which the scenario is part of.
-
-    Returns
-    -------
-    (str, str, casadi.Function)
-        The ``.c`` and the ``.h`` text, and the function (for the round-trip check).
-    """
-    import tempfile
-    f = signals_function(loop)
-    with tempfile.TemporaryDirectory(prefix="wmr-signals-") as tmp:
-        m = codegen.generate_c({f.name(): f}, out_dir=tmp, basename=EXAMPLE_BASENAME,
-                               prefix=EXAMPLE_PREFIX, command=command,
-                               inputs={"wmr_inputs_sha256": digest})
-        own = artifacts.commented_header(command, m["inputs_sha256"], "c")
-        texts = []
-        for ext in (".c", ".h"):
-            text = Path(tmp, EXAMPLE_BASENAME + ext).read_text(encoding="utf-8")
-            if not text.startswith(own):
-                raise codegen.CodegenError(f"{EXAMPLE_BASENAME}{ext}: expected the generated "
-                                           f"header at the start, found none")
-            texts.append(artifacts.commented_header(command, digest, "c") + text[len(own):])
-    return texts[0], texts[1], f
-
 
 def _macro(prefix: str, what: str) -> str:
     return prefix.upper() + what
@@ -316,8 +144,16 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
             f"margin on |det kappa| */\n"
             f"WMR_GUARD_EXPORT int {fn}({params});\n")
         ptrs = [n for n, _, k in inputs if k != "scalar"] + ["tau"]
-        finite = [f"wmr_guard_nan_sum({n}, {k})" if kind != "scalar" else f"{n} * 0.0"
-                  for n, k, kind in inputs] + ["dt * 0.0"]
+        # one sum of all inputs, written out (finite iff they all are, unless it overflows),
+        # the exact per-value check only behind a sum that is not finite: see wmr_guard.c.in
+        def terms(n, k):   # n[0] + ... + n[k-1], six to a line
+            return "\n      + ".join(" + ".join(f"{n}[{i}]" for i in range(j, min(j + 6, k)))
+                                     for j in range(0, k, 6))
+        total = [terms(n, k) if kind != "scalar" else n for n, k, kind in inputs] + ["dt"]
+        exact = [f"wmr_guard_finite({n}, {k})" if kind != "scalar" else f"isfinite({n})"
+                 for n, k, kind in inputs] + ["isfinite(dt)"]
+        outs = [("tau_new", nnz_out["tau"]), ("tau_raw", nnz_out["tau_raw"])] + [
+            (n + "_next", nnz_out[n + "_next"]) for n in states]
         body = [f"\n/* {labels[prefix]}: see {GUARD_BASENAME}.h */",
                 f"WMR_GUARD_EXPORT int {fn}({params}) {{",
                 f"  const casadi_real* arg[WMR_GUARD_MAX1({up}_SZ_ARG)];",
@@ -328,15 +164,16 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
                 f"  casadi_real tau_new[{nnz_out['tau']}], tau_raw[{nnz_out['tau_raw']}], "
                 f"det_kappa;"]
         body += [f"  casadi_real {n}_next[{nnz_out[n + '_next']}];" for n in states]
-        body += ["  casadi_real nan_sum;  /* 0 if every input is finite, else NaN */",
+        body += ["  casadi_real sum;  /* finite if every value it adds is finite */",
                  "  int i, mem, flag;",
                  "  if (tau == 0) return WMR_GUARD_BAD_ARGUMENT;",
                  f"  for (i = 0; i < {nnz_out['tau']}; ++i) tau[i] = 0.0;  /* the safe torque "
                  f"until the sample is accepted */",
                  "  if (" + " || ".join(f"{n} == 0" for n in ptrs[:-1]) + ") return "
                  "WMR_GUARD_BAD_ARGUMENT;",
-                 "  nan_sum = " + "\n      + ".join(finite) + ";",
-                 "  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_INPUT;",
+                 "  sum = " + "\n      + ".join(total) + ";",
+                 "  if (!isfinite(sum) && !(" + "\n      && ".join(exact) + "))",
+                 "    return WMR_GUARD_NONFINITE_INPUT;",
                  "  if (dt < 0) return WMR_GUARD_BAD_ARGUMENT;"]
         for i, (n, _, kind) in enumerate(inputs):
             body.append(f"  arg[{i}] = {'&' if kind == 'scalar' else ''}{n};")
@@ -351,12 +188,10 @@ def guard_source(updates, *, settings, labels, digest: str, command: str = COMMA
                  "  if (flag != 0) return WMR_GUARD_EVAL_FAILED;",
                  "  if (!isfinite(det_kappa)) return WMR_GUARD_NONFINITE_OUTPUT;",
                  f"  if (fabs(det_kappa) < {dmar}) return WMR_GUARD_SINGULAR_KAPPA;",
-                 "  nan_sum = " + "\n      + ".join(
-                     [f"wmr_guard_nan_sum(tau_new, {nnz_out['tau']})",
-                      f"wmr_guard_nan_sum(tau_raw, {nnz_out['tau_raw']})"]
-                     + [f"wmr_guard_nan_sum({n}_next, {nnz_out[n + '_next']})"
-                        for n in states]) + ";",
-                 "  if (!(nan_sum == nan_sum)) return WMR_GUARD_NONFINITE_OUTPUT;"]
+                 "  sum = " + "\n      + ".join(terms(n, k) for n, k in outs) + ";",
+                 "  if (!isfinite(sum) && !(" + "\n      && ".join(
+                     f"wmr_guard_finite({n}, {k})" for n, k in outs) + "))",
+                 "    return WMR_GUARD_NONFINITE_OUTPUT;"]
         for n in states:
             body.append(f"  for (i = 0; i < {nnz_out[n + '_next']}; ++i) {n}[i] = {n}_next[i];")
         body += ["  flag = WMR_GUARD_OK;",
@@ -612,6 +447,11 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
                                   "guard_c": GUARD_BASENAME + ".c",
                                   "guard_h": GUARD_BASENAME + ".h"})
         manifest["signal_stages"] = inputs["signal_stages"]
+        # the critic's update interval per configuration, and its function where k > 1
+        manifest["critic_interval"] = {
+            p: {"interval": c.controller.critic_interval,
+                "function": p + "critic_step" if p + "critic_step" in funcs else None}
+            for p, (_, c) in configs.items()}
         sig_c, sig_h, sig_f = signals_source(loop=loop, digest=digest, command=command)
         stage.write_text(BASENAME + ".json", artifacts.json_text(manifest))
         stage.write_text(GUARD_BASENAME + ".c", guard_c)
@@ -631,61 +471,3 @@ def write_codegen(*, out_dir="generated", config=None, loop=None, variants=None,
             manifest["check"] = check_round_trip(stage.root, funcs,
                                                  example_functions={sig_f.name(): sig_f})
     return manifest
-
-
-# ----------------------------------------------------------------------------------------------
-# building and running the example
-# ----------------------------------------------------------------------------------------------
-
-def build_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
-                  flags=build.DEFAULT_FLAGS, optimize: str = "-O2",
-                  timeout: float = 600.0) -> Path:
-    """Compile ``example/main.c`` with ``example/signals.c`` and ``wmr.c`` into
-    ``<out_dir>/wmr_example``.
-
-    The one-line equivalent of ``make`` in ``generated/example`` (same flags), usable on a copy
-    elsewhere (tests build in a temporary folder).  Returns the executable; a compiler failure
-    raises :class:`~wmr_symbolic.engines.build.CompileError` with its stderr, as in
-    :func:`~wmr_symbolic.engines.cverify.build_program`.
-    """
-    return _build_example_program("main.c", "wmr_example", generated_dir=generated_dir,
-                                  out_dir=out_dir, compiler=compiler, flags=flags,
-                                  optimize=optimize, timeout=timeout)
-
-
-def build_guarded_example(*, generated_dir="generated", out_dir, compiler: str = "cc",
-                          flags=build.DEFAULT_FLAGS, optimize: str = "-O2",
-                          timeout: float = 600.0) -> Path:
-    """Compile ``example/guarded.c`` with ``signals.c``, ``wmr.c`` and ``wmr_guard.c`` into
-    ``<out_dir>/wmr_guarded_example`` (as its Makefile does); see :func:`build_example`."""
-    return _build_example_program("guarded.c", "wmr_guarded_example",
-                                  generated_dir=generated_dir, out_dir=out_dir,
-                                  compiler=compiler, flags=flags, optimize=optimize,
-                                  timeout=timeout)
-
-
-def _build_example_program(main: str, name: str, *, generated_dir, out_dir, compiler, flags,
-                           optimize, timeout) -> Path:
-    gen = Path(generated_dir)
-    sources = [gen / "example" / main, gen / "example" / f"{EXAMPLE_BASENAME}.c",
-               gen / (BASENAME + ".c")]
-    if main == "guarded.c":
-        sources.append(gen / (GUARD_BASENAME + ".c"))
-    missing = [str(p.relative_to(gen)) for p in sources if not p.is_file()]
-    if missing:
-        raise WMRInputError(f"generated_dir: expected {', '.join(str(p.relative_to(gen)) for p in sources)} "
-                            f"in {str(gen)!r}, found {', '.join(missing)} missing")
-    return cverify.build_program(sources, out_dir=out_dir, name=name,
-                                 include_dirs=[gen, gen / "example"], flags=flags,
-                                 optimize=optimize, compiler=compiler, timeout=timeout)
-
-
-def run_example(exe, *, out_csv, timeout: float = 600.0) -> np.ndarray:
-    """Run the example executable and read its CSV (rows: samples; columns: t, z).
-
-    Returns
-    -------
-    numpy.ndarray, shape (K, 1 + NZ)
-    """
-    build.run_compiler([exe, out_csv], what=f"running {Path(exe).name}", timeout=timeout)
-    return np.loadtxt(out_csv, delimiter=",", skiprows=1, ndmin=2)

@@ -14,6 +14,17 @@ built from and tested against:
 * :func:`guarded_reference`, the same checks in Python with the in-memory function;
 * :func:`build_guard_driver` and :func:`run_guard_cases`, a C program that calls it on cases
   read from stdin (optionally under the sanitizers) and the parser of what it prints.
+
+What the guard costs over the plain controller step (``wmr bench``:
+:func:`wmr_symbolic.studies.bench_c.bench_codegen` times the step, the update and the guarded
+entry point in one run) is the update itself (the saturation, the observer rate of the applied
+torque, the Euler step and det κ) and the finiteness checks of some 30 inputs and 16 results.
+Measured on x86-64 (gcc -O2), the checks cost about what their instructions cost (a branch per
+value, a test of the exponent bits or vectorised multiply-adds were no cheaper than the plain
+sum, and breaking the dependency between samples through W changed nothing), so they do the
+least work per value: they add the values (one load and one add each; a NaN or an infinity
+makes the sum non-finite), test the sum once, and look at the values one by one only when the
+sum is not finite (a non-finite value, or finite values whose sum overflows).
 """
 
 from __future__ import annotations

@@ -4,9 +4,11 @@
   :mod:`wmr_symbolic.studies.c_float` with ``arm-none-eabi-gcc`` for a Cortex-M4F
   (:data:`ARM_FLAGS`, :data:`TARGET_FLAGS`: ``-std=c99 -Wall -Wextra -Wdouble-promotion
   -Wfloat-conversion -Wunsuffixed-float-constants -Werror``) and reads, per exported function,
-  its code size (the ``.text`` sections of the function and of the static body it calls, one
-  section per function with ``-ffunction-sections``), its stack use (``-fstack-usage``: the
-  function's frame plus its body's) and the undefined symbols of the object (``nm -u``):
+  its code size (the ``.text`` sections of the function and of every function of the same
+  object it calls, transitively, found from the relocations of its section; one section per
+  function with ``-ffunction-sections``), the constant tables they read (``.rodata``), its
+  stack use (``-fstack-usage``: the function's frame plus its deepest chain of calls in the
+  object) and the undefined symbols of the object (``nm -u``):
   :func:`double_references` lists any soft-double helper (``__aeabi_d*``) or double math
   function among them.
 * :func:`target_program_source` writes a bare-metal C program that evaluates functions on stored
@@ -86,14 +88,7 @@ def double_references(undefined) -> list[str]:
                   if _SOFT_DOUBLE.match(s) or s in DOUBLE_MATH_FUNCTIONS)
 
 
-def _bodies(c_text: str) -> dict:
-    """``{public function: static body casadi_fN}`` from the generated text."""
-    return dict(re.findall(r"CASADI_SYMBOL_EXPORT int (\w+)\(const casadi_real\*\* arg[^{]*\{"
-                           r"\s*return (casadi_f\d+)\(", c_text))
-
-
-def cross_compile(folder, *, out_dir, functions, prefix: str = "wmr_",
-                  strict: bool = True) -> dict:
+def cross_compile(folder, *, out_dir, functions, strict: bool = True) -> dict:
     """Compile a single-precision folder for the Cortex-M4F and measure each function.
 
     Parameters
@@ -104,8 +99,6 @@ def cross_compile(folder, *, out_dir, functions, prefix: str = "wmr_",
         Folder of the object files and ``.su`` files.
     functions : sequence of str
         Public names to measure (``wmr_controller_step`` ...; the guarded entry points too).
-    prefix : str
-        CasADi's symbol prefix of the internal bodies (``casadi_f3`` is ``wmr_f3``).
     strict : bool
         Compile with :data:`TARGET_FLAGS` (warnings as errors, default); ``False`` only
         ``-std=c99 -O2 -ffp-contract=off`` (to look at what a double folder references).
@@ -113,8 +106,11 @@ def cross_compile(folder, *, out_dir, functions, prefix: str = "wmr_",
     Returns
     -------
     dict
-        ``{"functions": {name: {"text_bytes", "stack_bytes"}}, "undefined": [...],
-        "double_references": [...], "compiler": version line, "flags": [...]}``.
+        ``{"functions": {name: {"text_bytes", "stack_bytes", "rodata_bytes"}},
+        "undefined": [...], "double_references": [...], "compiler": version line,
+        "flags": [...]}``: per function the bytes of code, of stack (deepest chain) and of
+        constant tables of what it runs in its object (a guarded entry point's count stops
+        at the update in ``wmr.c``, which has a row of its own).
 
     Raises
     ------
@@ -123,9 +119,7 @@ def cross_compile(folder, *, out_dir, functions, prefix: str = "wmr_",
     """
     gen = Path(folder)
     out = artifacts.check_writable(out_dir)
-    c_text = (gen / "wmr.c").read_text(encoding="utf-8")
-    bodies = _bodies(c_text)
-    sizes, stack, undefined = {}, {}, set()
+    sizes, stack, undefined, calls, data = {}, {}, set(), {}, {}
     for src in ("wmr.c", "wmr_guard.c"):
         obj = out / (Path(src).stem + ".o")
         flags = TARGET_FLAGS if strict else ("-std=c99", "-O2", "-ffp-contract=off")
@@ -139,25 +133,72 @@ def cross_compile(folder, *, out_dir, functions, prefix: str = "wmr_",
             if len(parts) >= 2 and parts[0].startswith(".text.") and parts[1].isdigit():
                 name = parts[0][len(".text."):].split(".")[0]   # drop .constprop.0 and kin
                 sizes[name] = sizes.get(name, 0) + int(parts[1])
+            elif len(parts) >= 2 and parts[0].startswith(".rodata.") and parts[1].isdigit():
+                data[parts[0]] = int(parts[1])
+        _references(obj, calls)
         for line in obj.with_suffix(".su").read_text(encoding="utf-8").splitlines():
             loc, nbytes, _ = line.rsplit("\t", 2)
             name = loc.rsplit(":", 1)[-1].split(".")[0]
             stack[name] = max(stack.get(name, 0), int(nbytes))
         nm = build.run_compiler(["arm-none-eabi-nm", "-u", obj], what=f"symbols of {obj.name}")
         undefined.update(ln.split()[-1] for ln in nm.stdout.splitlines() if ln.strip())
-    internal = {k: prefix + v[len("casadi_"):] for k, v in bodies.items()}
     report = {}
     for name in functions:
         if name not in sizes:
             raise WMRInputError(f"functions: expected exported functions of {gen / 'wmr.c'}, "
                                 f"found {name!r} without code")
-        body = internal.get(name)
-        report[name] = {"text_bytes": sizes[name] + (sizes.get(body, 0) if body else 0),
-                        "stack_bytes": stack.get(name, 0) + (stack.get(body, 0) if body else 0)}
+        code = _reachable(name, calls, sizes)
+        report[name] = {"text_bytes": sum(sizes[f] for f in code),
+                        "stack_bytes": _stack_depth(name, calls, sizes, stack, ()),
+                        "rodata_bytes": sum(data[r] for r in set().union(
+                            *(calls.get(f, set()) for f in code)) if r in data)}
     version = build.compiler_version(ARM_GCC).splitlines()[0]
     return {"functions": report, "undefined": sorted(undefined),
             "double_references": double_references(undefined), "compiler": version,
             "flags": [*ARM_FLAGS, *flags, "-ffunction-sections", "-fstack-usage"]}
+
+
+def _references(obj, calls: dict) -> None:
+    """Add to ``calls`` the symbols each ``.text.<f>`` section of ``obj`` refers to (its
+    relocations: the functions it calls, the constant tables it reads)."""
+    listing = build.run_compiler(["arm-none-eabi-readelf", "-rW", obj],
+                                 what=f"relocations of {Path(obj).name}").stdout
+    current = None
+    for line in listing.splitlines():
+        m = re.match(r"Relocation section '\.rel\.text\.([^'.]+)", line)
+        if m:
+            current = calls.setdefault(m.group(1), set())
+            continue
+        if line.startswith("Relocation section"):
+            current = None
+            continue
+        parts = line.split()
+        if current is not None and len(parts) >= 5 and re.match(r"^[0-9a-f]{8}$", parts[0]):
+            sym = parts[4]
+            current.add(sym if sym.startswith(".rodata.") else sym.split(".")[0])
+
+
+def _reachable(name: str, calls: dict, sizes: dict) -> set:
+    """The functions with code in the object that ``name`` runs: itself and what it calls,
+    transitively (calls into another object or the C library are not followed)."""
+    seen, todo = set(), [name]
+    while todo:
+        f = todo.pop()
+        if f in seen or f not in sizes:
+            continue
+        seen.add(f)
+        todo.extend(calls.get(f, ()))
+    return seen
+
+
+def _stack_depth(name: str, calls: dict, sizes: dict, stack: dict, chain: tuple) -> int:
+    """Stack of ``name`` with its deepest chain of calls in the object (``-fstack-usage``
+    frames; the generated code does not recurse)."""
+    if name in chain:
+        raise WMRInputError(f"functions: expected no recursion, found {' -> '.join(chain)}")
+    callees = [f for f in calls.get(name, ()) if f in sizes and f != name]
+    return stack.get(name, 0) + max((_stack_depth(f, calls, sizes, stack, chain + (name,))
+                                     for f in callees), default=0)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -24,15 +24,8 @@ from wmr_symbolic.engines.integrate import rk4_step
 from wmr_symbolic.engines.nmpc import NMPCSettings
 from wmr_symbolic.engines.rhc import RecedingHorizonNMPC
 from wmr_symbolic.engines.rti import RealTimeNMPC, RTISettings
-from wmr_symbolic.robot.control import control_interface, controller_parts
-from wmr_symbolic.robot.plant import (
-    J_INDEX,
-    MONITOR_BLOCKS,
-    WEIGHTS,
-    XP,
-    measurement,
-    plant_rates,
-)
+from wmr_symbolic.robot.held_plant import held_plant_rhs, held_theta
+from wmr_symbolic.robot.plant import MONITOR_BLOCKS
 from wmr_symbolic.robot.outcome import convergence_time, run_outcome
 from wmr_symbolic.robot.results import check_failures
 from wmr_symbolic.robot.scenarios import ScenarioConfig
@@ -46,7 +39,7 @@ from wmr_symbolic.studies.benchmark_problem import (
 from wmr_symbolic.studies.compare_settings import CompareSettings
 
 __all__ = ["HOLD_FLAGS", "ClosedLoopCost", "HeldPlant", "RHCRun", "closed_loop_cost",
-           "hold_function", "rhc_controller", "rhc_closed_loop"]
+           "hold_function", "rhc_settings", "rhc_controller", "rhc_closed_loop"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -148,14 +141,15 @@ def closed_loop_cost(*, cfg: ScenarioConfig | None = None, design: LQRDesign, po
     K, failure = check_failures(t=t, Z=Z, MON=MON, config=loop.config)
     # the controller's x at the last valid sample
     xT = MON[MONITOR_BLOCKS["x"], min(K, MON.shape[1]) - 1]
-    run = float(Z[J_INDEX, K - 1])
+    lay = loop.layout
+    run = float(Z[lay.J, K - 1])
     term = float(xT @ design.P @ xT)
     xs = MON[MONITOR_BLOCKS["x"], :min(K, MON.shape[1])]
     tc = convergence_time(t[:xs.shape[1]], np.hypot(xs[0], xs[1]), finished=failure is None)
     return ClosedLoopCost(cost=run + term, running_cost=run, terminal_cost=term,
                           status="ok" if failure is None else failure.cause,
                           failure=None if failure is None else str(failure),
-                          final_weights=tuple(float(w) for w in Z[WEIGHTS, K - 1]),
+                          final_weights=tuple(float(w) for w in Z[lay.W, K - 1]),
                           wall_time=float(wall), loop=loop, convergence_time=tc)
 
 
@@ -231,11 +225,17 @@ class HeldPlant:
         ``meas_x(z, t) -> x`` (4,): the error state the controller measures.
     observer : wmr_symbolic.engines.observer.DisturbanceObserver
         The observer of the scenario (its ``eta0_for`` gives the initial ``eta``).
+    rhs : casadi.Function
+        ``hold_rhs(z, u_r, t) -> (z_dot, x, tau_max)``: the SX right-hand side the sample is
+        integrated from: :func:`wmr_symbolic.robot.held_plant.held_plant_rhs` with this
+        scenario's run inputs ``theta`` as constants (the compiled NMPC loop,
+        :mod:`wmr_symbolic.robot.nmpc_loop`, takes that function with ``theta`` as an input).
     """
 
     hold: ca.Function
     meas_x: ca.Function
     observer: object
+    rhs: ca.Function
 
 
 def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile: bool = False,
@@ -246,7 +246,9 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
     the compensation ``u_d`` are continuous, taken from the same
     :func:`wmr_symbolic.robot.control.control_interface` as every other closed loop (so with
     ``compensate_nominal``, ``u_d = -Z^{-1}(d_nominal + d_hat)`` and the nominal plant is
-    system (9)); fixed-step RK4 with ``dt_sim``.
+    system (9)); fixed-step RK4 with ``dt_sim``.  The plant and the observer get the torque
+    ``u_r + u_d`` as the actuator applies it (``controller.actuator``,
+    :func:`wmr_symbolic.robot.plant.applied_torque`), and ``tau_max`` is of that torque.
 
     Parameters
     ----------
@@ -267,20 +269,13 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
     -------
     HeldPlant
     """
-    _, obs = controller_parts(cfg)
-    interface = control_interface(cfg, obs)
-    p_true = ca.DM(cfg.plant_params.vector())
+    # the sampled plant of the NMPC loops (robot layer), with this scenario's plant, disturbance,
+    # observer gain and torque bound as constants
+    plant = held_plant_rhs(cfg)
+    obs = plant.observer
     z, ur, t = ca.SX.sym("z", 8), ca.SX.sym("u_r", 2), ca.SX.sym("t")
-    ref = cfg.reference.expression(t)
-    signals = cfg.disturbance.expression(t)
-    xp, eta = z[XP], z[5:7]   # z = (xp (5), eta (2), J): the loop's state without W
-    meas = measurement(xp, signals[0], p_true)
-    x, _, u_d, _, w_obs = interface(meas, ref, eta)
-    tau = ur + u_d
-    xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=ur, signals=signals, p_plant=p_true,
-                                Q=cfg.controller.Q, R=cfg.controller.R)
-    zdot = ca.vertcat(xp_dot, obs.eta_rate(x, tau, eta, w_obs), J_dot)
-    rhs = ca.Function("hold_rhs", [z, ur, t], [zdot, x, ca.mmax(ca.fabs(tau))],
+    zdot, x, tau_max, _ = plant.rhs(z, ur, t, ca.DM(held_theta(cfg)))
+    rhs = ca.Function("hold_rhs", [z, ur, t], [zdot, x, tau_max],
                       ["z", "u_r", "t"], ["z_dot", "x", "tau_max"])
     h = ca.SX.sym("h")
     z_next, (_, tm) = rk4_step(lambda zs, ts: rhs(zs, ur, ts), z, h, t=t)
@@ -302,7 +297,25 @@ def hold_function(cfg: ScenarioConfig, *, sample: float, dt_sim: float, compile:
     meas_x = ca.Function("meas_x", [z, t], [x], ["z", "t"], ["x"])
     hold = ca.Function("hold", [Z, U, T0], [zz, x_end, tmax], ["z", "u_r", "t0"],
                        ["z_next", "x", "tau_max"])
-    return HeldPlant(hold=hold if compile else hold.expand(), meas_x=meas_x, observer=obs)
+    return HeldPlant(hold=hold if compile else hold.expand(), meas_x=meas_x, observer=obs,
+                     rhs=rhs)
+
+
+def rhc_settings(*, cfg: ScenarioConfig, settings: CompareSettings) -> NMPCSettings:
+    """The discretisation of the comparison's receding horizon for ``cfg``.
+
+    ``settings.rhc.horizon`` [s] in intervals of ``settings.problem.interval`` [s] (the
+    sampling period) with ``settings.problem.substeps`` RK4 steps each, the solver
+    ``settings.rhc.solver`` to ``settings.problem.tol`` (the exact mode) and ``e_p1`` bounded
+    by :func:`~wmr_symbolic.studies.benchmark_problem.singularity_bound`; the one source of
+    :func:`rhc_controller` and the compiled loop
+    (:func:`wmr_symbolic.studies.bench_nmpc.compiled_rhc_loop`).
+    """
+    problem, rhc = settings.problem, settings.rhc
+    h = problem.interval
+    N = int(round(rhc.horizon / h))
+    return NMPCSettings(horizon=N * h, intervals=N, substeps=problem.substeps,
+                        solver=rhc.solver, tol=problem.tol, x_lb=singularity_bound(cfg))
 
 
 def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
@@ -340,8 +353,7 @@ def rhc_controller(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
         return ctrl
     P_aug = np.zeros((6, 6))
     P_aug[:4, :4] = design.P
-    nmpc = NMPCSettings(horizon=N * h, intervals=N, substeps=problem.substeps,
-                        solver=rhc.solver, tol=problem.tol, x_lb=singularity_bound(cfg))
+    nmpc = rhc_settings(cfg=cfg, settings=settings)
     if rhc.mode == "rti":
         ctrl = RealTimeNMPC(F=bm.F_w, Q=bm.Q_aug, R=cfg.controller.R, P_terminal=P_aug,
                             settings=RTISettings.from_nmpc(nmpc, compile=compile),
@@ -387,7 +399,8 @@ def rhc_closed_loop(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesig
     ctrl = rhc_controller(cfg=cfg, bm=bm, design=design, settings=settings, cache=cache,
                           compile=compile, store=store)
     memo = {} if cache is None else cache
-    hkey = ("hold", cfg, round(h, 12), compile)  # the sampled plant of this scenario and h
+    # the sampled plant of this scenario and h, shared by every initial pose (not an input of it)
+    hkey = ("hold", replace(cfg, pose0=(0.0, 0.0, 0.0)), round(h, 12), compile)
     if hkey not in memo:
         held = hold_function(cfg, sample=h, dt_sim=cfg.dt, compile=compile, build_cache=store)
         memo[hkey] = NumpyFunction(held.hold), NumpyFunction(held.meas_x), held.observer

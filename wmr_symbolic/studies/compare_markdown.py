@@ -106,7 +106,7 @@ def _pose_ratios(rep: dict, key: str) -> list:
 
 def _run_poses(rep: dict, key: str, skey: str) -> tuple:
     """``(ratios of the finished runs, number of runs, number stopped)`` over the poses where
-    the controller ran (the NMPC runs from the own pose only)."""
+    the controller ran (every pose scored; a report without the NMPC has none for it)."""
     ran = [e for e in rep["initial_states"] if e["statuses"].get(skey) is not None]
     done = [e["ratios"][key] for e in ran if e["ratios"][key] is not None]
     return done, len(ran), len(ran) - len(done)
@@ -143,7 +143,7 @@ def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
           "`wmr roa` mapped for that scenario and controller (a folder given with `--roa`).  "
           "Work per sample: CasADi operations of the controller's update per control sample "
           "(ADP, LQR) or the NMPC's real-time iteration; the measured times are in `timing.json` "
-          "and `wmr bench`.  The NMPC closed loop runs from the own pose only (run time).\n",
+          "and `wmr bench`.  Every controller, the NMPC included, runs from every pose.\n",
           "| scenario | controller | own pose | mean | max | outcome (own) | ROA area [rad·m] "
           "| work per sample |",
           "|---|---|---|---|---|---|---|---|"]
@@ -170,8 +170,8 @@ def _verdict(scenarios: dict, roa: dict | None) -> list[str]:
             if roa is not None:
                 area = next((roa[k] for k in _roa_keys(rep, skey) if k in roa), None)
             scen = name + (f" (→ {twin})" if twin else "")
-            if n_ran == 1 and len(r) > 1:
-                mean = mx = "own pose only"
+            if 0 < n_ran < len(r):   # a report where it did not run from every pose
+                mean = mx = f"ran from {n_ran} of {len(r)} poses"
             else:
                 mean = _fmt(float(np.mean(ok)), ".4f") if ok and not n_stopped else "—"
                 mx = _fmt(max(ok) if ok else None, ".4f") + (
@@ -361,11 +361,16 @@ def _section(name: str, rep: dict, twin: tuple | None) -> list[str]:
               "i.e. the paper's x1 = (x1, x2) and x2 = (x3, x4).\n")
     md.append("| weight | " + " | ".join(rep["weights"]["labels"]) + " | error vs LQR |")
     md.append("|---|" + "---|" * (len(rep["weights"]["labels"]) + 1))
+    by_preset = rep["weights"].get("labels_by_preset", {})
     for k in list(rep["controllers"]) + ["lqr"]:
         W = np.asarray(rep["weights"][k])
+        n_all = W.size
+        if k in by_preset and by_preset[k] != rep["weights"]["labels"]:
+            # a richer basis: its weights on the quadratic monomials (the rest is not in x'Px)
+            W = W[[by_preset[k].index(lb) for lb in rep["weights"]["labels"]]]
         err = np.linalg.norm(W - W_lqr) / np.linalg.norm(W_lqr)
-        md.append(f"| {'LQR' if k == 'lqr' else k} | " + " | ".join(f"{w:.3g}" for w in W)
-                  + f" | {err:.2%} |")
+        name = "LQR" if k == "lqr" else k if W.size == n_all else f"{k} (quadratic part of {n_all})"
+        md.append(f"| {name} | " + " | ".join(f"{w:.3g}" for w in W) + f" | {err:.2%} |")
     if "horizon_study" in rep:
         md += _study_markdown(rep["horizon_study"])
     for n in rep["notes"]:

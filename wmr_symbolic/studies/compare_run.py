@@ -191,7 +191,7 @@ def _same_scenario(a: ScenarioConfig, b: ScenarioConfig) -> bool:
 
 def _steps_of(settings: CompareSettings, n_poses: int, with_rhc: bool, is_disturbed: bool,
               name: str) -> int:
-    n = 2 * n_poses + (1 if with_rhc else 0) + 1
+    n = (3 if with_rhc else 2) * n_poses + 1
     if with_rhc and settings.grid.study_scenario == name:
         n += 1
     if settings.grid.slice_points and not is_disturbed:
@@ -214,9 +214,9 @@ def progress_steps(*, scenarios=(), configs=(), settings: CompareSettings | None
     Returns
     -------
     int
-        Per scenario: two per initial pose, one for the RHC (if run), one for the HJB statistics,
-        on the nominal plant with slices two for the value-function slices, and one for the
-        horizon study (its scenario, with the RHC).
+        Per scenario: two per initial pose and a third for its RHC (if run), one for the HJB
+        statistics, on the nominal plant with slices two for the value-function slices, and
+        one for the horizon study (its scenario, with the RHC).
     """
     settings = settings or CompareSettings()
     total = 0
@@ -381,8 +381,8 @@ def run_compare(*, scenarios=None, configs=(), settings: CompareSettings | None 
     progress : wmr_symbolic.core.progress.Reporter, optional
         :func:`progress_steps` steps, each note prefixed with its scenario's name.
     with_rhc : bool
-        Run the receding-horizon NMPC closed loop of each scenario (own initial state only);
-        without it ``J_NMPC`` is null.
+        Run the receding-horizon NMPC closed loop of each scenario from every initial pose
+        scored; without it ``J_NMPC`` is null.
     workers : int
         Worker processes.  With one worker, scenarios that share a benchmark problem
         (:func:`~wmr_symbolic.studies.benchmark_problem.problem_key`, e.g. a nominal scenario
@@ -460,7 +460,8 @@ def run_compare(*, scenarios=None, configs=(), settings: CompareSettings | None 
     for name, costs in slices.items():  # as compare_scenario would have done
         comp, cfg = done[name], entries[name].cfg
         arrays = slice_arrays(cfg=cfg, design=lqr_design(cfg), costs=costs,
-                              weights={p: comp.weights[p] for p in entries[name].controllers})
+                              weights={p: comp.weights[p] for p in entries[name].controllers},
+                              controllers=entries[name].controllers)
         done[name] = with_parts(comp, slices=arrays, notes=costs.notes)
     for name, study in studies.items():
         done[name] = with_parts(done[name], horizon_study=study)

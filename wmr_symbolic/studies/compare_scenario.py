@@ -100,19 +100,29 @@ COMPARE_KEYS = {
                     "J_star_limit = J*(h/4) - (J*(h/2) - J*(h/4))/3 = J*_0, its error "
                     "estimate (distance from the coarser extrapolation) and the observed order "
                     "log2 of the ratio of successive differences (2 for O(h^2))",
-    "rhc": "own x0 only: status, solve-time median/max [s], mean iterations, number of failed "
-           "solves (a failed solve ends the run and its cost is null)",
+    "rhc": "own x0 only (the NMPC runs from every pose: J_NMPC and its status per pose): "
+           "status, solve-time median/max [s], mean iterations, number of failed solves (a "
+           "failed solve ends the run and its cost is null)",
     "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for each "
                     "preset's final weights (own x0) and for the LQR weights: mean |r|, median "
                     "|r|, p95 |r|, max |r|, and the same relative to x'Qx + u_r'R u_r",
     "weights": "final weights of each preset (own x0) and the LQR quadratic-basis weights, and "
-               "their labels",
+               "their labels (the quadratic basis'; labels_by_preset: each preset's basis, when "
+               "a preset has another one)",
     "horizon_study": "study scenario only (CompareSettings.study_scenario): J_NMPC / J* of the "
                      "receding horizon (rhc mode) against its horizon H and sample time h, over "
                      "t_final_s from the own pose; J_star at the comparison's interval and "
                      "J_star_by_sample = J*(h) of controls held for h",
     "notes": "strings: what was not computed and why; caveats",
 }
+
+
+def _quadratic_config(cfg: ScenarioConfig) -> ScenarioConfig:
+    """``cfg`` with the quadratic critic basis (the basis of the LQR weights)."""
+    from wmr_symbolic.robot.critic import DEFAULT_W0, CriticSpec
+    if cfg.controller.critic.quadratic:
+        return cfg
+    return replace(cfg, controller=replace(cfg.controller, critic=CriticSpec()), W0=DEFAULT_W0)
 
 
 def _stats(a):
@@ -143,17 +153,20 @@ class HJBResiduals:
                 for k in self.absolute}
 
 
-def _hjb_residuals(cfg, design, W_learned, *, samples, seed) -> HJBResiduals:
-    adp, _ = controller_parts(_scored_config(cfg))
+def _hjb_residuals(cfg, design, W_learned, *, samples, seed, controllers=None) -> HJBResiduals:
+    # each preset's weights with its own critic basis; the LQR's with the quadratic one
+    adp_of = {p: controller_parts(_scored_config(cfg if controllers is None else controllers[p]))[0]
+              for p in W_learned}
+    adp_of["lqr"] = controller_parts(_quadratic_config(_scored_config(cfg)))[0]
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-0.2, 0.5, samples), rng.uniform(-0.5, 0.5, samples),
                          rng.uniform(-0.5, 0.5, samples), rng.uniform(-0.5, 0.5, samples)])
     Q, R = cfg.controller.Q, cfg.controller.R
     absolute, relative = {}, {}
-    pol = adp.policy.map(samples)
-    res_f = adp.hjb_residual.map(samples)
     sets = [(p, np.asarray(W)) for p, W in W_learned.items()] + [("lqr", design.weights)]
     for name, W in sets:
+        pol = adp_of[name].policy.map(samples)
+        res_f = adp_of[name].hjb_residual.map(samples)
         r = np.array(res_f(X.T, W, design.omega_ref)).ravel()
         u = np.array(pol(X.T, W, design.omega_ref)).T
         scale = np.einsum("ij,jk,ik->i", X, Q, X) + np.einsum("ij,jk,ik->i", u, R, u)
@@ -310,6 +323,12 @@ class ScenarioComparison:
     horizon_study: HorizonStudy | None = None
     slices: dict = field(default_factory=dict)
 
+    def _labels(self) -> dict:
+        """The labels of each preset's weights (its critic basis)."""
+        from wmr_symbolic.robot.critic import critic_from_mapping
+        return {p: list(critic_from_mapping(c["controller"]["critic"], where="critic").labels)
+                for p, c in self.controllers.items()}
+
     def to_json(self) -> dict:
         """The scenario's report in ``compare.json`` (keys: :data:`COMPARE_KEYS`)."""
         out = {"scenario": self.scenario, "horizon_s": self.horizon, "interval_s": self.interval,
@@ -317,7 +336,9 @@ class ScenarioComparison:
                "initial_states": [e.to_json() for e in self.initial_states],
                "hjb_residual": self.hjb.to_json(),
                "weights": {"labels": list(quadratic_basis(4).labels), **self.weights,
-                           "lqr": self.lqr["weights"]},
+                           "lqr": self.lqr["weights"],
+                           **({"labels_by_preset": self._labels()} if any(
+                               len(w) != 10 for w in self.weights.values()) else {})},
                "presets": dict(self.presets), "controllers": dict(self.controllers),
                "source": self.source, "pose_checks": list(self.pose_checks),
                "operations": dict(self.operations), "dt_s": self.dt, "problem": self.problem,
@@ -383,8 +404,10 @@ def _frozen_config(ctrl: ScenarioConfig) -> ScenarioConfig:
 def _closed_loops(cfg, controllers, design, store, designed=None) -> dict:
     """One compiled loop per controller, shared by every initial pose: ``loops[preset]`` (the
     learning run), ``loops[("frozen", preset)]``, ``loops["lqr"]`` (the LQR policy in the
-    scenario's loop with the critic frozen) and ``loops["designed"]`` (the policy of the
-    critic designed offline, ``designed``, the same way)."""
+    scenario's loop with the critic frozen) and, when the ``designed`` preset is not among
+    ``controllers``, ``loops["designed"]`` (the policy of the critic designed offline,
+    ``designed``, the same way; with the preset, ``J_designed`` is its frozen loop at its
+    designed W0, the same controller)."""
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     loops: dict = {}
     frozen_of: list = []   # (config, loop): controllers that differ in the critic law only share
@@ -397,9 +420,11 @@ def _closed_loops(cfg, controllers, design, store, designed=None) -> dict:
         else:
             loops[("frozen", preset)] = WMRClosedLoop(fc, build_cache=store)
             frozen_of.append((fc, loops[("frozen", preset)]))
-    loops["lqr"] = WMRClosedLoop(_frozen_config(cfg), policy=design.policy, build_cache=store)
-    if designed is not None:
-        loops["designed"] = WMRClosedLoop(_frozen_config(cfg), policy=designed.policy,
+    loops["lqr"] = WMRClosedLoop(_quadratic_config(_frozen_config(cfg)), policy=design.policy,
+                                 build_cache=store)
+    if designed is not None and "designed" not in controllers:
+        loops["designed"] = WMRClosedLoop(_quadratic_config(_frozen_config(cfg)),
+                                          policy=designed.policy,
                                           build_cache=store)
     return loops
 
@@ -414,7 +439,9 @@ def _operations(loops: dict, controllers: dict) -> dict:
         out[f"ADP{tag}"] = int(loops[p].controller.n_instructions())
         out[f"ADP{tag}_frozen"] = int(loops[("frozen", p)].controller.n_instructions())
     out["LQR"] = int(loops["lqr"].controller.n_instructions())
-    if "designed" in loops:
+    if "designed" in controllers:   # its frozen loop (loops["designed"] is the preset's run)
+        out["designed"] = out["ADP_designed_frozen"]
+    elif "designed" in loops:
         out["designed"] = int(loops["designed"].controller.n_instructions())
     return out
 
@@ -458,7 +485,9 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
         One step per unit of work, the note prefixed with the scenario's name
         (:func:`~wmr_symbolic.studies.compare_run.progress_steps` counts them).
     with_rhc : bool
-        Run the receding-horizon closed loop (own initial state only).
+        Run the receding-horizon closed loop from every initial pose scored (``J_NMPC`` and
+        its outcome per pose; the ``rhc`` entry with its solver statistics is the own
+        pose's).
     problem_cache : dict, optional
         Shared between scenarios with the same
         :func:`~wmr_symbolic.studies.benchmark_problem.problem_key`: the prediction model, the
@@ -527,7 +556,7 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
             checks.append({"pose": list(pose), "verified": False,
                            "status": "beyond_singular_set", "reason": msg})
             tick.update(1, "J* infeasible")
-            tick.update(1, "skipped")
+            tick.update(2 if with_rhc else 1, "skipped")
             continue
         if not own:   # an extra pose enters the set only where its J* is verified
             from wmr_symbolic.studies.pose_set import check_pose
@@ -536,7 +565,7 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
             checks.append(chk.to_json())
             if not chk.verified:
                 tick.update(1, f"J* {chk.status}")
-                tick.update(1, "skipped")
+                tick.update(2 if with_rhc else 1, "skipped")
                 continue
         # (the solutions of the check are in the solver cache: no new solve for a verified pose)
         js = optimal_cost(cfg=cfg, s0=s0, settings=settings.problem, bm=bm, design=design,
@@ -553,14 +582,18 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
                 loop=loops[("frozen", preset)].with_initial_state(pose0=pose, W0=Ws[preset]),
                 design=design)
         lq = closed_loop_cost(loop=loops["lqr"].with_initial_state(pose0=pose), design=design)
-        dz = closed_loop_cost(loop=loops["designed"].with_initial_state(pose0=pose),
-                              design=design)
+        if "designed" in controllers:   # the designed preset's frozen loop at its design W0
+            dz = closed_loop_cost(loop=loops[("frozen", "designed")].with_initial_state(
+                pose0=pose, W0=controllers["designed"].W0), design=design)
+        else:
+            dz = closed_loop_cost(loop=loops["designed"].with_initial_state(pose0=pose),
+                                  design=design)
         tick.update(1, "closed loops")
         rhc = None
-        if with_rhc and own:
+        if with_rhc:   # from every pose, as the other controllers (one RTI solver for all)
             rhc = cached_rhc_run(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose,
                                  cache=shared, store=store)
-            tick.update(1, "RHC")
+            tick.update(1, "NMPC")
         if own:
             W_own = Ws
 
@@ -578,14 +611,14 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
         statuses.update({"designed": dz.outcome, "LQR": lq.outcome,
                          "NMPC": None if rhc is None else rhc_outcome(rhc),
                          "J_star": js.j_star.status})
-        adp_parts, _ = controller_parts(_scored_config(cfg))
+        adp_of = {p: controller_parts(_scored_config(c))[0] for p, c in controllers.items()}
         entries.append(PoseComparison(
             pose0=tuple(pose), s0=s0, costs=costs, statuses=statuses,
-            critic_value={p: float(adp_parts.critic_value(s0[:4], Ws[p])) for p in controllers},
+            critic_value={p: float(adp_of[p].critic_value(s0[:4], Ws[p])) for p in controllers},
             final_weights=Ws, check=js if own else None,
-            rhc=None if rhc is None else _rhc_entry(rhc, settings)))
+            rhc=None if rhc is None or not own else _rhc_entry(rhc, settings)))
     hjb = _hjb_residuals(cfg, design, W_own, samples=settings.grid.hjb_samples,
-                         seed=settings.grid.seed)
+                         seed=settings.grid.seed, controllers=controllers)
     tick.update(1, "HJB")
     study = None
     if with_rhc and settings.grid.study_scenario == cfg.name and with_study:
@@ -596,7 +629,8 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
     if with_slices and settings.grid.slice_points and not is_disturbed:
         costs_along = slice_costs(cfg=cfg, settings=settings, bm=bm, design=design,
                                   solver_cache=cache, store=store, progress=tick)
-        slices = slice_arrays(cfg=cfg, design=design, weights=W_own, costs=costs_along)
+        slices = slice_arrays(cfg=cfg, design=design, weights=W_own, costs=costs_along,
+                              controllers=controllers)
         notes.extend(costs_along.notes)
     return ScenarioComparison(
         scenario=cfg.name, horizon=cfg.t_final, interval=settings.problem.interval,

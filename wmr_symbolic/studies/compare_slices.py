@@ -130,7 +130,7 @@ def slice_costs(*, cfg: ScenarioConfig, settings: CompareSettings, bm: Benchmark
 
 
 def slice_arrays(*, cfg: ScenarioConfig, design: LQRDesign, weights: dict,
-                 costs: SliceCosts) -> dict:
+                 costs: SliceCosts, controllers: dict | None = None) -> dict:
     """The slices of the plots: ``J*`` (:func:`slice_costs`), each ADP controller's critic value
     with its final ``weights`` (``{preset: weights}``) and the LQR value ``x'Px`` at the same
     states.
@@ -139,14 +139,18 @@ def slice_arrays(*, cfg: ScenarioConfig, design: LQRDesign, weights: dict,
     -------
     dict
         ``{i: {"a", "J_star", "ADP <preset>"..., "LQR"}}`` of arrays of shape (slice_points,).
+
+    ``controllers`` (``{preset: ScenarioConfig}``, optional) gives each preset's critic basis
+    (default: ``cfg``'s for every preset).
     """
-    adp_parts, _ = controller_parts(_scored_config(cfg))
+    adp_of = {p: controller_parts(_scored_config(cfg if controllers is None else controllers[p]))[0]
+              for p in weights}
     slices = {}
     for sl in costs.slices:
         pts = sl.states
         slices[sl.index] = {
             "a": sl.a, "J_star": sl.j_star,
-            **{f"ADP {p}": np.array([float(adp_parts.critic_value(s0[:4], weights[p]))
+            **{f"ADP {p}": np.array([float(adp_of[p].critic_value(s0[:4], weights[p]))
                                      for s0 in pts]) for p in weights},
             "LQR": np.array([float(s0[:4] @ design.P @ s0[:4]) for s0 in pts])}
     return slices

@@ -116,22 +116,31 @@ _RHC_FIELDS = ("interval", "substeps", "tol", "solver", "eps", "rhc_mode", "rhc_
 
 
 def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
-                  settings: CompareSettings, *, fields=_STUDY_FIELDS, samples=None) -> dict:
+                  settings: CompareSettings, *, fields=_STUDY_FIELDS, samples=None,
+                  memo: dict | None = None) -> dict:
     """What the horizon study depends on (its cache key): the benchmark problem, the initial
     state, the serialised prediction model and sampled plants (plant, disturbance, observer,
     compensation), the LQR design, the settings of the study, and the source of the modules
     that run it; not the critic's settings, which no run of the study uses.  With ``fields``
     and ``samples`` (sample times of the plants, default ``settings.grid.study_samples``) the
-    same for another receding-horizon result (:func:`cached_rhc_run`)."""
+    same for another receding-horizon result (:func:`cached_rhc_run`).  ``memo`` (a dict)
+    keeps the digests of the model and the sampled plants, which do not depend on the initial
+    pose, for the next key of the same scenario: building and serialising a sampled plant
+    costs more than an NMPC run from one pose."""
     import hashlib
     import sys
 
     from wmr_symbolic.core.cache import source_hash
 
-    def digest(f):
-        return hashlib.sha256(f.serialize().encode()).hexdigest()
+    memo = {} if memo is None else memo
+
+    def digest(key, make):
+        if key not in memo:
+            memo[key] = hashlib.sha256(make().serialize().encode()).hexdigest()
+        return memo[key]
 
     samples = settings.grid.study_samples if samples is None else samples
+    plain = replace(c, pose0=(0.0, 0.0, 0.0))   # the plants are the same from every pose
     d, ctrl = c.to_dict(), c.to_dict()["controller"]
     used = {"problem": problem_key(c), "t_final": d["t_final"], "dt": d["dt"],
             "pose0": d["pose0"], "wheel_speeds0": d["wheel_speeds0"], "d_hat0": d["d_hat0"],
@@ -140,9 +149,11 @@ def _study_inputs(c: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign,
             "observer_gain": ctrl["observer_gain"],
             "compensate_nominal": ctrl["compensate_nominal"]}
     flat = settings.to_json()
-    return {"config": used, "model": digest(bm.F_w), "w": [float(v) for v in bm.w],
-            "plants": {f"{h:g}": digest(hold_function(c, sample=h, dt_sim=c.dt).hold)
-                       for h in samples},
+    plants = {f"{h:g}": digest(("plant_digest", plain, f"{h:g}"),
+                               lambda h=h: hold_function(c, sample=h, dt_sim=c.dt).hold)
+              for h in samples}
+    return {"config": used, "model": digest(("model_digest", bm), lambda: bm.F_w),
+            "w": [float(v) for v in bm.w], "plants": plants,
             "K": np.asarray(design.K).tolist(), "P": np.asarray(design.P).tolist(),
             "settings": {k: flat[k] for k in fields}, "casadi": ca.__version__,
             "source": source_hash(sys.modules[__name__])}  # with all the code it imports
@@ -163,7 +174,7 @@ def cached_rhc_run(*, cfg: ScenarioConfig, bm: BenchmarkModel, design: LQRDesign
         return rhc_closed_loop(cfg=cfg, bm=bm, design=design, settings=settings, pose0=pose0,
                                cache=cache)
     inputs = _study_inputs(_scored_config(cfg, pose0=pose0), bm, design, settings,
-                           fields=_RHC_FIELDS, samples=(settings.problem.interval,))
+                           fields=_RHC_FIELDS, samples=(settings.problem.interval,), memo=cache)
     hit = store.get("rhc_closed_loop", inputs)
     if hit is not None:
         return RHCRun.from_json(hit)

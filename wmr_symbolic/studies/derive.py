@@ -202,8 +202,14 @@ def critic_laws_markdown(params: WMRParams) -> str:
              "Policy (19) is the same for every preset: u_r = −½ R⁻¹ g_uᵀ Φ_xᵀ W. The presets "
              "differ in the update law of W (``wmr simulate --preset NAME``, TOML key "
              "``preset``; see `wmr_symbolic/robot/scenarios.py`).", ""]
-    for name, (description, _) in PRESETS.items():
-        cfg = with_preset(replace(BUILTIN["line_nominal"], params=params), name)
+    base = replace(BUILTIN["line_nominal"], params=params)
+    for name, (description, changes) in PRESETS.items():
+        # the law only: zero initial weights of the preset's basis (a designed critic's default
+        # would run its offline design, which needs a stabilisable linearisation; the law is
+        # written for any parameters)
+        critic = changes.get("critic", base.controller.critic)
+        cfg = with_preset(replace(base, controller=replace(base.controller, critic=critic),
+                                  W0=(0.0,) * critic.n_weights), name)
         adp, _ = controller_parts(cfg)
         lines += [f"## `{name}`: {description}", "", adp.law_markdown.strip(), ""]
     return "\n".join(lines) + "\n"

@@ -1,8 +1,9 @@
-"""Where does the controller work?  Region-of-attraction maps and a Monte Carlo study.
+"""Where does the controller work, and which one wins?  Region-of-attraction maps, a paired
+Monte Carlo study and an ablation.
 
-:func:`write_roa_reports` (what ``wmr roa`` does) runs two sweeps of
+:func:`write_roa_reports` (what ``wmr roa`` does) runs four sweeps of
 :func:`~wmr_symbolic.studies.robustness.run_closed_loop_batch` with the resumable Dask engine
-(:func:`~wmr_symbolic.engines.sweep.run_sweep`, one LocalCluster shared by both) and writes
+(:func:`~wmr_symbolic.engines.sweep.run_sweep`, one LocalCluster shared by all) and writes
 their reports (:mod:`wmr_symbolic.studies.roa_report`):
 
 Region of attraction (``roa_runs/``, ``roa.md``, ``roa_maps.png``)
@@ -10,18 +11,33 @@ Region of attraction (``roa_runs/``, ``roa.md``, ``roa_maps.png``)
     tracked point from the reference (± ``lateral_max``), at a fixed longitudinal offset, for
     every controller of :data:`~wmr_symbolic.studies.sweep_controllers.CONTROLLERS` (the list is
     data: a new entry there is a new map here).  Every run is classified by its status (ok,
-    not_converged, singular_kappa, torque_bound, non_finite_state).
+    not_converged, singular_kappa, torque_bound, non_finite_state, and the NMPC's
+    solver_failed).
 
-Monte Carlo (``montecarlo_runs/``, ``montecarlo.md``)
+Paired Monte Carlo (``montecarlo_runs/``, ``montecarlo.md``, ``paired.md``)
     ``mc_samples`` distinct points of a scrambled Sobol design (``scipy.stats.qmc``, seeded)
     over the slip amplitude and frequency, the τ_d amplitude and frequency, the mass and
-    inertia errors of the plant and the observer gain (:data:`MC_INPUTS`), on a disturbed
-    scenario.  The report gives success rates with Wilson intervals, the worst cases with their
+    inertia errors of the plant and the observer gain (:data:`MC_INPUTS`, each range with its
+    reason), on a disturbed scenario from its own initial pose, every sample run with every
+    controller (the same draws crossed with the controllers: paired runs).  ``montecarlo.md``
+    gives per controller the success rates with Wilson intervals, the worst cases with their
     inputs and run ids (:func:`~wmr_symbolic.studies.robustness.rerun` reruns one) and the rank
-    sensitivity of each metric to each input.
+    sensitivity of each metric to each input; ``paired.md`` the per-controller table and the
+    paired differences with their intervals (:mod:`wmr_symbolic.studies.paired`).
 
-Both sweeps use the same compiled loops (the ROA scenario and the Monte Carlo scenario differ
-only in run inputs), so a worker compiles once per controller.
+Ablation (``ablation_scenario_runs/``, ``ablation_runs/``, in ``paired.md``)
+    Every controller with the variants of :data:`ABLATION_VARIANTS` (observer on / off,
+    compensation of d_nominal on / off) on the disturbed scenarios :data:`ABLATION_SCENARIOS`
+    from their own pose and on the first ``ablation_samples`` points of the Monte Carlo design.
+
+The sweeps use the same compiled loops (the scenarios differ only in run inputs; the
+compensation of d_nominal is compile-time, one more loop per controller), so a worker compiles
+once per controller and compensation.
+
+The NMPC (controller ``nmpc``) runs in every sweep as the compiled receding-horizon loop of
+:mod:`wmr_symbolic.studies.sweep_nmpc` (the plant draw, the disturbance and the observer gain
+are inputs of it; its row has the keys of the batched loops' rows), with d_nominal compensated
+(its prediction model is system (9)) unless the ablation sets the compensation.
 
 User configurations (``wmr roa --config FILE``, ``ROASettings(configs=...)``)
     The maps and the Monte Carlo study then run on each configuration's robot and reference
@@ -56,20 +72,51 @@ from wmr_symbolic.studies.robustness import (
     sweep_run_function,
 )
 
-__all__ = ["ROASettings", "MC_INPUTS", "roa_spec", "montecarlo_spec", "heading_grid",
+__all__ = ["ROASettings", "MC_INPUTS", "ABLATION_SCENARIOS", "ABLATION_VARIANTS", "RUN_FOLDERS",
+           "ablation_specs", "roa_spec", "montecarlo_spec", "heading_grid",
            "lateral_grid", "write_roa_reports", "rerun_report", "roa_maps", "map_config"]
 
-#: Monte Carlo inputs: sweep key -> (low, high, meaning of the range).
+#: Monte Carlo inputs: sweep key -> (low, high, meaning of the range, reason for the range).
 MC_INPUTS: dict = {
-    "slip_scale": (0.0, 10.0, "x the scenario's slip amplitudes (0.03, 0.02; 0.02 m/s)"),
-    "slip_frequency": (0.1, 3.0, "slip angular frequency [rad/s]"),
-    "tau_d_scale": (0.0, 5.0, "x the scenario's tau_d amplitudes (1.0, 0.8 N m)"),
-    "tau_d_frequency": (0.2, 5.0, "tau_d angular frequency [rad/s]"),
-    "mass_scale": (0.7, 1.3, "plant m_G, m_w = nominal x factor (model error)"),
-    "inertia_scale": (0.7, 1.3, "plant I_G, I_w, I_D = nominal x factor (model error)"),
-    "observer_gain": (2.0, 40.0, "observer gain k [1/s]"),
+    "slip_scale": (0.0, 10.0, "x the scenario's slip amplitudes (0.03, 0.02; 0.02 m/s)",
+                   "from no slip to ten times the paper's scenario, so that the design holds "
+                   "slip the paper's own scenario does not test"),
+    "slip_frequency": (0.1, 3.0, "slip angular frequency [rad/s]",
+                       "brackets the scenario's 0.5 rad/s, from a quasi-static drift to a "
+                       "slip changing faster than the robot settles"),
+    "tau_d_scale": (0.0, 5.0, "x the scenario's tau_d amplitudes (1.0, 0.8 N m)",
+                    "from none to five times the paper's scenario (5 N m, 5 % of the 100 N m "
+                    "actuator bound)"),
+    "tau_d_frequency": (0.2, 5.0, "tau_d angular frequency [rad/s]",
+                        "brackets the scenario's 1 rad/s and reaches above the bandwidth of "
+                        "the lowest observer gains (2 1/s), where the estimate must lag"),
+    "mass_scale": (0.7, 1.3, "plant m_G, m_w = nominal x factor (model error)",
+                   "a ±30 % mass error: a payload, or a model that was never weighed"),
+    "inertia_scale": (0.7, 1.3, "plant I_G, I_w, I_D = nominal x factor (model error)",
+                      "a ±30 % inertia error, independent of the mass error"),
+    "observer_gain": (2.0, 40.0, "observer gain k [1/s]",
+                      "a tenth to twice the paper's 20 1/s: how much the robustness depends on "
+                      "this one tuning choice"),
 }
 
+#: The run tables of ``wmr roa``: maps, paired Monte Carlo, ablation on the scenarios and on the
+#: design.
+RUN_FOLDERS = ("roa_runs", "montecarlo_runs", "ablation_scenario_runs", "ablation_runs")
+
+#: The disturbed built-in scenarios of the ablation (each from its own pose, over its own
+#: horizon: at 10 s the switch scenario would not have switched yet).
+ABLATION_SCENARIOS = ("line_disturbed", "circle_disturbed", "switch_disturbed")
+
+#: The ablation's variants: name -> (observer, compensate_nominal).  ``full`` is the paper's
+#: compensation (21) of the observer's estimate d̂; ``no_observer`` drops d̂
+#: (:data:`~wmr_symbolic.studies.robustness.OBSERVER_OFF_GAIN`), ``nominal`` adds the
+#: compensation of d_nominal, ``nominal_only`` compensates d_nominal alone.
+ABLATION_VARIANTS: dict = {
+    "full": (True, False),
+    "no_observer": (False, False),
+    "nominal": (True, True),
+    "nominal_only": (False, True),
+}
 
 def _int(value, name, low):
     if isinstance(value, bool) or not isinstance(value, Integral) or value < low:
@@ -79,7 +126,8 @@ def _int(value, name, low):
 
 @dataclass(frozen=True, kw_only=True)
 class ROASettings:
-    """What ``wmr roa`` computes (defaults: >= 25 x 25 points per controller, 1024 samples).
+    """What ``wmr roa`` computes (defaults: >= 25 x 25 map points and 256 paired Monte Carlo
+    samples per controller, 32 ablation samples per controller and variant).
 
     Parameters
     ----------
@@ -101,11 +149,21 @@ class ROASettings:
     mc_scenario : str
         Built-in scenario of the Monte Carlo runs (default ``circle_disturbed``).
     mc_samples : int
-        Monte Carlo samples (>= 1; a power of 2 keeps the Sobol design balanced).
+        Monte Carlo samples (>= 1; a power of 2 keeps the Sobol design balanced), each run with
+        every controller of ``controllers`` (paired runs).
     mc_t_final : float
         Horizon of the Monte Carlo runs [s].
+    ablation_samples : int
+        Samples of the ablation on the Monte Carlo design (>= 1; the first points of the
+        same Sobol sequence), each run with every controller and every variant of
+        :data:`ABLATION_VARIANTS`.
+    ablation_scenarios : tuple of str
+        Built-in scenarios the ablation also runs every controller and variant on, from
+        their own pose over their own horizon (default :data:`ABLATION_SCENARIOS`; each
+        reference other than the maps' costs one more compiled loop per controller and
+        compensation).
     seed : int
-        Seed of the Sobol design.
+        Seed of the Sobol design and of the bootstrap intervals.
     batch_size : int
         Runs per Dask task (one compiled batched call per controller and task).
     configs : tuple of UserScenario
@@ -122,8 +180,10 @@ class ROASettings:
     longitudinal: float = 0.0
     t_final: float = 10.0
     mc_scenario: str = "circle_disturbed"
-    mc_samples: int = 1024
+    mc_samples: int = 256
     mc_t_final: float = 10.0
+    ablation_samples: int = 32
+    ablation_scenarios: tuple = ABLATION_SCENARIOS
     seed: int = 12
     batch_size: int = 64
     configs: tuple = ()
@@ -134,6 +194,14 @@ class ROASettings:
             if getattr(self, name) not in BUILTIN:
                 raise ConfigError(f"{name}: expected one of {', '.join(BUILTIN)}, found "
                                   f"{getattr(self, name)!r}")
+        ab = self.ablation_scenarios
+        if isinstance(ab, str) or not isinstance(ab, (tuple, list)) or not ab:
+            raise WMRTypeError(f"ablation_scenarios: expected a non-empty tuple of names, found "
+                               f"{ab!r}")
+        if any(a not in BUILTIN for a in ab) or len(set(ab)) != len(ab):
+            raise ConfigError(f"ablation_scenarios: expected distinct names of "
+                              f"{', '.join(BUILTIN)}, found {list(ab)!r}")
+        object.__setattr__(self, "ablation_scenarios", tuple(ab))
         ctrl = self.controllers
         if isinstance(ctrl, str) or not isinstance(ctrl, (tuple, list)) or not ctrl:
             raise WMRTypeError(f"controllers: expected a non-empty tuple of names, found {ctrl!r}")
@@ -142,7 +210,8 @@ class ROASettings:
             raise ConfigError(f"controllers: expected distinct names of {', '.join(CONTROLLERS)}, "
                               f"found {list(ctrl)!r}")
         object.__setattr__(self, "controllers", tuple(ctrl))
-        for name, low in (("n_heading", 2), ("n_lateral", 2), ("mc_samples", 1), ("seed", 0),
+        for name, low in (("n_heading", 2), ("n_lateral", 2), ("mc_samples", 1),
+                          ("ablation_samples", 1), ("seed", 0),
                           ("batch_size", 1)):
             object.__setattr__(self, name, _int(getattr(self, name), name, low))
         for name in ("lateral_max", "t_final", "mc_t_final"):
@@ -191,19 +260,64 @@ def roa_spec(settings: ROASettings) -> SweepSpec:
     return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="roa spec")
 
 
-def montecarlo_spec(settings: ROASettings) -> SweepSpec:
-    """The Monte Carlo sweep: ``mc_samples`` Sobol points over :data:`MC_INPUTS`."""
-    s = settings
-    data = {"sweep": {"name": "monte_carlo", "seed": s.seed, "batch_size": s.batch_size,
+def _paired_cases(settings) -> list:
+    """The (scenario, controller) arms of the paired runs with configurations: each
+    configuration's own controller, its robot's LQR and NMPC (:data:`CONFIG_CONTROLLERS`)."""
+    from wmr_symbolic.studies.sweep_controllers import CONFIG_CONTROLLERS
+    return [{"scenario": u.name, "controller": c} for u in settings.configs
+            for c in CONFIG_CONTROLLERS]
+
+
+def _sobol(settings, name: str, samples: int) -> dict:
+    return {"sweep": {"name": name, "seed": settings.seed, "batch_size": settings.batch_size,
                       "sampling": "sobol"},
-            "random": {"samples": s.mc_samples,
-                       **{k: {"dist": "uniform", "low": lo, "high": hi}
-                          for k, (lo, hi, _) in MC_INPUTS.items()}},
-            "fixed": {"scenario": s.mc_scenario, "t_final": s.mc_t_final}}
-    if s.configs:     # every configuration with its own controller, on the same design
+            "random": {"samples": samples,
+                       **{k: {"dist": "uniform", "low": v[0], "high": v[1]}
+                          for k, v in MC_INPUTS.items()}}}
+
+
+def montecarlo_spec(settings: ROASettings) -> SweepSpec:
+    """The paired Monte Carlo sweep: ``mc_samples`` Sobol points over :data:`MC_INPUTS`, each
+    run with every controller (one set of draws crossed with the controllers, so sample ``i``
+    of every controller has the same plant, disturbance, observer gain and initial state)."""
+    s = settings
+    data = _sobol(s, "monte_carlo", s.mc_samples)
+    if s.configs:     # every configuration with its own controller and its LQR, same design
         data["fixed"] = {"t_final": s.mc_t_final}
-        data["cases"] = [{"scenario": u.name} for u in s.configs]
+        data["cases"] = _paired_cases(s)
+    else:
+        data["grid"] = {"controller": list(s.controllers)}
+        data["fixed"] = {"scenario": s.mc_scenario, "t_final": s.mc_t_final}
     return SweepSpec.from_mapping(data, allowed=SWEEP_KEYS, source="monte carlo spec")
+
+
+def ablation_specs(settings: ROASettings) -> tuple:
+    """The ablation sweeps: (scenarios, Monte Carlo design).
+
+    The first runs every controller and variant of :data:`ABLATION_VARIANTS` on
+    ``ablation_scenarios`` (with configurations: on each configuration) from the scenario's
+    own pose over its own horizon; the second on the first ``ablation_samples`` points of the Monte
+    Carlo design.  The variants are the cases of ``(observer, compensate_nominal)``.
+    """
+    s = settings
+    variants = [{"observer": o, "compensate_nominal": c} for o, c in ABLATION_VARIANTS.values()]
+    if s.configs:
+        arms = _paired_cases(s)
+        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": s.batch_size},
+                "cases": [{**a, **v} for a in arms for v in variants]}
+    else:
+        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": s.batch_size},
+                "cases": [{"scenario": sc, "controller": c, **v} for sc in s.ablation_scenarios
+                          for c in s.controllers for v in variants]}
+    mc = _sobol(s, "ablation", s.ablation_samples)
+    if s.configs:
+        mc["cases"] = [{**a, **v} for a in _paired_cases(s) for v in variants]
+        mc["fixed"] = {"t_final": s.mc_t_final}
+    else:
+        mc["cases"] = [{"controller": c, **v} for c in s.controllers for v in variants]
+        mc["fixed"] = {"scenario": s.mc_scenario, "t_final": s.mc_t_final}
+    return (SweepSpec.from_mapping(scen, allowed=SWEEP_KEYS, source="ablation scenarios spec"),
+            SweepSpec.from_mapping(mc, allowed=SWEEP_KEYS, source="ablation spec"))
 
 
 def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler: str = "local",
@@ -214,9 +328,10 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     Parameters
     ----------
     out_dir : str or os.PathLike
-        Output folder: ``roa_runs/`` and ``montecarlo_runs/`` (tables; reusing the folder
-        resumes), ``roa.md``, ``roa.json``, ``roa_maps.png``, ``montecarlo.md``,
-        ``montecarlo_sensitivity.png``.
+        Output folder: the tables of :data:`RUN_FOLDERS` (reusing the folder resumes),
+        ``roa.md``, ``roa.json``, ``roa_maps.png``, ``montecarlo.md``,
+        ``montecarlo_sensitivity.png``, ``paired.md``, ``paired.json``,
+        ``paired_cost_ecdf.png``.
     settings : ROASettings, optional
     scheduler : str
         ``"local"`` (one LocalCluster for both sweeps), ``"serial"`` or a scheduler address.
@@ -233,41 +348,42 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
 
     Returns
     -------
-    (SweepResult, SweepResult)
-        The ROA and Monte Carlo tables.
+    (SweepResult, SweepResult, SweepResult, SweepResult)
+        The ROA, paired Monte Carlo, ablation-scenario and ablation tables.
     """
-    from wmr_symbolic.studies.roa_report import (
-        write_montecarlo_report,
-        write_roa_report,
-    )
+    from wmr_symbolic.studies.roa_report import write_montecarlo_report, write_roa_report
+    from wmr_symbolic.studies.robustness_report import write_paired_report
     settings = settings or ROASettings()
     if not isinstance(settings, ROASettings):
         raise WMRTypeError(f"settings: expected ROASettings, found {type(settings).__name__}")
     check_scheduler(scheduler, workers)
-    specs = (roa_spec(settings), montecarlo_spec(settings))
+    specs = (roa_spec(settings), montecarlo_spec(settings), *ablation_specs(settings))
     probe_writable(out_dir)
     out = Path(out_dir)
     if not quiet:
         sys.stderr.write(f"{command}: {specs[0].n_runs} map runs ({len(roa_maps(settings))} "
-                         f"maps) + {specs[1].n_runs} Monte Carlo runs\n")
+                         f"maps) + {specs[1].n_runs} paired Monte Carlo runs + "
+                         f"{specs[2].n_runs + specs[3].n_runs} ablation runs\n")
     results = []
     # a running scheduler is reached before anything is written (run_sweep); the nanny's
     # "worker still alive after 4 s, killing" at cluster shutdown is benign
     run_fn = sweep_run_function(build_cache, configs=settings.configs or None)
     with logger_level("distributed.nanny", logging.ERROR), shared_scheduler(
             scheduler, workers) as sched:
-        for spec, sub in zip(specs, ("roa_runs", "montecarlo_runs")):
+        for spec, sub in zip(specs, RUN_FOLDERS):
             results.append(run_sweep(spec, run_fn, out_dir=out / sub,
                                      scheduler=sched, quiet=quiet,
                                      output_descriptions=OUTPUT_KEYS, command=command,
                                      vectorized=True))
-    roa, mc = results
+    roa, mc, abl_scen, abl_mc = results
     files = write_roa_report(roa, out, settings=settings, command=command)
     files += write_montecarlo_report(mc, out, settings=settings, inputs=MC_INPUTS,
                                      command=command)
+    files += write_paired_report(mc, abl_scen, abl_mc, out, settings=settings, inputs=MC_INPUTS,
+                                 variants=ABLATION_VARIANTS, command=command)
     if not quiet:
         sys.stderr.write(f"{command}: wrote {len(files)} report files into {out}\n")
-    return roa, mc
+    return roa, mc, abl_scen, abl_mc
 
 
 def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "wmr roa --rerun",
@@ -279,7 +395,7 @@ def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "w
     out_dir : str or os.PathLike
         A ``wmr roa`` output folder.
     run_id : str
-        Id of a run in ``roa_runs/`` or ``montecarlo_runs/``.
+        Id of a run in one of the tables of :data:`RUN_FOLDERS`.
     configs : tuple of UserScenario
         The configurations of a ``wmr roa --config`` folder (the same files).
 
@@ -301,7 +417,7 @@ def rerun_report(*, out_dir, run_id: str, quiet: bool = False, command: str = "w
     if not isinstance(run_id, str) or not run_id:
         raise ConfigError(f"--rerun: expected a run id, found {run_id!r}")
     errors = []
-    for sub in ("roa_runs", "montecarlo_runs"):
+    for sub in RUN_FOLDERS:
         try:
             inputs, result = rerun(out / sub, run_id, configs=tuple(configs) or None)
         except ConfigError as exc:

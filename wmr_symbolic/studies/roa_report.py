@@ -37,12 +37,12 @@ from wmr_symbolic.engines.sweep_report import (
 from wmr_symbolic.robot.outcome import OUTCOME_TEXT
 
 __all__ = ["STATUS_ORDER", "ROA_JSON_KEYS", "roa_grid", "singular_set", "write_roa_report",
-           "write_montecarlo_report", "load_roa_areas", "roa_maps", "map_config"]
+           "write_montecarlo_report", "mc_groups", "load_roa_areas", "roa_maps", "map_config"]
 
 #: Statuses in the order of the maps' legend (others are drawn as "other").
 STATUS_ORDER = ("ok", "not_converged", "singular_kappa", "torque_bound", "non_finite_state",
-                "other")
-_COLORS = ("#2ca02c", "#f2c84b", "#d62728", "#9467bd", "#222222", "#aaaaaa")
+                "solver_failed", "other")
+_COLORS = ("#2ca02c", "#f2c84b", "#d62728", "#9467bd", "#222222", "#1f77b4", "#aaaaaa")
 _MC_METRICS = ("convergence_time", "cost_ratio_lqr", "final_error", "rms_error_after_convergence",
                "peak_torque", "observer_error_rms")
 
@@ -149,8 +149,9 @@ def roa_maps(settings) -> list:
 
     Without configurations: ``settings.scenario`` with every controller of
     ``settings.controllers``.  With configurations: each configuration with its own controller
-    (``configured``), then ``lqr`` on the first configuration of each distinct robot/reference
-    (configurations that differ only in the critic's settings share one LQR map).
+    (``configured``), then ``lqr`` and ``nmpc`` on the first configuration of each distinct
+    robot/reference (configurations that differ only in the critic's settings share one LQR
+    and one NMPC map).
     """
     from wmr_symbolic.studies.robustness import CONFIGURED
     if not settings.configs:
@@ -161,7 +162,7 @@ def roa_maps(settings) -> list:
         key = _lqr_robot(u.config)
         if key not in seen:
             seen.append(key)
-            maps.append((u.name, "lqr"))
+            maps += [(u.name, "lqr"), (u.name, "nmpc")]
     return maps
 
 
@@ -228,6 +229,10 @@ def write_roa_report(res, out_dir, *, settings, command: str = "wmr roa",
                + ", ".join(f"`{c}`" for c in s.controllers)
                + "; their effective settings are in `roa.json` (`maps[].settings`).")
         where = f"scenario `{s.scenario}`"
+    rules = sorted({m["config"].controller.actuator for m in maps})
+    ran += (f"  Actuator rule of the maps: {', '.join(f'`{r}`' for r in rules)} (`saturate`: a "
+            "torque beyond `torque_bound` is clipped, as the guarded C controller does; `stop`: "
+            "the run stops with `torque_bound`).")
     lines = [commented_header(command, digest, "md"), "# Region of attraction", "", ran, "",
              f"Initial heading error θ0 − θ_T(0) over (−π, π] ({s.n_heading} points) and lateral "
              f"offset of the tracked point from the reference point over ±{s.lateral_max:g} m "
@@ -463,31 +468,37 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
     rows = list(res.rows)
     MC_INPUTS = dict(inputs)
     inputs = list(MC_INPUTS)
-    digest = inputs_hash({"rows": rows, "settings": s.as_dict(), "inputs": MC_INPUTS,
+    digest = inputs_hash({"rows": rows, "settings": s.as_dict(),
+                          "inputs": {k: list(v) for k, v in MC_INPUTS.items()},
                           "report": "montecarlo"})
+    groups = [g for g in mc_groups(rows, s) if g[1]]
+    if not groups:
+        raise ConfigError("montecarlo rows: expected runs of the study's controllers "
+                          f"({', '.join(s.controllers)}), found none")
     if s.configs:
-        groups = [(u.name, [r for r in rows if r.get("scenario") == u.name]) for u in s.configs]
         ran = ("the user configurations " + ", ".join(f"`{u.name}` (`{u.file}`)"
                                                        for u in s.configs)
-               + ", each with its own controller exactly as configured (effective settings "
-               "in `roa.json`, `maps[].settings`; the observer gain is "
+               + ", each with its own controller exactly as configured and with its robot's LQR "
+               "(effective settings in `roa.json`, `maps[].settings`; the observer gain is "
                "an input of the design; the slip and τ_d factors scale the configuration's own "
                "amplitudes, so they do nothing where it has none)")
     else:
-        groups = [(s.mc_scenario, rows)]
-        ran = f"scenario `{s.mc_scenario}`, the paper's controller (`paper`)"
+        ran = (f"scenario `{s.mc_scenario}` from its own initial pose, every sample with every "
+               "controller (" + ", ".join(f"`{c}`" for c in s.controllers) + ")")
     n = len(groups[0][1])
     lines = [commented_header(command, digest, "md"), "# Monte Carlo study", "",
              f"{n} distinct samples of a scrambled Sobol design (`scipy.stats.qmc.Sobol`, seed "
              f"{s.seed}) over the inputs below, {ran}, {s.mc_t_final:g} s per run.  Success = "
-             f"outcome `ok`: {OUTCOME_TEXT}.  Intervals are 95 % Wilson score intervals.", "",
-             "| input | range | meaning |", "|---|---|---|"]
-    lines += [f"| {k} | [{lo:g}, {hi:g}] | {why} |" for k, (lo, hi, why) in MC_INPUTS.items()]
+             f"outcome `ok`: {OUTCOME_TEXT}.  Intervals are 95 % Wilson score intervals.  The "
+             "controllers compared on the same samples, with intervals on their differences: "
+             "`paired.md`.", "",
+             "| input | range | meaning | why this range |", "|---|---|---|---|"]
+    lines += [f"| {k} | [{lo:g}, {hi:g}] | {why} | {reason} |"
+              for k, (lo, hi, why, reason) in MC_INPUTS.items()]
     panels = []
     for name, grows in groups:
-        if s.configs:
-            lines += ["", f"## Configuration `{name}`"]
-        body, R, cols = _mc_sections(grows, inputs, MC_INPUTS, 3 if s.configs else 2)
+        lines += ["", f"## `{name}`"]
+        body, R, cols = _mc_sections(grows, inputs, MC_INPUTS, 3)
         lines += body
         panels.append((name, R, cols))
     lines += ["", "![sensitivities](montecarlo_sensitivity.png)", ""]
@@ -507,8 +518,7 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
             ax.set_yticks(range(len(inputs)), inputs, fontsize=8)
             ax.set_xlabel("metric of the run (success: 1/0) [-]", fontsize=8)
             ax.set_ylabel("sampled input [-]", fontsize=8)
-            ax.set_title("Spearman rank correlation: metric vs input"
-                         + (f" ({name})" if s.configs else ""), fontsize=10)
+            ax.set_title(f"Spearman rank correlation: metric vs input ({name})", fontsize=10)
             fig.colorbar(im, ax=ax, shrink=0.8, label="Spearman ρ [-]")
         fig.tight_layout()
         save_png(fig, stage.path("montecarlo_sensitivity.png"), dpi=100)
@@ -516,3 +526,14 @@ def write_montecarlo_report(res, out_dir, *, settings, inputs, command: str = "w
             figures.append(("montecarlo_sensitivity.png", fig))
         stage.write_text("montecarlo.md", "\n".join(lines) + "\n")
     return [Path(out_dir) / "montecarlo.md", Path(out_dir) / "montecarlo_sensitivity.png"]
+
+
+def mc_groups(rows, settings) -> list:
+    """The Monte Carlo rows by arm: ``[(label, rows)]``, one per controller (with
+    configurations: per configuration, its own controller and its LQR)."""
+    from wmr_symbolic.studies.sweep_controllers import CONFIG_CONTROLLERS
+    if settings.configs:
+        return [(f"{u.name} · {c}", [r for r in rows if r.get("scenario") == u.name
+                                     and r.get("controller") == c])
+                for u in settings.configs for c in CONFIG_CONTROLLERS]
+    return [(c, [r for r in rows if r.get("controller") == c]) for c in settings.controllers]

@@ -16,7 +16,11 @@ compile key, then reused by every batch), and returns the status and scalar metr
 Sweep keys (every key optional; the default is the scenario's own value)
     :data:`SWEEP_KEYS` lists them with their meaning (the scenario, disturbance and model-error
     factors, the initial pose, absolute or relative to the reference, gains, Q/R factors, λ,
-    horizon, torque bound, the ``controller`` of :data:`CONTROLLERS` and ``jit``).
+    horizon, torque bound and ``actuator``, the ``controller`` of :data:`CONTROLLERS`, ``jit``,
+    and for the ablation ``observer`` (false: no estimate d̂, :data:`OBSERVER_OFF_GAIN`) and
+    ``compensate_nominal``).  The runs of ``controller = "nmpc"`` are the compiled
+    receding-horizon loop of :func:`wmr_symbolic.studies.sweep_nmpc.nmpc_rows` (rows of the
+    same keys); the others are batched ADP/LQR loops.
 
 User configurations (``wmr sweep --config``, ``wmr roa --config``)
     :func:`load_user_scenarios` loads scenario TOML files as ``wmr simulate --config`` does;
@@ -82,6 +86,8 @@ from wmr_symbolic.studies.sweep_controllers import (  # noqa: F401 - part of thi
     CONFIG_CONTROLLERS,
     CONFIGURED,
     CONTROLLERS,
+    NMPC,
+    OBSERVER_OFF_GAIN,
     Controller,
     controller_of,
 )
@@ -92,7 +98,7 @@ __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "C
            "default_spec_path", "load_spec", "write_sweep_reports",
            "sweep_run_function", "CONFIGURED", "UserScenario", "load_user_scenarios",
            "configs_digest", "REPORT_UNITS", "configured_scenario", "with_configs",
-           "relative_pose"]
+           "relative_pose", "OBSERVER_OFF_GAIN"]
 
 #: Scenario used when a run does not name one.
 DEFAULT_SCENARIO = "circle_disturbed"
@@ -115,15 +121,22 @@ SWEEP_KEYS: dict = {
     "lam": (float, "lambda [1/s] of x2 = de_p/dt + lambda e_p"),
     "observer_gain": (float, "observer gain k (rho(x) = k x2) [1/s]"),
     "t_final": (float, "simulated time [s], an integer multiple of dt"),
-    "torque_bound": (float, "|tau_i| [N m] above which a run stops with status torque_bound"),
+    "torque_bound": (float, "the actuator's bound on |tau_i| [N m] (see actuator)"),
+    "actuator": (str, "what a torque beyond torque_bound does: 'saturate' (clipped, as the C "
+                      "guard) or 'stop' (the run stops with status torque_bound); default the "
+                      "scenario's"),
     "slip_frequency": (float, "angular frequency of the slip [rad/s] (replaces the scenario's)"),
     "tau_d_frequency": (float, "angular frequency of tau_d [rad/s] (replaces the scenario's)"),
     "controller": (str, "controller: one of CONTROLLERS (default paper); for a user "
-                        "configuration 'configured' (its own, the default) or 'lqr'"),
+                        "configuration 'configured' (its own, the default), 'lqr' or 'nmpc'"),
     "heading_error0": (float, "initial heading theta0 - theta_T(0) [rad] (pose from the reference)"),
     "lateral_offset0": (float, "initial offset of the tracked point left of the reference [m]"),
     "longitudinal_offset0": (float, "initial offset of the tracked point along the reference [m]"),
     "jit": (bool, "compile the closed loop with CasADi's JIT (default true)"),
+    "observer": (bool, "false: no disturbance estimate (d_hat = 0 to 1e-9 N m, the observer gain, "
+                       "also a sampled one, replaced by OBSERVER_OFF_GAIN); default true"),
+    "compensate_nominal": (bool, "compensate d_nominal as well as d_hat (controller."
+                                 "compensate_nominal; default the scenario's)"),
 }
 
 #: Output columns of :func:`run_closed_loop` and their meaning.
@@ -141,6 +154,7 @@ OUTPUT_KEYS: dict = {
     "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run's horizon (the sweep's "
             "cost, without terminal cost); empty for a run that stopped before its horizon",
     "peak_torque": "max |tau_i| over the run [N m]",
+    "saturation_time": "time with a torque clipped at torque_bound (actuator saturate) [s]",
     "observer_error_rms": "RMS of |d_hat - d| over the run",
     "j_lqr": "x0' P x0: LQR-predicted optimal cost of the problem linearised at x = 0, omega = 0 "
              "(nominal parameters, no disturbance; not a simulation)",
@@ -150,8 +164,8 @@ OUTPUT_KEYS: dict = {
 #: Units of the report's axes (columns not listed are dimensionless, ``[-]``).
 REPORT_UNITS: dict = {
     "convergence_time": "s", "final_error": "m", "rms_error_after_convergence": "m",
-    "peak_torque": "N m", "observer_error_rms": "N m", "t_end": "s", "pose_x0": "m",
-    "pose_y0": "m", "pose_theta0": "rad", "lam": "1/s", "observer_gain": "1/s",
+    "peak_torque": "N m", "saturation_time": "s", "observer_error_rms": "N m", "t_end": "s",
+    "pose_x0": "m", "pose_y0": "m", "pose_theta0": "rad", "lam": "1/s", "observer_gain": "1/s",
     "t_final": "s", "torque_bound": "N m", "slip_frequency": "rad/s",
     "tau_d_frequency": "rad/s", "heading_error0": "rad", "lateral_offset0": "m",
     "longitudinal_offset0": "m",
@@ -208,9 +222,10 @@ def scenario_config(inputs: dict, *, configs=None):
     check_keys(inputs, SWEEP_KEYS, "sweep inputs")
     cfg = configured_scenario(inputs.get("scenario", DEFAULT_SCENARIO),
                               controller_name(inputs, configs=configs), configs=configs)
+    for key in ("jit", "observer", "compensate_nominal"):
+        if key in inputs and not isinstance(inputs[key], bool):
+            raise WMRTypeError(f"sweep key {key}: expected true or false, found {inputs[key]!r}")
     jit = inputs.get("jit", True)
-    if not isinstance(jit, bool):
-        raise WMRTypeError(f"sweep key jit: expected true or false, found {jit!r}")
     for key in _SCALE_KEYS:
         if key in inputs:
             _number(inputs, key, nonnegative=True)
@@ -237,6 +252,12 @@ def scenario_config(inputs: dict, *, configs=None):
     for key in ("alpha1", "alpha2", "observer_gain", "torque_bound"):
         if key in inputs:
             ctrl_changes[key] = float(_number(inputs, key))
+    if not inputs.get("observer", True):
+        ctrl_changes["observer_gain"] = OBSERVER_OFF_GAIN
+    if "compensate_nominal" in inputs:
+        ctrl_changes["compensate_nominal"] = inputs["compensate_nominal"]
+    if "actuator" in inputs:        # checked by ControllerSettings (the one list of actuators)
+        ctrl_changes["actuator"] = inputs["actuator"]
     ctrl = replace(ctrl, **ctrl_changes)
 
     params = cfg.params if "lam" not in inputs else cfg.params.replace(lam=float(inputs["lam"]))
@@ -282,7 +303,7 @@ def controller_name(inputs: dict, *, configs=None) -> str:
     allowed = CONFIG_CONTROLLERS if configs else CONTROLLERS
     name = inputs.get("controller", CONFIGURED if configs else "paper")
     if name not in allowed:
-        why = (" (a user configuration runs its own controller, 'configured', or 'lqr')"
+        why = (" (a user configuration runs its own controller, 'configured', 'lqr' or 'nmpc')"
                if configs else "")
         raise ConfigError(f"sweep key controller: expected one of {', '.join(allowed)}{why}, "
                           f"found {name!r}")
@@ -393,6 +414,11 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
     rows: list = [None] * len(setups)
     for (key, ctrl, jit, t_final), idx in groups.items():
         cfgs = [setups[i][0] for i in idx]
+        if ctrl == NMPC:        # the compiled receding-horizon loop, rows of the same keys
+            from wmr_symbolic.studies.sweep_nmpc import nmpc_rows
+            for i, row in zip(idx, nmpc_rows(cfgs, compile=jit, build_cache=build_cache)):
+                rows[i] = row
+            continue
         res = batched_loop(key, ctrl, jit, build_cache).simulate(configs=cfgs, t_final=t_final)
         status = res.sweep_status()
         P = lqr_reference(cfgs[0])           # Q, R and the nominal parameters are compile-time
@@ -413,6 +439,7 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
                 "rms_error_after_convergence": m["rms_error_after_convergence"],
                 "cost": cost,
                 "peak_torque": m["peak_torque"],
+                "saturation_time": m["saturation_time"],
                 "observer_error_rms": m["observer_error_rms"],
                 "j_lqr": j_lqr,
                 "cost_ratio_lqr": (cost / j_lqr) if (cost is not None and j_lqr > 0) else None,
@@ -479,6 +506,10 @@ def rerun(out_dir, run_id: str, *, configs=None):
             inputs = {k: row[k] for k in res.input_keys if row.get(k) is not None}
             cfg, jit = scenario_config(inputs, configs=configs)
             ctrl = controller_name(inputs, configs=configs)
+            if ctrl == NMPC:
+                raise ConfigError(f"run_id {run_id!r}: expected a run of a closed loop with a "
+                                  "trajectory rerun, found an NMPC run (its sweep row is all "
+                                  "the sweep keeps; wmr compare plots the NMPC's trajectories)")
             return inputs, closed_loop(cfg, jit, ctrl).simulate()
     raise ConfigError(f"run_id: expected the id of a run in {str(out_dir)!r}, found {run_id!r}")
 

@@ -1,4 +1,4 @@
-"""The failure-regions report of a WMR sweep: where in parameter space the closed loop fails.
+"""Reports of the robustness sweeps: where the closed loop fails, and which controller wins.
 
 :func:`write_failure_regions` writes ``failure_regions.md`` (swept parameters ranked by their
 influence on success, parameter ranges per status, per random sample how often it fails) and
@@ -6,6 +6,14 @@ influence on success, parameter ranges per status, per random sample how often i
 :class:`~wmr_symbolic.engines.sweep.SweepResult` of
 :func:`~wmr_symbolic.studies.robustness.run_closed_loop`.  The generic sweep report
 (``sweep.md``) is :func:`wmr_symbolic.engines.sweep_report.write_report`.
+
+:func:`write_paired_report` writes the paired comparison of ``wmr roa``: ``paired.md`` (the pose
+and the uncertainty ranges with their reasons, per controller success with Wilson intervals,
+median cost ratio, convergence time and peak torque, the paired differences between
+controllers with bootstrap intervals and Wilcoxon p-values, the ablation tables),
+``paired.json`` (the same numbers) and ``paired_cost_ecdf.png`` (the cost distributions per
+controller on one axis), from the rows of the paired Monte Carlo and ablation sweeps
+(:mod:`wmr_symbolic.studies.roa`) and the statistics of :mod:`wmr_symbolic.studies.paired`.
 """
 
 from __future__ import annotations
@@ -13,9 +21,14 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
+import math
+
+import numpy as np
+
 from wmr_symbolic.core.artifacts import (
     commented_header,
     inputs_hash,
+    json_text,
     new_figure,
     save_png,
     staged_output,
@@ -23,7 +36,7 @@ from wmr_symbolic.core.artifacts import (
 from wmr_symbolic.engines.sweep_report import summarize
 from wmr_symbolic.robot.outcome import OUTCOME_TEXT
 
-__all__ = ["write_failure_regions"]
+__all__ = ["write_failure_regions", "write_paired_report", "paired_groups", "PAIRED_JSON_KEYS"]
 
 #: Tie-break order of swept keys with the same success-rate spread (the keys single-factor runs
 #: showed to decide failure first), then by name.
@@ -165,3 +178,297 @@ def write_failure_regions(res, out_dir, *, units=None, figures: list | None = No
             lines += ["## Failure map", "", "![failure map](failure_map.png)", ""]
         stage.write_text("failure_regions.md", "\n".join(lines) + "\n")
     return [Path(out_dir) / f for f in written]
+
+
+# ====================================================================== paired study
+#: The keys of ``paired.json`` (its ``_keys`` block).
+PAIRED_JSON_KEYS = {
+    "_keys": "this table",
+    "_generated_by": "command that wrote this file",
+    "_inputs_sha256": "hash of the inputs (the rows of the three sweeps and the study settings)",
+    "pose": "per group: the initial state every sample starts from (pose0 [m, m, rad], "
+            "wheel_speeds0 [rad/s], d_hat0 [N m]) and the reference cost x0'Px0 of its runs",
+    "inputs": "the sampled inputs: low, high, meaning, reason for the range",
+    "statistics": "how the intervals are computed",
+    "groups": "per scenario: controllers (per controller: n, n_ok, success {estimate, low, "
+              "high, n} with the Wilson interval, cost (median cost_ratio_lqr with its bootstrap "
+              "interval over the n_cost finished runs), convergence_time (median over the ok "
+              "runs [s]), peak_torque {median, max} [N m]) and differences (per pair a, b: "
+              "success and cost_ratio as {mean {estimate, low, high, n}, median, n, a_lower, "
+              "b_lower, w_plus, p_value} of the paired differences a - b)",
+    "ablation": "montecarlo: per group, controller and variant the summary and the paired "
+                "differences to the variant `full`; scenarios: per run scenario, controller, "
+                "variant, outcome, cost_ratio_lqr",
+    "nmpc": "how the NMPC's runs differ from the other controllers'",
+}
+
+_NMPC_NOTE = ("The NMPC (`nmpc`: real-time iteration, one Gauss–Newton QP per 0.1 s sample, "
+              "2 s horizon, LQR tail; `wmr_symbolic.studies.sweep_nmpc`) runs on the same "
+              "plant draws with d_nominal compensated, its prediction model being system (9), as "
+              "`wmr compare` scores it (the ablation's variants set the compensation for every "
+              "controller); its convergence time and errors are taken at its 0.1 s samples and "
+              "it has no observer error.")
+
+
+def paired_groups(settings) -> list:
+    """``[(scenario, group filter, controllers)]`` of the paired tables."""
+    from wmr_symbolic.studies.sweep_controllers import CONFIG_CONTROLLERS
+    if settings.configs:
+        return [(u.name, u.name, tuple(CONFIG_CONTROLLERS)) for u in settings.configs]
+    return [(settings.mc_scenario, None, tuple(settings.controllers))]
+
+
+def _num(v, fmt=".4g"):
+    """A table cell: "—" for a quantity the run did not reach (missing or non-finite)."""
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def _iv(iv, scale=1.0, fmt=".3f"):
+    if iv is None:
+        return "—"
+    return (f"{format(scale * iv.estimate, fmt)} [{format(scale * iv.low, fmt)}, "
+            f"{format(scale * iv.high, fmt)}]")
+
+
+def _summary_json(sm):
+    return {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in sm.items()}
+
+
+def _differences(aligned, arms, base=None, *, seed):
+    """Paired differences of success and cost ratio, per pair of arms (all pairs, or each
+    arm against ``base``)."""
+    from wmr_symbolic.studies.paired import metric_values, paired_difference, success_values
+    pairs = ([(a, base) for a in arms if a != base] if base is not None else
+             [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]])
+    out = []
+    for a, b in pairs:
+        ra, rb = aligned[a], aligned[b]
+        ca, cb = metric_values(ra, "cost_ratio_lqr"), metric_values(rb, "cost_ratio_lqr")
+        both = np.isfinite(ca) & np.isfinite(cb)
+        out.append({"a": a, "b": b,
+                    "success": paired_difference(success_values(ra), success_values(rb),
+                                                 seed=seed),
+                    "cost_ratio": (paired_difference(ca[both], cb[both], seed=seed)
+                                   if both.any() else None)})
+    return out
+
+
+def _verdict(d, a, b, what_lower):
+    if d is None:
+        return "no pair to compare"
+    if not d.significant:
+        return "no difference resolved (the interval holds 0)"
+    return f"`{a}` {what_lower[0]}" if d.mean.high < 0 else f"`{b}` {what_lower[0]}"
+
+
+def _diff_json(d):
+    return {"a": d["a"], "b": d["b"], "success": d["success"].as_dict(),
+            "cost_ratio": None if d["cost_ratio"] is None else d["cost_ratio"].as_dict()}
+
+
+def _pose_of(settings, scenario):
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    cfg = ({u.name: u.config for u in settings.configs}[scenario] if settings.configs
+           else BUILTIN[scenario])
+    return {"pose0": list(cfg.pose0), "wheel_speeds0": list(cfg.wheel_speeds0),
+            "d_hat0": list(cfg.d_hat0)}
+
+
+def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, variants,
+                        command: str = "wmr roa", figures: list | None = None) -> list:
+    """Write ``paired.md``, ``paired.json`` and ``paired_cost_ecdf.png``.
+
+    Parameters
+    ----------
+    mc : SweepResult
+        The paired Monte Carlo rows (:func:`wmr_symbolic.studies.roa.montecarlo_spec`).
+    abl_scen, abl_mc : SweepResult
+        The ablation rows on the scenarios and on the design
+        (:func:`wmr_symbolic.studies.roa.ablation_specs`).
+    out_dir : str or os.PathLike
+    settings : ROASettings
+    inputs : mapping
+        Sweep key -> (low, high, meaning, reason) (:data:`wmr_symbolic.studies.roa.MC_INPUTS`).
+    variants : mapping
+        Variant -> (observer, compensate_nominal)
+        (:data:`~wmr_symbolic.studies.roa.ABLATION_VARIANTS`).
+    command : str
+    figures : list, optional
+        When given, the figure drawn is appended as ``(file name, Figure)`` (for tests).
+
+    Returns
+    -------
+    list of pathlib.Path
+
+    Raises
+    ------
+    ConfigError
+        The runs are not paired (:func:`~wmr_symbolic.studies.paired.pair_rows`).
+    """
+    from wmr_symbolic.studies.paired import (
+        N_BOOT,
+        controller_summary,
+        ecdf,
+        metric_values,
+        pair_rows,
+    )
+    from wmr_symbolic.studies.sweep_controllers import OBSERVER_OFF_GAIN
+    s, keys = settings, list(inputs)
+    rows, arows, srows = list(mc.rows), list(abl_mc.rows), list(abl_scen.rows)
+    digest = inputs_hash({"rows": rows, "ablation": arows, "scenarios": srows,
+                          "settings": s.as_dict(),
+                          "inputs": {k: list(v) for k, v in inputs.items()},
+                          "report": "paired"})
+    variant_of = {v: k for k, v in variants.items()}
+
+    def vname(r):
+        return variant_of.get((r.get("observer"), r.get("compensate_nominal")))
+
+    stats = (f"Success: the ok share with its 95 % Wilson score interval.  Costs: "
+             f"`cost_ratio_lqr` = the run's cost ∫ xᵀQx + u_rᵀRu_r dt over {s.mc_t_final:g} s "
+             "divided by x0ᵀPx0, the LQR-predicted optimal cost of the nominal problem "
+             "linearised at x = 0 (not J*: a verified J* costs IPOPT solves per initial state; "
+             "every sample of a group starts from the same state, so the reference is one "
+             "number per group and any other reference rescales every ratio alike).  Medians "
+             f"and mean paired differences carry 95 % percentile bootstrap intervals ({N_BOOT} "
+             f"resamples of the samples, seed {s.seed}); p is the two-sided Wilcoxon "
+             "signed-rank test of the paired differences (zeros dropped, normal approximation "
+             "with tie correction).  A difference a − b < 0 means a is lower (cheaper, or less "
+             "often ok); an interval that holds 0 resolves no difference.")
+    n_samples = len({r.get("sample") for r in rows})
+    lines = [commented_header(command, digest, "md"),
+             "# Which controller wins under uncertainty? Paired runs and an ablation", "",
+             f"{n_samples} samples of the Monte Carlo design (`montecarlo.md`: scrambled Sobol, "
+             f"seed {s.seed}), each run with every controller on the same plant draw, "
+             "disturbance, observer gain and initial state.  Outcome: "
+             f"{OUTCOME_TEXT}.", "", stats, "", _NMPC_NOTE, "",
+             "## Pose set and uncertainty ranges", ""]
+    doc_groups, panels, poses = [], [], {}
+    for scen, grp, arms in paired_groups(s):
+        pose = _pose_of(s, scen)
+        grows = [r for r in rows if grp is None or r.get("scenario") == grp]
+        jl = sorted({r["j_lqr"] for r in grows if r.get("j_lqr") is not None})
+        pose["j_lqr"] = jl
+        poses[scen] = pose
+        lines.append(f"- `{scen}`: every sample starts from the scenario's own pose (x_M, y_M, θ) "
+                     f"= ({', '.join(f'{v:g}' for v in pose['pose0'])}) m, m, rad, wheel speeds "
+                     f"({', '.join(f'{v:g}' for v in pose['wheel_speeds0'])}) rad/s, d̂(0) = "
+                     f"({', '.join(f'{v:g}' for v in pose['d_hat0'])}) N m: the pose the "
+                     "comparison scores first; how the outcome depends on the pose is what the "
+                     "maps (`roa.md`) measure.  x0ᵀPx0 = "
+                     + ", ".join(f"{v:.6g}" for v in jl) + ".")
+    lines += ["", "| input | range | meaning | why this range |", "|---|---|---|---|"]
+    lines += [f"| {k} | [{lo:g}, {hi:g}] | {why} | {reason} |"
+              for k, (lo, hi, why, reason) in inputs.items()]
+    for scen, grp, arms in paired_groups(s):
+        aligned = pair_rows(rows, controllers=arms, inputs=keys, group=grp)
+        summ = {c: controller_summary(aligned[c], seed=s.seed) for c in arms}
+        diffs = _differences(aligned, arms, seed=s.seed)
+        lines += ["", f"## Per controller: `{scen}`", "",
+                  "| controller | success [95 % CI] | median cost ratio [95 % CI] | finished runs "
+                  "| median convergence time [s] | peak torque median / max [N m] |",
+                  "|---|---|---|---|---|---|"]
+        for c in arms:
+            m = summ[c]
+            pk = m["peak_torque"]
+            lines.append(f"| `{c}` | {m['n_ok']}/{m['n']}: {_iv(m['success'], 100, '.1f')} % | "
+                         f"{_iv(m['cost'])} | {m['n_cost']} | {_num(m['convergence_time'])} | "
+                         + (f"{pk['median']:.4g} / {pk['max']:.4g}" if pk else "—") + " |")
+        lines += ["", f"### Paired differences a − b: `{scen}`", "",
+                  "| a | b | success a − b [pp, 95 % CI] | ok only a / only b | p | cost ratio "
+                  "a − b: mean [95 % CI] | median | a cheaper / b cheaper (pairs) | p | "
+                  "verdict on cost |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for d in diffs:
+            sd, cd = d["success"], d["cost_ratio"]
+            lines.append(
+                f"| `{d['a']}` | `{d['b']}` | {_iv(sd.mean, 100, '+.1f')} | {sd.b_lower} / "
+                f"{sd.a_lower} | {sd.p_value:.3g} | "
+                + (f"{_iv(cd.mean, 1, '+.4f')} | {cd.median:+.4f} | {cd.a_lower} / {cd.b_lower} "
+                   f"({cd.n}) | {cd.p_value:.3g} | " if cd else "— | — | — | — | ")
+                + _verdict(cd, d["a"], d["b"], ("cheaper",)) + " |")
+        panels.append((scen, {c: metric_values(aligned[c], "cost_ratio_lqr") for c in arms}))
+        doc_groups.append({"scenario": scen, "controllers": {c: _summary_json(summ[c])
+                                                             for c in arms},
+                           "differences": [_diff_json(d) for d in diffs]})
+    lines += ["", "![cost ECDF](paired_cost_ecdf.png)", "",
+              "## Ablation: what each part buys", "",
+              "Variants: " + "; ".join(
+                  f"`{k}` = observer {'on' if o else 'off'}, d_nominal "
+                  f"{'compensated' if c else 'not compensated'}" for k, (o, c) in variants.items())
+              + f".  Observer off: no estimate d̂ (the gain set to {OBSERVER_OFF_GAIN:g} 1/s, "
+              "so d̂ stays below 1e-9 N m; the robot layer has no switch for it), so the "
+              "compensation is u_d = −Z⁻¹ d_nominal or nothing.  Paired differences are to the "
+              "variant `full` of the same controller on the same samples.", ""]
+    abl_doc = {"montecarlo": [], "scenarios": []}
+    for scen, grp, arms in paired_groups(s):
+        n_abl = len({r.get("sample") for r in arows if grp is None or r.get("scenario") == grp})
+        lines += [f"### Monte Carlo design: `{scen}` (the first {n_abl} samples)", "",
+                  "| controller | variant | success [95 % CI] | median cost ratio [95 % CI] | "
+                  "success − full [pp, 95 % CI] | cost ratio − full: mean [95 % CI] (pairs) |",
+                  "|---|---|---|---|---|---|"]
+        for c in arms:
+            crows = [r for r in arows if r.get("controller") == c]
+            aligned = pair_rows(crows, controllers=tuple(variants), inputs=keys, group=grp,
+                                arm_of=vname)
+            diffs = {d["a"]: d for d in _differences(aligned, tuple(variants), base="full",
+                                                     seed=s.seed)}
+            for v in variants:
+                m = controller_summary(aligned[v], seed=s.seed)
+                d = diffs.get(v)
+                cd = None if d is None else d["cost_ratio"]
+                lines.append(f"| `{c}` | `{v}` | {m['n_ok']}/{m['n']}: "
+                             f"{_iv(m['success'], 100, '.1f')} % | {_iv(m['cost'])} | "
+                             + ("—" if d is None else _iv(d["success"].mean, 100, "+.1f"))
+                             + " | " + ("—" if cd is None else f"{_iv(cd.mean, 1, '+.4f')} "
+                                                                f"({cd.n})") + " |")
+                abl_doc["montecarlo"].append({"scenario": scen, "controller": c, "variant": v,
+                                              "summary": _summary_json(m),
+                                              "vs_full": None if d is None else _diff_json(d)})
+        lines.append("")
+    lines += [("### The configurations" if s.configs else "### Disturbed scenarios")
+              + " from their own pose, over their own horizon", "",
+              "| scenario | controller | " + " | ".join(f"`{v}`" for v in variants) + " |",
+              "|---|---|" + "---|" * len(variants)]
+    cells: dict = {}
+    for r in srows:
+        cells[(r.get("scenario"), r.get("controller"), vname(r))] = r
+    order = []
+    for r in srows:
+        if (r.get("scenario"), r.get("controller")) not in order:
+            order.append((r.get("scenario"), r.get("controller")))
+    for sc, c in order:
+        out = []
+        for v in variants:
+            r = cells.get((sc, c, v))
+            out.append("—" if r is None else f"{r['status']}, {_num(r.get('cost_ratio_lqr'))}")
+            if r is not None:
+                abl_doc["scenarios"].append({"scenario": sc, "controller": c, "variant": v,
+                                             "outcome": r["status"],
+                                             "cost_ratio_lqr": r.get("cost_ratio_lqr")})
+        lines.append(f"| `{sc}` | `{c}` | " + " | ".join(out) + " |")
+    lines += ["", "Each cell: outcome, cost ratio to x0ᵀPx0 (\"—\": the run stopped).", ""]
+    doc = {"_keys": PAIRED_JSON_KEYS, "_generated_by": command, "_inputs_sha256": digest,
+           "pose": poses, "inputs": {k: {"low": v[0], "high": v[1], "meaning": v[2],
+                                         "reason": v[3]} for k, v in inputs.items()},
+           "statistics": stats, "groups": doc_groups, "ablation": abl_doc, "nmpc": _NMPC_NOTE}
+    with staged_output(out_dir) as stage:
+        fig = new_figure(figsize=(7.0, 4.2 * len(panels)))
+        axs = fig.subplots(len(panels), 1, squeeze=False)[:, 0]
+        for ax, (scen, vals) in zip(axs, panels):
+            for c, v in vals.items():
+                fin = v[np.isfinite(v)]
+                if fin.size:
+                    x, F = ecdf(fin)
+                    ax.step(x, F, where="post", label=f"{c} ({fin.size} of {v.size} finished)")
+            ax.set_xlabel("cost ratio to x0ᵀPx0 [-]")
+            ax.set_ylabel("share of the samples [-]")
+            ax.set_title(f"Cost per controller on the same samples ({scen})", fontsize=10)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=8, loc="lower right")
+        fig.tight_layout()
+        save_png(fig, stage.path("paired_cost_ecdf.png"), dpi=100)
+        if figures is not None:
+            figures.append(("paired_cost_ecdf.png", fig))
+        stage.write_text("paired.md", "\n".join(lines) + "\n")
+        stage.write_text("paired.json", json_text(doc))
+    return [Path(out_dir) / f for f in ("paired.md", "paired.json", "paired_cost_ecdf.png")]

@@ -78,7 +78,8 @@ def lqr_reference(cfg: ScenarioConfig):
     Returns
     -------
     (numpy.ndarray or None, str or None)
-        ``(W_LQR, None)`` (quadratic-basis weights, shape (10,)), or ``(None, reason)``.
+        ``(W_LQR, None)`` (the LQR weights in the basis of ``cfg``'s critic, shape (N,): on
+        the quadratic monomials, zero elsewhere), or ``(None, reason)``.
     """
     from wmr_symbolic.robot.model import build_model
     from wmr_symbolic.studies.benchmark_problem import lqr_design
@@ -86,7 +87,11 @@ def lqr_reference(cfg: ScenarioConfig):
     if det0 == 0.0:
         return None, (f"no LQR design to compare with: det κ(x = 0) = −r² L/(2b) = 0 at L = "
                       f"{cfg.params.L:g} m, so (A, B) of system (9) at x = 0 is not stabilizable")
-    return lqr_design(cfg).weights, None
+    design = lqr_design(cfg)
+    if cfg.controller.critic.quadratic:
+        return design.weights, None
+    from wmr_symbolic.robot.critic import basis_of
+    return basis_of(cfg.controller.critic).weights_from_matrix(design.P), None
 
 
 #: Quantities of :data:`EXCITATION_KEYS` that compare with the LQR weights (null without them).

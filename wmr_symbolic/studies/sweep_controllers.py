@@ -1,8 +1,9 @@
 """The controllers the sweeps and the region-of-attraction maps compare, by name.
 
 :data:`CONTROLLERS` are the built-in ones (the ``controller`` sweep key; one map each in
-``wmr roa``): the paper's ADP, the learned preset and LQR.  A user's configuration runs as
-:data:`CONFIGURED`, exactly as configured, beside the LQR of its robot.  Each
+``wmr roa`` and one arm of its paired Monte Carlo study): the paper's ADP, the learned preset,
+the designed rich critic, LQR and the NMPC (real-time iteration).  A user's configuration runs
+as :data:`CONFIGURED`, exactly as configured, beside the LQR and the NMPC of its robot.  Each
 :class:`Controller` says how it changes a scenario and which fixed policy, if any, replaces the
 critic's.
 """
@@ -12,8 +13,20 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Callable
 
-__all__ = ["Controller", "CONTROLLERS", "CONFIGURED", "CONFIG_CONTROLLERS", "controller_of"]
+__all__ = ["Controller", "CONTROLLERS", "CONFIGURED", "CONFIG_CONTROLLERS", "controller_of",
+           "OBSERVER_OFF_GAIN", "NMPC"]
 
+#: The observer gain [1/s] of a run with ``observer = false``.  The robot layer accepts only
+#: gains > 0; with the gain k the estimate is d_hat = eta + k rho1(x), eta(0) = -k rho1(x0) and
+#: d(eta)/dt = k (...), so d_hat(0) = 0 and |d_hat| grows like k t: at 1e-12 it stays below
+#: 1e-9 N m over a run (``tests/test_paired.py`` checks the final estimate), ten orders below the
+#: torques, i.e. no compensation of d_hat to the digits any report prints.
+OBSERVER_OFF_GAIN = 1e-12
+
+
+#: The ``controller`` name of the NMPC: its runs are the compiled receding-horizon loop of
+#: :mod:`wmr_symbolic.studies.sweep_nmpc`, not a batched ADP/LQR loop.
+NMPC = "nmpc"
 
 def _frozen_critic(cfg):
     # the critic does not act (fixed policy, W frozen): no extrapolation to build
@@ -23,6 +36,19 @@ def _frozen_critic(cfg):
 def _learned_preset(cfg):
     from wmr_symbolic.robot.scenarios import PRESETS
     return replace(cfg, controller=replace(cfg.controller, **PRESETS["learned"][1]))
+
+
+def _designed_preset(cfg):
+    # another basis: the designed critic's own initial weights (as with_preset), the name kept
+    from wmr_symbolic.robot.scenarios import PRESETS
+    return replace(cfg, controller=replace(cfg.controller, **PRESETS["designed"][1]), W0=None)
+
+
+def _nmpc(cfg):
+    # the NMPC's own settings (d_nominal compensated: its prediction model is system (9));
+    # its runs are not a batched closed loop (run_closed_loop_batch hands them to sweep_nmpc)
+    from wmr_symbolic.studies.sweep_nmpc import nmpc_configure
+    return nmpc_configure(cfg)
 
 
 def _lqr_policy(cfg):
@@ -59,8 +85,15 @@ CONTROLLERS: dict[str, Controller] = {
     "learned": Controller(description="the learned preset: law (18) + Bellman-error "
                                       "extrapolation with a Gauss-Newton gain",
                           configure=_learned_preset),
+    "designed": Controller(description="the designed preset: 65-weight polynomial critic "
+                                       "designed offline, refined online by Bellman-error "
+                                       "extrapolation", configure=_designed_preset),
     "lqr": Controller(description="LQR of (9) linearised at x = 0, omega = omega_ref (critic "
                                   "frozen)", configure=_frozen_critic, policy=_lqr_policy),
+    NMPC: Controller(description="NMPC, real-time iteration (one Gauss-Newton QP per 0.1 s "
+                                 "sample, 2 s horizon, LQR tail) on the nominal model (9), "
+                                 "d_nominal compensated, observer (22) and compensation (21) as "
+                                 "the ADP (wmr_symbolic.studies.sweep_nmpc)", configure=_nmpc),
 }
 
 #: The controller of a user configuration: its own settings, exactly as configured.
@@ -70,6 +103,7 @@ CONFIG_CONTROLLERS: dict[str, Controller] = {
     CONFIGURED: Controller(description="the configuration's own controller, exactly as "
                                        "configured (gains, extrapolation, observer)"),
     "lqr": CONTROLLERS["lqr"],
+    NMPC: CONTROLLERS[NMPC],
 }
 
 
