@@ -31,59 +31,24 @@ __all__ = ["bench_codegen", "bench_codegen_options", "BENCH_VARIANTS",
 GUARDED_OVER_STEP_TARGET = 1.3
 
 
-def _bench_source(*, function: str, monitor: bool = True, repeats: int = 5) -> str:
-    """C harness: ``repeats`` timed loops of ``function`` (a controller step), ns per call each."""
-    mon = ("res[3] = u_r; res[4] = d_hat; res[5] = x;" if monitor else
-           "res[3] = 0; res[4] = 0; res[5] = 0; /* monitor outputs not computed */")
-    return f"""/* Timing harness of {function} (wmr_symbolic.studies.bench_c.bench_codegen). */
-#define _POSIX_C_SOURCE 199309L
-#include <stdio.h>
-#include <stdlib.h>
-#include <time.h>
-#include "{BASENAME}.h"
-#define MAX1(n) ((n) > 0 ? (n) : 1)
+def _bench_source(*, function: str, W0, monitor: bool = True) -> str:
+    """C harness of a controller step ``(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r,
+    d_hat, x)`` at fixed inputs with the weights ``W0``; ``monitor = False`` passes NULL for the
+    monitor outputs (u_r, d_hat, x), so that the step need not compute them.  The checksum is
+    that of every step harness, ``tau[0] + W_dot[0] + eta_dot[1]``."""
+    mon = 2 if monitor else None
+    return _bench_function_source(
+        function=function, vary="meas", inputs=_step_inputs(W0),
+        outputs={"tau": 2, "W_dot": len(W0), "eta_dot": 2, "u_r": mon, "d_hat": mon,
+                 "x": 4 if monitor else None},
+        checksum=("tau[0]", "W_dot[0]", "eta_dot[1]"))
 
-static double now(void) {{
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}}
 
-int main(int argc, char** argv) {{
-  const casadi_real* arg[MAX1({function}_SZ_ARG)];
-  casadi_real* res[MAX1({function}_SZ_RES)];
-  casadi_int iw[MAX1({function}_SZ_IW)];
-  casadi_real w[MAX1({function}_SZ_W)];
-  casadi_real meas[8] = {{-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2}};
-  casadi_real ref[6] = {{0.0, 0.0, 0.5, 0.0, 0.0, 0.0}};
-  casadi_real W[10] = {{1, 0, 0, 0, 1, 0, 0, 1, 0, 1}};
-  casadi_real eta[2] = {{0.1, -0.1}}, t = 0.0;
-  casadi_real tau[2], W_dot[10], eta_dot[2], u_r[2], d_hat[2], x[4];
-  double t0, t1, acc = 0.0;
-  long n = argc > 1 ? atol(argv[1]) : 1000000L, k;
-  int mem, rep;
-  arg[0] = meas; arg[1] = ref; arg[2] = W; arg[3] = eta; arg[4] = &t;
-  res[0] = tau; res[1] = W_dot; res[2] = eta_dot; {mon}
-  (void)u_r; (void)d_hat; (void)x;
-  {function}_incref();
-  mem = {function}_checkout();
-  for (rep = 0; rep < {repeats}; ++rep) {{
-    t0 = now();
-    for (k = 0; k < n; ++k) {{
-      t = 1e-3 * (double)k;
-      meas[0] = -0.05 + 1e-9 * (double)(k & 1023);
-      if ({function}(arg, res, iw, w, mem)) return 1;
-      acc += tau[0] + W_dot[0] + eta_dot[1];
-    }}
-    t1 = now();
-    printf("%.6f ", 1e9 * (t1 - t0) / (double)n);
-  }}
-  {function}_release(mem);
-  {function}_decref();
-  printf("%ld %.17g\\n", n, acc);
-  return 0;
-}}
-"""
+def _step_inputs(W0, last=("t", 0.0)) -> dict:
+    """The fixed inputs of the controller harnesses (an operating point of line_nominal)."""
+    return {"meas": [-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2],
+            "ref": [0.0, 0.0, 0.5, 0.0, 0.0, 0.0], "W": list(W0), "eta": [0.1, -0.1],
+            last[0]: [last[1]]}
 
 
 def _c_array(values) -> str:
@@ -91,18 +56,23 @@ def _c_array(values) -> str:
 
 
 def _bench_function_source(*, function: str, inputs: dict, outputs: dict, vary: str,
-                           repeats: int = 1) -> str:
+                           checksum=None, repeats: int = 1) -> str:
     """C harness of any generated ``function``: its inputs (name -> values, in the function's
-    order) and outputs (name -> size), timed over ``n`` calls per repetition; ``vary`` is the
-    input whose first entry changes slightly every call (so that nothing is hoisted out of the
-    loop), and the checksum adds the first entry of every output."""
+    order) and outputs (name -> size, or None for an output not computed: NULL), timed over
+    ``n`` calls per repetition.  ``vary`` is the input whose first entry changes slightly every
+    call (so that nothing is hoisted out of the loop) and an input ``t`` is the time of the
+    call, ``1e-3 k``; the checksum adds the entries ``checksum`` (C expressions such as
+    ``"tau[0]"``; default the first entry of every computed output)."""
+    computed = [n for n, k in outputs.items() if k is not None]
     decl_in = "\n".join(f"  casadi_real {n}[{len(v)}] = {_c_array(v)};"
                          for n, v in inputs.items())
-    decl_out = "\n".join(f"  casadi_real {n}[{max(int(k), 1)}];" for n, k in outputs.items())
+    decl_out = "\n".join(f"  casadi_real {n}[{max(int(outputs[n]), 1)}];" for n in computed)
     set_args = " ".join(f"arg[{i}] = {n};" for i, n in enumerate(inputs))
-    set_res = " ".join(f"res[{i}] = {n};" for i, n in enumerate(outputs))
-    acc = " + ".join(f"{n}[0]" for n in outputs)
+    set_res = " ".join(f"res[{i}] = {n if outputs[n] is not None else 0};"
+                       for i, n in enumerate(outputs))
+    acc = " + ".join(checksum or [f"{n}[0]" for n in computed])
     v0 = float(inputs[vary][0])
+    time = "t[0] = 1e-3 * (double)k;\n      " if "t" in inputs else ""
     return f"""/* Timing harness of {function} (wmr_symbolic.studies.bench_c). */
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -134,7 +104,7 @@ int main(int argc, char** argv) {{
   for (rep = 0; rep < {repeats}; ++rep) {{
     t0 = now();
     for (k = 0; k < n; ++k) {{
-      {vary}[0] = {v0!r} + 1e-9 * (double)(k & 1023);
+      {time}{vary}[0] = {v0!r} + 1e-9 * (double)(k & 1023);
       if ({function}(arg, res, iw, w, mem)) return 1;
       acc += {acc};
     }}
@@ -281,15 +251,13 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
         # one repetition per process, the three harnesses in turn (a change of machine load
         # affects all three alike: the ratios are of the same run)
         Path(tmp, "bench.c").write_text(
-            _bench_source(function="wmr_controller_step", repeats=1), encoding="utf-8")
+            _bench_source(function="wmr_controller_step", W0=loop.config.W0), encoding="utf-8")
         # the update (what the guarded entry point evaluates; dt = 0, every output computed,
         # the state not fed back, as in the step's harness)
         n_w = loop.layout.n_weights
         Path(tmp, "bench_update.c").write_text(_bench_function_source(
             function="wmr_controller_update", vary="meas",
-            inputs={"meas": [-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2],
-                    "ref": [0.0, 0.0, 0.5, 0.0, 0.0, 0.0], "W": list(loop.config.W0),
-                    "eta": [0.1, -0.1], "t": [0.0], "dt": [0.0], "tau_bound": [100.0]},
+            inputs={**_step_inputs(loop.config.W0), "dt": [0.0], "tau_bound": [100.0]},
             outputs={"tau": 2, "W_next": n_w, "eta_next": 2, "tau_raw": 2, "det_kappa": 1}),
             encoding="utf-8")
         Path(tmp, "bench_guard.c").write_text(_bench_guard_source(repeats=1), encoding="utf-8")
@@ -355,18 +323,15 @@ def _bench_designed(loop, folder, *, n_calls, repeats, compiler) -> dict:
     dloop = WMRClosedLoop(cfg, jit=False)
     prefix = VARIANT_PREFIXES["designed"]
     write_codegen(out_dir=folder, loop=loop, variants={"designed": dloop}, check=False)
-    meas = [-0.05, 0.03, 0.1, 0.4, 0.02, 0.05, 3.0, 3.2]
-    ref = [0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
     W0 = list(cfg.W0)
-    common = {"meas": meas, "ref": ref, "W": W0, "eta": [0.1, -0.1]}
     harnesses = {}
-    for fn, f, last in ((prefix + "controller_step", dloop.controller, ("t", [0.0])),
+    for fn, f, last in ((prefix + "controller_step", dloop.controller, ("t", 0.0)),
                         (prefix + "critic_step", dloop.critic_step,
-                         ("h", [cfg.controller.critic_interval * cfg.dt]))):
+                         ("h", cfg.controller.critic_interval * cfg.dt))):
         if f is None:
             raise codegen.CodegenError(f"bench: expected {fn} in the designed preset's export "
                                        f"(a multi-rate critic), found none")
-        inputs = {**common, last[0]: last[1]}
+        inputs = _step_inputs(W0, last)
         if list(f.name_in()) != list(inputs):
             raise codegen.CodegenError(f"bench: expected the inputs {list(inputs)} of {fn}, "
                                        f"found {list(f.name_in())}")
@@ -477,8 +442,8 @@ def bench_codegen_options(*, n_calls: int = 300_000, rounds: int = 7, variants=N
                                    basename=BASENAME, prefix=PREFIX, inputs={"bench": label},
                                    casadi_options=cg_opts or None)
                 src = d / "bench.c"
-                src.write_text(_bench_source(function="wmr_controller_step", monitor=monitor,
-                                             repeats=1), encoding="utf-8")
+                src.write_text(_bench_source(function="wmr_controller_step", W0=loop.config.W0,
+                                             monitor=monitor), encoding="utf-8")
                 sources = [src, d / (BASENAME + ".c")]
             exes[label] = _compile(sources, out_dir=d, name="bench", include=d,
                                    optimize=flags[0], extra=flags[1:], compiler=compiler)
