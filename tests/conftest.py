@@ -45,6 +45,19 @@ def build_cache():
     return BuildCache(os.environ[BUILD_CACHE_ENV])
 
 
+@pytest.fixture(scope="session")
+def float_folder(tmp_path_factory, build_cache):
+    """The single-precision folder (``write_codegen_single`` without its README) once per test
+    process, for the tests that read or compile a float folder (tests/test_c_float.py,
+    tests/test_c_target.py, both in the xdist group ``float_folder``): ``(folder, manifest,
+    {name: double casadi.Function})``.  The committed generated/float is regenerated and
+    compared by tests/test_wmr_codegen.py, not here."""
+    from wmr_symbolic.studies.c_float import write_codegen_single
+    out = tmp_path_factory.mktemp("float")
+    m = write_codegen_single(out_dir=out, cache=build_cache, readme=False)
+    return out, m, m.pop("_functions")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)

@@ -159,8 +159,10 @@ def test_bad_inputs_name_the_quantity(batched):
         loop.simulate(inputs={k: v for k, v in good.items() if k != "alpha2"})
     with pytest.raises(ShapeError, match="p_plant"):
         loop.simulate(inputs={**good, "p_plant": good["p_plant"][:, :9]})
-    with pytest.raises(ParameterError, match=r"observer_gain.*expected finite values > 0.*run 1"):
+    with pytest.raises(ParameterError, match=r"observer_gain.*expected finite values >= 0.*run 1"):
         loop.simulate(inputs={**good, "observer_gain": np.array([[5.0], [-1.0]])})
+    with pytest.raises(ParameterError, match=r"alpha1.*expected finite values > 0.*run 0"):
+        loop.simulate(inputs={**good, "alpha1": np.array([[0.0], [0.5]])})
     with pytest.raises(WMRInputError, match=r"p_plant.*expected finite values"):
         loop.simulate(inputs={**good, "p_plant": np.full((2, 10), np.nan)})
     with pytest.raises(ParameterError, match=r"p_plant.*> 0 \(L >= 0\)"):
@@ -214,3 +216,26 @@ def test_bench_batch_reports_its_figures():
         out["single_run_cpu_s"] * out["runs_per_cpu_s"])
     with pytest.raises(ParameterError, match="n_runs"):
         bench_batch(n_runs=0)
+
+
+def test_a_line_and_a_switch_share_one_loop_and_each_equals_its_closed_loop():
+    """The phase times of the reference are a run input: one loop built for a line runs the
+    line and a switch to the circle mid-run (at 1 s of 2 s), and each run equals the single
+    closed loop of its own scenario (tolerance as test_batched_runs_equal_closed_loop_runs);
+    the switch's cost differs from the line's, so a loop that ignored the phases fails."""
+    line = replace(BUILTIN["line_disturbed"], t_final=2.0)
+    switch = replace(BUILTIN["switch_disturbed"], t_final=2.0,
+                     reference=replace(BUILTIN["switch_disturbed"].reference, switch_time=1.0))
+    assert compile_key(line) == compile_key(switch)
+    loop = BatchedClosedLoop(line, width=2, chunk=250, jit=False)
+    res = loop.simulate(configs=[line, switch])
+    costs = []
+    for i, cfg in enumerate((line, switch)):
+        ref = WMRClosedLoop(cfg, jit=False).simulate()
+        assert res.status[i] == ref.status == "ok"
+        np.testing.assert_allclose(res.metrics["running_cost"][i], ref.metrics["running_cost"],
+                                   rtol=1e-8)
+        z_ref = np.r_[ref.xp[-1], ref.W[-1], ref.eta[-1], ref.J[-1]]
+        np.testing.assert_allclose(res.z_final[i], z_ref, rtol=1e-8, atol=1e-10)
+        costs.append(ref.metrics["running_cost"])
+    assert abs(costs[1] - costs[0]) > 1e-3 * costs[0]

@@ -43,12 +43,14 @@ def test_single_floor_keeps_eps_normal():
     assert REGULARIZATION_FLOORS["double"] == np.finfo(float).tiny   # the double graph's value
 
 
-@pytest.fixture(scope="module")
-def single(tmp_path_factory, build_cache):
-    from wmr_symbolic.studies.c_float import write_codegen_single
-    out = tmp_path_factory.mktemp("float")
-    m = write_codegen_single(out_dir=out, cache=build_cache, readme=False)
-    return out, m, m.pop("_functions")
+# the single-precision folder of the session (conftest.float_folder), with test_c_target's
+# tests on one pytest-xdist worker (--dist loadgroup): the folder is built once
+pytestmark = pytest.mark.xdist_group("float_folder")
+
+
+@pytest.fixture
+def single(float_folder):
+    return float_folder
 
 
 def test_float_code_compiles_under_double_promotion_warnings(single, tmp_path):

@@ -14,19 +14,26 @@ from wmr_symbolic.studies import c_target
 MISSING = c_target.missing_tools()
 if MISSING and os.environ.get("CI") == "true":
     raise RuntimeError(f"CI: expected {MISSING} (installed by .ci/run), found them missing")
-# one worker for the module (pytest-xdist --dist loadgroup): its float folder is built once, and
-# the 4-ulp record reads the emulator run of the test before it
+# one worker for the module and tests/test_c_float.py (pytest-xdist --dist loadgroup): the float
+# folder of the session (conftest.float_folder) is built once, and the 4-ulp record reads the
+# emulator run of the test before it
 pytestmark = [pytest.mark.skipif(bool(MISSING), reason=f"missing tools: {MISSING}"),
-              pytest.mark.xdist_group("c_target")]
+              pytest.mark.xdist_group("float_folder")]
 
 
 @pytest.fixture(scope="module")
-def float_folder(tmp_path_factory, build_cache):
-    from wmr_symbolic.studies.c_float import write_codegen_single
-    out = tmp_path_factory.mktemp("float")
-    m = write_codegen_single(out_dir=out, cache=build_cache, readme=False)
-    funcs = m.pop("_functions")
-    return out, m, funcs
+def objects(float_folder, tmp_path_factory):
+    """The float folder's wmr.c compiled once for the Cortex-M4F (the object of cross_compile,
+    which build_target_program links) and once for the host (host_object), and the
+    cross-compiled report of every exported function and guarded entry point."""
+    from concurrent.futures import ThreadPoolExecutor
+    folder, m, funcs = float_folder
+    out = tmp_path_factory.mktemp("objects")
+    names = list(funcs) + [g["function"] for g in m["guard"].values()]
+    with ThreadPoolExecutor(max_workers=1) as thread:   # the two compilers side by side
+        host = thread.submit(c_target.host_object, folder, out_dir=out)
+        report = c_target.cross_compile(folder, out_dir=out, functions=names)
+        return {"arm": report["objects"]["wmr.c"], "report": report, "host": host.result()}
 
 
 def test_soft_double_helpers_are_recognised():
@@ -34,10 +41,8 @@ def test_soft_double_helpers_are_recognised():
     assert c_target.double_references(undefined) == ["__aeabi_dadd", "__aeabi_f2d", "sqrt"]
 
 
-def test_cortex_m4f_build_has_no_double_and_fits(float_folder, tmp_path):
-    folder, m, funcs = float_folder
-    names = list(funcs) + ["wmr_controller_guarded"]
-    r = c_target.cross_compile(folder, out_dir=tmp_path, functions=names)
+def test_cortex_m4f_build_has_no_double_and_fits(objects):
+    r = objects["report"]
     assert r["double_references"] == []
     assert "sinf" in r["undefined"] and "sin" not in r["undefined"]
     step = r["functions"]["wmr_controller_step"]
@@ -45,15 +50,24 @@ def test_cortex_m4f_build_has_no_double_and_fits(float_folder, tmp_path):
 
 
 def test_double_code_for_the_m4f_calls_soft_double(tmp_path):
-    """The check is not blind: the double wmr.c compiled for the M4F references __aeabi_d*."""
+    """The check is not blind: the double wmr.c compiled for the M4F references __aeabi_d*
+    (at -O0: what it references, not its size; -O2 takes five times as long)."""
     from pathlib import Path
     gen = Path(__file__).resolve().parents[1] / "generated"
     r = c_target.cross_compile(gen, out_dir=tmp_path, functions=["wmr_controller_step"],
-                                strict=False)
+                                strict=False, optimize="-O0")
     assert any(s.startswith("__aeabi_d") for s in r["double_references"])
+    assert "-O0" in r["flags"] and "-O2" not in r["flags"]
 
 
-def test_qemu_outputs_equal_host_float_build(float_folder, tmp_path):
+def test_strict_build_is_at_the_stated_level(tmp_path):
+    from wmr_symbolic.core.errors import WMRInputError
+    for kwargs in ({"optimize": "-O0"}, {"strict": False, "optimize": "-Ofast"}):
+        with pytest.raises(WMRInputError, match="optimize"):
+            c_target.cross_compile(tmp_path, out_dir=tmp_path, functions=[], **kwargs)
+
+
+def test_qemu_outputs_equal_host_float_build(float_folder, objects, tmp_path):
     folder, m, funcs = float_folder
     from wmr_symbolic.engines import build
     from wmr_symbolic.studies.c_float import _samples
@@ -63,8 +77,10 @@ def test_qemu_outputs_equal_host_float_build(float_folder, tmp_path):
         ins = _samples(funcs[name], name, 16, rng, False)
         cases[name] = [[a[k] for a in ins] for k in range(16)]
     src = c_target.target_program_source(cases, layout=m["functions"], repeats=200)
-    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path)
-    host = c_target.build_host_program(folder, source=src, out_dir=tmp_path)
+    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path,
+                                        wmr_object=objects["arm"])
+    host = c_target.build_host_program(folder, source=src, out_dir=tmp_path,
+                                       wmr_object=objects["host"])
     got = c_target.parse_outputs(c_target.run_on_qemu(elf))
     ref = c_target.parse_outputs(build.run_compiler([host], what="host program").stdout)
     assert set(got["values"]) == set(ref["values"]) and len(ref["values"]) == 32
@@ -102,7 +118,7 @@ def test_qemu_outputs_within_4_ulp_of_host():
     assert ulps <= 4
 
 
-def test_qemu_difference_is_the_math_library(float_folder, tmp_path):
+def test_qemu_difference_is_the_math_library(float_folder, objects, tmp_path):
     """The emulator's outputs differ from the host float build only through sinf/cosf (newlib
     against glibc): (a) the two libraries give other values for some of the headings the
     controller takes sin and cos of; (b) a host build whose sinf/cosf return the target's
@@ -126,7 +142,8 @@ def test_qemu_difference_is_the_math_library(float_folder, tmp_path):
              + "u; ++k) { hex(sinf(th[k])); hex(cosf(th[k])); wmr_target_write(\"\\n\"); }"
              " return 0; }\n")
     assert np.array_equal(np.array([float(f"{float(v)!r}") for v in theta], np.float32), theta)
-    elf = c_target.build_target_program(folder, source=probe, out_dir=tmp_path, name="probe")
+    elf = c_target.build_target_program(folder, source=probe, out_dir=tmp_path, name="probe",
+                                        wmr_object=objects["arm"])
     lines = [ln.split() for ln in c_target.run_on_qemu(elf, icount=False).splitlines()
              if len(ln.split()) == 2]
     target = np.array([[int(h, 16) for h in ln] for ln in lines], np.uint32).view(np.float32)
@@ -143,9 +160,11 @@ def test_qemu_difference_is_the_math_library(float_folder, tmp_path):
              "float wmr_math_sinf(float x) { return look(x, 1); }\n"
              "float wmr_math_cosf(float x) { return look(x, 2); }\n")
     src = c_target.target_program_source(cases, layout=m["functions"])
-    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path)
+    elf = c_target.build_target_program(folder, source=src, out_dir=tmp_path,
+                                        wmr_object=objects["arm"])
     got = c_target.parse_outputs(c_target.run_on_qemu(elf, icount=False))["values"]
-    plain = c_target.build_host_program(folder, source=src, out_dir=tmp_path, name="plain")
+    plain = c_target.build_host_program(folder, source=src, out_dir=tmp_path, name="plain",
+                                        wmr_object=objects["host"])
     ref = c_target.parse_outputs(build.run_compiler([plain], what="host").stdout)["values"]
     subst = c_target.build_host_program(folder, source=src, out_dir=tmp_path, name="subst",
                                         math_source=table)
@@ -179,3 +198,17 @@ def test_sizes_follow_the_calls(tmp_path):
     assert top["rodata_bytes"] == 256 and alone["rodata_bytes"] == 0
     # three functions of code against one
     assert top["text_bytes"] > 3 * alone["text_bytes"]
+
+
+def test_objects_are_checked(float_folder, objects, tmp_path):
+    """A precompiled wmr.c must exist and be an object; a host build whose math header changes
+    wmr.c cannot take the plain object."""
+    from wmr_symbolic.core.errors import WMRInputError
+    folder = float_folder[0]
+    with pytest.raises(WMRInputError, match="wmr_object"):
+        c_target.build_target_program(folder, source="int main(void) { return 0; }\n",
+                                      out_dir=tmp_path, wmr_object=tmp_path / "missing.o")
+    with pytest.raises(WMRInputError, match="math_source"):
+        c_target.build_host_program(folder, source="int main(void) { return 0; }\n",
+                                    out_dir=tmp_path, wmr_object=objects["host"],
+                                    math_source="float wmr_math_sinf(float x);\n")

@@ -105,9 +105,9 @@ def test_cost_median_skips_stopped_runs():
 
 
 def test_observer_off_leaves_no_estimate(build_cache):
-    """``observer = false`` (OBSERVER_OFF_GAIN): the observer state eta, and with it
-    d_hat = eta + k rho1(x) (k rho1 below 1e-11 at the off gain), stays at 0 to 1e-9 N m over a
-    disturbed run, where the observer on estimates a disturbance of order 1 N m."""
+    """``observer = false`` (OBSERVER_OFF_GAIN = 0, the observer switched off): the observer
+    state eta, and with it d_hat = eta + 0 rho1(x), stays exactly at 0 over a disturbed run,
+    where the observer on estimates a disturbance of order 1 N m; a negative gain is refused."""
     from wmr_symbolic.robot.batch import compile_key
     from wmr_symbolic.studies.robustness import (
         OBSERVER_OFF_GAIN,
@@ -123,5 +123,8 @@ def test_observer_off_leaves_no_estimate(build_cache):
         res = loop.simulate(configs=[cfg], t_final=4.0)
         assert res.status[0] == "ok"
         eta[on] = float(np.abs(res.z_final[0][loop.layout.eta]).max())
-    assert eta[False] < 1e-9
+    assert OBSERVER_OFF_GAIN == 0.0 and eta[False] == 0.0
     assert eta[True] > 0.1
+    from wmr_symbolic.robot.scenarios import ControllerSettings
+    with pytest.raises(ParameterError, match=r"controller.observer_gain: expected a value >= 0"):
+        ControllerSettings(observer_gain=-1.0)

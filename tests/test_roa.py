@@ -219,17 +219,26 @@ def test_paired_study_has_every_controller_on_the_same_samples(tiny):
     aligned = pair_rows(mc_res.rows, controllers=tuple(CONTROLLERS), inputs=list(roa.MC_INPUTS))
     n_pairs = len(CONTROLLERS) * (len(CONTROLLERS) - 1) // 2
     assert len(group["differences"]) == n_pairs
+    # the cost differences are of cost / J*_0 of the samples' initial state over mc_t_final
+    (opt,) = [o for o in doc["optima"] if o["horizon"] == TINY.mc_t_final]
+    assert opt["scenario"] == TINY.mc_scenario and group["scenario"] == TINY.mc_scenario
+    j0 = opt["j_star_0"]
+    assert doc["pose"][TINY.mc_scenario]["j_star_0"] == j0 and opt["error"] < 1e-3 * j0
     for d in group["differences"]:
-        a = metric_values(aligned[d["a"]], "cost_ratio_lqr")
-        b = metric_values(aligned[d["b"]], "cost_ratio_lqr")
+        a = metric_values(aligned[d["a"]], "cost") / j0
+        b = metric_values(aligned[d["b"]], "cost") / j0
         both = np.isfinite(a) & np.isfinite(b)
         diff = a[both] - b[both]
-        cm = d["cost_ratio"]["mean"]
+        cm = d["cost_ratio_jstar"]["mean"]
         assert cm["n"] == both.sum() and cm["estimate"] == pytest.approx(diff.mean(), rel=1e-12)
         assert cm["low"] <= cm["estimate"] <= cm["high"]
-        assert d["cost_ratio"]["a_lower"] == int((diff < 0).sum())
+        assert d["cost_ratio_jstar"]["a_lower"] == int((diff < 0).sum())
         if np.ptp(diff) > 0:
             assert cm["low"] < cm["high"]
+    # the lqr ratio stays beside it
+    lq = group["controllers"]["paper"]["cost_lqr"]["estimate"]
+    assert lq == pytest.approx(np.median(metric_values(aligned["paper"], "cost_ratio_lqr")[
+        np.isfinite(metric_values(aligned["paper"], "cost_ratio_lqr"))]), rel=1e-12)
     md = (out / "paired.md").read_text()
     assert "Wilcoxon" in md and "bootstrap" in md and "why this range" in md
     assert "(-0.5, -0.5, 0)" in md                       # the pose every sample starts from

@@ -725,3 +725,12 @@ def test_committed_float_folder_is_current(regenerated_float, rel):
 def test_cortex_m4f_needs_single_precision(tmp_path, capsys):
     assert cli_main(["codegen", "--cortex-m4f", "--out", str(tmp_path / "g")]) == 2
     assert "--precision single" in capsys.readouterr().err and not (tmp_path / "g").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--workers", "2"], "--workers: expected --precision single"),
+    (["--precision", "single", "--workers", "0"], "--workers: expected an integer >= 1, found 0")])
+def test_float_workers_are_checked(tmp_path, capsys, argv, message):
+    assert cli_main(["codegen", *argv, "--out", str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "g").exists()

@@ -1,4 +1,5 @@
-"""``wmr codegen [--config FILE] [--preset NAME] [--out DIR] [--cache DIR | --no-cache]``."""
+"""``wmr codegen [--config FILE] [--preset NAME] [--precision double|single] [--cortex-m4f]
+[--workers N] [--out DIR] [--cache DIR | --no-cache]``."""
 
 from __future__ import annotations
 
@@ -48,6 +49,11 @@ def add_arguments(parser):
                         "size, stack and instructions per call into the README (without it the "
                         "README says how to measure them; needs the Debian packages "
                         "gcc-arm-none-eabi, libnewlib-arm-none-eabi, qemu-system-arm)")
+    parser.add_argument("--workers", type=int, metavar="N", default=None,
+                        help="with --precision single: processes for the README's checks "
+                        "(the float-against-double errors, the Cortex-M4F report and the "
+                        "closed loops of every scenario and preset; default: the number of "
+                        "CPUs; the files do not depend on it)")
     parser.add_argument("--out", metavar="DIR", default="generated",
                         help="output folder (default: generated)")
     add_cache_arguments(parser, what="the rewritten controller graphs")
@@ -64,6 +70,14 @@ def run(args) -> int:
         sys.stderr.write("wmr codegen: --cortex-m4f: expected --precision single, found "
                          f"--precision {args.precision}\n")
         return 2
+    if args.workers is not None and args.precision != "single":
+        sys.stderr.write("wmr codegen: --workers: expected --precision single, found "
+                         f"--precision {args.precision}\n")
+        return 2
+    if args.workers is not None and args.workers < 1:
+        sys.stderr.write(f"wmr codegen: --workers: expected an integer >= 1, found "
+                         f"{args.workers}\n")
+        return 2
     if args.cortex_m4f:
         from wmr_symbolic.studies.c_target import missing_tools
         if missing_tools():
@@ -79,10 +93,13 @@ def run(args) -> int:
 
     say = Progress(None, "wmr codegen", enabled=not args.quiet)   # one line per message
     if args.precision == "single":
+        import os
+
         from wmr_symbolic.studies.c_float import write_codegen_single
+        workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
         manifest = write_codegen_single(out_dir=args.out, config=cfg, progress=say, cache=cache,
                                         variants={} if configured else None,
-                                        cortex_m4f=args.cortex_m4f)
+                                        cortex_m4f=args.cortex_m4f, workers=workers)
         say.update(0, f"wrote {', '.join(sorted(manifest['files'].values()))}, "
                       f"example/control_loop.c, README.md (single precision) to {args.out}")
         return 0

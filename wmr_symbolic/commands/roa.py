@@ -48,10 +48,12 @@ def run(args) -> int:
     if args.rerun is not None:
         rerun_report(out_dir=args.out, run_id=args.rerun, quiet=args.quiet, configs=users)
         return 0
-    from wmr_symbolic.core.cache import build_cache_from_arguments
+    from wmr_symbolic.core.cache import build_cache_from_arguments, cache_from_arguments
     sizes = {k: v for k, v in (("mc_samples", args.mc_samples),
                                ("ablation_samples", args.ablation_samples)) if v is not None}
     write_roa_reports(out_dir=args.out, settings=ROASettings(configs=users, **sizes),
                       scheduler=args.scheduler, workers=args.workers, quiet=args.quiet,
-                      build_cache=build_cache_from_arguments(args))
+                      # the --cache result cache (its build cache the same as before) also
+                      # keeps the J* solves of the paired report
+                      build_cache=cache_from_arguments(args) or build_cache_from_arguments(args))
     return 0

@@ -128,7 +128,7 @@ class DisturbanceObserver:
             if gain is None:
                 raise ParameterError("rho: expected an expression rho(x) or a scalar gain for the "
                                      "default design, found neither")
-            gain = check_real(gain, "gain", positive=True)
+            gain = check_real(gain, "gain", nonnegative=True)   # 0: the observer off, d̂ = η
             if not g_d_const:
                 raise ParameterError("gain: the default rho(x) = gain * pinv(g_d) x needs a constant "
                                      "g_d, found g_d depending on x or w; pass rho explicitly")

@@ -123,6 +123,43 @@ class CompiledRTISettings(Discretisation):
         return cls(**{nm: getattr(settings, nm) for nm in names})
 
 
+def _riccati_stages(n: int, m: int) -> tuple:
+    """The two stage functions of the Riccati solve (SX, common subexpressions merged).
+
+    ``riccati_backward(P, p, A, B, H, g, d) -> (P_prev, p_prev, K, kff)``: one step of the
+    backward recursion from the cost-to-go ``1/2 dx^T P dx + p^T dx`` of stage ``k + 1`` to that
+    of stage ``k`` with the feedback ``du = K dx + kff``; ``riccati_forward(dx, K, kff, A, B, d)
+    -> (dx_next, dxu)``: one step of the forward pass, ``dxu = [dx; du]``.
+    """
+    P, p = ca.SX.sym("P", n, n), ca.SX.sym("p", n)
+    A, B, H = ca.SX.sym("A", n, n), ca.SX.sym("B", n, m), ca.SX.sym("H", n + m, n + m)
+    g, d = ca.SX.sym("g", n + m), ca.SX.sym("d", n)
+    Q, S, R = H[:n, :n], H[n:, :n], H[n:, n:]
+    PB, PA = ca.mtimes(P, B), ca.mtimes(P, A)
+    v = ca.mtimes(P, d) + p
+    Rt = R + ca.mtimes(B.T, PB)
+    St = S + ca.mtimes(B.T, PA)
+    Qt = Q + ca.mtimes(A.T, PA)
+    rt = g[n:] + ca.mtimes(B.T, v)
+    qt = g[:n] + ca.mtimes(A.T, v)
+    sol = ca.solve(Rt, ca.horzcat(St, rt))
+    K, kff = -sol[:, :n], -sol[:, n]
+    P_prev = Qt + ca.mtimes(St.T, K)
+    P_prev = 0.5 * (P_prev + P_prev.T)
+    p_prev = qt + ca.mtimes(St.T, kff)
+    opts = {"cse": True}
+    backward = ca.Function("riccati_backward", [P, p, A, B, H, g, d], [P_prev, p_prev, K, kff],
+                           ["P", "p", "A", "B", "H", "g", "d"], ["P_prev", "p_prev", "K", "kff"],
+                           opts)
+    dx = ca.SX.sym("dx", n)
+    Ks, ks = ca.SX.sym("K", m, n), ca.SX.sym("kff", m)
+    du = ca.mtimes(Ks, dx) + ks
+    forward = ca.Function("riccati_forward", [dx, Ks, ks, A, B, d],
+                          [ca.mtimes(A, dx) + ca.mtimes(B, du) + d, ca.vertcat(dx, du)],
+                          ["dx", "K", "kff", "A", "B", "d"], ["dx_next", "dxu"], opts)
+    return backward, forward
+
+
 def _riccati_function(n: int, m: int, N: int, P2: np.ndarray) -> ca.Function:
     """``riccati(A, B, H, g, d, gN, dx0) -> dz``: the equality-constrained QP, solved exactly.
 
@@ -130,42 +167,32 @@ def _riccati_function(n: int, m: int, N: int, P2: np.ndarray) -> ca.Function:
     s.t. ``dx_{k+1} = A_k dx_k + B_k du_k + d_k`` and ``dx_0`` given.  Inputs are the blocks
     side by side (``A`` (n, nN), ``B`` (n, mN), ``H`` (n+m, (n+m)N), ``g`` (n+m, N), ``d``
     (n, N)); ``dz`` is ``[dx_0, du_0, ..., du_{N-1}, dx_N]``.
+
+    An MX graph of two folded stage functions (:func:`_riccati_stages`: the backward
+    recursion over the stages in reverse order, then the forward pass), so that its C holds
+    each stage once: the same operations as the recursion written out over the ``N`` stages,
+    in a fraction of the code (the compile time of the NMPC loops).
     """
-    A = ca.SX.sym("A", n, n * N)
-    B = ca.SX.sym("B", n, m * N)
-    H = ca.SX.sym("H", n + m, (n + m) * N)
-    g = ca.SX.sym("g", n + m, N)
-    d = ca.SX.sym("d", n, N)
-    gN = ca.SX.sym("gN", n)
-    dx0 = ca.SX.sym("dx0", n)
-    Pk, pk = ca.SX(ca.DM(P2)), gN
-    gains = [None] * N
-    for k in reversed(range(N)):
-        Ak, Bk = A[:, k * n:(k + 1) * n], B[:, k * m:(k + 1) * m]
-        Hk = H[:, k * (n + m):(k + 1) * (n + m)]
-        Qk, Sk, Rk = Hk[:n, :n], Hk[n:, :n], Hk[n:, n:]
-        PB, PA = ca.mtimes(Pk, Bk), ca.mtimes(Pk, Ak)
-        v = ca.mtimes(Pk, d[:, k]) + pk
-        Rt = Rk + ca.mtimes(Bk.T, PB)
-        St = Sk + ca.mtimes(Bk.T, PA)
-        Qt = Qk + ca.mtimes(Ak.T, PA)
-        rt = g[n:, k] + ca.mtimes(Bk.T, v)
-        qt = g[:n, k] + ca.mtimes(Ak.T, v)
-        sol = ca.solve(Rt, ca.horzcat(St, rt))
-        K, kff = -sol[:, :n], -sol[:, n]
-        gains[k] = (K, kff)
-        Pk = Qt + ca.mtimes(St.T, K)
-        Pk = 0.5 * (Pk + Pk.T)
-        pk = qt + ca.mtimes(St.T, kff)
-    dx, parts = dx0, []
-    for k in range(N):
-        K, kff = gains[k]
-        du = ca.mtimes(K, dx) + kff
-        parts += [dx, du]
-        dx = (ca.mtimes(A[:, k * n:(k + 1) * n], dx) + ca.mtimes(B[:, k * m:(k + 1) * m], du)
-              + d[:, k])
-    parts.append(dx)
-    dz = ca.cse(ca.vertcat(*parts))
+    A = ca.MX.sym("A", n, n * N)
+    B = ca.MX.sym("B", n, m * N)
+    H = ca.MX.sym("H", n + m, (n + m) * N)
+    g = ca.MX.sym("g", n + m, N)
+    d = ca.MX.sym("d", n, N)
+    gN = ca.MX.sym("gN", n)
+    dx0 = ca.MX.sym("dx0", n)
+    backward, forward = _riccati_stages(n, m)
+
+    def stages(M, w):            # the column blocks of width w, last stage first
+        return ca.horzcat(*[M[:, k * w:(k + 1) * w] for k in reversed(range(N))])
+
+    back = backward.mapaccum("riccati_backward_pass", N, [0, 1], [0, 1])
+    _, _, Kr, kr = back(ca.DM(P2), gN, stages(A, n), stages(B, m), stages(H, n + m),
+                        stages(g, 1), stages(d, 1))
+    K = ca.horzcat(*[Kr[:, (N - 1 - k) * n:(N - k) * n] for k in range(N)])   # stage order
+    kff = ca.horzcat(*[kr[:, N - 1 - k] for k in range(N)])
+    fwd = forward.mapaccum("riccati_forward_pass", N, [0], [0])
+    dxs, dxu = fwd(dx0, K, kff, A, B, d)
+    dz = ca.vertcat(ca.vec(dxu), dxs[:, -1])
     return ca.Function("rti_riccati", [A, B, H, g, d, gN, dx0], [dz],
                        ["A", "B", "H", "g", "d", "gN", "dx0"], ["dz"])
 

@@ -61,7 +61,8 @@ from wmr_symbolic.engines.sweep_parts import (
 )
 from wmr_symbolic.engines.sweep_spec import RESERVED_COLUMNS, RunItem, SweepSpec
 
-__all__ = ["SweepResult", "run_sweep", "shared_scheduler", "check_scheduler", "load_runs",
+__all__ = ["SweepResult", "run_sweep", "shared_scheduler", "scheduler_client", "check_scheduler",
+           "load_runs",
            "load_dataframe"]
 
 
@@ -441,6 +442,23 @@ def _close_client(client, cluster) -> None:
         client.close()
     if cluster is not None:
         cluster.close()
+
+
+@contextmanager
+def scheduler_client(scheduler: str):
+    """A Dask client of the scheduler at ``scheduler`` (an address, e.g. the one
+    :func:`shared_scheduler` yields), closed at the end of the ``with`` block.
+
+    Raises
+    ------
+    ConfigError
+        No scheduler answers at the address (within :data:`CONNECT_TIMEOUT`).
+    """
+    client, cluster = _make_client(scheduler, None)
+    try:
+        yield client
+    finally:
+        _close_client(client, cluster)
 
 
 @contextmanager

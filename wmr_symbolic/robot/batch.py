@@ -19,10 +19,13 @@ Run inputs (one value per run, :data:`RUN_INPUTS`)
     initial pose, wheel speeds, critic weights and d̂(0); the plant's parameter vector ``p``
     (model error); the disturbance amplitudes, frequencies and onset of
     :class:`~wmr_symbolic.robot.scenarios.DisturbanceSpec`; the observer gain ``k``; α1 and
-    α2 of (18); the stopping thresholds ``torque_bound`` and ``kappa_margin``.
+    α2 of (18); the stopping thresholds ``torque_bound`` and ``kappa_margin``; the phase times
+    of the reference.
 
 Compile time (one value per :class:`BatchedClosedLoop`)
-    the reference (kind, speed, radius, ...), ``dt``, ``Q``, ``R``, the critic basis, the
+    the reference's speed, radius, heading and start, and whether it starts on the line or
+    on the circle (:func:`~wmr_symbolic.robot.batch_inputs.reference_class`; its phase times
+    are a run input, so a line and a switch share a loop), ``dt``, ``Q``, ``R``, the critic basis, the
     controller's nominal parameters (``params``: also λ and L), the ``actuator``, ``compensate_nominal``,
     ``learning``, probing, ``stabilizing_switch``, ``critic_interval`` (multi-rate: the
     critic's Euler step at the samples whose index, carried in the state, is a multiple of
@@ -126,6 +129,13 @@ def _disturbance(t, theta):
     """(slip_rate, slip_acc, tau_d) of :func:`~wmr_symbolic.robot.scenarios.disturbance_signals`
     with the run's settings taken from ``theta`` (symbols)."""
     return disturbance_signals(t, **{k: theta[THETA_SLICES[k]] for k in _DISTURBANCE})
+
+
+def _reference(key, t, theta):
+    """The reference of the run at ``t``: the key's :func:`~wmr_symbolic.robot.batch_inputs.
+    reference_class` at the run's phase times (``theta``)."""
+    ph = theta[THETA_SLICES["reference_phases"]]
+    return key.reference.expression(t, phases=(ph[0], ph[1]))
 
 
 def _all_finite(v):
@@ -264,7 +274,7 @@ class BatchedClosedLoop:
         t = ca.SX.sym("t")
         th = ca.SX.sym("theta", N_THETA)
         sr, sa, td = _disturbance(t, th)
-        return ca.Function("batch_signals", [t, th], [self.key.reference.expression(t), sr, sa, td],
+        return ca.Function("batch_signals", [t, th], [_reference(self.key, t, th), sr, sa, td],
                            ["t", "theta"], ["ref", "slip_rate", "slip_acc", "tau_d"])
 
     def _rhs(self) -> ca.Function:
@@ -497,9 +507,9 @@ class BatchedClosedLoop:
         th = ca.SX.sym("theta", N_THETA)
         t0 = ca.SX(0.0)
         tt = ca.SX.sym("t")
-        ref_f = ca.Function("ref", [tt], [key.reference.expression(tt)])
+        ref_f = ca.Function("ref", [tt, th], [_reference(key, tt, th)])
         sr_f = ca.Function("sr", [tt, th], [_disturbance(tt, th)[0]])
-        ref0, sr0 = ref_f(t0), sr_f(t0, th)
+        ref0, sr0 = ref_f(t0, th), sr_f(t0, th)
         xp0 = ca.vertcat(ini[INIT_SLICES["pose0"]], ini[INIT_SLICES["wheel_speeds0"]])
         prate0 = m.pose_rate(xp0, sr0, th[THETA_SLICES["p_plant"]])
         x0 = m.error_state_from_pose(xp0[0:3], prate0, ref0, ca.DM(key.params.vector()))

@@ -27,10 +27,15 @@ from wmr_symbolic.core.artifacts import inputs_hash
 from wmr_symbolic.core.checks import as_array
 from wmr_symbolic.core.errors import ConfigError, ParameterError, ShapeError, WMRTypeError
 from wmr_symbolic.robot.params import PARAM_NAMES
-from wmr_symbolic.robot.scenarios import ControllerSettings, DisturbanceSpec, ScenarioConfig
+from wmr_symbolic.robot.scenarios import (
+    ControllerSettings,
+    DisturbanceSpec,
+    ReferenceSpec,
+    ScenarioConfig,
+)
 
 __all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "THETA_SLICES", "N_THETA", "input_size",
-           "init_layout", "compile_key", "run_inputs", "inputs_for_key", "check_inputs",
+           "init_layout", "compile_key", "reference_class", "run_inputs", "inputs_for_key", "check_inputs",
            "UserScenario", "load_user_scenarios", "configs_digest", "relative_pose",
            "lqr_reference"]
 
@@ -55,14 +60,16 @@ RUN_INPUTS: dict = {
     "torque_bound": (1, "N m", "the actuator's bound on |tau_i| (controller.actuator: clipped to "
                                "it, or a run stops when max |tau_i| exceeds it)"),
     "kappa_margin": (1, "m", "a run stops when |e_p1 + L| is below it"),
+    "reference_phases": (2, "s", "(switch_time, circle_time) of the reference written as a "
+                                 "switch reference (ReferenceSpec.phase_times): a line, a "
+                                 "circle or a switch of the same speed, radius, heading and start"),
 }
 #: The run inputs that make the initial state ``init``, in its order.
 INITIAL_KEYS = ("pose0", "wheel_speeds0", "W0", "d_hat0")
 #: The run inputs that make the run parameters ``theta``, in its order.
 THETA_KEYS = tuple(k for k in RUN_INPUTS if k not in INITIAL_KEYS)
-_POSITIVE = ("tau_d_frequency", "slip_frequency", "observer_gain", "alpha1", "torque_bound",
-             "kappa_margin")
-_NONNEGATIVE = ("onset", "alpha2")
+_POSITIVE = ("tau_d_frequency", "slip_frequency", "alpha1", "torque_bound", "kappa_margin")
+_NONNEGATIVE = ("onset", "alpha2", "observer_gain")
 
 
 def input_size(key: str, n_weights: int) -> int:
@@ -104,9 +111,23 @@ def compile_key(config: ScenarioConfig) -> ScenarioConfig:
                    observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
                    kappa_margin=c0.kappa_margin)
     return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
+                   reference=reference_class(config.reference),
                    wheel_speeds0=(0.0, 0.0), W0=(0.0,) * config.controller.critic.n_weights,
                    d_hat0=(0.0, 0.0),
                    disturbance=DisturbanceSpec(), plant_scale=(), controller=ctrl)
+
+
+def reference_class(reference: ReferenceSpec) -> ReferenceSpec:
+    """The compile-time part of a reference: its speed, radius, heading and start, and whether
+    it starts on the circle (a ``circle``) or on the line (a ``line`` or a ``switch``, returned
+    as a line).  What is left, the phase times, is the run input ``reference_phases``.
+
+    The class stays compile-time because a fixed policy designed for the reference (the LQR
+    of (9) at ``omega_ref``, 0 on the line, v/R on the circle) is built from the key."""
+    if not isinstance(reference, ReferenceSpec):
+        raise WMRTypeError(f"reference: expected ReferenceSpec, found {type(reference).__name__}")
+    return replace(reference, kind="circle" if reference.kind == "circle" else "line",
+                   switch_time=ReferenceSpec().switch_time)
 
 
 def run_inputs(configs) -> dict:
@@ -134,7 +155,8 @@ def run_inputs(configs) -> dict:
                 "tau_d_frequency": d.tau_d_frequency, "slip_long": d.slip_long,
                 "slip_lat": d.slip_lat, "slip_frequency": d.slip_frequency, "onset": d.onset,
                 "observer_gain": ct.observer_gain, "alpha1": ct.alpha1, "alpha2": ct.alpha2,
-                "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin}
+                "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin,
+                "reference_phases": c.reference.phase_times()}
         for k, v in vals.items():
             rows[k].append(np.ravel(np.asarray(v, dtype=float)))
     return {k: np.vstack(v) for k, v in rows.items()}

@@ -264,7 +264,8 @@ class ControllerSettings:
     alpha1, alpha2 : float
         Learning rate and stabilizing gain of (18) (paper: 0.25, 0.01).
     observer_gain : float
-        k of the default observer design ρ(x) = k x2, so h = [0, kI] and h g_d = k I [1/s].
+        k of the default observer design ρ(x) = k x2, so h = [0, kI] and h g_d = k I [1/s];
+        0 switches the observer off (η̇ = 0: the estimate stays at ``d_hat0``).
     compensate_nominal : bool
         Beyond the paper: compensate d_nominal (the part of d known from the model) and let the
         observer estimate only the rest.  Default False (the paper's observer for all of d).
@@ -334,7 +335,8 @@ class ControllerSettings:
         object.__setattr__(self, "alpha1", check_real(self.alpha1, "controller.alpha1", positive=True))
         object.__setattr__(self, "alpha2", check_real(self.alpha2, "controller.alpha2", nonnegative=True))
         object.__setattr__(self, "observer_gain",
-                           check_real(self.observer_gain, "controller.observer_gain", positive=True))
+                           check_real(self.observer_gain, "controller.observer_gain",
+                                      nonnegative=True))
         for name in ("compensate_nominal", "stabilizing_switch", "learning"):
             if not isinstance(getattr(self, name), bool):
                 raise WMRTypeError(f"controller.{name}: expected true or false, found "

@@ -48,12 +48,14 @@ def nmpc_compile_key(cfg: ScenarioConfig) -> ScenarioConfig:
 
     The batched loop's :func:`~wmr_symbolic.robot.batch_inputs.compile_key` (every run input
     reset), with ``controller.kappa_margin`` kept (it is the singularity bound of the NMPC's
-    OCP, compile-time there) and ``t_final`` kept (the loop folds a fixed number of samples).
+    OCP, compile-time there), ``t_final`` kept (the loop folds a fixed number of samples) and
+    the whole reference kept (the prediction model, the LQR tail and the sampled plant are
+    built for it).
     """
     if not isinstance(cfg, ScenarioConfig):
         raise WMRTypeError(f"cfg: expected ScenarioConfig, found {type(cfg).__name__}")
     key = compile_key(cfg)
-    return replace(key, t_final=cfg.t_final,
+    return replace(key, t_final=cfg.t_final, reference=cfg.reference,
                    controller=replace(key.controller, kappa_margin=cfg.controller.kappa_margin))
 
 

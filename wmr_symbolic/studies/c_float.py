@@ -25,6 +25,12 @@ percentile and maximum of ``|a - b| / max(1, |b|)``, with the samples near the s
 (``W``, ``eta`` integrated in double);
 :func:`wmr_symbolic.studies.c_float_loop.sampled_table` runs the float ``controller_update``
 once per sample as on the chip (torque held, float ``W``, ``eta`` carried).
+
+The README's checks are independent: with ``workers > 1`` the closed loops of every (scenario,
+preset) case (both rows, sharing the simulator's double run) run in forked processes while
+this one compiles and runs the programs (the errors' host program, the Cortex-M4F report).
+The float library is compiled once, before the workers fork (a worker loads it from the
+build cache or inherits it), and ``wmr.c`` once for every host program (one object).
 """
 
 from __future__ import annotations
@@ -61,7 +67,8 @@ from wmr_symbolic.studies.c_float_host import (
 from wmr_symbolic.studies.c_folder import codegen_inputs, guard_source
 from wmr_symbolic.studies.c_guard import GUARD_BASENAME, guard_settings, guard_signature
 
-__all__ = ["FLOORS", "write_codegen_single", "float_errors", "SINGULAR_FACTOR"]
+__all__ = ["FLOORS", "write_codegen_single", "float_errors", "closed_loop_table",
+           "closed_loop_row", "SINGULAR_FACTOR"]
 
 #: The double constants of the exported graphs that have no float, with their float values.
 FLOORS = {REGULARIZATION_FLOORS["double"]: REGULARIZATION_FLOORS["single"]}
@@ -71,7 +78,8 @@ SINGULAR_FACTOR = 10.0
 
 def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, variants=None,
                          command: str = COMMAND + " --precision single", progress=None,
-                         cache=None, readme: bool = True, cortex_m4f: bool = False) -> dict:
+                         cache=None, readme: bool = True, cortex_m4f: bool = False,
+                         workers: int = 1) -> dict:
     """Write the single-precision C code and guarded entry points into ``out_dir``.
 
     Files: ``wmr.c``, ``wmr.h``, ``wmr.json`` (``precision: "single"``), ``wmr_guard.c``,
@@ -91,6 +99,11 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
         and ``qemu-system-arm`` (a :class:`~wmr_symbolic.engines.build.CompileError` naming
         them when missing, before anything is written).  Without it the README says how to
         measure them.
+    workers : int
+        Forked processes (POSIX) at most for the README's closed loops (one task per scenario
+        and preset) while this process compiles and runs the programs of the errors and the
+        Cortex-M4F report; 1: everything in this process, one after the other (the README
+        does not depend on ``workers``).
 
     Returns
     -------
@@ -99,6 +112,8 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
     """
     artifacts.probe_writable(out_dir)
     check_progress(progress)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise WMRInputError(f"workers: expected an integer >= 1, found {workers!r}")
     if cortex_m4f:
         from wmr_symbolic.studies import c_target
         if c_target.missing_tools():
@@ -149,7 +164,8 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
         if readme:
             stage.write_text("README.md", _readme(stage.root, manifest, funcs, configs, cfg,
                                                   command=command, cache=cache,
-                                                  cortex_m4f=cortex_m4f, progress=progress))
+                                                  cortex_m4f=cortex_m4f, progress=progress,
+                                                  workers=workers))
     manifest["_functions"] = funcs
     return manifest
 
@@ -188,7 +204,8 @@ def _columns(a, shape) -> np.ndarray:
 
 
 def float_errors(folder, functions, *, manifest, n_samples: int = 2000, seed: int = 0,
-                 det_kappa_margin: dict, out_dir=None, compiler: str = "cc") -> dict:
+                 det_kappa_margin: dict, out_dir=None, compiler: str = "cc",
+                 wmr_object=None) -> dict:
     """Float build against the in-memory double functions, per function and output.
 
     Parameters
@@ -208,6 +225,10 @@ def float_errors(folder, functions, *, manifest, n_samples: int = 2000, seed: in
     out_dir : path-like, optional
         Folder of the host program (default: a temporary folder).
     compiler : str
+    wmr_object : path-like, optional
+        The folder's ``wmr.c`` compiled for the host
+        (:func:`~wmr_symbolic.studies.c_target.host_object` with ``compiler``), linked into the
+        program in place of compiling it again.
 
     Returns
     -------
@@ -245,7 +266,8 @@ def float_errors(folder, functions, *, manifest, n_samples: int = 2000, seed: in
     with tempfile.TemporaryDirectory(prefix="wmr-float-") as tmp:
         where = Path(out_dir) if out_dir is not None else Path(tmp)
         src = c_target.target_program_source(cases, layout=layout)
-        exe = c_target.build_host_program(folder, source=src, out_dir=where, compiler=compiler)
+        exe = c_target.build_host_program(folder, source=src, out_dir=where, compiler=compiler,
+                                          wmr_object=wmr_object)
         from wmr_symbolic.engines import build
         got = c_target.parse_outputs(build.run_compiler([exe], what="running the float "
                                                         "program on the host").stdout)["values"]
@@ -378,13 +400,45 @@ def closed_loop_table(folder, *, manifest, configs, scenarios=None, build_cache=
     """
     # the same library as the sampled loop's (c_float_loop.sampled_table): compiled once
     ctrl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
-    rows = []
-    for label, prefix, exported, cfg in exported_cases(configs=configs, scenarios=scenarios):
-        r = float_closed_loop(cfg, controller=ctrl[prefix + "controller_step"],
-                              build_cache=build_cache)
-        rows.append(precision_row(label=label, preset=exported.preset,
-                                  double=r["double"].metrics, single=r["float"].metrics))
-    return rows
+    return [closed_loop_row(case, float_functions=ctrl, build_cache=build_cache)[0]
+            for case in exported_cases(configs=configs, scenarios=scenarios)]
+
+
+def closed_loop_row(case, *, float_functions, build_cache=None) -> tuple:
+    """One row of :func:`closed_loop_table`, and the simulator's double run it compares with.
+
+    Parameters
+    ----------
+    case : (str, str, ScenarioConfig, ScenarioConfig)
+        ``(label, prefix, exported, cfg)`` of
+        :func:`~wmr_symbolic.studies.c_float_host.exported_cases`.
+    float_functions : dict of str to casadi.Function
+        The float library (:func:`~wmr_symbolic.studies.c_float_host.float_library`).
+    build_cache : optional
+
+    Returns
+    -------
+    (dict, SimulationResult)
+        The row (:func:`closed_loop_table`) and the double run (``WMRClosedLoop(cfg,
+        build_cache=build_cache).simulate()``, which the sampled loop's row also reports).
+    """
+    label, prefix, exported, cfg = case
+    r = float_closed_loop(cfg, controller=float_functions[prefix + "controller_step"],
+                          build_cache=build_cache)
+    return (precision_row(label=label, preset=exported.preset, double=r["double"].metrics,
+                          single=r["float"].metrics), r["double"])
+
+
+def _case_rows(case, *, folder, manifest, configs, build_cache) -> tuple:
+    """The rows of one (scenario, preset) case in both closed-loop tables (a worker task of
+    :func:`_readme`): :func:`closed_loop_row` and
+    :func:`~wmr_symbolic.studies.c_float_loop.sampled_row` with the simulator's double run of
+    the first (deterministic: the numbers of a second run)."""
+    from wmr_symbolic.studies.c_float_loop import sampled_row
+    fl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
+    row, double = closed_loop_row(case, float_functions=fl, build_cache=build_cache)
+    return row, sampled_row(case, float_functions=fl, simulator=double.metrics,
+                            build_cache=build_cache)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -465,44 +519,66 @@ def _target_section(report) -> str:
 
 
 def _readme(folder, manifest, funcs, configs, cfg, *, command, cache, cortex_m4f,
-            progress) -> str:
+            progress, workers) -> str:
+    import contextlib
     import tempfile as _tmp
 
+    from wmr_symbolic.core.parallel import ForkedPool
     from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies import c_target
+    from wmr_symbolic.studies.c_export import DEFAULT_SCENARIO
     from wmr_symbolic.studies.c_folder import fill_template
     from wmr_symbolic.studies.c_target import ARM_FLAGS, TARGET_FLAGS
     margins = {p: guard_settings(c).det_kappa_margin for p, (_, c) in configs.items()}
     names = [n for n in funcs if n.endswith(("controller_step", "controller_update"))
              or n in ("wmr_policy", "wmr_critic_value", "wmr_observer")]
-    report(progress, 0, "float against double on the host ...")
-    errors = float_errors(folder, {n: funcs[n] for n in names}, manifest=manifest,
-                          det_kappa_margin=margins, **README_SAMPLES)
-    report(progress, 0, "closed loop in float, every scenario and preset ...")
-    from wmr_symbolic.studies.c_export import DEFAULT_SCENARIO
     default = BUILTIN[DEFAULT_SCENARIO]
     scenarios = (None if (cfg.params, cfg.controller) == (default.params, default.controller)
                  else [cfg])
-    rows = closed_loop_table(folder, manifest=manifest,
-                             configs={p: c for p, (_, c) in configs.items()},
-                             scenarios=scenarios, build_cache=cache)
-    report(progress, 0, "closed loop in float, sampled as on the chip ...")
-    from wmr_symbolic.studies.c_float_loop import sampled_table
-    sampled = sampled_table(folder, manifest=manifest,
-                            configs={p: c for p, (_, c) in configs.items()},
-                            scenarios=scenarios, build_cache=cache)
-    target = None
+    exported = {p: c for p, (_, c) in configs.items()}
+    cases = exported_cases(configs=exported, scenarios=scenarios)
+    target_samples = None
     if cortex_m4f:
-        from wmr_symbolic.studies import c_target
-        report(progress, 0, "Cortex-M4F: cross-compiling and running on QEMU ...")
         rng = np.random.default_rng(README_SAMPLES["seed"])
         run = [n for n in funcs if n.endswith(("controller_step", "controller_update"))]
-        samples = {}
+        target_samples = {}
         for n in run:
             ins = _samples(funcs[n], n, c_target.TARGET_SAMPLES, rng, False)
-            samples[n] = [[a[k] for a in ins] for k in range(c_target.TARGET_SAMPLES)]
-        with _tmp.TemporaryDirectory(prefix="wmr-m4f-") as tmp:
+            target_samples[n] = [[a[k] for a in ins] for k in range(c_target.TARGET_SAMPLES)]
+    # the float library of both closed-loop tables, before the workers fork: compiled once (a
+    # worker loads it from the build cache or, without a cache folder, inherits it)
+    float_library(folder, manifest=manifest, configs=exported, build_cache=cache)
+    calls = [(_case_rows, (case,), {"folder": folder, "manifest": manifest,
+                                    "configs": exported, "build_cache": cache},
+              f"{case[0]} {case[2].preset}") for case in cases]
+    report(progress, 0, "closed loops in float (every scenario and preset, simulated and "
+                        "sampled as on the chip" + (f", in {min(workers, len(calls))} processes"
+                                                    if workers > 1 else "") + "), float "
+                        "against double on the host" + (", Cortex-M4F: cross-compiling and "
+                                                        "running on QEMU" if cortex_m4f else "")
+                        + " ...")
+    with contextlib.ExitStack() as stack:
+        tmp = Path(stack.enter_context(_tmp.TemporaryDirectory(prefix="wmr-float-")))
+        pool = (stack.enter_context(ForkedPool(workers=min(workers, len(calls))))
+                if workers > 1 else None)
+        futures = [pool.submit(fn, *a, **kw) for fn, a, kw, _ in calls] if pool else None
+        # meanwhile, in this process: the compilers and the programs (wmr.c compiled once for
+        # every host program)
+        host = c_target.host_object(folder, out_dir=tmp)
+        (tmp / "errors").mkdir()
+        errors = float_errors(folder, {n: funcs[n] for n in names}, manifest=manifest,
+                              det_kappa_margin=margins, out_dir=tmp / "errors",
+                              wmr_object=host, **README_SAMPLES)
+        target = None
+        if cortex_m4f:
+            (tmp / "m4f").mkdir()
             target = c_target.target_report(folder, manifest=manifest, functions=run,
-                                            samples=samples, out_dir=tmp)
+                                            samples=target_samples, out_dir=tmp / "m4f",
+                                            host_wmr_object=host)
+        done = ([f.result() for f in futures] if pool else
+                [fn(*a, **kw) for fn, a, kw, _ in calls])
+    rows = [r for r, _ in done]
+    sampled = [r for _, r in done]
     floor = next(iter(manifest["single_precision"]["floors"].values()), "-")
     return fill_template(
         "README_float.md.in", header=artifacts.commented_header(command,

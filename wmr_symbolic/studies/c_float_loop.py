@@ -36,7 +36,7 @@ from wmr_symbolic.studies.c_float_host import (
     precision_row,
 )
 
-__all__ = ["SAMPLED_TARGETS", "sampled_step", "sampled_run", "sampled_table"]
+__all__ = ["SAMPLED_TARGETS", "sampled_step", "sampled_run", "sampled_table", "sampled_row"]
 
 #: Targets of the sampled loop in float against the sampled loop in double: those of every
 #: float closed loop (:data:`~wmr_symbolic.studies.c_float_host.LOOP_TARGETS`).
@@ -157,30 +157,55 @@ def sampled_table(folder, *, manifest, configs, scenarios=None, build_cache=None
     Returns
     -------
     list of dict
-        One row per (scenario, preset): ``scenario``, ``preset``, ``status`` and ``outcome``
-        (double, float), ``cost`` (double, float) and ``cost_rel``, ``final_error`` [m]
-        (double, float) and ``final_error_diff``, ``met`` (:data:`SAMPLED_TARGETS`), and the
-        double sampled run against the simulator's double run (``WMRClosedLoop.simulate``):
-        ``simulator_status``, ``simulator_cost``, ``hold_cost_rel`` and
-        ``hold_final_error_diff`` [m].
+        One row per (scenario, preset) (:func:`sampled_row`).
+    """
+    fl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
+    return [sampled_row(case, float_functions=fl, build_cache=build_cache)
+            for case in exported_cases(configs=configs, scenarios=scenarios)]
+
+
+def sampled_row(case, *, float_functions, simulator=None, build_cache=None) -> dict:
+    """One row of :func:`sampled_table`.
+
+    Parameters
+    ----------
+    case : (str, str, ScenarioConfig, ScenarioConfig)
+        ``(label, prefix, exported, cfg)`` of
+        :func:`~wmr_symbolic.studies.c_float_host.exported_cases`.
+    float_functions : dict of str to casadi.Function
+        The float library (:func:`~wmr_symbolic.studies.c_float_host.float_library`).
+    simulator : dict, optional
+        The metrics of the simulator's double run of ``cfg``
+        (``WMRClosedLoop(cfg, build_cache=build_cache).simulate().metrics``), when the caller
+        has them (the run is deterministic: the same numbers); default: run here.
+    build_cache : optional
+        For the simulator's double run.
+
+    Returns
+    -------
+    dict
+        ``scenario``, ``preset``, ``status`` and ``outcome`` (double, float), ``cost`` (double,
+        float) and ``cost_rel``, ``final_error`` [m] (double, float) and ``final_error_diff``,
+        ``met`` (:data:`SAMPLED_TARGETS`), and the double sampled run against the simulator's
+        double run (``WMRClosedLoop.simulate``): ``simulator_status``, ``simulator_cost``,
+        ``hold_cost_rel`` and ``hold_final_error_diff`` [m].
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     from wmr_symbolic.studies.c_export import controller_update_function
-    fl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
-    rows = []
-    for label, prefix, exported, cfg in exported_cases(configs=configs, scenarios=scenarios):
-        loop = WMRClosedLoop(cfg, jit=False)
-        upd = controller_update_function(loop, name=prefix + "controller_update")
-        double = sampled_run(loop, update=upd, step=loop.controller,
-                             method="sampled, double controller_update")
-        single = sampled_run(loop, update=fl[prefix + "controller_update"],
-                             step=fl[prefix + "controller_step"],
-                             method="sampled, float controller_update")
-        sim = WMRClosedLoop(cfg, build_cache=build_cache).simulate().metrics
-        md = double.metrics
-        rows.append({**precision_row(label=label, preset=exported.preset, double=md,
-                                     single=single.metrics, targets=SAMPLED_TARGETS),
-                     "simulator_status": sim["status"], "simulator_cost": sim["running_cost"],
-                     "hold_cost_rel": _rel(md["running_cost"], sim["running_cost"]),
-                     "hold_final_error_diff": abs(md["final_error"] - sim["final_error"])})
-    return rows
+    label, prefix, exported, cfg = case
+    fl = float_functions
+    loop = WMRClosedLoop(cfg, jit=False)
+    upd = controller_update_function(loop, name=prefix + "controller_update")
+    double = sampled_run(loop, update=upd, step=loop.controller,
+                         method="sampled, double controller_update")
+    single = sampled_run(loop, update=fl[prefix + "controller_update"],
+                         step=fl[prefix + "controller_step"],
+                         method="sampled, float controller_update")
+    sim = (WMRClosedLoop(cfg, build_cache=build_cache).simulate().metrics if simulator is None
+           else simulator)
+    md = double.metrics
+    return {**precision_row(label=label, preset=exported.preset, double=md,
+                            single=single.metrics, targets=SAMPLED_TARGETS),
+            "simulator_status": sim["status"], "simulator_cost": sim["running_cost"],
+            "hold_cost_rel": _rel(md["running_cost"], sim["running_cost"]),
+            "hold_final_error_diff": abs(md["final_error"] - sim["final_error"])}

@@ -41,8 +41,8 @@ from wmr_symbolic.engines.cfloat import DOUBLE_MATH_FUNCTIONS, FLOAT_WARNINGS
 
 __all__ = ["ARM_GCC", "QEMU", "QEMU_MACHINE", "ARM_FLAGS", "TARGET_FLAGS", "missing_tools",
            "cross_compile", "double_references", "target_program_source",
-           "build_target_program", "build_host_program", "run_on_qemu", "parse_outputs",
-           "instruction_counts", "CALIBRATION_LOOPS"]
+           "build_target_program", "host_object", "build_host_program", "run_on_qemu",
+           "parse_outputs", "instruction_counts", "CALIBRATION_LOOPS"]
 
 #: The cross compiler (Debian packages gcc-arm-none-eabi, libnewlib-arm-none-eabi).
 ARM_GCC = "arm-none-eabi-gcc"
@@ -88,7 +88,8 @@ def double_references(undefined) -> list[str]:
                   if _SOFT_DOUBLE.match(s) or s in DOUBLE_MATH_FUNCTIONS)
 
 
-def cross_compile(folder, *, out_dir, functions, strict: bool = True) -> dict:
+def cross_compile(folder, *, out_dir, functions, strict: bool = True,
+                  optimize: str = "-O2") -> dict:
     """Compile a single-precision folder for the Cortex-M4F and measure each function.
 
     Parameters
@@ -101,28 +102,41 @@ def cross_compile(folder, *, out_dir, functions, strict: bool = True) -> dict:
         Public names to measure (``wmr_controller_step`` ...; the guarded entry points too).
     strict : bool
         Compile with :data:`TARGET_FLAGS` (warnings as errors, default); ``False`` only
-        ``-std=c99 -O2 -ffp-contract=off`` (to look at what a double folder references).
+        ``-std=c99 <optimize> -ffp-contract=off`` (to look at what a double folder
+        references).
+    optimize : {"-O0", "-O1", "-O2", "-O3", "-Os"}
+        The optimisation level of a build that is not ``strict`` (``-O0`` compiles a large
+        folder in a fraction of the time of ``-O2``, to list what it references; its sizes
+        are not those of the measured build); with ``strict`` it must be ``-O2`` (the level
+        of :data:`TARGET_FLAGS`).
 
     Returns
     -------
     dict
         ``{"functions": {name: {"text_bytes", "stack_bytes", "rodata_bytes"}},
         "undefined": [...], "double_references": [...], "compiler": version line,
-        "flags": [...]}``: per function the bytes of code, of stack (deepest chain) and of
-        constant tables of what it runs in its object (a guarded entry point's count stops
-        at the update in ``wmr.c``, which has a row of its own).
+        "flags": [...], "objects": {"wmr.c": path, "wmr_guard.c": path}}``: per function the
+        bytes of code, of stack (deepest chain) and of constant tables of what it runs in its
+        object (a guarded entry point's count stops at the update in ``wmr.c``, which has a
+        row of its own); the object files in ``out_dir`` (with ``strict``, the ``wmr.c``
+        object is the one :func:`build_target_program` compiles: pass it as its
+        ``wmr_object``).
 
     Raises
     ------
     wmr_symbolic.engines.build.CompileError
         The cross compiler is missing or rejects the code (a warning is an error).
     """
+    levels = ("-O0", "-O1", "-O2", "-O3", "-Os")
+    if optimize not in levels or (strict and optimize != "-O2"):
+        raise WMRInputError(f"optimize: expected {'-O2 (strict)' if strict else levels}, found "
+                            f"{optimize!r}")
     gen = Path(folder)
     out = artifacts.check_writable(out_dir)
     sizes, stack, undefined, calls, data = {}, {}, set(), {}, {}
     for src in ("wmr.c", "wmr_guard.c"):
         obj = out / (Path(src).stem + ".o")
-        flags = TARGET_FLAGS if strict else ("-std=c99", "-O2", "-ffp-contract=off")
+        flags = TARGET_FLAGS if strict else ("-std=c99", optimize, "-ffp-contract=off")
         build.run_compiler([ARM_GCC, *ARM_FLAGS, *flags, "-ffunction-sections",
                             "-fdata-sections", "-fstack-usage", f"-I{gen}", "-c", gen / src,
                             "-o", obj], what=f"cross-compiling {src} for the Cortex-M4F")
@@ -155,7 +169,8 @@ def cross_compile(folder, *, out_dir, functions, strict: bool = True) -> dict:
     version = build.compiler_version(ARM_GCC).splitlines()[0]
     return {"functions": report, "undefined": sorted(undefined),
             "double_references": double_references(undefined), "compiler": version,
-            "flags": [*ARM_FLAGS, *flags, "-ffunction-sections", "-fstack-usage"]}
+            "flags": [*ARM_FLAGS, *flags, "-ffunction-sections", "-fstack-usage"],
+            "objects": {src: out / (Path(src).stem + ".o") for src in ("wmr.c", "wmr_guard.c")}}
 
 
 def _references(obj, calls: dict) -> None:
@@ -302,13 +317,30 @@ def target_program_source(cases: dict, *, layout: dict, repeats: int = 0) -> str
     return "\n".join(lines + [""] + main)
 
 
-def build_target_program(folder, *, source: str, out_dir, name: str = "wmr_target") -> Path:
+def _object(wmr_object, folder: Path) -> Path:
+    """``wmr_object`` checked: an existing object file (a path), or the folder's ``wmr.c``."""
+    if wmr_object is None:
+        return folder / "wmr.c"
+    obj = Path(wmr_object)
+    if obj.suffix != ".o" or not obj.is_file():
+        raise WMRInputError(f"wmr_object: expected an existing object file (.o) compiled from "
+                            f"{folder / 'wmr.c'}, found {str(obj)!r}")
+    return obj
+
+
+def build_target_program(folder, *, source: str, out_dir, name: str = "wmr_target",
+                         wmr_object=None) -> Path:
     """Link ``source`` with the float ``wmr.c`` and the start-up code into a bare-metal ELF.
 
     No C start files and no stdio (``-nostartfiles``; output over semihosting); newlib's libm
     for ``sinf``, ``sqrtf`` ... and libc for ``memcpy``.
+
+    ``wmr_object``: the object of the folder's ``wmr.c`` compiled by :func:`cross_compile`
+    (``["objects"]["wmr.c"]``: the same compiler and code flags; ``-fstack-usage`` only writes
+    the ``.su`` file), linked in place of compiling ``wmr.c`` again (the same code).
     """
     gen = Path(folder)
+    wmr = _object(wmr_object, gen)
     out = artifacts.check_writable(out_dir)
     src = out / (name + ".c")
     src.write_text(source, encoding="utf-8")
@@ -316,20 +348,40 @@ def build_target_program(folder, *, source: str, out_dir, name: str = "wmr_targe
     build.run_compiler([ARM_GCC, *ARM_FLAGS, *TARGET_FLAGS, "-nostartfiles", "-ffunction-sections",
                         "-fdata-sections", "-Wl,--gc-sections", f"-T{_data('mps2_an386.ld')}",
                         f"-I{gen}", f"-I{_data('wmr_target.h').parent}", "-o", elf, src,
-                        gen / "wmr.c", _data("startup.c"), "-lm", "-lc", "-lnosys"],
+                        wmr, _data("startup.c"), "-lm", "-lc", "-lnosys"],
                        what=f"linking {name}.elf for {QEMU_MACHINE}")
     return elf
 
 
+def host_object(folder, *, out_dir, compiler: str = "cc") -> Path:
+    """The folder's ``wmr.c`` compiled for the host as :func:`build_host_program` compiles it
+    (:data:`TARGET_FLAGS`, ``-DWMR_HOST``), ``out_dir/wmr_host.o``: one compilation for every
+    host program of the folder (its ``wmr_object``)."""
+    gen = Path(folder)
+    out = artifacts.check_writable(out_dir)
+    obj = out / "wmr_host.o"
+    build.run_compiler([compiler, *TARGET_FLAGS, "-DWMR_HOST", f"-I{gen}", "-c", gen / "wmr.c",
+                        "-o", obj], what="compiling wmr.c for the host")
+    return obj
+
+
 def build_host_program(folder, *, source: str, out_dir, name: str = "wmr_host",
-                       compiler: str = "cc", math_source: str | None = None) -> Path:
+                       compiler: str = "cc", math_source: str | None = None,
+                       wmr_object=None) -> Path:
     """The same program for the host (``-DWMR_HOST``: output with ``fputs``).
 
     ``math_source``: C text defining ``wmr_math_sinf`` and ``wmr_math_cosf``, used in place of
     the host's ``sinf`` and ``cosf`` (macros in a header included first; e.g. a
     table of the target's values, to show what the two math libraries account for).
+    ``wmr_object``: the folder's ``wmr.c`` compiled by :func:`host_object` with the same
+    ``compiler``, linked in place of compiling ``wmr.c`` again (not with ``math_source``, whose
+    header changes ``wmr.c``).
     """
     gen = Path(folder)
+    if wmr_object is not None and math_source is not None:
+        raise WMRInputError("wmr_object: expected None with a math_source (its header is "
+                            "included in wmr.c), found an object file")
+    wmr = _object(wmr_object, gen)
     out = artifacts.check_writable(out_dir)
     src = out / (name + ".c")
     src.write_text(source, encoding="utf-8")
@@ -343,7 +395,7 @@ def build_host_program(folder, *, source: str, out_dir, name: str = "wmr_host",
                         "wmr_math_cosf(float x);\n", encoding="utf-8")
         extra = ["-include", head, out / (name + "_math.c")]
     build.run_compiler([compiler, *TARGET_FLAGS, "-DWMR_HOST", f"-I{gen}", "-o", exe, src,
-                        gen / "wmr.c", *extra, "-lm"], what=f"compiling {name} for the host")
+                        wmr, *extra, "-lm"], what=f"compiling {name} for the host")
     return exe
 
 
@@ -406,7 +458,8 @@ def ulp_differences(got: dict, ref: dict) -> dict:
     return out
 
 
-def target_report(folder, *, manifest, functions, samples, out_dir) -> dict:
+def target_report(folder, *, manifest, functions, samples, out_dir,
+                  host_wmr_object=None) -> dict:
     """Everything the README says about the Cortex-M4F: sizes, stack, double references,
     instructions per call on QEMU and the emulator against the host float build.
 
@@ -422,6 +475,11 @@ def target_report(folder, *, manifest, functions, samples, out_dir) -> dict:
         ``{function: [sample inputs]}`` (:func:`target_program_source` ``cases``).
     out_dir : path-like
         Folder of the build products.
+    host_wmr_object : path-like, optional
+        The folder's ``wmr.c`` compiled for the host (:func:`host_object`), shared with other
+        host programs of the folder (default: compiled here).
+
+    The ELF links the ``wmr.c`` object of :func:`cross_compile` (compiled once).
 
     Returns
     -------
@@ -440,8 +498,9 @@ def target_report(folder, *, manifest, functions, samples, out_dir) -> dict:
     b = cross_compile(folder, out_dir=out, functions=measured)
     cases = {n: samples[n] for n in functions}
     src = target_program_source(cases, layout=manifest["functions"], repeats=REPEATS)
-    elf = build_target_program(folder, source=src, out_dir=out)
-    host = build_host_program(folder, source=src, out_dir=out)
+    elf = build_target_program(folder, source=src, out_dir=out,
+                               wmr_object=b["objects"]["wmr.c"])
+    host = build_host_program(folder, source=src, out_dir=out, wmr_object=host_wmr_object)
     got = parse_outputs(run_on_qemu(elf))
     ref = parse_outputs(build.run_compiler([host], what="the host float program").stdout)
     return {"build": b, "instructions": instruction_counts(got["ticks"], repeats=REPEATS),

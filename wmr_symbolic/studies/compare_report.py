@@ -3,8 +3,11 @@
 Nothing here solves anything: :func:`write_compare` turns the
 :class:`~wmr_symbolic.studies.compare_result.CompareResult` of
 :func:`wmr_symbolic.studies.compare_run.run_compare` into ``compare.md``, ``compare.json`` (the
-deterministic part), ``timing.json`` (the wall-clock timings, see :func:`split_timing`) and the
-per-scenario plots; :func:`benchmark_problem_markdown` describes the benchmark problem of
+deterministic part, in the report's key order), ``timing.json`` (the wall-clock timings, see
+:func:`split_timing`) and the per-scenario plots.  It draws the figures of the plot arrays
+itself and leaves the rest to :func:`render_compare`, which needs the report only: so
+``compare.md`` and the report's figures can be rendered again from a written ``compare.json``
+(the fast staleness test does).  :func:`benchmark_problem_markdown` describes the benchmark problem of
 :mod:`wmr_symbolic.studies.benchmark_problem` for ``derivations/benchmark_problem.md``.
 """
 
@@ -15,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 
 from wmr_symbolic.core.checks import check_real
-from wmr_symbolic.core.errors import WMRTypeError
+from wmr_symbolic.core.errors import ParameterError, WMRTypeError
 from wmr_symbolic.robot.scenarios import BUILTIN, ScenarioConfig
 from wmr_symbolic.studies.benchmark_problem import lqr_design
 from wmr_symbolic.studies.compare_figures import (
@@ -27,7 +30,8 @@ from wmr_symbolic.studies.compare_figures import (
 from wmr_symbolic.studies.compare_markdown import compare_markdown
 from wmr_symbolic.studies.compare_result import CompareResult
 
-__all__ = ["write_compare", "split_timing", "benchmark_problem_markdown"]
+__all__ = ["write_compare", "render_compare", "figure_files", "report_json_text",
+           "split_timing", "benchmark_problem_markdown"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -39,6 +43,108 @@ def _render(jobs, workers: int) -> None:
     from wmr_symbolic.core.parallel import in_forked_processes
     in_forked_processes([(fn, (path,), kwargs, str(path)) for fn, path, kwargs in jobs],
                         workers=workers)
+
+
+def figure_files(report: dict) -> dict:
+    """The figures of each scenario of a comparison report, in the order ``compare.md`` shows
+    them.
+
+    Parameters
+    ----------
+    report : dict
+        ``CompareResult.report`` (or the content of a written ``compare.json``).
+
+    Returns
+    -------
+    dict of str to list of str
+        Per scenario: ``<name>_costs.png``, ``<name>_value_slices.png`` (nominal plant with
+        ``slice_points > 0``, where ``run_compare`` computes the slices),
+        ``<name>_hjb_residual.png`` and ``<name>_horizon_study.png`` (the study scenario).
+    """
+    slices = bool(report["settings"]["slice_points"])
+    out = {}
+    for name, rep in report["scenarios"].items():
+        files = [f"{name}_costs.png"]
+        if slices and not rep["disturbed"]:
+            files.append(f"{name}_value_slices.png")
+        files.append(f"{name}_hjb_residual.png")
+        if "horizon_study" in rep:
+            files.append(f"{name}_horizon_study.png")
+        out[name] = files
+    return out
+
+
+def report_json_text(report: dict) -> str:
+    """The text of ``compare.json``: the deterministic part of ``report``
+    (:func:`split_timing`), floats rounded to 10 significant digits, the keys in the report's
+    own order (the order of the sections and table rows of ``compare.md``, so that the
+    Markdown can be rendered again from the file: :func:`render_compare`)."""
+    import json
+
+    from wmr_symbolic.core.artifacts import round_floats
+    clean, _ = split_timing(report)
+    return json.dumps(round_floats(clean), indent=2, allow_nan=False) + "\n"
+
+
+def _render_report(st, *, report: dict, command: str, roa: dict | None,
+                   workers: int) -> list[str]:
+    """The files of :func:`render_compare` into the stage ``st``."""
+    from wmr_symbolic.core.artifacts import commented_header, inputs_hash, json_text
+    inputs = {"settings": report["settings"], "scenarios": list(report["scenarios"])}
+    if roa is not None:
+        inputs["roa"] = sorted([list(k), v] for k, v in roa.items())
+    header = commented_header(command, inputs_hash(inputs), "md")
+    images = figure_files(report)
+    jobs, files = [], []
+    for name, rep in report["scenarios"].items():
+        jobs.append((plot_costs, st.path(f"{name}_costs.png"), {"name": name, "rep": rep}))
+        files.append(f"{name}_costs.png")
+        if "horizon_study" in rep:
+            jobs.append((plot_horizon_study, st.path(f"{name}_horizon_study.png"),
+                         {"study": rep["horizon_study"]}))
+            files.append(f"{name}_horizon_study.png")
+    _render(jobs, workers)
+    st.write_text("compare.md", compare_markdown(report=report, header=header, roa=roa,
+                                                 images=images))
+    st.write_text("compare.json", report_json_text(report))
+    _, timing = split_timing(report)
+    st.write_text("timing.json", json_text(timing))   # run-dependent, not committed
+    return ["compare.md", "compare.json", "timing.json"] + files
+
+
+def render_compare(*, out_dir, report: dict, command: str, workers: int = 1,
+                   roa: dict | None = None) -> list[str]:
+    """Write what a comparison report alone determines (all-or-nothing): ``compare.md``,
+    ``compare.json``, ``timing.json`` and the figures drawn from the report (costs, horizon
+    study); :func:`write_compare` adds the figures of the plot arrays (value slices, HJB
+    residuals) and renders the rest through this function.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+        Output folder.
+    report : dict
+        ``CompareResult.report``, or a written ``compare.json`` loaded in its key order (the
+        Markdown of the two is the same up to the 10-digit rounding of the file).
+    command : str
+        Command line for the header.
+    workers : int
+        Processes that draw the figures (forked, POSIX).
+    roa : dict, optional
+        Region-of-attraction areas for the verdict
+        (:func:`~wmr_symbolic.studies.roa_report.load_roa_areas`); they enter the inputs hash.
+
+    Returns
+    -------
+    list of str
+        Files written (relative to ``out_dir``).
+    """
+    if not isinstance(report, dict):
+        raise WMRTypeError(f"report: expected a dict, found {type(report).__name__}")
+    from wmr_symbolic.core.artifacts import staged_output
+    workers = int(check_real(workers, "workers", positive=True, integer=True))
+    with staged_output(out_dir) as st:
+        return _render_report(st, report=report, command=command, roa=roa, workers=workers)
 
 
 def write_compare(*, out_dir, result: CompareResult, command: str, workers: int = 1,
@@ -62,51 +168,40 @@ def write_compare(*, out_dir, result: CompareResult, command: str, workers: int 
     Returns
     -------
     list of str
-        Files written (relative to ``out_dir``): the three text files, then per scenario
-        ``<name>_costs.png``, ``<name>_value_slices.png`` (nominal plant with slices only),
-        ``<name>_hjb_residual.png`` and ``<name>_horizon_study.png`` (study scenario only).
+        Files written (relative to ``out_dir``): the three text files, then per scenario its
+        :func:`figure_files`.  The figures of the plot arrays are drawn here, everything else
+        by :func:`render_compare`.
+
+    Raises
+    ------
+    ParameterError
+        If the arrays have no value-function slices for a scenario whose figures include
+        them (or slices for one whose figures do not).
     """
     if not isinstance(result, CompareResult):
         raise WMRTypeError(f"result: expected CompareResult, found {type(result).__name__}")
-    from wmr_symbolic.core.artifacts import (
-        commented_header,
-        inputs_hash,
-        json_text,
-        round_floats,
-        staged_output,
-    )
+    from wmr_symbolic.core.artifacts import staged_output
     workers = int(check_real(workers, "workers", positive=True, integer=True))
     report, arrays = result.report, result.arrays
-    inputs = {"settings": report["settings"], "scenarios": list(report["scenarios"])}
-    if roa is not None:
-        inputs["roa"] = sorted([list(k), v] for k, v in roa.items())
-    header = commented_header(command, inputs_hash(inputs), "md")
-    files, jobs, images = [], [], {}
+    images = figure_files(report)
+    jobs = []
     with staged_output(out_dir) as st:
-        for name, rep in report["scenarios"].items():
-            n0 = len(files)
-            jobs.append((plot_costs, st.path(f"{name}_costs.png"),
-                         {"name": name, "rep": rep}))
-            files.append(f"{name}_costs.png")
-            if arrays[name]["slices"]:
+        for name in report["scenarios"]:
+            want = f"{name}_value_slices.png" in images[name]
+            if want != bool(arrays[name]["slices"]):
+                raise ParameterError(
+                    f"arrays[{name!r}]['slices']: expected "
+                    f"{'value-function slices' if want else 'none'} (figures {images[name]}), "
+                    f"found {len(arrays[name]['slices'])} slices")
+            if want:
                 jobs.append((plot_value_slices, st.path(f"{name}_value_slices.png"),
                              {"slices": arrays[name]["slices"]}))
-                files.append(f"{name}_value_slices.png")
             jobs.append((plot_hjb_residual, st.path(f"{name}_hjb_residual.png"),
                          {"hjb": arrays[name]["hjb"]}))
-            files.append(f"{name}_hjb_residual.png")
-            if "horizon_study" in rep:
-                jobs.append((plot_horizon_study, st.path(f"{name}_horizon_study.png"),
-                             {"study": rep["horizon_study"]}))
-                files.append(f"{name}_horizon_study.png")
-            images[name] = files[n0:]
         _render(jobs, workers)
-        st.write_text("compare.md", compare_markdown(report=report, header=header, roa=roa,
-                                                     images=images))
-        clean, timing = split_timing(report)
-        st.write_text("compare.json", json_text(round_floats(clean)))
-        st.write_text("timing.json", json_text(timing))   # run-dependent, not committed
-    return ["compare.md", "compare.json", "timing.json"] + files
+        _render_report(st, report=report, command=command, roa=roa, workers=workers)
+    return ["compare.md", "compare.json", "timing.json"] + [f for fs in images.values()
+                                                             for f in fs]
 
 
 def _is_timing_key(key: str) -> bool:

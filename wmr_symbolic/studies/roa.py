@@ -61,7 +61,12 @@ from wmr_symbolic.core.artifacts import probe_writable
 from wmr_symbolic.core.checks import check_real
 from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.core.process import logger_level
-from wmr_symbolic.engines.sweep import check_scheduler, run_sweep, shared_scheduler
+from wmr_symbolic.engines.sweep import (
+    check_scheduler,
+    run_sweep,
+    scheduler_client,
+    shared_scheduler,
+)
 from wmr_symbolic.engines.sweep_spec import SweepSpec
 from wmr_symbolic.studies.roa_report import map_config, roa_maps  # noqa: F401 - API
 from wmr_symbolic.studies.robustness import (
@@ -69,6 +74,7 @@ from wmr_symbolic.studies.robustness import (
     OUTPUT_KEYS,
     SWEEP_KEYS,
     UserScenario,
+    loop_representatives,
     sweep_run_function,
 )
 
@@ -106,6 +112,11 @@ RUN_FOLDERS = ("roa_runs", "montecarlo_runs", "ablation_scenario_runs", "ablatio
 #: The disturbed built-in scenarios of the ablation (each from its own pose, over its own
 #: horizon: at 10 s the switch scenario would not have switched yet).
 ABLATION_SCENARIOS = ("line_disturbed", "circle_disturbed", "switch_disturbed")
+
+#: Runs per task of the ablation on the scenarios: its runs are few and long (each scenario's
+#: own horizon) and need many loops, so small tasks spread them over the workers (one task of
+#: ``batch_size`` runs would run them all on one worker).
+ABLATION_SCENARIO_BATCH = 4
 
 #: The ablation's variants: name -> (observer, compensate_nominal).  ``full`` is the paper's
 #: compensation (21) of the observer's estimate d̂; ``no_observer`` drops d̂
@@ -303,10 +314,10 @@ def ablation_specs(settings: ROASettings) -> tuple:
     variants = [{"observer": o, "compensate_nominal": c} for o, c in ABLATION_VARIANTS.values()]
     if s.configs:
         arms = _paired_cases(s)
-        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": s.batch_size},
+        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": ABLATION_SCENARIO_BATCH},
                 "cases": [{**a, **v} for a in arms for v in variants]}
     else:
-        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": s.batch_size},
+        scen = {"sweep": {"name": "ablation_scenarios", "batch_size": ABLATION_SCENARIO_BATCH},
                 "cases": [{"scenario": sc, "controller": c, **v} for sc in s.ablation_scenarios
                           for c in s.controllers for v in variants]}
     mc = _sobol(s, "ablation", s.ablation_samples)
@@ -318,6 +329,43 @@ def ablation_specs(settings: ROASettings) -> tuple:
         mc["fixed"] = {"scenario": s.mc_scenario, "t_final": s.mc_t_final}
     return (SweepSpec.from_mapping(scen, allowed=SWEEP_KEYS, source="ablation scenarios spec"),
             SweepSpec.from_mapping(mc, allowed=SWEEP_KEYS, source="ablation spec"))
+
+
+#: Cost rank of a controller's compiled loop (build and compile time): the loops that take
+#: longest are built first, so that the workers finish their builds at about the same time.
+_BUILD_ORDER = ("nmpc", "learned", "designed", "configured", "paper", "lqr")
+
+
+def _build_loops(specs, out, run_fn, sched, settings, quiet, command, build_cache) -> None:
+    """Build every compiled loop the unfinished sweeps need, side by side on the workers.
+
+    Without it the first batches of a controller reach both workers at once and both wait for
+    one compile of the same loop, one loop after the other.  Here one run per loop
+    (:func:`~wmr_symbolic.studies.robustness.loop_representatives`) is submitted for every
+    loop at once, the costliest first, and its row is discarded: the sweeps' rows come from
+    their own batches, on workers that then hold the loops.  Only the runs the sweeps will
+    execute count (a resumed study builds the loops of its missing runs); nothing to do
+    serially."""
+    from wmr_symbolic.engines.sweep_parts import check_state, code_hash, read_parts, run_fn_name_of
+    if sched == "serial":
+        return
+    todo = []
+    name, code = run_fn_name_of(run_fn), code_hash(run_fn)
+    for spec, sub in zip(specs, RUN_FOLDERS):
+        # the runs run_sweep will execute: those without a part of the same run function
+        done = read_parts(out / sub / "parts") if check_state(out / sub, name, code) else {}
+        todo += [r.inputs for r in spec.runs() if r.run_id not in done]
+    if not todo:
+        return
+    from wmr_symbolic.robot.model import build_model
+    with scheduler_client(sched) as client:     # an unreachable scheduler fails first
+        build_model(cache=build_cache)   # the configurations' critic designs need it
+        reps = loop_representatives(todo, configs=settings.configs or None)
+        rank = {c: i for i, c in enumerate(_BUILD_ORDER)}
+        reps.sort(key=lambda r: rank.get(r.get("controller", ""), len(rank)))
+        if not quiet:
+            sys.stderr.write(f"{command}: building {len(reps)} compiled loops on the workers\n")
+        client.gather(client.map(run_fn, [[r] for r in reps], pure=False))
 
 
 def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler: str = "local",
@@ -370,6 +418,7 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     run_fn = sweep_run_function(build_cache, configs=settings.configs or None)
     with logger_level("distributed.nanny", logging.ERROR), shared_scheduler(
             scheduler, workers) as sched:
+        _build_loops(specs, out, run_fn, sched, settings, quiet, command, build_cache)
         for spec, sub in zip(specs, RUN_FOLDERS):
             results.append(run_sweep(spec, run_fn, out_dir=out / sub,
                                      scheduler=sched, quiet=quiet,
@@ -379,8 +428,11 @@ def write_roa_reports(*, out_dir, settings: ROASettings | None = None, scheduler
     files = write_roa_report(roa, out, settings=settings, command=command)
     files += write_montecarlo_report(mc, out, settings=settings, inputs=MC_INPUTS,
                                      command=command)
+    from wmr_symbolic.core.cache import ResultCache   # J*_0 of the paired report kept there
     files += write_paired_report(mc, abl_scen, abl_mc, out, settings=settings, inputs=MC_INPUTS,
-                                 variants=ABLATION_VARIANTS, command=command)
+                                 variants=ABLATION_VARIANTS, command=command,
+                                 store=build_cache if isinstance(build_cache, ResultCache)
+                                 else None)
     if not quiet:
         sys.stderr.write(f"{command}: wrote {len(files)} report files into {out}\n")
     return roa, mc, abl_scen, abl_mc

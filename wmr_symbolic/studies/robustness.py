@@ -94,7 +94,8 @@ from wmr_symbolic.studies.sweep_controllers import (  # noqa: F401 - part of thi
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
-           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "rerun",
+           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "loop_representatives",
+           "rerun",
            "default_spec_path", "load_spec", "write_sweep_reports",
            "sweep_run_function", "CONFIGURED", "UserScenario", "load_user_scenarios",
            "configs_digest", "REPORT_UNITS", "configured_scenario", "with_configs",
@@ -310,6 +311,52 @@ def controller_name(inputs: dict, *, configs=None) -> str:
     return name
 
 
+def loop_representatives(inputs_list, *, configs=None) -> list:
+    """One run's inputs per compiled loop that ``inputs_list`` needs, in first-use order.
+
+    Two runs need the same loop exactly when :func:`run_closed_loop_batch` would build them
+    one loop (the batched loop of a compile key, controller and ``jit``; the NMPC loop of its
+    :func:`~wmr_symbolic.studies.bench_nmpc.nmpc_compile_key`, which also fixes the horizon).
+    Running each representative alone builds (and, with a build cache, compiles) every loop
+    of the sweep, e.g. all of them side by side on the workers before the sweep's batches.
+
+    Parameters
+    ----------
+    inputs_list : sequence of dict
+        Sweep keys of :data:`SWEEP_KEYS` per run.
+    configs : sequence of UserScenario, optional
+        As for :func:`run_closed_loop_batch`.
+
+    Returns
+    -------
+    list of dict
+        The inputs of the first run of each loop.
+    """
+    from wmr_symbolic.robot.batch import compile_key
+    from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
+    seen, reps, known = set(), [], {}
+    for inputs in inputs_list:
+        # the runs of a design differ mostly in run inputs: settle each distinct rest once
+        rest = tuple(sorted((k, repr(v)) for k, v in inputs.items() if k not in _RUN_INPUT_KEYS))
+        if rest not in known:
+            cfg, jit = scenario_config(inputs, configs=configs)
+            ctrl = controller_name(inputs, configs=configs)
+            known[rest] = (("nmpc", nmpc_compile_key(cfg), jit) if ctrl == NMPC
+                           else (compile_key(cfg), ctrl, jit))
+        key = known[rest]
+        if key not in seen:
+            seen.add(key)
+            reps.append(dict(inputs))
+    return reps
+
+
+#: Sweep keys that are run inputs of every compiled loop (they never change which loop a run
+#: needs); :func:`loop_representatives` settles the others per distinct combination.
+_RUN_INPUT_KEYS = frozenset({"heading_error0", "lateral_offset0", "longitudinal_offset0",
+                             "slip_scale", "slip_frequency", "tau_d_scale", "tau_d_frequency",
+                             "mass_scale", "inertia_scale", "observer_gain"})
+
+
 # ====================================================================== per-process caches
 @lru_cache(maxsize=4)
 def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
@@ -332,7 +379,7 @@ def closed_loop(cfg, jit: bool = False, controller: str = "paper"):
     return WMRClosedLoop(cfg, jit=jit, policy=controller_of(controller).policy(cfg))
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=32)   # every loop of a wmr roa study stays built in each worker
 def batched_loop(key, controller: str = "paper", jit: bool = True, build_cache=None):
     """The :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop` of a compile key (cached).
 

@@ -13,7 +13,10 @@ median cost ratio, convergence time and peak torque, the paired differences betw
 controllers with bootstrap intervals and Wilcoxon p-values, the ablation tables),
 ``paired.json`` (the same numbers) and ``paired_cost_ecdf.png`` (the cost distributions per
 controller on one axis), from the rows of the paired Monte Carlo and ablation sweeps
-(:mod:`wmr_symbolic.studies.roa`) and the statistics of :mod:`wmr_symbolic.studies.paired`.
+(:mod:`wmr_symbolic.studies.roa`), the statistics of :mod:`wmr_symbolic.studies.paired` and the
+nominal optima ``J*₀`` of the runs' initial states (:mod:`wmr_symbolic.studies.mc_optimum`):
+the cost columns, the paired cost differences and the figure use ``cost_ratio_jstar`` (the
+run's cost over ``J*₀``), with the rows' ``cost_ratio_lqr`` (over ``x0ᵀPx0``) beside it.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from wmr_symbolic.core.artifacts import (
     save_png,
     staged_output,
 )
+from wmr_symbolic.core.errors import ConfigError
 from wmr_symbolic.engines.sweep_report import summarize
 from wmr_symbolic.robot.outcome import OUTCOME_TEXT
 
@@ -187,18 +191,29 @@ PAIRED_JSON_KEYS = {
     "_generated_by": "command that wrote this file",
     "_inputs_sha256": "hash of the inputs (the rows of the three sweeps and the study settings)",
     "pose": "per group: the initial state every sample starts from (pose0 [m, m, rad], "
-            "wheel_speeds0 [rad/s], d_hat0 [N m]) and the reference cost x0'Px0 of its runs",
+            "wheel_speeds0 [rad/s], d_hat0 [N m]), the reference cost x0'Px0 of its runs "
+            "(j_lqr) and J*_0 of that state over the Monte Carlo horizon (j_star_0: an entry "
+            "of optima)",
+    "optima": "the nominal optima the cost ratios divide by, one per (scenario, horizon): "
+              "scenario, horizon [s], pose0, wheel_speeds0, s0 (x, theta, t), j_lqr, interval "
+              "h [s], j_star (J*(h)), j_star_0 (J*_0, the limit h -> 0: Richardson from h, h/2, "
+              "h/4, as wmr compare's J_star_0), error (its error estimate, cost units), "
+              "terminal_cost (x(T)'Px(T) of the h/4 optimum), failure (why there is no J*_0, "
+              "or null)",
+    "cost_ratio_jstar": "what cost_ratio_jstar is (wmr_symbolic.studies.mc_optimum.JSTAR_TEXT)",
     "inputs": "the sampled inputs: low, high, meaning, reason for the range",
     "statistics": "how the intervals are computed",
     "groups": "per scenario: controllers (per controller: n, n_ok, success {estimate, low, "
-              "high, n} with the Wilson interval, cost (median cost_ratio_lqr with its bootstrap "
-              "interval over the n_cost finished runs), convergence_time (median over the ok "
-              "runs [s]), peak_torque {median, max} [N m]) and differences (per pair a, b: "
-              "success and cost_ratio as {mean {estimate, low, high, n}, median, n, a_lower, "
-              "b_lower, w_plus, p_value} of the paired differences a - b)",
+              "high, n} with the Wilson interval, cost (median cost_ratio_jstar with its bootstrap "
+              "interval over the n_cost finished runs), cost_lqr (the same of cost_ratio_lqr), "
+              "convergence_time (median over the ok runs [s]), peak_torque {median, max} "
+              "[N m]) and differences (per pair a, b: success and cost_ratio_jstar as {mean "
+              "{estimate, low, high, n}, median, n, a_lower, b_lower, w_plus, p_value} of the "
+              "paired differences a - b)",
     "ablation": "montecarlo: per group, controller and variant the summary and the paired "
                 "differences to the variant `full`; scenarios: per run scenario, controller, "
-                "variant, outcome, cost_ratio_lqr",
+                "variant, outcome, cost_ratio_jstar (to the J*_0 of the scenario's own state "
+                "over its own horizon), cost_ratio_lqr",
     "nmpc": "how the NMPC's runs differ from the other controllers'",
 }
 
@@ -230,26 +245,47 @@ def _iv(iv, scale=1.0, fmt=".3f"):
             f"{format(scale * iv.high, fmt)}]")
 
 
+#: The cost ratio of the paired tables, the differences and the figure (mc_optimum).
+_COST = "cost_ratio_jstar"
+
+
+def _summary(rows, seed):
+    """:func:`~wmr_symbolic.studies.paired.controller_summary` of ``cost_ratio_jstar``, with
+    the median ``cost_ratio_lqr`` and its interval as ``cost_lqr``."""
+    from wmr_symbolic.studies.paired import controller_summary
+    out = controller_summary(rows, cost_key=_COST, seed=seed)
+    out["cost_lqr"] = controller_summary(rows, cost_key="cost_ratio_lqr", seed=seed)["cost"]
+    return out
+
+
+def _optimum_text(o):
+    if o.j_star_0 is None:
+        return f"no J*₀ ({o.failure}): no `cost_ratio_jstar`"
+    return (f"J*₀ = {o.j_star_0:.6g} ± {o.error:.2g} over {o.horizon:g} s (J*(h = "
+            f"{o.interval:g} s) = {o.j_star:.6g}; the optimum's terminal cost x(T)ᵀPx(T) = "
+            f"{o.terminal_cost:.2g})")
+
+
 def _summary_json(sm):
     return {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in sm.items()}
 
 
 def _differences(aligned, arms, base=None, *, seed):
-    """Paired differences of success and cost ratio, per pair of arms (all pairs, or each
-    arm against ``base``)."""
+    """Paired differences of success and ``cost_ratio_jstar``, per pair of arms (all pairs, or
+    each arm against ``base``)."""
     from wmr_symbolic.studies.paired import metric_values, paired_difference, success_values
     pairs = ([(a, base) for a in arms if a != base] if base is not None else
              [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]])
     out = []
     for a, b in pairs:
         ra, rb = aligned[a], aligned[b]
-        ca, cb = metric_values(ra, "cost_ratio_lqr"), metric_values(rb, "cost_ratio_lqr")
+        ca, cb = metric_values(ra, _COST), metric_values(rb, _COST)
         both = np.isfinite(ca) & np.isfinite(cb)
         out.append({"a": a, "b": b,
                     "success": paired_difference(success_values(ra), success_values(rb),
                                                  seed=seed),
-                    "cost_ratio": (paired_difference(ca[both], cb[both], seed=seed)
-                                   if both.any() else None)})
+                    _COST: (paired_difference(ca[both], cb[both], seed=seed)
+                            if both.any() else None)})
     return out
 
 
@@ -263,7 +299,7 @@ def _verdict(d, a, b, what_lower):
 
 def _diff_json(d):
     return {"a": d["a"], "b": d["b"], "success": d["success"].as_dict(),
-            "cost_ratio": None if d["cost_ratio"] is None else d["cost_ratio"].as_dict()}
+            _COST: None if d[_COST] is None else d[_COST].as_dict()}
 
 
 def _pose_of(settings, scenario):
@@ -275,7 +311,8 @@ def _pose_of(settings, scenario):
 
 
 def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, variants,
-                        command: str = "wmr roa", figures: list | None = None) -> list:
+                        command: str = "wmr roa", figures: list | None = None,
+                        store=None) -> list:
     """Write ``paired.md``, ``paired.json`` and ``paired_cost_ecdf.png``.
 
     Parameters
@@ -295,6 +332,10 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
     command : str
     figures : list, optional
         When given, the figure drawn is appended as ``(file name, Figure)`` (for tests).
+    store : wmr_symbolic.core.cache.ResultCache, optional
+        Where the ``J*`` solves of the nominal optima
+        (:func:`~wmr_symbolic.studies.mc_optimum.paired_optima`) are looked up and kept (the
+        report is the same either way).
 
     Returns
     -------
@@ -303,15 +344,13 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
     Raises
     ------
     ConfigError
-        The runs are not paired (:func:`~wmr_symbolic.studies.paired.pair_rows`).
+        The runs are not paired (:func:`~wmr_symbolic.studies.paired.pair_rows`), or a row
+        did not start from its optimum's initial state or run its horizon
+        (:func:`~wmr_symbolic.studies.mc_optimum.with_jstar_ratio`).
     """
-    from wmr_symbolic.studies.paired import (
-        N_BOOT,
-        controller_summary,
-        ecdf,
-        metric_values,
-        pair_rows,
-    )
+    from wmr_symbolic.robot.scenarios import BUILTIN
+    from wmr_symbolic.studies.mc_optimum import JSTAR_TEXT, paired_optima, with_jstar_ratio
+    from wmr_symbolic.studies.paired import N_BOOT, ecdf, metric_values, pair_rows
     from wmr_symbolic.studies.sweep_controllers import OBSERVER_OFF_GAIN
     s, keys = settings, list(inputs)
     rows, arows, srows = list(mc.rows), list(abl_mc.rows), list(abl_scen.rows)
@@ -319,17 +358,34 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
                           "settings": s.as_dict(),
                           "inputs": {k: list(v) for k, v in inputs.items()},
                           "report": "paired"})
+    optima = paired_optima(s, store=store)
+    own_t = ({u.name: u.config.t_final for u in s.configs} if s.configs
+             else {k: BUILTIN[k].t_final for k in s.ablation_scenarios})
+
+    def ratios(rs, scen, T):
+        """The rows of scenario ``scen`` with their cost_ratio_jstar (others unchanged)."""
+        mine = [r for r in rs if r.get("scenario") == scen]
+        done = iter(with_jstar_ratio(mine, optima[(scen, float(T))]))
+        return [next(done) if r.get("scenario") == scen else r for r in rs]
+
+    for scen, _, _ in paired_groups(s):
+        rows = ratios(rows, scen, s.mc_t_final)
+        arows = ratios(arows, scen, s.mc_t_final)
+    for scen in sorted({r.get("scenario") for r in srows}):
+        if scen not in own_t:
+            raise ConfigError(f"ablation scenario rows: expected the scenarios "
+                              f"{', '.join(own_t)}, found {scen!r}")
+        srows = ratios(srows, scen, own_t[scen])
     variant_of = {v: k for k, v in variants.items()}
 
     def vname(r):
         return variant_of.get((r.get("observer"), r.get("compensate_nominal")))
 
-    stats = (f"Success: the ok share with its 95 % Wilson score interval.  Costs: "
-             f"`cost_ratio_lqr` = the run's cost ∫ xᵀQx + u_rᵀRu_r dt over {s.mc_t_final:g} s "
-             "divided by x0ᵀPx0, the LQR-predicted optimal cost of the nominal problem "
-             "linearised at x = 0 (not J*: a verified J* costs IPOPT solves per initial state; "
-             "every sample of a group starts from the same state, so the reference is one "
-             "number per group and any other reference rescales every ratio alike).  Medians "
+    stats = (f"Success: the ok share with its 95 % Wilson score interval.  Costs: {JSTAR_TEXT}.  "
+             f"Beside it `cost_ratio_lqr` = the same cost over {s.mc_t_final:g} s divided by "
+             "x0ᵀPx0, the LQR-predicted optimal cost of the nominal problem linearised at x = 0, "
+             "ω = 0 (every sample of a group starts from the same state, so within a group the "
+             "two ratios differ by one factor).  Medians "
              f"and mean paired differences carry 95 % percentile bootstrap intervals ({N_BOOT} "
              f"resamples of the samples, seed {s.seed}); p is the two-sided Wilcoxon "
              "signed-rank test of the paired differences (zeros dropped, normal approximation "
@@ -348,7 +404,9 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
         pose = _pose_of(s, scen)
         grows = [r for r in rows if grp is None or r.get("scenario") == grp]
         jl = sorted({r["j_lqr"] for r in grows if r.get("j_lqr") is not None})
+        opt = optima[(scen, float(s.mc_t_final))]
         pose["j_lqr"] = jl
+        pose["j_star_0"] = opt.j_star_0
         poses[scen] = pose
         lines.append(f"- `{scen}`: every sample starts from the scenario's own pose (x_M, y_M, θ) "
                      f"= ({', '.join(f'{v:g}' for v in pose['pose0'])}) m, m, rad, wheel speeds "
@@ -356,55 +414,58 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
                      f"({', '.join(f'{v:g}' for v in pose['d_hat0'])}) N m: the pose the "
                      "comparison scores first; how the outcome depends on the pose is what the "
                      "maps (`roa.md`) measure.  x0ᵀPx0 = "
-                     + ", ".join(f"{v:.6g}" for v in jl) + ".")
+                     + ", ".join(f"{v:.6g}" for v in jl) + "; " + _optimum_text(opt) + ".")
     lines += ["", "| input | range | meaning | why this range |", "|---|---|---|---|"]
     lines += [f"| {k} | [{lo:g}, {hi:g}] | {why} | {reason} |"
               for k, (lo, hi, why, reason) in inputs.items()]
     for scen, grp, arms in paired_groups(s):
         aligned = pair_rows(rows, controllers=arms, inputs=keys, group=grp)
-        summ = {c: controller_summary(aligned[c], seed=s.seed) for c in arms}
+        summ = {c: _summary(aligned[c], s.seed) for c in arms}
         diffs = _differences(aligned, arms, seed=s.seed)
         lines += ["", f"## Per controller: `{scen}`", "",
-                  "| controller | success [95 % CI] | median cost ratio [95 % CI] | finished runs "
-                  "| median convergence time [s] | peak torque median / max [N m] |",
-                  "|---|---|---|---|---|---|"]
+                  "| controller | success [95 % CI] | median cost / J*₀ [95 % CI] | median cost "
+                  "/ x0ᵀPx0 [95 % CI] | finished runs | median convergence time [s] | peak "
+                  "torque median / max [N m] |",
+                  "|---|---|---|---|---|---|---|"]
         for c in arms:
             m = summ[c]
             pk = m["peak_torque"]
             lines.append(f"| `{c}` | {m['n_ok']}/{m['n']}: {_iv(m['success'], 100, '.1f')} % | "
-                         f"{_iv(m['cost'])} | {m['n_cost']} | {_num(m['convergence_time'])} | "
+                         f"{_iv(m['cost'])} | {_iv(m['cost_lqr'])} | {m['n_cost']} | "
+                         f"{_num(m['convergence_time'])} | "
                          + (f"{pk['median']:.4g} / {pk['max']:.4g}" if pk else "—") + " |")
         lines += ["", f"### Paired differences a − b: `{scen}`", "",
-                  "| a | b | success a − b [pp, 95 % CI] | ok only a / only b | p | cost ratio "
+                  "| a | b | success a − b [pp, 95 % CI] | ok only a / only b | p | cost / J*₀ "
                   "a − b: mean [95 % CI] | median | a cheaper / b cheaper (pairs) | p | "
                   "verdict on cost |", "|---|---|---|---|---|---|---|---|---|---|"]
         for d in diffs:
-            sd, cd = d["success"], d["cost_ratio"]
+            sd, cd = d["success"], d[_COST]
             lines.append(
                 f"| `{d['a']}` | `{d['b']}` | {_iv(sd.mean, 100, '+.1f')} | {sd.b_lower} / "
                 f"{sd.a_lower} | {sd.p_value:.3g} | "
                 + (f"{_iv(cd.mean, 1, '+.4f')} | {cd.median:+.4f} | {cd.a_lower} / {cd.b_lower} "
                    f"({cd.n}) | {cd.p_value:.3g} | " if cd else "— | — | — | — | ")
                 + _verdict(cd, d["a"], d["b"], ("cheaper",)) + " |")
-        panels.append((scen, {c: metric_values(aligned[c], "cost_ratio_lqr") for c in arms}))
+        panels.append((scen, {c: metric_values(aligned[c], _COST) for c in arms}))
         doc_groups.append({"scenario": scen, "controllers": {c: _summary_json(summ[c])
                                                              for c in arms},
                            "differences": [_diff_json(d) for d in diffs]})
     lines += ["", "![cost ECDF](paired_cost_ecdf.png)", "",
+              "The figure: `cost_ratio_jstar` (cost / J*₀) of the finished runs.", "",
               "## Ablation: what each part buys", "",
               "Variants: " + "; ".join(
                   f"`{k}` = observer {'on' if o else 'off'}, d_nominal "
                   f"{'compensated' if c else 'not compensated'}" for k, (o, c) in variants.items())
-              + f".  Observer off: no estimate d̂ (the gain set to {OBSERVER_OFF_GAIN:g} 1/s, "
-              "so d̂ stays below 1e-9 N m; the robot layer has no switch for it), so the "
-              "compensation is u_d = −Z⁻¹ d_nominal or nothing.  Paired differences are to the "
+              + f".  Observer off: the observer gain set to {OBSERVER_OFF_GAIN:g} 1/s "
+              "(`controller.observer_gain = 0`: η̇ = 0, so the estimate d̂ stays at d̂(0) = 0), "
+              "so the compensation is u_d = −Z⁻¹ d_nominal or nothing.  Paired differences are to the "
               "variant `full` of the same controller on the same samples.", ""]
     abl_doc = {"montecarlo": [], "scenarios": []}
     for scen, grp, arms in paired_groups(s):
         n_abl = len({r.get("sample") for r in arows if grp is None or r.get("scenario") == grp})
         lines += [f"### Monte Carlo design: `{scen}` (the first {n_abl} samples)", "",
-                  "| controller | variant | success [95 % CI] | median cost ratio [95 % CI] | "
-                  "success − full [pp, 95 % CI] | cost ratio − full: mean [95 % CI] (pairs) |",
+                  "| controller | variant | success [95 % CI] | median cost / J*₀ [95 % CI] | "
+                  "success − full [pp, 95 % CI] | cost / J*₀ − full: mean [95 % CI] (pairs) |",
                   "|---|---|---|---|---|---|"]
         for c in arms:
             crows = [r for r in arows if r.get("controller") == c]
@@ -413,9 +474,9 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
             diffs = {d["a"]: d for d in _differences(aligned, tuple(variants), base="full",
                                                      seed=s.seed)}
             for v in variants:
-                m = controller_summary(aligned[v], seed=s.seed)
+                m = _summary(aligned[v], s.seed)
                 d = diffs.get(v)
-                cd = None if d is None else d["cost_ratio"]
+                cd = None if d is None else d[_COST]
                 lines.append(f"| `{c}` | `{v}` | {m['n_ok']}/{m['n']}: "
                              f"{_iv(m['success'], 100, '.1f')} % | {_iv(m['cost'])} | "
                              + ("—" if d is None else _iv(d["success"].mean, 100, "+.1f"))
@@ -427,6 +488,9 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
         lines.append("")
     lines += [("### The configurations" if s.configs else "### Disturbed scenarios")
               + " from their own pose, over their own horizon", "",
+              "; ".join(f"`{sc}`: " + _optimum_text(optima[(sc, float(T))])
+                        for sc, T in own_t.items()
+                        if any(r.get("scenario") == sc for r in srows)) + ".", "",
               "| scenario | controller | " + " | ".join(f"`{v}`" for v in variants) + " |",
               "|---|---|" + "---|" * len(variants)]
     cells: dict = {}
@@ -440,16 +504,20 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
         out = []
         for v in variants:
             r = cells.get((sc, c, v))
-            out.append("—" if r is None else f"{r['status']}, {_num(r.get('cost_ratio_lqr'))}")
+            out.append("—" if r is None else f"{r['status']}, {_num(r.get(_COST))} "
+                                             f"({_num(r.get('cost_ratio_lqr'))})")
             if r is not None:
                 abl_doc["scenarios"].append({"scenario": sc, "controller": c, "variant": v,
-                                             "outcome": r["status"],
+                                             "outcome": r["status"], _COST: r.get(_COST),
                                              "cost_ratio_lqr": r.get("cost_ratio_lqr")})
         lines.append(f"| `{sc}` | `{c}` | " + " | ".join(out) + " |")
-    lines += ["", "Each cell: outcome, cost ratio to x0ᵀPx0 (\"—\": the run stopped).", ""]
+    lines += ["", "Each cell: outcome, cost / J*₀ of the scenario's own state over its own "
+              "horizon (in brackets: cost / x0ᵀPx0; \"—\": the run stopped).", ""]
     doc = {"_keys": PAIRED_JSON_KEYS, "_generated_by": command, "_inputs_sha256": digest,
-           "pose": poses, "inputs": {k: {"low": v[0], "high": v[1], "meaning": v[2],
-                                         "reason": v[3]} for k, v in inputs.items()},
+           "pose": poses, "optima": [o.as_dict() for o in optima.values()],
+           "cost_ratio_jstar": JSTAR_TEXT,
+           "inputs": {k: {"low": v[0], "high": v[1], "meaning": v[2],
+                          "reason": v[3]} for k, v in inputs.items()},
            "statistics": stats, "groups": doc_groups, "ablation": abl_doc, "nmpc": _NMPC_NOTE}
     with staged_output(out_dir) as stage:
         fig = new_figure(figsize=(7.0, 4.2 * len(panels)))
@@ -460,7 +528,7 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
                 if fin.size:
                     x, F = ecdf(fin)
                     ax.step(x, F, where="post", label=f"{c} ({fin.size} of {v.size} finished)")
-            ax.set_xlabel("cost ratio to x0ᵀPx0 [-]")
+            ax.set_xlabel("cost ratio to J*₀ of the initial state [-]")
             ax.set_ylabel("share of the samples [-]")
             ax.set_title(f"Cost per controller on the same samples ({scen})", fontsize=10)
             ax.grid(True, alpha=0.3)

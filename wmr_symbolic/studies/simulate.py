@@ -8,7 +8,7 @@ and the virtual-machine evaluation do not change the files.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -255,6 +255,63 @@ def small_box_config() -> ScenarioConfig:
                    controller=replace(cfg.controller, extrapolation=SMALL_BOX))
 
 
+def simulation_configs() -> list[ScenarioConfig]:
+    """The runs of :func:`write_simulation_reports`, in the order of its reports: every
+    built-in scenario with every controller preset (:data:`PRESETS`), then
+    :func:`small_box_config`.  Run ``<name>`` is written to ``simulate/<name>/``."""
+    cfgs = [with_preset(cfg0, preset) for cfg0 in BUILTIN.values() for preset in PRESETS]
+    cfgs.append(small_box_config())
+    return cfgs
+
+
+@dataclass(frozen=True, kw_only=True)
+class SavedRun:
+    """What the summary of :func:`write_summary` reads of one run, as its ``metrics.json``
+    holds it (a :class:`~wmr_symbolic.robot.results.SimulationResult` has the same
+    attributes).
+
+    Attributes
+    ----------
+    name : str
+        The run (its folder ``simulate/<name>/``).
+    config : dict
+        Its scenario (``ScenarioConfig.to_dict()``, floats rounded to 10 digits).
+    metrics : dict
+        Its deterministic metrics (:data:`~wmr_symbolic.robot.results.METRIC_KEYS` without the
+        timings, rounded to 10 digits).
+    excitation : dict or None
+        Its excitation summary (:data:`EXCITATION_KEYS`).
+    """
+
+    name: str
+    config: dict
+    metrics: dict
+    excitation: dict | None
+
+    @classmethod
+    def load(cls, folder) -> "SavedRun":
+        """The run written by :func:`write_scenario` into ``folder`` (its ``metrics.json``).
+
+        Raises
+        ------
+        ConfigError
+            If ``folder/metrics.json`` is missing or lacks a key the summary reads.
+        """
+        import json
+
+        from wmr_symbolic.core.errors import ConfigError
+        path = Path(folder) / "metrics.json"
+        if not path.is_file():
+            raise ConfigError(f"{str(path)!r}: expected the metrics.json of a run, found none")
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        missing = [k for k in ("name", "config", "metrics") if k not in doc]
+        if missing:
+            raise ConfigError(f"{str(path)!r}: expected the keys name, config and metrics, "
+                              f"found no {', '.join(missing)}")
+        return cls(name=doc["name"], config=doc["config"], metrics=doc["metrics"],
+                   excitation=doc.get("excitation"))
+
+
 def run_config(cfg: ScenarioConfig, *, jit: bool = True, progress=None,
                build_cache=None) -> SimulationResult:
     """One closed-loop run (``build_cache``: keep and reuse the compiled step there)."""
@@ -449,6 +506,45 @@ def summary_markdown(results: list[SimulationResult], tuning: list[dict], conv: 
     return "".join(o)
 
 
+def write_summary(stage, *, runs, excitation: dict, tuning: list[dict], conv: dict,
+                  command: str) -> None:
+    """``metrics.json`` and ``summary.md`` of :func:`write_simulation_reports` into ``stage``.
+
+    Parameters
+    ----------
+    stage : wmr_symbolic.core.artifacts.Stage
+        Where the two files are written.
+    runs : sequence of SimulationResult or SavedRun
+        The runs of :func:`simulation_configs`, in its order (``name``, ``config``,
+        ``metrics``); the files are the same from the results and from the ``SavedRun`` of
+        their written ``metrics.json``, up to the 10-digit rounding of those files.
+    excitation : dict of str to dict
+        Each run's excitation summary, by name.
+    tuning : list of dict
+        The rows of :func:`tuning_study`.
+    conv : dict
+        :func:`convergence_check`.
+    command : str
+        Command line for the headers.
+    """
+    runs = list(runs)
+    digest = inputs_hash({"configs": [r.config for r in runs], "command": command})
+    stage.write_text("metrics.json", json_text({
+        "_generated_by": command, "_inputs_sha256": digest,
+        "_keys": {"scenarios": "metrics per built-in scenario and preset (keys as in "
+                               "simulate/*/metrics.json; <name>_learned = the learned preset)",
+                  "tuning": "tuning study on circle_disturbed (a stopped run: null for the "
+                            "quantities it did not reach)",
+                  "convergence_check": "RK4 1 kHz vs CVODES on circle_disturbed, 0-10 s"},
+        "scenarios": {r.name: {**_round({k: v for k, v in r.metrics.items()
+                                         if k not in TIMING_KEYS}),
+                               "excitation": excitation[r.name]}
+                      for r in runs},
+        "tuning": tuning, "convergence_check": conv}))
+    stage.write_text("summary.md", summary_markdown(runs, tuning, conv, command=command,
+                                                    excitation=excitation))
+
+
 def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
                              command: str = "wmr all", workers: int | None = None,
                              build_cache=None) -> list[SimulationResult]:
@@ -470,8 +566,7 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
     from wmr_symbolic.robot.model import build_model
     build_model(cache=build_cache)  # loaded from the cache if it is there
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    cfgs = [with_preset(cfg0, preset) for cfg0 in BUILTIN.values() for preset in PRESETS]
-    cfgs.append(small_box_config())
+    cfgs = simulation_configs()
     tune = tuning_configs()
     bar = Progress(len(cfgs) + len(tune) + 1, "closed-loop runs", enabled=not quiet)
     with staged_output(out_dir) as stage:
@@ -491,17 +586,6 @@ def write_simulation_reports(*, out_dir, jit: bool = True, quiet: bool = False,
         tuning = tuning_study(results=outs[len(cfgs):])
         conv = convergence_check()
         bar.update(note="CVODES check")
-        digest = inputs_hash({"configs": [r.config for r in results], "command": command})
-        stage.write_text("metrics.json", json_text({
-            "_generated_by": command, "_inputs_sha256": digest,
-            "_keys": {"scenarios": "metrics per built-in scenario and preset (keys as in "
-                                   "simulate/*/metrics.json; <name>_learned = the learned preset)",
-                      "tuning": "tuning study on circle_disturbed (a stopped run: null for the "
-                                "quantities it did not reach)",
-                      "convergence_check": "RK4 1 kHz vs CVODES on circle_disturbed, 0-10 s"},
-            "scenarios": {r.name: {**deterministic_metrics(r), "excitation": excit[r.name]}
-                          for r in results},
-            "tuning": tuning, "convergence_check": conv}))
-        stage.write_text("summary.md", summary_markdown(results, tuning, conv, command=command,
-                                                        excitation=excit))
+        write_summary(stage, runs=results, excitation=excit, tuning=tuning, conv=conv,
+                      command=command)
     return results

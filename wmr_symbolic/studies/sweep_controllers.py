@@ -16,12 +16,11 @@ from typing import Callable
 __all__ = ["Controller", "CONTROLLERS", "CONFIGURED", "CONFIG_CONTROLLERS", "controller_of",
            "OBSERVER_OFF_GAIN", "NMPC"]
 
-#: The observer gain [1/s] of a run with ``observer = false``.  The robot layer accepts only
-#: gains > 0; with the gain k the estimate is d_hat = eta + k rho1(x), eta(0) = -k rho1(x0) and
-#: d(eta)/dt = k (...), so d_hat(0) = 0 and |d_hat| grows like k t: at 1e-12 it stays below
-#: 1e-9 N m over a run (``tests/test_paired.py`` checks the final estimate), ten orders below the
-#: torques, i.e. no compensation of d_hat to the digits any report prints.
-OBSERVER_OFF_GAIN = 1e-12
+#: The observer gain [1/s] of a run with ``observer = false``: gain 0 is the observer switched
+#: off (``controller.observer_gain = 0``): with ρ(x) = 0 the observer's η̇ = 0, so the estimate
+#: d_hat = eta stays at d_hat(0) = 0 and the compensation of d_hat is zero exactly
+#: (``tests/test_paired.py`` checks the final estimate).
+OBSERVER_OFF_GAIN = 0.0
 
 
 #: The ``controller`` name of the NMPC: its runs are the compiled receding-horizon loop of

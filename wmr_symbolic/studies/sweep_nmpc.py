@@ -82,7 +82,7 @@ def nmpc_configure(cfg: ScenarioConfig) -> ScenarioConfig:
     return replace(cfg, controller=replace(cfg.controller, compensate_nominal=True))
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=32)   # every loop of a wmr roa study stays built in each worker
 def nmpc_loop(key: ScenarioConfig, compile: bool, build_cache, settings: CompareSettings
               ) -> CompiledRHC:
     """The compiled NMPC loop of an :func:`~wmr_symbolic.studies.bench_nmpc.nmpc_compile_key`
