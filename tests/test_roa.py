@@ -39,10 +39,18 @@ REPORT_FILES = ("roa.md", "roa_maps.png", "montecarlo.md", "montecarlo_sensitivi
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory, build_cache):
+def results(tmp_path_factory, build_cache):
+    """A result cache of the module (the paired report's J* solves, solved once) on the
+    session's build cache (the compiled loops and the interval library, compiled once)."""
+    from wmr_symbolic.core.cache import ResultCache
+    return ResultCache(tmp_path_factory.mktemp("results"), build=build_cache)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, results):
     out = tmp_path_factory.mktemp("roa")
     roa_res, mc_res, scen_res, abl_res = roa.write_roa_reports(
-        out_dir=out, settings=TINY, scheduler="serial", quiet=True, build_cache=build_cache)
+        out_dir=out, settings=TINY, scheduler="serial", quiet=True, build_cache=results)
     return out, roa_res, mc_res, scen_res, abl_res
 
 
@@ -119,16 +127,16 @@ def test_tiny_study_writes_maps_table_and_monte_carlo(tiny):
         "solver_failed"}
 
 
-def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path, build_cache):
+def test_reports_regenerate_byte_identical_and_resume_skips(tiny, tmp_path, results):
     out, roa_res, mc_res, scen_res, abl_res = tiny
     write_roa_report(roa_res, tmp_path, settings=TINY)
     write_montecarlo_report(mc_res, tmp_path, settings=TINY, inputs=roa.MC_INPUTS)
     write_paired_report(mc_res, scen_res, abl_res, tmp_path, settings=TINY, inputs=roa.MC_INPUTS,
-                        variants=roa.ABLATION_VARIANTS)
+                        variants=roa.ABLATION_VARIANTS, store=results)
     for f in REPORT_FILES:
         assert (tmp_path / f).read_bytes() == (out / f).read_bytes(), f
     again = roa.write_roa_reports(out_dir=out, settings=TINY, scheduler="serial", quiet=True,
-                                  build_cache=build_cache)
+                                  build_cache=results)
     assert again[0].counts["n_skipped"] == again[0].counts["n_runs"]
     assert all(a.counts["n_executed"] == 0 for a in again[1:])
     assert [r["status"] for r in again[0].rows] == [r["status"] for r in roa_res.rows]
@@ -143,7 +151,7 @@ def test_bad_scheduler_arguments_fail_before_writing(tmp_path):
         roa.rerun_report(out_dir=tmp_path, run_id="0123456789abcdef", quiet=True)
 
 
-def test_committed_roa_report_is_fresh(tmp_path):
+def test_committed_roa_report_is_fresh(tmp_path, build_cache):
     """Fast staleness check of reports/roa (without recomputing the full study).
 
     It catches each way the report can go stale without recomputing all of it: (1) the
@@ -152,6 +160,7 @@ def test_committed_roa_report_is_fresh(tmp_path):
     (``tests/staleness.py``: numbers to 1e-9 relative, figures by size; report-code change); (3) a spread-out subset of runs recomputed now equals the
     committed rows (model, controller or loop change).
     """
+    from wmr_symbolic.core.cache import ResultCache
     committed = ROOT / "reports" / "roa"
     if not (committed / "roa.md").is_file():
         pytest.skip("reports/roa not generated yet: run `wmr roa --out reports/roa`")
@@ -170,14 +179,16 @@ def test_committed_roa_report_is_fresh(tmp_path):
                             inputs=roa.MC_INPUTS)
     write_paired_report(results["montecarlo_runs"], results["ablation_scenario_runs"],
                         results["ablation_runs"], tmp_path, settings=settings,
-                        inputs=roa.MC_INPUTS, variants=roa.ABLATION_VARIANTS)
+                        inputs=roa.MC_INPUTS, variants=roa.ABLATION_VARIANTS,
+                        store=ResultCache(tmp_path / "results", build=build_cache))
     stale = [f"{f}: {bad}" for f in REPORT_FILES
              for bad in [compare_file(tmp_path / f, committed / f)] if bad]
     assert not stale, f"reports/roa is stale, rerun `wmr roa --out reports/roa`: {stale}"
     for sub, res in results.items():
         rows = list(res.rows)
         pick = rows[:: max(len(rows) // 6, 1)][:6]
-        fresh = run_closed_loop_batch([{k: r[k] for k in res.input_keys} for r in pick])
+        fresh = run_closed_loop_batch([{k: r[k] for k in res.input_keys} for r in pick],
+                                      build_cache=build_cache)
         for r, f in zip(pick, fresh):
             for k, v in f.items():
                 want = r.get(k)
