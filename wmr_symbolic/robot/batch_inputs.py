@@ -98,7 +98,8 @@ def init_layout(n_weights: int) -> tuple:
 
 
 def compile_key(config: ScenarioConfig) -> ScenarioConfig:
-    """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values.
+    """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values,
+    the reference reduced to its :func:`reference_class` (its phase times are a run input).
 
     Two configurations can share one :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop`
     exactly when their keys are equal (any setting not listed in :data:`RUN_INPUTS` is
