@@ -1,20 +1,13 @@
 """The loops a sweep needs are found before it runs (``wmr roa`` builds them side by side)."""
 
-from wmr_symbolic.robot.batch import compile_key
-from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
-from wmr_symbolic.studies.robustness import (
-    NMPC,
-    controller_name,
-    loop_representatives,
-    scenario_config,
-)
+from wmr_symbolic.studies.roa import loop_representatives
+from wmr_symbolic.studies.robustness import controller_name, loop_key, scenario_config
 
 
 def _loop_of(inputs):
     """The loop ``run_closed_loop_batch`` runs ``inputs`` with, from every key of the run."""
     cfg, jit = scenario_config(inputs)
-    ctrl = controller_name(inputs)
-    return ("nmpc", nmpc_compile_key(cfg), jit) if ctrl == NMPC else (compile_key(cfg), ctrl, jit)
+    return loop_key(cfg, controller_name(inputs), jit)
 
 
 def test_one_representative_per_loop_and_every_loop_covered():
@@ -39,6 +32,12 @@ def test_one_representative_per_loop_and_every_loop_covered():
     # compensation); the NMPC has one per reference, compensation and horizon
     assert sum(k[0] != "nmpc" for k in keys) == 2 * 2
     assert sum(k[0] == "nmpc" for k in keys) == 2 * 2 + 1
+    # the NMPC's key is its own compile key (the horizon in it), the batched loop's the batch's
+    from wmr_symbolic.robot.batch import compile_key
+    from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
+    cfg, _ = scenario_config(runs[-1])
+    assert _loop_of(runs[-1])[1] == nmpc_compile_key(cfg)
+    assert _loop_of(runs[0])[1] == compile_key(scenario_config(runs[0])[0])
     assert reps[0] == runs[0]
 
 

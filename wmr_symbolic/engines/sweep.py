@@ -52,9 +52,8 @@ from wmr_symbolic.core.artifacts import (
 from wmr_symbolic.core.errors import ConfigError, NumericalFailure, WMRTypeError
 from wmr_symbolic.core.progress import Progress
 from wmr_symbolic.engines.sweep_parts import (
-    check_state,
     code_hash,
-    read_parts,
+    finished_runs,
     run_fn_name_of,
     write_part,
     write_state,
@@ -565,10 +564,8 @@ def run_sweep(spec: SweepSpec, run_fn: Callable[[dict], dict], *, out_dir, sched
     parts_dir = out / "parts"
     name = run_fn_name_of(run_fn)
     code = code_hash(run_fn)
-    resumable = check_state(out, name, code)
-
+    resumable, done = finished_runs(out, name, code)
     items = spec.runs()
-    done = read_parts(parts_dir) if resumable else {}
     pending = [it for it in items if it.run_id not in done]
     client = cluster = None
     if pending and scheduler != "serial":

@@ -19,8 +19,8 @@ from pathlib import Path
 from wmr_symbolic.core.artifacts import check_writable, json_text, writing
 from wmr_symbolic.core.errors import ConfigError
 
-__all__ = ["write_part", "read_parts", "check_state", "code_hash", "write_state",
-           "run_fn_name_of"]
+__all__ = ["write_part", "read_parts", "check_state", "finished_runs", "code_hash",
+           "write_state", "run_fn_name_of"]
 
 
 def write_part(parts_dir: Path, rows: list[dict]) -> Path:
@@ -79,6 +79,14 @@ def check_state(out: Path, run_fn_name: str, code: str | None) -> bool:
         raise ConfigError(f"output folder {str(out)!r}: holds results of run_fn {old!r}, found "
                           f"run_fn {run_fn_name!r}; use a fresh folder or delete it")
     return code is None or old_code == code
+
+
+def finished_runs(out: Path, run_fn_name: str, code: str | None) -> tuple[bool, dict]:
+    """``(resumable, done)``: :func:`check_state` of ``out`` and the rows of its parts by run
+    id (:func:`read_parts`; none when the parts may not be resumed): the runs a sweep into
+    ``out`` with this run function skips."""
+    resumable = check_state(out, run_fn_name, code)
+    return resumable, (read_parts(out / "parts") if resumable else {})
 
 
 def code_hash(fn) -> str | None:

@@ -74,13 +74,16 @@ from wmr_symbolic.studies.robustness import (
     OUTPUT_KEYS,
     SWEEP_KEYS,
     UserScenario,
-    loop_representatives,
+    controller_name,
+    loop_key,
+    scenario_config,
     sweep_run_function,
 )
 
 __all__ = ["ROASettings", "MC_INPUTS", "ABLATION_SCENARIOS", "ABLATION_VARIANTS", "RUN_FOLDERS",
            "ablation_specs", "roa_spec", "montecarlo_spec", "heading_grid",
-           "lateral_grid", "write_roa_reports", "rerun_report", "roa_maps", "map_config"]
+           "lateral_grid", "write_roa_reports", "rerun_report", "roa_maps", "map_config",
+           "loop_representatives"]
 
 #: Monte Carlo inputs: sweep key -> (low, high, meaning of the range, reason for the range).
 MC_INPUTS: dict = {
@@ -331,6 +334,46 @@ def ablation_specs(settings: ROASettings) -> tuple:
             SweepSpec.from_mapping(mc, allowed=SWEEP_KEYS, source="ablation spec"))
 
 
+#: Sweep keys that are run inputs of every compiled loop (they never change which loop a run
+#: needs); :func:`loop_representatives` settles the others per distinct combination.
+_RUN_INPUT_KEYS = frozenset({"heading_error0", "lateral_offset0", "longitudinal_offset0",
+                             "slip_scale", "slip_frequency", "tau_d_scale", "tau_d_frequency",
+                             "mass_scale", "inertia_scale", "observer_gain"})
+
+
+def loop_representatives(inputs_list, *, configs=None) -> list:
+    """One run's inputs per compiled loop that ``inputs_list`` needs, in first-use order.
+
+    Two runs need the same loop exactly when their
+    :func:`~wmr_symbolic.studies.robustness.loop_key` is equal (the key
+    :func:`~wmr_symbolic.studies.robustness.run_closed_loop_batch` groups by).  Running each
+    representative alone builds (and, with a build cache, compiles) every loop of the sweeps.
+
+    Parameters
+    ----------
+    inputs_list : sequence of dict
+        Sweep keys of :data:`~wmr_symbolic.studies.robustness.SWEEP_KEYS` per run.
+    configs : sequence of UserScenario, optional
+        As for :func:`~wmr_symbolic.studies.robustness.run_closed_loop_batch`.
+
+    Returns
+    -------
+    list of dict
+        The inputs of the first run of each loop.
+    """
+    seen, reps, known = set(), [], {}
+    for inputs in inputs_list:
+        # the runs of a design differ mostly in run inputs: settle each distinct rest once
+        rest = tuple(sorted((k, repr(v)) for k, v in inputs.items() if k not in _RUN_INPUT_KEYS))
+        if rest not in known:
+            cfg, jit = scenario_config(inputs, configs=configs)
+            known[rest] = loop_key(cfg, controller_name(inputs, configs=configs), jit)
+        if known[rest] not in seen:
+            seen.add(known[rest])
+            reps.append(dict(inputs))
+    return reps
+
+
 #: Cost rank of a controller's compiled loop (build and compile time): the loops that take
 #: longest are built first, so that the workers finish their builds at about the same time.
 _BUILD_ORDER = ("nmpc", "learned", "designed", "configured", "paper", "lqr")
@@ -341,19 +384,18 @@ def _build_loops(specs, out, run_fn, sched, settings, quiet, command, build_cach
 
     Without it the first batches of a controller reach both workers at once and both wait for
     one compile of the same loop, one loop after the other.  Here one run per loop
-    (:func:`~wmr_symbolic.studies.robustness.loop_representatives`) is submitted for every
+    (:func:`loop_representatives`) is submitted for every
     loop at once, the costliest first, and its row is discarded: the sweeps' rows come from
     their own batches, on workers that then hold the loops.  Only the runs the sweeps will
     execute count (a resumed study builds the loops of its missing runs); nothing to do
     serially."""
-    from wmr_symbolic.engines.sweep_parts import check_state, code_hash, read_parts, run_fn_name_of
+    from wmr_symbolic.engines.sweep_parts import code_hash, finished_runs, run_fn_name_of
     if sched == "serial":
         return
     todo = []
     name, code = run_fn_name_of(run_fn), code_hash(run_fn)
     for spec, sub in zip(specs, RUN_FOLDERS):
-        # the runs run_sweep will execute: those without a part of the same run function
-        done = read_parts(out / sub / "parts") if check_state(out / sub, name, code) else {}
+        done = finished_runs(out / sub, name, code)[1]      # what run_sweep will skip
         todo += [r.inputs for r in spec.runs() if r.run_id not in done]
     if not todo:
         return

@@ -94,7 +94,7 @@ from wmr_symbolic.studies.sweep_controllers import (  # noqa: F401 - part of thi
 
 __all__ = ["SWEEP_KEYS", "OUTPUT_KEYS", "DEFAULT_SCENARIO", "REPORT_METRICS", "CONTROLLERS",
            "Controller", "scenario_config", "controller_name", "closed_loop", "batched_loop",
-           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "loop_representatives",
+           "lqr_reference", "run_closed_loop", "run_closed_loop_batch", "loop_key",
            "rerun",
            "default_spec_path", "load_spec", "write_sweep_reports",
            "sweep_run_function", "CONFIGURED", "UserScenario", "load_user_scenarios",
@@ -311,50 +311,16 @@ def controller_name(inputs: dict, *, configs=None) -> str:
     return name
 
 
-def loop_representatives(inputs_list, *, configs=None) -> list:
-    """One run's inputs per compiled loop that ``inputs_list`` needs, in first-use order.
-
-    Two runs need the same loop exactly when :func:`run_closed_loop_batch` would build them
-    one loop (the batched loop of a compile key, controller and ``jit``; the NMPC loop of its
-    :func:`~wmr_symbolic.studies.bench_nmpc.nmpc_compile_key`, which also fixes the horizon).
-    Running each representative alone builds (and, with a build cache, compiles) every loop
-    of the sweep, e.g. all of them side by side on the workers before the sweep's batches.
-
-    Parameters
-    ----------
-    inputs_list : sequence of dict
-        Sweep keys of :data:`SWEEP_KEYS` per run.
-    configs : sequence of UserScenario, optional
-        As for :func:`run_closed_loop_batch`.
-
-    Returns
-    -------
-    list of dict
-        The inputs of the first run of each loop.
-    """
+def loop_key(cfg, controller: str, jit: bool) -> tuple:
+    """``(controller, key, jit)``: the compiled loop a run of ``cfg`` needs, by which (and the
+    horizon) :func:`run_closed_loop_batch` groups its runs.  ``key`` is the batched loop's
+    :func:`~wmr_symbolic.robot.batch.compile_key` (any horizon), or for the NMPC
+    :func:`~wmr_symbolic.studies.bench_nmpc.nmpc_compile_key` (the horizon in it)."""
     from wmr_symbolic.robot.batch import compile_key
-    from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
-    seen, reps, known = set(), [], {}
-    for inputs in inputs_list:
-        # the runs of a design differ mostly in run inputs: settle each distinct rest once
-        rest = tuple(sorted((k, repr(v)) for k, v in inputs.items() if k not in _RUN_INPUT_KEYS))
-        if rest not in known:
-            cfg, jit = scenario_config(inputs, configs=configs)
-            ctrl = controller_name(inputs, configs=configs)
-            known[rest] = (("nmpc", nmpc_compile_key(cfg), jit) if ctrl == NMPC
-                           else (compile_key(cfg), ctrl, jit))
-        key = known[rest]
-        if key not in seen:
-            seen.add(key)
-            reps.append(dict(inputs))
-    return reps
-
-
-#: Sweep keys that are run inputs of every compiled loop (they never change which loop a run
-#: needs); :func:`loop_representatives` settles the others per distinct combination.
-_RUN_INPUT_KEYS = frozenset({"heading_error0", "lateral_offset0", "longitudinal_offset0",
-                             "slip_scale", "slip_frequency", "tau_d_scale", "tau_d_frequency",
-                             "mass_scale", "inertia_scale", "observer_gain"})
+    if controller == NMPC:
+        from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
+        return (controller, nmpc_compile_key(cfg), jit)
+    return (controller, compile_key(cfg), jit)
 
 
 # ====================================================================== per-process caches
@@ -446,7 +412,6 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
         become rows with status ``error``).
     """
     from wmr_symbolic.core.cache import as_build_cache
-    from wmr_symbolic.robot.batch import compile_key
     build_cache = as_build_cache(build_cache, "build_cache")
     if not isinstance(inputs_list, (list, tuple)):
         raise WMRTypeError(f"inputs_list: expected a list of dicts, found "
@@ -457,9 +422,9 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
         setups.append((cfg, jit, controller_name(inputs, configs=configs)))
     groups: dict = {}
     for i, (cfg, jit, ctrl) in enumerate(setups):
-        groups.setdefault((compile_key(cfg), ctrl, jit, cfg.t_final), []).append(i)
+        groups.setdefault((*loop_key(cfg, ctrl, jit), cfg.t_final), []).append(i)
     rows: list = [None] * len(setups)
-    for (key, ctrl, jit, t_final), idx in groups.items():
+    for (ctrl, key, jit, t_final), idx in groups.items():
         cfgs = [setups[i][0] for i in idx]
         if ctrl == NMPC:        # the compiled receding-horizon loop, rows of the same keys
             from wmr_symbolic.studies.sweep_nmpc import nmpc_rows
