@@ -208,6 +208,40 @@ def test_rerun_writes_the_trajectory_of_one_run(tiny):
     assert (folder / "trajectory.png").is_file()
 
 
+def test_rerun_of_an_nmpc_row_has_the_rows_metrics(tiny):
+    """Surprise: `wmr roa --rerun` of an NMPC row exited with an error.  It reruns the row's
+    compiled NMPC loop and holds its controls over the same plant at every RK4 step (in the
+    virtual machine): the same files as the other reruns, and the row's status, horizon,
+    running cost, final error, peak torque and saturation time to 1e-9 relative (compiled
+    code against the virtual machine: rounding only); the convergence time is taken every
+    dt instead of at the NMPC's 0.1 s samples, so it may differ by up to one sample."""
+    import json
+    out, _, mc_res = tiny[:3]
+    rows = [r for r in mc_res.rows if r["controller"] == "nmpc" and r["sim_status"] == "ok"]
+    assert rows
+    row = max(rows, key=lambda r: r["peak_torque"])
+    folder = roa.rerun_report(out_dir=out, run_id=row["run_id"], quiet=True)
+    doc = json.loads((folder / "metrics.json").read_text())
+    m = doc["metrics"]
+    assert doc["name"] == "circle_disturbed" and m["status"] == row["sim_status"] == "ok"
+    assert m["outcome"] == row["status"] and m["t_end"] == pytest.approx(row["t_end"], abs=1e-12)
+    for key, rkey in (("running_cost", "cost"), ("final_error", "final_error"),
+                      ("peak_torque", "peak_torque")):
+        assert m[key] == pytest.approx(row[rkey], rel=1e-9), key
+    assert m["saturation_time"] == pytest.approx(row["saturation_time"], abs=1e-12)
+    assert m["final_weights"] == []                                   # no critic
+    if row["convergence_time"] is None:
+        assert m["convergence_time"] is None
+    else:
+        assert abs(m["convergence_time"] - row["convergence_time"]) <= 0.1 + 1e-9
+    for name in ("trajectory", "position_errors", "velocity_errors", "weights", "disturbance",
+                 "torques"):
+        assert (folder / f"{name}.png").is_file(), name
+    # the same plant draw: another sample's controls would not give this row's cost
+    other = next(r for r in rows if r["cost"] != row["cost"])
+    assert abs(other["cost"] / row["cost"] - 1) > 1e-6
+
+
 def test_paired_study_has_every_controller_on_the_same_samples(tiny):
     """Surprise: the Monte Carlo study ran the paper's controller only; "A is better than B"
     had no interval."""
@@ -236,8 +270,9 @@ def test_paired_study_has_every_controller_on_the_same_samples(tiny):
     j0 = opt["j_star_0"]
     assert doc["pose"][TINY.mc_scenario]["j_star_0"] == j0 and opt["error"] < 1e-3 * j0
     for d in group["differences"]:
-        a = metric_values(aligned[d["a"]], "cost") / j0
-        b = metric_values(aligned[d["b"]], "cost") / j0
+        # the run's cost with its terminal term x(T)'Px(T), J*_0's functional
+        a, b = ((metric_values(aligned[k], "cost") + metric_values(aligned[k], "terminal_cost"))
+                / j0 for k in (d["a"], d["b"]))
         both = np.isfinite(a) & np.isfinite(b)
         diff = a[both] - b[both]
         cm = d["cost_ratio_jstar"]["mean"]

@@ -117,7 +117,7 @@ STATUS = ("ok", "non_finite_state", "singular_kappa", "torque_bound")
 # augmented state: z (nz = N + 8 for N critic weights), then the run's bookkeeping
 _AUX = ("k", "k_end", "status", "k_fail", "J_valid", "peak_tau", "err_sq", "last_out", "err_sq_out",
         "max_after", "last_err", "obs_sq", "d_hat_last1", "d_hat_last2", "tau_fail", "sat_steps",
-        "sat_last")
+        "sat_last", "x_last1", "x_last2", "x_last3", "x_last4")
 
 
 # ====================================================================== signals
@@ -493,6 +493,10 @@ class BatchedClosedLoop:
             # step from it does not end at a valid sample)
             "sat_steps": sel(record, s[self._A["sat_steps"]] + sat, s[self._A["sat_steps"]]),
             "sat_last": sel(record, sat, s[self._A["sat_last"]]),
+            # the controller's error state at the last valid sample (as last_err): x(T) of the
+            # terminal cost x(T)ᵀPx(T) (batch_inputs.terminal_cost)
+            **{f"x_last{i + 1}": sel(record, x[i], s[self._A[f"x_last{i + 1}"]])
+               for i in range(4)},
         }
         z_new = ca.vertcat(*[sel(advance, z_next[i], z[i]) for i in range(self.layout.nz)])
         s_next = ca.vertcat(z_new, *[new[a] for a in _AUX], th)
@@ -657,7 +661,9 @@ class BatchedClosedLoop:
         }
         return BatchResult(status=np.array([STATUS[c] for c in code]),
                            failure_time=np.where(ok, np.nan, k_fail * dt), metrics=metrics,
-                           x0=x0, z_final=S[:self.layout.nz].T.copy(), t_final=steps * dt,
+                           x0=x0, z_final=S[:self.layout.nz].T.copy(),
+                           x_final=np.vstack([S[self._A[f"x_last{i + 1}"]] for i in range(4)]).T,
+                           t_final=steps * dt,
                            wall_time=wall,
                            inputs=inputs, tau_at_failure=S[self._A["tau_fail"]].copy(),
                            L=float(self.key.params.L))

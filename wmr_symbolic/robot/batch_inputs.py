@@ -12,7 +12,8 @@ of critic weights) and the parameters ``theta`` (:data:`THETA_KEYS`, layout
 Also here, what the sweeps and maps derive their runs' inputs from: a user's scenario files
 checked for the batched loop (:class:`UserScenario`, :func:`load_user_scenarios`), the initial
 pose relative to the reference (:func:`relative_pose`) and the LQR reference cost matrix of a
-configuration (:func:`lqr_reference`).
+configuration (:func:`lqr_reference`), and the terminal cost of a run (:func:`terminal_cost`,
+with the terminal weight of J*'s problem, :func:`terminal_weight`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from wmr_symbolic.robot.scenarios import (
 __all__ = ["RUN_INPUTS", "INITIAL_KEYS", "THETA_KEYS", "THETA_SLICES", "N_THETA", "input_size",
            "init_layout", "compile_key", "reference_class", "run_inputs", "inputs_for_key", "check_inputs",
            "UserScenario", "load_user_scenarios", "configs_digest", "relative_pose",
-           "lqr_reference"]
+           "lqr_reference", "terminal_weight", "terminal_cost"]
 
 #: Per-run inputs: name -> (size, unit, meaning); the order of the parameter vector ``theta``.
 #: The size of ``W0`` is ``None``: the number N of critic weights of the loop's basis
@@ -368,3 +369,45 @@ def lqr_reference(cfg) -> np.ndarray:
     """
     from wmr_symbolic.robot.critic import lqr_solution
     return lqr_solution(cfg, omega=0.0)
+
+
+def terminal_weight(cfg) -> np.ndarray:
+    """The terminal weight ``P`` of the benchmark problem of ``cfg`` (cached per process).
+
+    The CARE solution of system (9) linearised at x = 0 and the reference's yaw rate at t = 0
+    (:func:`~wmr_symbolic.robot.critic.reference_yaw_rate`: 0 on a line and a switch, v/R on
+    a circle), nominal parameters, the scenario's ``Q`` and ``R``: the matrix of the terminal
+    cost x(T)ᵀPx(T) of ``J*`` (``optimal_cost``) and of ``wmr compare``'s scores, i.e.
+    ``benchmark_problem.lqr_design(cfg).P`` (``tests/test_mc_optimum.py`` checks that they are
+    the same matrix).  Not :func:`lqr_reference` (ω = 0) on a circle.
+
+    Returns
+    -------
+    numpy.ndarray, shape (4, 4)
+        ``P`` (read-only).
+    """
+    from wmr_symbolic.robot.critic import lqr_solution, reference_yaw_rate
+    return lqr_solution(cfg, omega=reference_yaw_rate(cfg))
+
+
+def terminal_cost(cfg, x_final) -> float:
+    """``x(T)ᵀ P x(T)``: the terminal cost of a run of ``cfg`` with :func:`terminal_weight`.
+
+    The one definition of the sweeps' ``terminal_cost`` (the batched loop's rows and the
+    NMPC's): ``x_final`` is the controller's error state at the run's last valid sample (where
+    its ``final_error`` is taken), so that ``running cost + terminal_cost`` is the cost
+    functional of ``J*`` and of ``wmr compare``'s ``J``.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+    x_final : array_like, shape (4,)
+        Error state (e_p, x2) [m, m/s].
+
+    Returns
+    -------
+    float
+        Cost units.
+    """
+    x = as_array(x_final, "x_final", (4,))
+    return float(x @ terminal_weight(cfg) @ x)

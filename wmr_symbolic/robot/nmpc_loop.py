@@ -35,6 +35,10 @@ stops at its first failure: its state is frozen from there and its cost is not d
 ``rhc_closed_loop``.  :class:`NMPCRun` gives the cost, the final error, the convergence time,
 the peak torque, the saturation time and the outcome
 (:func:`~wmr_symbolic.robot.outcome.run_outcome`) as the other loops do.
+
+A run's trajectory (:func:`nmpc_trajectory`, ``wmr roa --rerun`` of an NMPC row): the run's
+applied controls held over the plant again, every RK4 step of the same right-hand side
+recorded, as a :class:`~wmr_symbolic.robot.results.SimulationResult` (figures, metrics).
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ from wmr_symbolic.engines.rti_compiled import RTI_STATUS, CompiledRTI
 from wmr_symbolic.robot.outcome import convergence_time, run_outcome
 from wmr_symbolic.robot.scenarios import ACTUATORS
 
-__all__ = ["LOOP_STATUS", "LOOP_FLAGS", "NMPCRun", "NMPCLoop"]
+__all__ = ["LOOP_STATUS", "LOOP_FLAGS", "NMPCRun", "NMPCLoop", "nmpc_trajectory"]
 
 #: Status codes of a run (index = code; 0 = running or finished).
 LOOP_STATUS: tuple[str, ...] = ("ok", "solver_failed", "non_finite_state", "torque_bound")
@@ -374,3 +378,120 @@ class NMPCLoop:
         return NMPCRun(cost=cost, running_cost=run, terminal_cost=term, status=status,
                        failure=failure, t=t, x=xs, u_r=U[:K].copy(), tau_max=TM[:K].copy(),
                        convergence_time=tc, saturation_time=float(NS[:K].sum()) * self.dt_sim)
+
+
+# ====================================================================== a run's trajectory
+def _held_monitor(plant) -> ca.Function:
+    """``held_monitor(z, u_r, t, theta) -> (x, tau, d_hat, ref, pose_rate, d)`` of the sampled
+    plant ``plant`` (:class:`~wmr_symbolic.robot.held_plant.HeldPlantRHS`): the controller's
+    error state, the applied torque and the estimate, built from the same functions as
+    :func:`~wmr_symbolic.robot.held_plant.held_plant_rhs` (checked: the trajectory's cost,
+    errors and torques are the run's, ``tests/test_roa.py``), and the reference, the pose
+    rate and the true disturbance the observer estimates (d − d_nominal when compensated), as
+    :meth:`SimulationResult.from_run <wmr_symbolic.robot.results.SimulationResult.from_run>`
+    records them."""
+    from dataclasses import replace
+
+    from wmr_symbolic.robot.batch_inputs import N_THETA, THETA_SLICES
+    from wmr_symbolic.robot.control import control_interface, controller_parts
+    from wmr_symbolic.robot.model import build_model
+    from wmr_symbolic.robot.plant import XP, applied_torque, measurement
+    from wmr_symbolic.robot.scenarios import disturbance_signals
+    cfg = plant.config
+    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0))
+    _, obs1 = controller_parts(unit)
+    interface = control_interface(unit, obs1)
+    z, ur, t = ca.SX.sym("z", _NZ_PLANT), ca.SX.sym("u_r", 2), ca.SX.sym("t")
+    th = ca.SX.sym("theta", N_THETA)
+    p_true, k_obs = th[THETA_SLICES["p_plant"]], th[THETA_SLICES["observer_gain"]]
+    ref = cfg.reference.expression(t)
+    sr, sa, td = disturbance_signals(t, **{k: th[THETA_SLICES[k]] for k in (
+        "tau_d", "tau_d_frequency", "slip_long", "slip_lat", "slip_frequency", "onset")})
+    xp, eta = z[XP], z[5:7]
+    meas = measurement(xp, sr, p_true)
+    eta_in = eta + (k_obs - 1) * obs1.rho_function(interface(meas, ref, ca.DM.zeros(2))[0])
+    x, _, u_d, d_hat, _ = interface(meas, ref, eta_in)
+    tau = applied_torque(ur + u_d, actuator=cfg.controller.actuator,
+                         torque_bound=th[THETA_SLICES["torque_bound"]])
+    m = build_model()
+    d = m.d(xp, ref, sr, sa, td, p_true)
+    if cfg.controller.compensate_nominal:
+        d = d - m.d_nominal(xp, ref, ca.DM(cfg.params.vector()))
+    return ca.Function("held_monitor", [z, ur, t, th],
+                       [x, tau, d_hat, ref, m.pose_rate(xp, sr, p_true), d],
+                       ["z", "u_r", "t", "theta"], ["x", "tau", "d_hat", "ref", "pose_rate", "d"])
+
+
+def nmpc_trajectory(*, plant, run: NMPCRun, cfg, sample: float):
+    """The trajectory of an NMPC run at every RK4 step, as a ``SimulationResult``.
+
+    The run's applied controls ``run.u_r`` are held over the sampled plant again from the
+    run's initial state: the same right-hand side ``plant.rhs``, the same RK4 step ``cfg.dt``
+    and the same step times (``k · sample + j · dt``) as :class:`NMPCLoop`, in CasADi's
+    virtual machine, so the trajectory is the run's to rounding.  Recorded at every step:
+    the plant state, the observer state and the cost; the error state, applied torque,
+    estimate, reference, pose rate and true disturbance of :func:`_held_monitor`.  As every
+    ``SimulationResult``, the final sample repeats the previous controller output (``tau``,
+    ``u_r``, ``d_hat``); its error state ``x`` is measured there (``x(T)``, where the NMPC's
+    ``final_error`` is taken).  There is no critic: ``W`` has no columns.
+
+    Parameters
+    ----------
+    plant : HeldPlantRHS
+        The sampled plant the run was made on (``CompiledRHC.plant``).
+    run : NMPCRun
+        The run (its ``u_r``, ``status`` and ``failure``).
+    cfg : ScenarioConfig
+        The run's configuration (initial state, run inputs ``theta``, name).
+    sample : float
+        The NMPC's sampling period [s], an integer multiple of ``cfg.dt``.
+
+    Returns
+    -------
+    SimulationResult
+        Its metrics (:func:`~wmr_symbolic.robot.results.compute_metrics`) are of the samples
+        every ``dt``: the cost, final error, peak torque and saturation time are the run's
+        (to rounding); the convergence time is on that finer grid where the sweep row's is at
+        the NMPC's samples, so they can differ by up to one sample.
+    """
+    from wmr_symbolic.robot.held_plant import held_theta
+    from wmr_symbolic.robot.results import SimulationResult, compute_metrics
+    if not isinstance(run, NMPCRun):
+        raise WMRTypeError(f"run: expected NMPCRun, found {type(run).__name__}")
+    t0 = time.perf_counter()
+    dt = cfg.dt
+    h = check_real(sample, "sample", positive=True)
+    n = int(round(h / dt))
+    if n < 1 or abs(n * dt - h) > 1e-9 * h:
+        raise ParameterError(f"sample: expected a multiple of dt = {dt:g} s, found {h:g} s")
+    theta = held_theta(cfg)
+    z0 = np.array(plant.initial(np.r_[cfg.pose0, cfg.wheel_speeds0], cfg.d_hat0,
+                                theta)[0]).ravel()
+    K = run.u_r.shape[0]
+    steps = K * n
+    z, ur, t = ca.SX.sym("z", _NZ_PLANT), ca.SX.sym("u_r", 2), ca.SX.sym("t")
+    th = ca.DM(theta)
+    z_next = rk4_step(lambda zs, ts: plant.rhs(zs, ur, ts, th), z, dt, t=t)[0]
+    step = ca.Function("held_step", [z, ur, t], [z_next], ["z", "u_r", "t"], ["z_next"])
+    U = np.repeat(run.u_r.reshape(-1, 2), n, axis=0).T                    # (2, steps)
+    times = (np.arange(K)[:, None] * h + np.arange(n)[None, :] * dt).ravel()
+    if steps:
+        Z = np.array(step.mapaccum("held_run", steps)(z0, U, times[None, :]))
+        Z = np.hstack([z0[:, None], Z])
+    else:
+        Z = z0[:, None]
+    t_grid = np.arange(steps + 1) * dt
+    U_all = np.hstack([U, U[:, -1:]]) if steps else np.zeros((2, 1))
+    mon = _held_monitor(plant).map(steps + 1)
+    x, tau, d_hat, ref, prate, d = (np.array(a) for a in mon(Z, U_all, t_grid[None, :],
+                                                              np.tile(theta[:, None],
+                                                                      (1, steps + 1))))
+    if steps:   # the final sample repeats the previous controller output
+        tau[:, -1], d_hat[:, -1] = tau[:, -2], d_hat[:, -2]
+    res = dict(t=t_grid, xp=Z[0:5].T, W=np.zeros((steps + 1, 0)), eta=Z[5:7].T, J=Z[_J],
+               x=x.T, tau=tau.T, u_r=U_all.T, d_hat=d_hat.T, d=d.T, ref=ref.T, pose_rate=prate.T)
+    metrics = compute_metrics(res, status=run.status, failure=run.failure,
+                              wall_time=time.perf_counter() - t0, method="rk4", dt=dt,
+                              torque_bound=float(cfg.controller.torque_bound))
+    return SimulationResult(name=cfg.name, status=run.status, metrics=metrics,
+                            config=cfg.to_dict(), **res)

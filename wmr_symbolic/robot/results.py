@@ -326,6 +326,10 @@ class SimulationResult:
             _line(axs[0], self.t, self.W[:, i], label=labels[i] if named else "_nolegend_",
                   **({} if named else {"lw": 0.5, "color": "0.6"}))
         axs[0].set_ylabel("weight Ŵ_k [cost/φ_k]")
+        if n == 0:     # a controller without a critic (the NMPC's trajectory)
+            axs[0].text(0.5, 0.5, "no critic: this controller has no weights",
+                        transform=axs[0].transAxes, ha="center", va="center")
+            return fig
         axs[0].legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0),
                       title="φ_k" if n <= LEGEND_WEIGHTS else "φ_k (quadratic; others grey)",
                       title_fontsize=7)
@@ -374,6 +378,11 @@ class BatchResult:
         State at ``t_final``, or for a failed run the state at which it stopped: the sample
         at ``failure_time`` (one after the last valid sample; the last valid state of a
         ``non_finite_state`` run).
+    x_final : numpy.ndarray, shape (n, 4)
+        The controller's error state at the last valid sample (where ``final_error`` is
+        taken; for a finished run the sample before ``t_final``, whose controller output the
+        final sample repeats, as ``wmr compare`` scores ``x(T)``): the ``x(T)`` of the
+        terminal cost (:func:`~wmr_symbolic.robot.batch_inputs.terminal_cost`).
     t_final : float
         Horizon [s].
     wall_time : float
@@ -391,6 +400,7 @@ class BatchResult:
     metrics: dict
     x0: np.ndarray
     z_final: np.ndarray
+    x_final: np.ndarray
     t_final: float
     wall_time: float
     inputs: dict

@@ -12,19 +12,19 @@ estimate, exactly as ``wmr compare`` forms ``J_star_0`` (same problem settings, 
 :func:`paired_optima` lists the optima a study needs.
 
 The ratio (:func:`with_jstar_ratio`)
-    ``cost_ratio_jstar = cost / J*₀``.  A row's ``cost`` is the running cost
-    ∫₀ᵀ xᵀQx + u_rᵀRu_r dt of the run (no terminal term; the rows do not hold the final
-    error state), while ``J*₀`` is the optimum of the running cost *plus* the LQR terminal
-    cost x(T)ᵀP x(T) over the same ``T``.  The ratio therefore omits the run's own terminal
-    term x(T)ᵀP x(T), which makes it lower than the ratio of the complete costs by that
-    term over ``J*₀``: for a run that converged (|e_p| below the convergence radius at T)
-    that is a small share of ``J*₀``, and the optimum's own terminal cost, recorded as
-    :attr:`NominalOptimum.terminal_cost`, says how small it is for a trajectory near the
-    optimum.  A run that stopped has no ``cost`` and no ratio.  On a disturbed plant ``J*₀``
-    is no lower bound: the ratio says how far the disturbance and the model error push each
-    controller from the nominal optimum.  Nor is it for a run that does not compensate
-    d_nominal (``J*₀`` is the optimum of system (9), which assumes that compensation): its
-    ``u_r`` is another input, and its ratio can be below 1 on the nominal plant too.
+    ``cost_ratio_jstar = (cost + terminal_cost) / J*₀``.  A row's ``cost`` is the running cost
+    ∫₀ᵀ xᵀQx + u_rᵀRu_r dt of the run and its ``terminal_cost`` x(T)ᵀPx(T), with the
+    controller's error state at the run's last valid sample and ``P`` the terminal weight of
+    the ``J*`` problem (:func:`~wmr_symbolic.robot.batch_inputs.terminal_cost`, the one
+    definition for the batched loop's and the NMPC's rows).  Their sum is the functional
+    ``J*₀`` is the optimum of (running cost plus the LQR terminal cost over the same ``T``) and
+    ``wmr compare`` scores as ``J``: for an LQR run with d_nominal compensated the ratio is
+    ``wmr compare``'s ``J_LQR`` ratio (``tests/test_mc_optimum.py``).  A run that stopped has
+    no ``cost`` and no ratio.  On a disturbed plant ``J*₀`` is no lower bound: the ratio says
+    how far the disturbance and the model error push each controller from the nominal optimum.
+    Nor is it for a run that does not compensate d_nominal (``J*₀`` is the optimum of system
+    (9), which assumes that compensation): its ``u_r`` is another input, and its ratio can be
+    below 1 on the nominal plant too.
 """
 
 from __future__ import annotations
@@ -42,19 +42,18 @@ __all__ = ["NominalOptimum", "nominal_optimum", "paired_optima", "with_jstar_rat
            "JSTAR_TEXT"]
 
 #: What ``cost_ratio_jstar`` is, for the reports.
-JSTAR_TEXT = ("`cost_ratio_jstar` = the run's cost ∫₀ᵀ xᵀQx + u_rᵀRu_r dt divided by J*₀, the "
-              "optimum of the nominal problem (no disturbance, nominal parameters) from the "
-              "same initial state over the same horizon T, with the LQR terminal cost "
-              "x(T)ᵀPx(T), in the limit of a continuously acting controller (Richardson from "
-              "shooting intervals h, h/2, h/4, as `wmr compare`'s J_star_0; its error estimate "
-              "beside it).  The run's cost has no terminal term (the rows do not hold x(T)), so "
-              "the ratio is below the ratio of the complete costs by x(T)ᵀPx(T)/J*₀ (small for "
-              "a run that converged; the optimum's own terminal cost is given for scale).  On "
-              "a disturbed plant J*₀ is no lower bound: a ratio says how far the disturbance "
-              "and the model error push the controller from the nominal optimum; nor is it "
-              "for a run that does not compensate d_nominal (J*₀ is the optimum of system (9), "
-              "which assumes that compensation): such a run's u_r is another input, and its "
-              "ratio can be below 1 even on the nominal plant")
+JSTAR_TEXT = ("`cost_ratio_jstar` = the run's cost ∫₀ᵀ xᵀQx + u_rᵀRu_r dt plus its terminal "
+              "cost x(T)ᵀPx(T) (x at the run's last valid sample, P the LQR terminal weight of "
+              "J*'s problem), divided by J*₀, the optimum of the same functional for the "
+              "nominal problem (no disturbance, nominal parameters) from the same initial state "
+              "over the same horizon T, in the limit of a continuously acting controller "
+              "(Richardson from shooting intervals h, h/2, h/4, as `wmr compare`'s J_star_0; "
+              "its error estimate beside it): the functional `wmr compare` scores as J.  On a "
+              "disturbed plant J*₀ is no lower bound: a ratio says how far the disturbance and "
+              "the model error push the controller from the nominal optimum; nor is it for a "
+              "run that does not compensate d_nominal (J*₀ is the optimum of system (9), which "
+              "assumes that compensation): such a run's u_r is another input, and its ratio can "
+              "be below 1 even on the nominal plant")
 
 #: Relative tolerance of the checks that a row starts from the optimum's initial state and
 #: ran its horizon (both are computed from the same inputs; rounding only).
@@ -227,13 +226,14 @@ def _close(a: float, b: float) -> bool:
 
 
 def with_jstar_ratio(rows, optimum: NominalOptimum) -> list:
-    """The rows with ``cost_ratio_jstar = cost / J*₀`` (None where the run has no cost or
-    there is no ``J*₀``); the module docstring says what the ratio omits.
+    """The rows with ``cost_ratio_jstar = (cost + terminal_cost) / J*₀`` (None where the run
+    has no cost or there is no ``J*₀``); the module docstring says what the ratio is.
 
     Parameters
     ----------
     rows : sequence of dict
-        Sweep rows of one group (``cost``, ``j_lqr``, ``t_end``, ``status``).
+        Sweep rows of one group (``cost``, ``terminal_cost``, ``j_lqr``, ``t_end``,
+        ``status``).
     optimum : NominalOptimum
         The optimum of their initial state and horizon.
 
@@ -246,7 +246,8 @@ def with_jstar_ratio(rows, optimum: NominalOptimum) -> list:
     ------
     ConfigError
         A row's ``j_lqr`` is not that of the optimum's initial state (it started elsewhere),
-        or a run with a cost did not end at the optimum's horizon.
+        a run with a cost did not end at the optimum's horizon or has no ``terminal_cost``
+        (a table written before the rows carried it: run the sweep again).
     """
     if not isinstance(optimum, NominalOptimum):
         raise WMRTypeError(f"optimum: expected a NominalOptimum, found {type(optimum).__name__}")
@@ -262,6 +263,11 @@ def with_jstar_ratio(rows, optimum: NominalOptimum) -> list:
         if cost is not None and not _close(float(r.get("t_end", math.nan)), optimum.horizon):
             raise ConfigError(f"row {r.get('run_id')!r}: expected a run over the horizon "
                               f"{optimum.horizon:g} s of J*_0, found t_end = {r.get('t_end')!r}")
-        ratio = None if cost is None or j0 is None or j0 <= 0 else float(cost) / j0
+        term = r.get("terminal_cost")
+        if cost is not None and term is None:
+            raise ConfigError(f"row {r.get('run_id')!r}: expected the terminal cost x(T)'Px(T) "
+                              "of a finished run (column terminal_cost), found none")
+        ratio = (None if cost is None or j0 is None or j0 <= 0
+                 else (float(cost) + float(term)) / j0)
         out.append({**r, "cost_ratio_jstar": ratio})
     return out

@@ -79,6 +79,7 @@ from wmr_symbolic.robot.batch_inputs import (  # noqa: F401 - part of this modul
     load_user_scenarios,
     lqr_reference,
     relative_pose,
+    terminal_cost,
 )
 from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS, OUTCOME_TEXT
 from wmr_symbolic.studies.robustness_report import write_failure_regions
@@ -154,6 +155,10 @@ OUTPUT_KEYS: dict = {
     "rms_error_after_convergence": "RMS of |e_p| after convergence_time [m]; empty if never",
     "cost": "accumulated J = integral of x'Qx + u_r'R u_r over the run's horizon (the sweep's "
             "cost, without terminal cost); empty for a run that stopped before its horizon",
+    "terminal_cost": "x(T)'P x(T) with the controller's error state x at the run's last valid "
+                     "sample and P the terminal weight of J*'s problem (batch_inputs."
+                     "terminal_cost); cost + terminal_cost is the functional of J* and of wmr "
+                     "compare's J; empty for a run that stopped before its horizon",
     "peak_torque": "max |tau_i| over the run [N m]",
     "saturation_time": "time with a torque clipped at torque_bound (actuator saturate) [s]",
     "observer_error_rms": "RMS of |d_hat - d| over the run",
@@ -440,6 +445,7 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
             j_lqr = float(x0 @ P @ x0)
             # a stopped run did not reach its horizon: its cost is not the run's cost
             cost = _finite_or_none(m["running_cost"]) if str(res.status[j]) == "ok" else None
+            term = terminal_cost(cfgs[j], res.x_final[j]) if cost is not None else None
             out = {
                 "status": str(status[j]),
                 "error": res.failure_message(j),
@@ -450,6 +456,7 @@ def run_closed_loop_batch(inputs_list: list, *, build_cache=None, configs=None) 
                 "final_error": m["final_error"],
                 "rms_error_after_convergence": m["rms_error_after_convergence"],
                 "cost": cost,
+                "terminal_cost": term,
                 "peak_torque": m["peak_torque"],
                 "saturation_time": m["saturation_time"],
                 "observer_error_rms": m["observer_error_rms"],
@@ -494,7 +501,10 @@ def rerun(out_dir, run_id: str, *, configs=None):
     (dict, SimulationResult)
         The run's inputs and its simulation by
         :class:`~wmr_symbolic.robot.closedloop.WMRClosedLoop` (plots, save; its metrics equal
-        the row's to rounding, see ``tests/test_batch.py``).
+        the row's to rounding, see ``tests/test_batch.py``); of an NMPC run, the compiled
+        NMPC loop of its row again and its trajectory at every RK4 step
+        (:func:`~wmr_symbolic.studies.sweep_nmpc.nmpc_trajectory_of`; ``tests/test_roa.py``
+        says which metrics equal the row's).
 
     Raises
     ------
@@ -518,10 +528,9 @@ def rerun(out_dir, run_id: str, *, configs=None):
             inputs = {k: row[k] for k in res.input_keys if row.get(k) is not None}
             cfg, jit = scenario_config(inputs, configs=configs)
             ctrl = controller_name(inputs, configs=configs)
-            if ctrl == NMPC:
-                raise ConfigError(f"run_id {run_id!r}: expected a run of a closed loop with a "
-                                  "trajectory rerun, found an NMPC run (its sweep row is all "
-                                  "the sweep keeps; wmr compare plots the NMPC's trajectories)")
+            if ctrl == NMPC:      # the compiled loop of the row, then its trajectory
+                from wmr_symbolic.studies.sweep_nmpc import nmpc_trajectory_of
+                return inputs, nmpc_trajectory_of(cfg, compile=jit)
             return inputs, closed_loop(cfg, jit, ctrl).simulate()
     raise ConfigError(f"run_id: expected the id of a run in {str(out_dir)!r}, found {run_id!r}")
 

@@ -382,10 +382,10 @@ def write_paired_report(mc, abl_scen, abl_mc, out_dir, *, settings, inputs, vari
         return variant_of.get((r.get("observer"), r.get("compensate_nominal")))
 
     stats = (f"Success: the ok share with its 95 % Wilson score interval.  Costs: {JSTAR_TEXT}.  "
-             f"Beside it `cost_ratio_lqr` = the same cost over {s.mc_t_final:g} s divided by "
-             "x0ᵀPx0, the LQR-predicted optimal cost of the nominal problem linearised at x = 0, "
-             "ω = 0 (every sample of a group starts from the same state, so within a group the "
-             "two ratios differ by one factor).  Medians "
+             f"Beside it `cost_ratio_lqr` = the running cost alone over {s.mc_t_final:g} s "
+             "divided by x0ᵀPx0, the LQR-predicted optimal cost of the nominal problem "
+             "linearised at x = 0, ω = 0 (every sample of a group starts from the same state, "
+             "so the two ratios differ by one factor and the run's terminal term).  Medians "
              f"and mean paired differences carry 95 % percentile bootstrap intervals ({N_BOOT} "
              f"resamples of the samples, seed {s.seed}); p is the two-sided Wilcoxon "
              "signed-rank test of the paired differences (zeros dropped, normal approximation "

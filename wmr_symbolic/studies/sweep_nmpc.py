@@ -27,7 +27,8 @@ How the rows differ from the batched loop's (same meaning, other sampling)
     the NMPC's samples (every ``interval``, 0.1 s), as ``wmr compare`` reports the NMPC, not at
     every ``dt``; ``peak_torque`` and ``saturation_time`` are over every RK4 step of the plant,
     as the batched loop's; ``observer_error_rms`` is empty (the loop does not evaluate the true
-    disturbance); ``cost`` is the running cost (no terminal cost, as the sweeps' ``cost``).
+    disturbance); ``cost`` is the running cost (no terminal cost, as the sweeps' ``cost``) and
+    ``terminal_cost`` x(T)ᵀPx(T) at its last sample (as ``rhc_closed_loop`` scores it).
 
 Adding the NMPC as a controller of the sweeps (one entry each, for whoever owns those modules)
     In :mod:`wmr_symbolic.studies.sweep_controllers`: ``CONTROLLERS["nmpc"] =
@@ -49,14 +50,14 @@ from functools import lru_cache
 import numpy as np
 
 from wmr_symbolic.core.errors import WMRTypeError
-from wmr_symbolic.robot.batch_inputs import lqr_reference
+from wmr_symbolic.robot.batch_inputs import lqr_reference, terminal_cost
 from wmr_symbolic.robot.outcome import CONVERGENCE_RADIUS
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 from wmr_symbolic.studies.bench_nmpc import CompiledRHC, compiled_rhc_loop, nmpc_compile_key
 from wmr_symbolic.studies.compare_settings import CompareSettings
 
 __all__ = ["NMPC", "NMPC_DESCRIPTION", "NMPC_WIDTH", "NMPC_OUTPUT_KEYS", "nmpc_configure",
-           "nmpc_loop", "nmpc_row", "nmpc_rows"]
+           "nmpc_loop", "nmpc_row", "nmpc_rows", "nmpc_trajectory_of"]
 
 #: The ``controller`` sweep key of the NMPC.
 NMPC = "nmpc"
@@ -148,6 +149,7 @@ def nmpc_row(run, *, cfg: ScenarioConfig) -> dict:
         "final_error": run.final_error,
         "rms_error_after_convergence": rms,
         "cost": cost,
+        "terminal_cost": terminal_cost(cfg, run.x[-1]) if cost is not None else None,
         "peak_torque": run.peak_torque,
         "observer_error_rms": None,
         "j_lqr": j_lqr,
@@ -214,3 +216,33 @@ def nmpc_rows(configs, *, compile: bool = True, build_cache=None,
         for i, c, run in zip(idx, cfgs, runs):
             rows[i] = nmpc_row(run, cfg=c)
     return rows
+
+
+def nmpc_trajectory_of(cfg: ScenarioConfig, *, compile: bool = True, build_cache=None,
+                       settings: CompareSettings | None = None):
+    """The trajectory of one sweep run of the NMPC (``wmr roa --rerun`` of an NMPC row).
+
+    The run again with the loop its row came from (:func:`nmpc_loop`, same compile key, same
+    inputs: the same run), then its applied controls held over the same sampled plant at every
+    RK4 step (:func:`~wmr_symbolic.robot.nmpc_loop.nmpc_trajectory`).
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        As for :func:`nmpc_rows`.
+    compile, build_cache, settings
+        As for :func:`nmpc_rows`.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    from wmr_symbolic.core.cache import as_build_cache
+    from wmr_symbolic.robot.nmpc_loop import nmpc_trajectory
+    if not isinstance(cfg, ScenarioConfig):
+        raise WMRTypeError(f"cfg: expected ScenarioConfig, found {type(cfg).__name__}")
+    settings = CompareSettings() if settings is None else settings
+    rhc = nmpc_loop(nmpc_compile_key(cfg), compile, as_build_cache(build_cache, "build_cache"),
+                    settings)
+    (run,) = rhc.run_configs([cfg])
+    return nmpc_trajectory(plant=rhc.plant, run=run, cfg=cfg, sample=rhc.loop.sample)
