@@ -93,18 +93,113 @@ def test_float_loop_harness_with_the_double_controller_is_the_simulator(build_ca
     assert Z1.shape == Z2.shape and np.abs(Z1 - Z2).max() < 1e-10 and np.abs(M1 - M2).max() < 1e-9
 
 
+def test_float_loop_harness_with_a_multirate_critic_is_the_simulator(build_cache):
+    """The same harness with the double controller and the loop's double critic step on the
+    designed preset (multi-rate critic: W advanced by the critic step at its samples, held in
+    between) reproduces WMRClosedLoop to rounding, W included."""
+    import dataclasses
+
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN, with_preset
+    from wmr_symbolic.studies.c_float import _loop_with_controller
+    cfg = dataclasses.replace(with_preset(BUILTIN["switch_disturbed"], "designed"), t_final=2.0)
+    loop = WMRClosedLoop(cfg, build_cache=build_cache)
+    assert loop.multirate
+    Z1, M1, _ = loop.trajectory()
+    Z2, M2, _ = _loop_with_controller(loop, loop.controller,
+                                      critic_step=loop.critic_step).trajectory()
+    W = loop.layout.W
+    assert np.abs(Z1[W, -1] - Z1[W, 0]).max() > 1e-6    # the critic really learned
+    assert Z1.shape == Z2.shape and np.abs(Z1 - Z2).max() < 1e-10 and np.abs(M1 - M2).max() < 1e-9
+
+
+@pytest.fixture
+def designed_library(single, build_cache):
+    """The float library of the designed preset (multi-rate critic) and a short disturbed
+    switch with that preset."""
+    import dataclasses
+
+    from wmr_symbolic.robot.closedloop import WMRClosedLoop
+    from wmr_symbolic.robot.scenarios import BUILTIN, with_preset
+    from wmr_symbolic.studies.c_export import default_variants, export_config
+    from wmr_symbolic.studies.c_float_steps import float_library
+    folder, m, _ = single
+    exported = default_variants(with_preset(export_config(None), "paper"))["designed"]
+    fl = float_library(folder, manifest=m, configs={"wmr_designed_": exported},
+                       build_cache=build_cache)
+    cfg = dataclasses.replace(with_preset(BUILTIN["switch_disturbed"], "designed"), t_final=0.5)
+    return fl, WMRClosedLoop(cfg, build_cache=build_cache)
+
+
+def test_float_loops_advance_w_by_the_float_critic_step(designed_library):
+    """Both float closed loops of a multi-rate critic advance W by the float build's
+    critic_step: W after the first sample (a critic update at t = 0, W held by the step) is
+    the float critic step's output exactly, which differs from the double critic step's."""
+    import casadi as ca
+
+    from wmr_symbolic.robot.plant import measurement
+    from wmr_symbolic.studies.c_float_host import run_step
+    fl, loop = designed_library
+    lay, cfg = loop.layout, loop.config
+    z0 = loop.z0()
+    ref, sr = loop.fns.signals(0.0)[:2]
+    meas = measurement(ca.DM(z0[lay.xp]), sr, ca.DM(cfg.plant_params.vector()))
+    args = (meas, ref, z0[lay.W], z0[lay.eta], loop.critic_interval * cfg.dt)
+    w_float = np.array(fl["wmr_designed_critic_step"](*args)).ravel()
+    w_double = np.array(loop.critic_step(*args)).ravel()
+    assert np.abs(w_float - w_double).max() > 0            # the two steps are distinguishable
+    assert np.abs(w_float - w_double).max() < 1e-5 * np.abs(w_double).max()
+    for step in ("float_rk4_step", "float_sampled_step"):
+        res = run_step(loop, fl["wmr_designed_" + step], method=step)
+        assert res.status == "ok"
+        assert np.array_equal(res.W[1], w_float), step
+        # held until the next update sample, then advanced again
+        k = loop.critic_interval
+        assert np.array_equal(res.W[k], w_float) and not np.array_equal(res.W[k + 1], w_float)
+
+
+def test_compiled_float_loop_is_the_uncompiled_harness(designed_library):
+    """The compiled loop step of the library (float controller and critic step, double plant)
+    gives the run of the same step evaluated by CasADi's virtual machine."""
+    from wmr_symbolic.studies.c_float import _loop_with_controller
+    from wmr_symbolic.studies.c_float_host import scenario_step
+    from wmr_symbolic.studies.c_float_loop import sampled_step
+    fl, loop = designed_library
+    Z1, M1, _ = _loop_with_controller(loop, fl["wmr_designed_controller_step"],
+                                      critic_step=fl["wmr_designed_critic_step"]).trajectory()
+    for generic, vm in (("float_rk4_step", Z1), ("float_sampled_step", None)):
+        other = __import__("copy").copy(loop)
+        other.__dict__.pop("horizon", None)
+        from wmr_symbolic.robot.closedloop import StepFunctions
+        other.fns = StepFunctions(rhs=loop.fns.rhs, signals=loop.fns.signals,
+                                  step=scenario_step(loop, fl["wmr_designed_" + generic]))
+        Z, _, _ = other.trajectory()
+        if vm is None:
+            other.fns = StepFunctions(rhs=loop.fns.rhs, signals=loop.fns.signals,
+                                      step=sampled_step(
+                                          loop, update=fl["wmr_designed_controller_update"],
+                                          step=fl["wmr_designed_controller_step"],
+                                          critic_step=fl["wmr_designed_critic_step"]))
+            vm = other.trajectory()[0]
+        assert Z.shape == vm.shape and np.abs(Z - vm).max() <= 1e-12 * max(1, np.abs(vm).max())
+        assert np.abs(Z[:, -1] - Z[:, 0]).max() > 1e-3      # the loop really ran
+
+
 def test_float_closed_loop_targets(single, build_cache):
     """The float controller driving the double plant: same status and outcome, cost within
-    1e-3 relative, final tracking error within 0.1 mm (both presets, the disturbed switch)."""
+    1e-3 relative, final tracking error within 0.1 mm (the three presets, the disturbed
+    switch; the designed preset with the float critic step)."""
     from wmr_symbolic.studies.c_export import default_variants, export_config
     from wmr_symbolic.robot.scenarios import with_preset
     from wmr_symbolic.studies.c_float import LOOP_TARGETS, closed_loop_table
     folder, m, _ = single
     cfg = with_preset(export_config(None), "paper")
+    variants = default_variants(cfg)
     rows = closed_loop_table(folder, manifest=m, configs={
-        "wmr_": cfg, "wmr_learned_": default_variants(cfg)["learned"]},
+        "wmr_": cfg, "wmr_learned_": variants["learned"],
+        "wmr_designed_": variants["designed"]},
         scenarios=["switch_disturbed"], build_cache=build_cache)
-    assert [r["preset"] for r in rows] == ["paper", "learned"]
+    assert [r["preset"] for r in rows] == ["paper", "learned", "designed"]
     for r in rows:
         assert r["status"] == ("ok", "ok") and r["outcome"][0] == r["outcome"][1]
         assert r["cost_rel"] <= LOOP_TARGETS["cost_rtol"]
@@ -116,7 +211,7 @@ def test_float_closed_loop_targets(single, build_cache):
 def test_float_sampled_loop_targets(single, build_cache):
     """The float controller_update once per sample (torque held, float W and eta carried from
     call to call) against the same sampled loop with the double controller_update: the targets
-    of the float closed loop (both presets, the disturbed switch); and the double sampled loop
+    of the float closed loop (the three presets, the disturbed switch); and the double sampled loop
     against the simulator's double run: the same status, the cost and the final error within
     the zero-order-hold difference (measured: 2.5e-4 and 8.4e-4 relative, ~1 um), not equal
     (the torque is really held, W and eta really updated once per sample)."""
@@ -125,10 +220,12 @@ def test_float_sampled_loop_targets(single, build_cache):
     from wmr_symbolic.studies.c_float_loop import SAMPLED_TARGETS, sampled_table
     folder, m, _ = single
     cfg = with_preset(export_config(None), "paper")
+    variants = default_variants(cfg)
     rows = sampled_table(folder, manifest=m, configs={
-        "wmr_": cfg, "wmr_learned_": default_variants(cfg)["learned"]},
+        "wmr_": cfg, "wmr_learned_": variants["learned"],
+        "wmr_designed_": variants["designed"]},
         scenarios=["switch_disturbed"], build_cache=build_cache)
-    assert [r["preset"] for r in rows] == ["paper", "learned"]
+    assert [r["preset"] for r in rows] == ["paper", "learned", "designed"]
     for r in rows:
         assert r["status"] == ("ok", "ok") and r["outcome"][0] == r["outcome"][1]
         assert r["cost_rel"] <= SAMPLED_TARGETS["cost_rtol"]

@@ -45,7 +45,17 @@ def test_cortex_m4f_build_has_no_double_and_fits(objects):
     r = objects["report"]
     assert r["double_references"] == []
     assert "sinf" in r["undefined"] and "sin" not in r["undefined"]
-    step = r["functions"]["wmr_controller_step"]
+    for name in ("wmr_controller_step", "wmr_designed_controller_step"):
+        step = r["functions"][name]
+        assert step["text_bytes"] <= 4096 and step["stack_bytes"] <= 1024, (name, step)
+
+
+@pytest.mark.xfail(strict=True, reason="finding: the learned step (Bellman-error extrapolation "
+                   "at 24 points and a Cholesky solve, unrolled) is about 57 kB of code and 2 kB "
+                   "of stack; its looped form is a tenth of that code but still above 4 kB "
+                   "(tests/test_extrapolation_looped.py), so it is not exported")
+def test_learned_step_fits(objects):
+    step = objects["report"]["functions"]["wmr_learned_controller_step"]
     assert step["text_bytes"] <= 4096 and step["stack_bytes"] <= 1024
 
 

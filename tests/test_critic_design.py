@@ -9,6 +9,7 @@
 """
 
 import json
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -272,3 +273,115 @@ def test_settings_and_inputs_are_checked():
         d.design(settings=CriticDesignSettings(), policy=gain_policy(np.ones((1, 3))))
     with pytest.raises(WMRTypeError):
         d.design(settings={"tolerance": 1e-9}, W0=VL_W0)
+
+
+# ---------------------------------------------------------------------------------------------
+# row weights: the relative HJB residual in the regression
+# ---------------------------------------------------------------------------------------------
+def test_relative_row_weights_reach_the_exact_weights_of_vl():
+    """Where the basis represents the value function the residual is 0 at every point, so the
+    weighting does not move the fixed point: W* to 1e-6 (it changes the regression, seen in
+    its condition number)."""
+    d = vl_designer()
+    res = d.design(settings=CriticDesignSettings(row_weights="relative"), W0=VL_W0)
+    plain = d.design(settings=CriticDesignSettings(), W0=VL_W0)
+    assert res.converged and plain.converged, res.message
+    assert rel(res.W, VL_W_STAR) < 1e-6 and res.hjb_held_out.median_rel < 1e-9
+    assert abs(res.iterations[0].condition_number / plain.iterations[0].condition_number
+               - 1) > 1e-3
+    assert res.to_json()["settings"]["row_weights"] == "relative"
+    assert plain.to_json()["settings"]["row_weights"] == "none"
+
+
+@pytest.mark.parametrize("seed, n, m", [(0, 3, 1), (3, 5, 2)])
+def test_relative_row_weights_reach_the_riccati_weights(seed, n, m):
+    A, B, K0 = random_lq(seed, n, m)
+    basis = polynomial_basis(n, (2, 3))
+    res = lq_designer(A, B, basis).design(settings=CriticDesignSettings(row_weights="relative"),
+                                          policy=gain_policy(K0))
+    assert res.converged, res.message
+    W_ric = basis.weights_from_matrix(lqr(A, B, np.eye(n), np.eye(m)).P)
+    assert rel(res.W, W_ric) < 1e-8
+
+
+def test_relative_row_weights_minimise_the_relative_residual():
+    """A basis that cannot represent the value function (VL with Q = diag(1, 3)): one policy
+    evaluation from the same policy gives two different W, each the least-squares optimum of
+    its own measure of the residual at the fitting points."""
+    x = ca.SX.sym("x", 2)
+    c = ca.cos(2 * x[0]) + 2
+    f = ca.vertcat(-x[0] + x[1], -0.5 * x[0] - 0.5 * x[1] * (1 - c ** 2))
+    d = CriticDesigner(system=ControlAffineSystem(x=x, f=f, g=ca.vertcat(0, c)),
+                       basis=quadratic_basis(2), Q=np.diag([1.0, 3.0]), R=np.eye(1))
+    one = {rw: d.design(settings=CriticDesignSettings(row_weights=rw, max_iterations=1,
+                                                      radius=2.0), W0=VL_W0)
+           for rw in ("none", "relative")}
+    X = one["none"].points
+    np.testing.assert_array_equal(one["relative"].points, X)
+    data = d._data(X, np.zeros((X.shape[0], 0)))
+    A, r = d._rows(data, d._policy_at(data, VL_W0))          # the evaluated policy's rows
+
+    def sums(W):
+        delta = A @ W + r
+        return float(np.sum(delta ** 2)), float(np.sum((delta / r) ** 2))
+
+    abs_none, rel_none = sums(one["none"].W)
+    abs_rel, rel_rel = sums(one["relative"].W)
+    assert abs_none < abs_rel * (1 - 1e-3) and rel_rel < rel_none * (1 - 1e-3)
+
+
+def test_relative_row_weights_are_checked():
+    with pytest.raises(ParameterError, match="row_weights"):
+        CriticDesignSettings(row_weights="abs")
+    d = vl_designer()
+    pts = np.array([[1.0, 0.5], [0.5, -1.0], [-0.7, 0.2], [0.3, 0.9], [0.0, 0.0]])
+    s = CriticDesignSettings(held_out=0)
+    assert d.design(settings=s, W0=VL_W0, points=pts).converged       # x = 0 is fine unweighted
+    with pytest.raises(ParameterError, match="x != 0"):
+        d.design(settings=CriticDesignSettings(held_out=0, row_weights="relative"), W0=VL_W0,
+                 points=pts)
+    assert d.design(settings=CriticDesignSettings(held_out=0, row_weights="relative"),
+                    W0=VL_W0, points=pts[:4]).converged
+
+
+def test_a_box_with_one_half_side_per_component():
+    """``radius`` per component: the box centre ± radius, filled to its sides, the same seeded
+    draw as a scalar radius (equal half sides give the same points)."""
+    c, r = np.array([0.15, 0.0]), np.array([0.35, 0.5])
+    s = CriticDesignSettings(centre=c, radius=r, points_per_weight=200)
+    X = s.region_points(2, 3)
+    assert X.shape == (600, 2)
+    assert np.all(np.abs(X - c) <= r) and np.all(np.abs(X - c).max(axis=0) > 0.98 * r)
+    same = CriticDesignSettings(centre=c, radius=[0.5, 0.5], points_per_weight=200)
+    scalar = CriticDesignSettings(centre=c, radius=0.5, points_per_weight=200)
+    np.testing.assert_array_equal(same.region_points(2, 3), scalar.region_points(2, 3))
+    assert s.held_out_states(2).shape == (200, 2)
+    assert s.to_json()["radius"] == [0.35, 0.5]
+    res = vl_designer().design(settings=replace(s, points_per_weight=6), W0=VL_W0)
+    assert res.converged and rel(res.W, VL_W_STAR) < 1e-6
+    for kw in ({"radius": [0.3, 0.0]}, {"region": "ball", "radius": [0.3, 0.3]}):
+        with pytest.raises(ParameterError, match="radius"):
+            CriticDesignSettings(**kw)
+    with pytest.raises(ShapeError, match="radius"):
+        vl_designer().design(settings=CriticDesignSettings(radius=[0.3, 0.3, 0.3]), W0=VL_W0)
+
+
+def test_also_regions_add_their_points_after_the_own_region():
+    inner = CriticDesignSettings(radius=0.3, points_per_weight=2, seed=4)
+    s = CriticDesignSettings(radius=[1.0, 2.0], points_per_weight=6, also_regions=(inner,))
+    X = s.region_points(2, 3)
+    np.testing.assert_array_equal(X[:18], replace(s, also_regions=()).region_points(2, 3))
+    np.testing.assert_array_equal(X[18:], inner.region_points(2, 3))
+    assert X.shape == (24, 2) and np.abs(X[18:]).max() <= 0.3 < np.abs(X[:18]).max()
+    res = vl_designer().design(settings=s, W0=VL_W0)
+    assert res.converged and res.points.shape == (24, 2) and rel(res.W, VL_W_STAR) < 1e-6
+    out = res.to_json()
+    assert out["points"]["also_regions"] == 1
+    assert out["settings"]["also_regions"][0]["points_per_weight"] == 2.0
+    with pytest.raises(WMRTypeError, match="also_regions"):
+        CriticDesignSettings(also_regions=inner)
+    with pytest.raises(ParameterError, match="also_regions"):
+        CriticDesignSettings(also_regions=(s,))
+    with pytest.raises(ShapeError, match="also_regions"):
+        vl_designer().design(settings=CriticDesignSettings(
+            also_regions=(CriticDesignSettings(centre=[0.0, 0.0, 0.0]),)), W0=VL_W0)

@@ -362,7 +362,7 @@ def test_bench_codegen_options_table(loop):
     r = bench_c.bench_codegen_options(n_calls=2000, rounds=2, variants=labels, loop=loop)
     assert list(r["rows"]) == labels
     old, new = (r["rows"][k] for k in labels)
-    assert new["instructions"] < old["instructions"] == 596
+    assert new["instructions"] < old["instructions"] == 510
     for row in (old, new):
         assert row["c_statements"] == row["instructions"] - 22
         assert np.isfinite(row["ns_median"]) and 0 < row["ns_min"] <= row["ns_median"]
@@ -382,7 +382,7 @@ def unrewritten(loop):
 
 def test_rewritten_controller_equals_the_simulator_to_rounding(loop, functions, unrewritten):
     step, sim = functions["wmr_controller_step"], unrewritten["wmr_controller_step"]
-    assert step.n_instructions() < sim.n_instructions() == 596        # the rewrite happened
+    assert step.n_instructions() < sim.n_instructions() == 510        # the rewrite happened
     args = c_check._sample(step, "wmr_controller_step", 2000, np.random.default_rng(5))
     got, ref = step.map(2000)(*args), loop.controller.map(2000)(*args)
     rel = max(float((np.abs(np.array(a) - np.array(b)) / np.maximum(1, np.abs(np.array(b))))

@@ -125,7 +125,9 @@ class OnlineADP:
         Rinv = ca.DM(np.linalg.inv(s.R))
         phi = basis.function(x)                      # (N, 1)
         Phi_x = ca.jacobian(phi, x)                   # (N, n)
-        u_r = -0.5 * ca.mtimes([Rinv, g.T, Phi_x.T, W])
+        # ∇V̂ = Φ_xᵀ W first (an n-vector), then gᵀ and R⁻¹: the other association forms the
+        # m×N matrix R⁻¹ gᵀ Φ_xᵀ of polynomials, several times the operations for a large basis
+        u_r = -0.5 * ca.mtimes(Rinv, ca.mtimes(g.T, ca.mtimes(Phi_x.T, W)))
         xdot_nom = f + ca.mtimes(g, u_r)
         cost = ca.bilin(Q, x, x) + ca.bilin(R, u_r, u_r)
         # σ̂ and δ with the drift as an input F (the extrapolation passes a folded f(x_i, w))
@@ -137,7 +139,8 @@ class OnlineADP:
         self.bellman_error_f = self._bellman_error_f
         sigma, e_bellman = ca.substitute([sigma_F, delta_F], [F], [f])
         term1 = -s.alpha1 * sigma / (ca.dot(sigma, sigma) + 1) ** 2 * e_bellman
-        term2 = 0.5 * s.alpha2 * ca.mtimes([Phi_x, g, Rinv, g.T, x])
+        # right to left as u_r: products with vectors, no n×n or N×n matrix of expressions
+        term2 = 0.5 * s.alpha2 * ca.mtimes(Phi_x, ca.mtimes(g, ca.mtimes(Rinv, ca.mtimes(g.T, x))))
         if s.stabilizing_switch:
             Ls_dot = ca.dot(x, xdot_nom)
             term2 = ca.if_else(Ls_dot > 0, term2, ca.SX.zeros(self.N))

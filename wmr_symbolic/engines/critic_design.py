@@ -27,7 +27,8 @@ Numerics
 What depends on the points only is evaluated once, by one CasADi function mapped over them
 (:attr:`CriticDesigner.point_data`): Φ(x_i), a_i = Φ_x f, G_i = Φ_x g (N×m), q_i = x_iᵀQx_i.
 An iteration is numpy on these: u_i = −½ R⁻¹ G_iᵀ W, the row a_i + G_i u_i, the right-hand side
-−(q_i + u_iᵀRu_i).  The columns are scaled to unit 2-norm (monomials of different degrees differ
+−(q_i + u_iᵀRu_i) (with ``row_weights="relative"`` each row and its right-hand side divided
+by q_i + u_iᵀRu_i).  The columns are scaled to unit 2-norm (monomials of different degrees differ
 by orders of magnitude over a small region) and the scaled problem is solved by QR and an SVD of
 the N×N factor; the condition number is the scaled matrix's, and the regression is
 *rank-deficient* when P < N or its smallest singular value is ≤ ``rank_tolerance`` × its largest.
@@ -79,6 +80,8 @@ __all__ = ["CriticDesignSettings", "CriticDesigner", "CriticDesign", "IterationR
 STATUSES = ("converged", "max_iterations", "rank_deficient", "unstable_policy", "non_finite")
 
 _REGIONS = ("box", "ball")
+_ROW_WEIGHTS = ("none", "relative")
+_REGION_KEYS = ("region", "radius", "centre", "points_per_weight", "seed", "symmetric")
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -91,9 +94,11 @@ class CriticDesignSettings:
         Where the seeded points are drawn when no explicit points are given: uniform in the box
         ``centre + radius·[-1, 1]ⁿ`` or the ball ``|x − centre|₂ ≤ radius`` (the sampler of
         ``ExtrapolationSettings.fixed_points``).  Default box.
-    radius : float
+    radius : float or array_like, shape (n,)
         Half side of the box or radius of the ball [units of x], > 0.  Default 1 (states scaled
-        to order one; a generic engine cannot know the scale, set it for the problem).
+        to order one; a generic engine cannot know the scale, set it for the problem).  For the
+        box also one half side per component, the box ``centre ± radius`` (each > 0), drawn from
+        the same seeded unit box as a scalar radius.
     centre : array_like, shape (n,), optional
         Centre of the region [units of x]; default the origin.
     points_per_weight : float
@@ -127,6 +132,27 @@ class CriticDesignSettings:
         The scaled regression is rank-deficient when its smallest singular value is
         ≤ rank_tolerance × its largest, in (0, 1).  Default 1e-10: a condition number above 1e10
         leaves fewer than 6 significant digits of W in double precision.
+    also_regions : tuple of CriticDesignSettings
+        Further regions whose seeded points are added to this region's fitting points (when no
+        explicit points are given): each entry's ``region``, ``radius``, ``centre``,
+        ``points_per_weight``, ``seed`` and ``symmetric`` draw its points, its other settings
+        are not used (and its own ``also_regions`` must be empty).  Default none.  E.g. a wide
+        box where the controller is judged plus a denser inner box where its runs spend their
+        time.
+    row_weights : {"none", "relative"}
+        Weighting of the regression rows of a policy evaluation.  ``"none"`` (default): min_W
+        Σ δ_i², the absolute Bellman residual (cost units per second), dominated by the points
+        far from 0 where r is large.  ``"relative"``: min_W Σ (δ_i / r_i)² with
+        r_i = r(x_i, u_k(x_i)) of the evaluated policy, the relative HJB residual that
+        :class:`HJBSummary` reports (``median_rel``), every point counting alike.  Every fitting
+        point must then have x_iᵀQx_i > 0 (x_i ≠ 0; raised otherwise: the relative residual is
+        undefined there).  Both have the same exact solution when the basis represents the
+        value function of the evaluated policy (a zero residual at every point), so Kleinman's
+        iteration and the Vamvoudakis–Lewis example reach the same W*.  WMR model, 65 weights:
+        the scaled regression's condition number 16–25 instead of 56–140 (boxes; closed-loop
+        trajectories plus a box), and on trajectory points plus a box policy iteration
+        converged in 12–19 evaluations where the unweighted one ended in
+        ``"max_iterations"`` for some seeds.
     """
 
     region: str = "box"
@@ -140,11 +166,37 @@ class CriticDesignSettings:
     tolerance: float = 1e-9
     max_iterations: int = 100
     rank_tolerance: float = 1e-10
+    also_regions: tuple = ()
+    row_weights: str = "none"
 
     def __post_init__(self):
         if self.region not in _REGIONS:
             raise ParameterError(f"region: expected one of {_REGIONS}, found {self.region!r}")
-        object.__setattr__(self, "radius", check_real(self.radius, "radius", positive=True))
+        regions = self.also_regions
+        if (isinstance(regions, (str, bytes, CriticDesignSettings))
+                or not hasattr(regions, "__iter__")):
+            raise WMRTypeError(f"also_regions: expected a tuple of CriticDesignSettings, found "
+                               f"{regions!r}")
+        object.__setattr__(self, "also_regions", tuple(regions))
+        for i, r in enumerate(self.also_regions):
+            if not isinstance(r, CriticDesignSettings):
+                raise WMRTypeError(f"also_regions[{i}]: expected CriticDesignSettings, found "
+                                   f"{type(r).__name__}")
+            if r.also_regions:
+                raise ParameterError(f"also_regions[{i}].also_regions: expected none (one "
+                                     f"level), found {len(r.also_regions)}")
+        if self.row_weights not in _ROW_WEIGHTS:
+            raise ParameterError(f"row_weights: expected one of {_ROW_WEIGHTS}, found "
+                                 f"{self.row_weights!r}")
+        if np.ndim(self.radius) == 0:
+            object.__setattr__(self, "radius", check_real(self.radius, "radius", positive=True))
+        else:
+            r = as_array(self.radius, "radius", (-1,))
+            if self.region != "box" or r.size < 1 or not np.all(r > 0):
+                raise ParameterError(f"radius: expected a float > 0, or half sides > 0 per "
+                                     f"component for the box, found {r.tolist()} for the "
+                                     f"{self.region}")
+            object.__setattr__(self, "radius", readonly_copy(r))
         if self.centre is not None:
             object.__setattr__(self, "centre",
                                readonly_copy(as_array(self.centre, "centre", (-1,))))
@@ -166,23 +218,36 @@ class CriticDesignSettings:
         P = max(1, math.ceil(self.points_per_weight * N - 1e-9))
         return P + 1 if self.symmetric and P % 2 else P
 
-    def _sampler(self, count: int, seed: int, symmetric: bool) -> ExtrapolationSettings:
-        return ExtrapolationSettings(region=self.region, radius=self.radius, centre=self.centre,
-                                     n_points=count, seed=seed, symmetric=symmetric)
+    def _draw(self, n: int, count: int, seed: int, symmetric: bool) -> np.ndarray:
+        if np.ndim(self.radius) == 0:
+            return ExtrapolationSettings(region=self.region, radius=self.radius,
+                                         centre=self.centre, n_points=count, seed=seed,
+                                         symmetric=symmetric).fixed_points(n)
+        if self.radius.size != n:
+            raise ShapeError(f"radius: expected {n} half sides, found {self.radius.size}")
+        unit = ExtrapolationSettings(region="box", radius=1.0, n_points=count, seed=seed,
+                                     symmetric=symmetric).fixed_points(n)
+        return (np.zeros(n) if self.centre is None else self.centre) + self.radius * unit
 
     def region_points(self, n: int, N: int) -> np.ndarray:
-        """The seeded fitting points of the region, shape (P, n) with P = :meth:`n_points`."""
-        return self._sampler(self.n_points(N), self.seed, self.symmetric).fixed_points(n)
+        """The seeded fitting points of the region, shape (P, n) with P = :meth:`n_points`,
+        followed by those of each of :attr:`also_regions` (their own :meth:`n_points`)."""
+        own = self._draw(n, self.n_points(N), self.seed, self.symmetric)
+        return np.vstack([own] + [r.region_points(n, N) for r in self.also_regions])
 
     def held_out_states(self, n: int) -> np.ndarray:
-        """The seeded held-out states of the region, shape (held_out, n)."""
-        return (self._sampler(self.held_out, self.held_out_seed, False).fixed_points(n)
+        """The seeded held-out states of the region (not of :attr:`also_regions`), shape
+        (held_out, n)."""
+        return (self._draw(n, self.held_out, self.held_out_seed, False)
                 if self.held_out else np.zeros((0, n)))
 
     def to_json(self) -> dict:
         """The settings as JSON values."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
-        return {**d, "centre": None if self.centre is None else self.centre.tolist()}
+        return {**d, "centre": None if self.centre is None else self.centre.tolist(),
+                "radius": self.radius if np.ndim(self.radius) == 0 else self.radius.tolist(),
+                "also_regions": [{k: v for k, v in r.to_json().items() if k in _REGION_KEYS}
+                                 for r in self.also_regions]}
 
 
 def _json_float(v):
@@ -212,7 +277,8 @@ class IterationRecord(_Record):
     rank : int
         Numerical rank of the scaled regression (``rank_tolerance``).
     residual : float or None
-        ‖A W − b‖₂ / ‖b‖₂ of the regression (None if rank-deficient: no W).
+        ‖A W − b‖₂ / ‖b‖₂ of the regression, its rows weighted as ``row_weights`` says (None
+        if rank-deficient: no W).
     nonpositive_values : int
         Points x_i ≠ 0 with V_k(x_i) ≤ 0 (stability check).
     nonnegative_rates : int
@@ -443,6 +509,8 @@ class CriticDesigner:
             X = s.region_points(n, self.N)
             source = {"source": "region", "region": s.region, "seed": s.seed,
                       "symmetric": s.symmetric}
+            if s.also_regions:
+                source["also_regions"] = len(s.also_regions)
         else:
             X = as_array(points, "points", (-1, n))
             source = {"source": "given"}
@@ -506,6 +574,14 @@ class CriticDesigner:
                                  f"{'both' if W0 is not None else 'neither'}")
         if settings.centre is not None and settings.centre.size != self.n:
             raise ShapeError(f"centre: expected shape ({self.n},), found {settings.centre.shape}")
+        for i, r in enumerate((settings,) + settings.also_regions):
+            where = "" if i == 0 else f"also_regions[{i - 1}]."
+            if r.centre is not None and r.centre.size != self.n:
+                raise ShapeError(f"{where}centre: expected shape ({self.n},), found "
+                                 f"{r.centre.shape}")
+            if np.ndim(r.radius) and r.radius.size != self.n:
+                raise ShapeError(f"{where}radius: expected a float or shape ({self.n},), found "
+                                 f"{r.radius.shape}")
         W_prev = None if W0 is None else as_array(W0, "W0", (self.N,))
         if policy is not None:
             self._check_policy(policy)
@@ -525,9 +601,16 @@ class CriticDesigner:
                 status, message = "non_finite", f"the {what} is not finite"
                 break
         records, W, it, nonzero = [], W_prev, 0, d.q > 0
+        relative = s.row_weights == "relative"
+        if relative and status is None and not nonzero.all():
+            raise ParameterError(f"points: expected x != 0 (x'Qx > 0) at every fitting point with "
+                                 f"row_weights='relative' (the relative residual is undefined "
+                                 f"at x = 0), found {int(np.sum(~nonzero))} with x'Qx = 0")
         while status is None and it < s.max_iterations:
             it += 1
             A, r = self._rows(d, u)
+            if relative:                 # min Σ (δ_i / r_i)²; r_i >= x_i'Qx_i > 0
+                A, r = A / r[:, None], np.ones_like(r)
             W_new, cond, rank, resid = _solve(A, -r, s.rank_tolerance)
             if W_new is None:
                 records.append(IterationRecord(iteration=it, weight_change=None,

@@ -445,6 +445,23 @@ def bellman_error_at_point(system, bellman_error_f: ca.Function):
     return at_point
 
 
+def _reduced_map(point: ca.Function, P: int) -> ca.Function:
+    """``point`` summed over P columns of its first input, CasADi's ``MapSum`` itself.
+
+    ``Function.map(P, reduce_in, reduce_out)`` (the bool form) is a ``MapSum``: a serial loop
+    that adds each call's outputs into the result (no copy of the non-repeated inputs, no
+    per-point outputs kept), inside an MX wrapper whose work vector also holds a copy of the
+    mapped input (P × its size, unused by the generated C, but part of the ``w`` a C caller
+    allocates).  The ``MapSum`` it calls is returned, so that a graph calls it directly.
+    """
+    wrapped = point.map(P, [False] + [True] * (point.n_in() - 1), [True] * point.n_out())
+    called = [wrapped.get_function(nm) for nm in wrapped.get_function()]
+    if len(called) != 1 or called[0].class_name() != "MapSum":
+        raise WMRTypeError(f"{point.name()}.map: expected CasADi's MapSum inside the reduced "
+                           f"map, found {[f.class_name() for f in called]}")
+    return called[0]
+
+
 def looped_extrapolation_rate(ext: ExtrapolationSettings, *, system,
                               bellman_error_f: ca.Function, name: str = "extrapolation_rate",
                               transform=None):
@@ -456,20 +473,25 @@ def looped_extrapolation_rate(ext: ExtrapolationSettings, *, system,
     24 points of the ``learned`` preset is tens of kB of code; the in-memory closed loop keeps
     the SX form, the faster of the two there):
 
-    * per point, the contribution ``(lower triangle of ω_i ω_iᵀ/ρ_i, ω_i δ_i/ρ_i)`` (Gauss–Newton)
-      or ``ω_i δ_i/ρ_i²`` (gradient) as one SX function of ``(d_i, W, w)``, where ``d_i`` is x_i
-      and the parts of the point's graph that depend on x_i alone (``casadi.extract_parametric``
-      of the graph at a symbolic x_i, with the drift folded to its affine form in w as in
+    * per point, one SX function of ``(d_i, W, w)``, where ``d_i`` is x_i and the parts of the
+      point's graph that depend on x_i alone (``casadi.extract_parametric`` of the graph at a
+      symbolic x_i, with the drift folded to its affine form in w as in
       :func:`bellman_error_at_point`), evaluated once per point: the numbers the SX form has as
-      constants;
-    * the sums over the points by ``Function.map(P, "serial")`` with reduced outputs (a loop
-      in C), the data ``d_i`` a constant matrix (n_d × P);
-    * Gauss–Newton: ``ε_S`` as in :func:`extrapolation_terms` and the solve of
-      ``(S + ε_S I) y = b`` by CasADi's sparse LDLᵀ (``casadi.solve(..., "ldl")``, no
+      constants.  Gauss–Newton: ``(ω_i, ω_i/ρ_i, ω_i δ_i/ρ_i, ω_iᵀω_i/ρ_i)`` and, in an MX
+      function around it, the outer product ``ω_i (ω_i/ρ_i)ᵀ`` by a looped matrix product
+      (``casadi_mtimes``), not N(N+1)/2 unrolled products; nlms ``(ω_i δ_i/ρ_i, ω_iᵀω_i/ρ_i)``;
+      gradient ``ω_i δ_i/ρ_i²``;
+    * the sums over the points by CasADi's ``MapSum`` (:func:`_reduced_map`: one loop that adds
+      each point's contribution to the sums, the data ``d_i`` a constant matrix n_d × P): a
+      work vector of a few hundred entries, not one copy of ``W`` and one contribution per
+      point;
+    * Gauss–Newton: ``ε_S`` as in :func:`extrapolation_terms` from the summed traces (the
+      trace of S), the shift ``ε_S I`` as a dense constant (a loop, no densification), and the
+      solve of ``(S + ε_S I) y = b`` by CasADi's sparse LDLᵀ (``casadi.solve(..., "ldl")``, no
       pivoting: S + ε_S I is positive definite; loops in C) instead of the unrolled Cholesky.
 
-    The sums are those of the SX form in the same order (the same bits), the factorisation is
-    another one: the two forms agree to rounding, not bitwise.
+    The sums are those of the SX form in another order (the trace a sum of per-point traces),
+    the factorisation is another one: the two forms agree to rounding, not bitwise.
 
     Parameters
     ----------
@@ -519,10 +541,8 @@ def looped_extrapolation_rate(ext: ExtrapolationSettings, *, system,
     gauss_newton = ext.gain == "gauss_newton"
     if gauss_newton:
         om_w = om / rho
-        # the nonzeros of the lower triangle, column by column (Sparsity.lower(N)); entry
-        # (i, j) as in _lower_gram
-        lower = [om_w[i] * om[j] for j in range(N) for i in range(j, N)]
-        contrib, names = [ca.vertcat(*lower), om_w * de], ["S_lower", "b"]
+        contrib, names = [om, om_w, om_w * de, ca.dot(om_w, om)], ["omega", "omega_w", "b",
+                                                                    "trace"]
     elif ext.gain == "nlms":
         contrib, names = [om * (de / rho), ca.dot(om, om) / rho], ["b", "trace"]
     else:
@@ -535,16 +555,22 @@ def looped_extrapolation_rate(ext: ExtrapolationSettings, *, system,
                         {"cse": True})
     if transform is not None:
         point = transform(point)
-    sums = point.map("extrapolation_points", "serial", P, [1, 2], list(range(len(names))))
+    if gauss_newton:   # the outer product in a loop: (r, c) is ω_r·(ω_c/ρ), as in _lower_gram
+        dm, Wp, wp = (ca.MX.sym(nm, point.sparsity_in(i)) for i, nm in enumerate(("d", "W",
+                                                                                  "w")))
+        o, o_w, b_i, tr_i = point(dm, Wp, wp)
+        point = ca.Function("extrapolation_contribution", [dm, Wp, wp],
+                            [ca.mtimes(o, o_w.T), b_i, tr_i], ["d", "W", "w"],
+                            ["S", "b", "trace"])
+    sums = _reduced_map(point, P)
     Xm, Wm = ca.MX.sym("x", n), ca.MX.sym("W", N)
     wm = ca.MX.sym(system.w_name, w.sparsity())
     out = sums.call([ca.DM(data), Wm, wm])
     if gauss_newton:
-        S = ca.tril2symm(ca.MX(ca.Sparsity.lower(N), out[0]))
-        eps_s = ext.regularization * ca.fmax(ca.trace(S) / N, _TINY)
-        W_ext = -ext.rate * ca.solve(S + eps_s * ca.MX.eye(N), out[1], "ldl")
+        eps_s = ext.regularization * ca.fmax(out[2] / N, _TINY)
+        W_ext = -ext.rate * ca.solve(out[0] + eps_s * ca.DM(np.eye(N)), out[1], "ldl")
+    elif ext.gain == "nlms":
+        W_ext = -ext.rate * out[0] / ca.fmax(out[1], _TINY)
     else:
         W_ext = -(ext.rate / P) * out[0]
-    if ext.gain == "nlms":
-        W_ext = -ext.rate * out[0] / ca.fmax(out[1], _TINY)
     return ca.Function(name, [Xm, Wm, wm], [W_ext], ["x", "W", system.w_name], ["W_dot_ext"])

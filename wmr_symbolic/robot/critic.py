@@ -53,16 +53,25 @@ N_STATES = 4
 #: LQR solution) so that learning is visible.
 DEFAULT_W0 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0)
 
-#: Where and how the critic of a ``design = true`` spec is designed offline: the box
-#: |x − (0.15, 0, 0, 0)|∞ ≤ 0.3 of the learned preset's extrapolation (the error states the runs
-#: start from and cross), 6 points per weight, seed 0.  Measured on line_nominal from the own
-#: pose (frozen policy, the comparison's functional, against J*(h)): degrees 2 (10 weights)
-#: 1.034, 2–3 (30) 1.021, 2–4 (65) 1.0001; a box of radius 0.5 with 65 weights 1.0009.  The odd
-#: degree matters (the tracking problem is not symmetric in x); the region decides more than the
-#: number of points.
-DESIGN_SETTINGS = CriticDesignSettings(region="box", radius=0.3,
+#: Where and how the critic of a ``design = true`` spec is designed offline: 12 points per
+#: weight in the box the comparison samples its HJB residual from (x1 in [-0.2, 0.5] m, x2..x4 in
+#: [-0.5, 0.5]: centre (0.15, 0, 0, 0), half sides (0.35, 0.5, 0.5, 0.5)) and 6 more per weight
+#: in the inner box |x - (0.15, 0, 0, 0)|inf <= 0.3 the runs start from and cross, each row of
+#: the regression scaled by 1/r (the relative HJB residual), seeds 0 and 2.  Measured over four
+#: seed pairs, frozen policy against J*_0 on the 10 poses of the comparison: own pose
+#: 1.0022-1.0036 (line) and 1.0016-1.0028 (circle), worst pose 1.0053-1.0064 and 1.0062-1.0076,
+#: median relative HJB residual on 2000 states of the comparison's box (another seed than its
+#: own) 0.0092-0.0099.  The inner box alone (6 per weight, unscaled rows) gave a better own
+#: pose (1.0017-1.0024) but a worst pose of 1.0084-1.0098 and a residual of 0.013-0.014;
+#: the comparison's box alone with unscaled rows 1.0074-1.0154 on the worst pose.  Degrees:
+#: 2 (10 weights) 1.034 on line's own pose, 2-3 (30) 1.021, 2-4 (65) about 1.002: the odd
+#: degree matters (the tracking problem is not symmetric in x).
+DESIGN_SETTINGS = CriticDesignSettings(
+    region="box", radius=np.array([0.35, 0.5, 0.5, 0.5]), centre=np.array([0.15, 0.0, 0.0, 0.0]),
+    points_per_weight=12.0, seed=0, row_weights="relative",
+    also_regions=(CriticDesignSettings(region="box", radius=0.3,
                                        centre=np.array([0.15, 0.0, 0.0, 0.0]),
-                                       points_per_weight=6.0, seed=0)
+                                       points_per_weight=6.0, seed=2),))
 
 _QUADRATIC = tuple(itertools.combinations_with_replacement(range(N_STATES), 2))
 

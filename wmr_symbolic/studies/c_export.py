@@ -61,8 +61,8 @@ parameters and controller settings baked in.  The primary configuration is the `
 Fewer operations
 ----------------
 The controller functions (:data:`REWRITTEN`, the hot path of an embedded controller) are
-rewritten with :func:`wmr_symbolic.engines.sxrewrite.fewer_operations` before generation (596 ->
-372 instructions for ``wmr_controller_step`` of ``line_nominal``); their values equal the
+rewritten with :func:`wmr_symbolic.engines.sxrewrite.fewer_operations` before generation (510 ->
+332 instructions for ``wmr_controller_step`` of ``line_nominal``); their values equal the
 simulator's controller to rounding (a few 1e-13 relative on the sampling ranges below, the size
 of the rounding error of the simulator's graph itself against a 40-digit evaluation; see
 ``tests/test_wmr_codegen.py``).  The other functions are the
@@ -180,7 +180,7 @@ INPUT_RANGES = {
 
 #: Options of every exported function: common-subexpression elimination (merges identical
 #: subexpressions, so the values are bitwise those of the original graph; about 1/3 fewer
-#: operations, e.g. 904 -> 596 for the controller step).
+#: operations, e.g. 778 -> 510 for the controller step).
 FUNCTION_OPTIONS = {"cse": True}
 
 
@@ -449,10 +449,11 @@ def variant_loops(variants) -> dict:
 
 
 def looped_form(loop) -> bool:
-    """Whether the controller of ``loop`` is exported in the looped form
-    (:func:`looped_controller_function`): it learns with a Bellman-error extrapolation over
-    a fixed point set (at least 2 points, no state-following set) in its step (not in a
-    multi-rate critic step) and has no weight bound."""
+    """Whether the controller of ``loop`` has a looped form
+    (:func:`looped_controller_function`; not exported, see ``_controller_functions``): it
+    learns with a Bellman-error extrapolation over a fixed point set (at least 2 points, no
+    state-following set) in its step (not in a multi-rate critic step) and has no weight
+    bound."""
     c = loop.config.controller
     ext = c.extrapolation
     return (ext is not None and c.learning and loop.policy is None and ext.offsets is None
@@ -465,14 +466,15 @@ def looped_controller_function(loop, *, name: str, transform=None) -> ca.Functio
 
     The SX controller unrolls the Bellman error at every extrapolation point and the Cholesky
     solve of its Gauss–Newton gain (24 points: tens of kB of microcontroller code).  This form
-    is the same controller as three functions: the controller of the same configuration
-    without extrapolation (its ``W_dot`` is law (18) alone) and ``omega``, one SX function;
-    the extrapolation term of
-    :func:`wmr_symbolic.engines.extrapolation.looped_extrapolation_rate` (one body per point in a
-    loop, a looped LDLᵀ solve); and their sum ``W_dot = (18) + Ẇ_ext`` (or ``Ẇ_ext`` alone
-    without ``trajectory_term``), as in :class:`~wmr_symbolic.engines.adp.OnlineADP`.  It
-    equals ``loop.controller`` to rounding (the solve is another factorisation), checked by
-    the tests; the closed loops of the simulator keep the SX form.
+    is the same controller as one MX graph of three parts: the controller of the same
+    configuration without extrapolation (its ``W_dot`` is law (18) alone) and ``omega``, one SX
+    function; the extrapolation term of
+    :func:`wmr_symbolic.engines.extrapolation.looped_extrapolation_rate`, inlined (one body per
+    point in CasADi's ``MapSum`` loop, a looped LDLᵀ solve); and their sum
+    ``W_dot = (18) + Ẇ_ext`` (or ``Ẇ_ext`` alone without ``trajectory_term``), as in
+    :class:`~wmr_symbolic.engines.adp.OnlineADP`.  It equals ``loop.controller`` to rounding
+    (the solve is another factorisation), checked by the tests; the closed loops of the
+    simulator keep the SX form.
 
     Parameters
     ----------
@@ -518,16 +520,19 @@ def looped_controller_function(loop, *, name: str, transform=None) -> ca.Functio
     mx = [ca.MX.sym(n, base.sparsity_in(i)) for i, n in enumerate(names_in)]
     res = front(*mx)
     out = dict(zip(names_out, res[:-1]))
-    w_ext = rate(out["x"], mx[names_in.index("W")], res[-1])
+    # inlined: one MX graph calling the SX law (18) and the sums' loop (a nested MX function
+    # costs its own copies of inputs and outputs in the C and in the work vector)
+    w_ext = rate.call([out["x"], mx[names_in.index("W")], res[-1]], True, False)[0]
     out["W_dot"] = out["W_dot"] + w_ext if ext.trajectory_term else w_ext
     return ca.Function(name, mx, [out[n] for n in names_out], names_in, names_out)
 
 
 def _controller_functions(loop, prefix: str, rewrite: bool, cache) -> dict:
     # The looped form (looped_controller_function) is not the default: its C has a tenth of the
-    # code of the unrolled SX form but CasADi's serial map with summed outputs copies W per point
-    # and keeps every point's contribution in the work array (about 4000 entries of w against
-    # none), which the guarded entry point would put on its stack.
+    # code of the unrolled SX form and a work array of a few hundred entries (CasADi's MapSum),
+    # but still more than the 4 kB of code of a Cortex-M4F controller step
+    # (tests/test_c_target.py): the law (18) part, CasADi's LDL' solve and the MX glue around
+    # the loop come close to that budget before the per-point body is counted.
     step = _rename(prefix + "controller_step", loop.controller)
     update = controller_update_function(loop, name=prefix + "controller_update")
     out = {prefix + "controller_step": step, prefix + "controller_update": update}

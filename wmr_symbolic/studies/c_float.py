@@ -22,9 +22,14 @@ percentile and maximum of ``|a - b| / max(1, |b|)``, with the samples near the s
 (``|det κ| < 10 × det_kappa_margin``) reported apart.
 
 :func:`closed_loop_table` evaluates the float ``controller_step`` inside the simulator's RK4
-(``W``, ``eta`` integrated in double);
+(``W``, ``eta`` integrated in double; a multi-rate critic's W advanced by the float
+``critic_step``);
 :func:`wmr_symbolic.studies.c_float_loop.sampled_table` runs the float ``controller_update``
-once per sample as on the chip (torque held, float ``W``, ``eta`` carried).
+(and ``critic_step``) once per sample as on the chip (torque held, float ``W``, ``eta``
+carried).  Both run compiled: the float functions and the loop steps around them (the double
+plant, the cost, the integration) are one library
+(:func:`~wmr_symbolic.studies.c_float_steps.float_library`) with the plant parameters and the
+signals as inputs, so that one build serves every scenario.
 
 The README's checks are independent: with ``workers > 1`` the closed loops of every (scenario,
 preset) case (both rows, sharing the simulator's double run) run in forked processes while
@@ -61,9 +66,10 @@ from wmr_symbolic.studies.c_export import (
 from wmr_symbolic.studies.c_float_host import (
     LOOP_TARGETS,
     exported_cases,
-    float_library,
+    load_library,
     precision_row,
 )
+from wmr_symbolic.studies.c_float_steps import float_library, library_source, rk4_generic_step
 from wmr_symbolic.studies.c_folder import codegen_inputs, guard_source
 from wmr_symbolic.studies.c_guard import GUARD_BASENAME, guard_settings, guard_signature
 
@@ -123,6 +129,8 @@ def write_codegen_single(*, out_dir="generated/float", config=None, loop=None, v
                                        f"missing")
     if loop is None:
         report(progress, 0, "building the closed loop (model derivation) ...")
+        from wmr_symbolic.robot.model import build_model
+        build_model(cache=cache)   # the derived model from the build cache, if it holds it
         loop = export_loop(config)
     cfg = loop.config
     if variants is None:
@@ -297,80 +305,50 @@ def float_errors(folder, functions, *, manifest, n_samples: int = 2000, seed: in
 # the float controller driving the double plant
 # ----------------------------------------------------------------------------------------------
 
-def _loop_with_controller(loop, controller):
-    """A copy of ``loop`` whose RK4 step calls ``controller`` (a function with the signature
-    of ``loop.controller``) in place of the loop's own controller: the same measurement,
-    plant rates, cost rate, monitor and RK4 step as ``WMRClosedLoop`` (an MX graph, evaluated
-    by CasADi's virtual machine)."""
+def _loop_with_controller(loop, controller, *, critic_step=None):
+    """A copy of ``loop`` whose step is :func:`rk4_generic_step` of ``controller`` (and
+    ``critic_step``) for its scenario, uncompiled (an MX graph, evaluated by CasADi's virtual
+    machine): the harness of the float closed loop, which the tables run compiled."""
     import copy
 
-    import casadi as ca
-
-    from wmr_symbolic.engines.integrate import rk4_step
     from wmr_symbolic.robot.closedloop import StepFunctions
-    from wmr_symbolic.robot.plant import join_state, measurement, monitor, plant_rates
-    cfg, m = loop.config, loop.model
-    lay = loop.layout
-    NZ, XP, WEIGHTS, ETA = lay.nz, lay.xp, lay.W, lay.eta
-    p_true = ca.DM(cfg.plant_params.vector())
-    p_nom = ca.DM(cfg.params.vector())
-    names = ["z", "t", "ref", "slip_rate", "slip_acc", "tau_d"]
-    z, t = ca.MX.sym("z", NZ), ca.MX.sym("t")
-    ref, sr, sa, td = loop.fns.signals(t)
-    meas = measurement(z[XP], sr, p_true)
-    tau, W_dot, eta_dot, u_r, d_hat, x = controller(meas, ref, z[WEIGHTS], z[ETA], t)
-    xp_dot, J_dot = plant_rates(z[XP], tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
-                                Q=cfg.controller.Q, R=cfg.controller.R)
-    mon = monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat, det_kappa=m.det_kappa(x, p_nom),
-                  omega=meas[5])
-    rhs = ca.Function("closed_loop_rhs", [z, t], [join_state(xp_dot, W_dot, eta_dot, J_dot),
-                                                  mon], names[:2], ["z_dot", "monitor"])
-    if loop.multirate:
-        # the critic updated every critic_interval samples, as the simulated loop (the
-        # double critic step: the float one is not in this table)
-        from wmr_symbolic.robot.closedloop import _multirate_step
-        step = _multirate_step(rhs, loop._critic_update(loop.fns.signals), ca.MX)
-    else:
-        zs, ts, dt = ca.MX.sym("z", NZ), ca.MX.sym("t"), ca.MX.sym("dt")
-        z_next, (mon0,) = rk4_step(rhs, zs, dt, t=ts)
-        step = ca.Function("closed_loop_step", [zs, ts, dt], [z_next, mon0], ["z", "t", "dt"],
-                           ["z_next", "monitor"])
+    from wmr_symbolic.studies.c_float_host import scenario_step
     other = copy.copy(loop)
     other.__dict__.pop("horizon", None)
-    other.fns = StepFunctions(rhs=rhs, step=step, signals=loop.fns.signals)
+    other.fns = StepFunctions(rhs=loop.fns.rhs, signals=loop.fns.signals, step=scenario_step(
+        loop, rk4_generic_step(loop, controller=controller, critic_step=critic_step)))
     return other
 
 
-def float_closed_loop(config, *, controller, build_cache=None) -> dict:
+def float_closed_loop(config, *, float_functions, prefix: str, build_cache=None) -> dict:
     """One scenario in double and with the float controller driving the double plant.
 
     Parameters
     ----------
     config : wmr_symbolic.robot.scenarios.ScenarioConfig
         The scenario (its preset applied); its nominal parameters and controller settings must
-        be those of the exported controller (the caller checks).
-    controller : casadi.Function
-        The float controller through the double API
-        (:func:`~wmr_symbolic.studies.c_float_host.load_float_controllers`),
-        ``(meas, ref, W, eta, t) -> (tau, W_dot, eta_dot, u_r, d_hat, x)``.
+        be those of the exported controller of ``prefix`` (the caller checks).
+    float_functions : dict of str to casadi.Function
+        The float library (:func:`~wmr_symbolic.studies.c_float_steps.float_library`): its
+        compiled ``<prefix>float_rk4_step`` (the float ``controller_step`` and, multi-rate,
+        the float ``critic_step`` inside the RK4 step) is run.
+    prefix : str
     build_cache : optional
         For the double run's compiled step.
 
     Returns
     -------
     dict
-        ``{"double": SimulationResult, "float": SimulationResult}`` (the float run's method is
-        ``"rk4, float controller"``).
+        ``{"double": SimulationResult, "float": SimulationResult, "loop": WMRClosedLoop}``
+        (the float run's method is ``"rk4, float controller"``; ``loop`` is the double run's).
     """
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
-    from wmr_symbolic.robot.results import SimulationResult
+    from wmr_symbolic.studies.c_float_host import run_step
     loop = WMRClosedLoop(config, build_cache=build_cache)
     double = loop.simulate()
-    fl = _loop_with_controller(loop, controller)
-    Z, MON, _ = fl.trajectory()
-    single = SimulationResult.from_run(loop=fl, Z=Z, MON=MON, wall_time=0.0,
-                                       method="rk4, float controller")
-    return {"double": double, "float": single}
+    single = run_step(loop, float_functions[prefix + "float_rk4_step"],
+                      method="rk4, float controller")
+    return {"double": double, "float": single, "loop": loop}
 
 
 def closed_loop_table(folder, *, manifest, configs, scenarios=None, build_cache=None) -> list:
@@ -413,31 +391,34 @@ def closed_loop_row(case, *, float_functions, build_cache=None) -> tuple:
         ``(label, prefix, exported, cfg)`` of
         :func:`~wmr_symbolic.studies.c_float_host.exported_cases`.
     float_functions : dict of str to casadi.Function
-        The float library (:func:`~wmr_symbolic.studies.c_float_host.float_library`).
+        The float library (:func:`~wmr_symbolic.studies.c_float_steps.float_library`).
     build_cache : optional
 
     Returns
     -------
-    (dict, SimulationResult)
-        The row (:func:`closed_loop_table`) and the double run (``WMRClosedLoop(cfg,
-        build_cache=build_cache).simulate()``, which the sampled loop's row also reports).
+    (dict, SimulationResult, WMRClosedLoop)
+        The row (:func:`closed_loop_table`), the double run (``WMRClosedLoop(cfg,
+        build_cache=build_cache).simulate()``, which the sampled loop's row also reports) and
+        its loop (the sampled loop's row runs the same scenario).
     """
     label, prefix, exported, cfg = case
-    r = float_closed_loop(cfg, controller=float_functions[prefix + "controller_step"],
+    r = float_closed_loop(cfg, float_functions=float_functions, prefix=prefix,
                           build_cache=build_cache)
     return (precision_row(label=label, preset=exported.preset, double=r["double"].metrics,
-                          single=r["float"].metrics), r["double"])
+                          single=r["float"].metrics), r["double"], r["loop"])
 
 
-def _case_rows(case, *, folder, manifest, configs, build_cache) -> tuple:
+def _case_rows(case, *, library, build_cache) -> tuple:
     """The rows of one (scenario, preset) case in both closed-loop tables (a worker task of
     :func:`_readme`): :func:`closed_loop_row` and
     :func:`~wmr_symbolic.studies.c_float_loop.sampled_row` with the simulator's double run of
-    the first (deterministic: the numbers of a second run)."""
+    the first and its loop (deterministic: the numbers of a second run).  ``library``:
+    :func:`~wmr_symbolic.studies.c_float_steps.library_source` (loaded from the build cache, or
+    inherited from the parent's memo)."""
     from wmr_symbolic.studies.c_float_loop import sampled_row
-    fl = float_library(folder, manifest=manifest, configs=configs, build_cache=build_cache)
-    row, double = closed_loop_row(case, float_functions=fl, build_cache=build_cache)
-    return row, sampled_row(case, float_functions=fl, simulator=double.metrics,
+    fl = load_library(library, build_cache=build_cache)
+    row, double, loop = closed_loop_row(case, float_functions=fl, build_cache=build_cache)
+    return row, sampled_row(case, float_functions=fl, simulator=double.metrics, loop=loop,
                             build_cache=build_cache)
 
 
@@ -508,11 +489,12 @@ def _target_section(report) -> str:
             f"A controller with Bellman-error extrapolation (`wmr_learned_`) has the Bellman "
             f"error of every extrapolation point and the Cholesky solve unrolled in its code.  "
             f"Its looped form (`wmr_symbolic.studies.c_export.looped_controller_function`: one "
-            f"body per point in a loop, a looped LDL' solve; the same values to rounding) has a "
-            f"fraction of that code, but CasADi's serial map copies `W` for every point and "
-            f"keeps every point's contribution before it sums them, a work array `w` of "
-            f"thousands of entries instead of none, which the guarded entry point would put on "
-            f"its stack; the export keeps the unrolled form.\n\n"
+            f"body per point in CasADi's `MapSum` loop, the outer products by a looped matrix "
+            f"product, a looped LDL' solve; the same values to rounding) has a tenth of that "
+            f"code and a work array `w` of a few hundred entries, but still more than 4 kB of "
+            f"code: the law (18) part, CasADi's LDL' solve and the glue around the loop come "
+            f"close to that budget before the body of a point is counted; the export keeps the "
+            f"unrolled form.\n\n"
             f"Soft-double helpers (`__aeabi_d*`) or double math functions referenced: {dref}.  "
             f"The emulator against the host float build on the same inputs (largest "
             f"difference in units in the last place over the outputs): {ulp}.")
@@ -545,11 +527,11 @@ def _readme(folder, manifest, funcs, configs, cfg, *, command, cache, cortex_m4f
         for n in run:
             ins = _samples(funcs[n], n, c_target.TARGET_SAMPLES, rng, False)
             target_samples[n] = [[a[k] for a in ins] for k in range(c_target.TARGET_SAMPLES)]
-    # the float library of both closed-loop tables, before the workers fork: compiled once (a
+    # the library of both closed-loop tables, before the workers fork: compiled once (a
     # worker loads it from the build cache or, without a cache folder, inherits it)
-    float_library(folder, manifest=manifest, configs=exported, build_cache=cache)
-    calls = [(_case_rows, (case,), {"folder": folder, "manifest": manifest,
-                                    "configs": exported, "build_cache": cache},
+    library = library_source(folder, manifest=manifest, configs=exported, build_cache=cache)
+    load_library(library, build_cache=cache)
+    calls = [(_case_rows, (case,), {"library": library, "build_cache": cache},
               f"{case[0]} {case[2].preset}") for case in cases]
     report(progress, 0, "closed loops in float (every scenario and preset, simulated and "
                         "sampled as on the chip" + (f", in {min(workers, len(calls))} processes"

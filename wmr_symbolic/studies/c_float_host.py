@@ -6,7 +6,7 @@ folder; :func:`load_float_controllers` compiles it for the host with the target'
 loads it as CasADi functions, so that the float controller can be compared with the double
 one (:mod:`wmr_symbolic.studies.c_float`) and run in a closed loop
 (:mod:`wmr_symbolic.studies.c_float_loop`).  The two closed-loop tables share the cases they
-run (:func:`exported_cases`), the library they load (:func:`float_library`) and the row that
+run (:func:`exported_cases`), the library they load (:func:`~wmr_symbolic.studies.c_float_steps.float_library`) and the row that
 compares a float run with its double twin (:func:`precision_row`, :data:`LOOP_TARGETS`).
 """
 
@@ -16,8 +16,9 @@ from pathlib import Path
 
 from wmr_symbolic.core.errors import WMRInputError
 
-__all__ = ["LOOP_TARGETS", "double_wrapper_source", "load_float_controllers", "exported_cases",
-           "float_library", "precision_row"]
+__all__ = ["LOOP_TARGETS", "LOOP_STEPS", "double_wrapper_source", "load_float_controllers",
+           "exported_cases", "load_library", "scenario_step",
+           "run_step", "precision_row"]
 
 #: Targets of a closed loop with the float controller against the same loop in double: the
 #: same status, the running cost within this relative difference, the final tracking error
@@ -30,13 +31,14 @@ def _sparsity_array(n: int) -> str:
     return ", ".join(str(v) for v in [n, 1, 0, n] + list(range(n)))
 
 
-def double_wrapper_source(c_text: str, *, functions: dict) -> str:
+def double_wrapper_source(c_text: str, *, functions: dict, stub: bool = False) -> str:
     """C text of a library that calls single-precision functions through CasADi's double API.
 
     ``c_text`` (the single-precision ``wmr.c``) followed by, for each function, a wrapper
     ``<name>_double`` with CasADi's external API in double precision (``casadi_int`` of the
     Python build, ``long long``): each input is rounded to float (a null pointer is zeros),
-    the float function is called, and each output is widened to double.  Loaded with
+    the float function is called, and each output is widened to double (``<name>_double_checkout``,
+    ``_release``, ``_incref`` and ``_decref`` are CasADi's memory hooks, with nothing to do).  Loaded with
     :func:`casadi.external` (:func:`wmr_symbolic.engines.build.load_source`), the float
     controller can then drive the double plant of a CasADi graph.
 
@@ -46,6 +48,10 @@ def double_wrapper_source(c_text: str, *, functions: dict) -> str:
         The single-precision C file (its ``casadi_real`` is ``float``, ``casadi_int`` ``int``).
     functions : dict of str to dict
         ``{C name: manifest entry}`` (dense column inputs and outputs; ``sz_*`` of the C code).
+    stub : bool
+        Wrappers that do not call the float functions (they return 1; ``c_text`` may be
+        empty): loaded, they are CasADi functions of the wrappers' names and sparsity, from
+        which CasADi generates C that calls the real wrappers (:func:`~wmr_symbolic.studies.c_float_steps.library_source`).
 
     Returns
     -------
@@ -93,13 +99,19 @@ def double_wrapper_source(c_text: str, *, functions: dict) -> str:
         for j, n in enumerate(n_out):
             out.append(f"  r[{j}] = y + {pos};")
             pos += n
-        out.append(f"  if ({name}(a, r, fiw, fw, 0) != 0) return 1;")
+        out.append("  (void)a; (void)r; (void)fiw; (void)fw; return 1;" if stub else
+                   f"  if ({name}(a, r, fiw, fw, 0) != 0) return 1;")
         pos = 0
         for j, n in enumerate(n_out):
             out.append(f"  if (res[{j}]) for (k = 0; k < {n}; ++k) res[{j}][k] = "
                        f"(double)y[{pos} + k];")
             pos += n
-        out += ["  return 0;", "}", ""]
+        out += ["  return 0;", "}",
+                # the memory hooks of CasADi's external API, so that CasADi's generated C can
+                # call the wrapper as an external function (float_library's loop steps)
+                f"int {w}_checkout(void) {{ return 0; }}",
+                f"void {w}_release(int mem) {{ (void)mem; }}",
+                f"void {w}_incref(void) {{ }}", f"void {w}_decref(void) {{ }}", ""]
     return "\n".join(out)
 
 
@@ -170,14 +182,6 @@ def exported_cases(*, configs, scenarios=None):
     return cases
 
 
-def float_library(folder, *, manifest, configs, build_cache=None) -> dict:
-    """``controller_update`` and ``controller_step`` of every exported prefix
-    (:func:`load_float_controllers`): one library for both closed-loop tables."""
-    return load_float_controllers(folder, manifest=manifest, build_cache=build_cache,
-                                  names=[p + s for p in configs
-                                         for s in ("controller_update", "controller_step")])
-
-
 def precision_row(*, label: str, preset: str, double, single, targets=LOOP_TARGETS) -> dict:
     """One row of a closed-loop table: a run with the float controller (``single``) against
     its double twin (``double``), both metric dicts of a
@@ -200,3 +204,86 @@ def precision_row(*, label: str, preset: str, double, single, targets=LOOP_TARGE
             "met": bool(md["outcome"] == mf["outcome"] and md["status"] == mf["status"]
                         and cost_rel <= targets["cost_rtol"]
                         and diff <= targets["final_error_atol"])}
+
+
+# ----------------------------------------------------------------------------------------------
+# the library of the closed loops in float: the wrappers and the loop steps, compiled together
+# ----------------------------------------------------------------------------------------------
+
+#: The loop steps of :func:`~wmr_symbolic.studies.c_float_steps.float_library` per exported prefix (after the prefix): the float
+#: ``controller_step`` in the simulator's RK4 (:func:`~wmr_symbolic.studies.c_float_steps.
+#: rk4_generic_step`), the float ``controller_update`` once per sample and the same sample
+#: with the double functions (:func:`~wmr_symbolic.studies.c_float_steps.sampled_generic_step`).
+LOOP_STEPS = ("float_rk4_step", "float_sampled_step", "double_sampled_step")
+#: Entries of the exogenous signals ``(ref 6, slip_rate 3, slip_acc 3, tau_d 2)`` at one time.
+SIGNAL_SIZES = (6, 3, 3, 2)
+#: The signals input of a loop step: the signals at ``t``, ``t + dt/2`` and ``t + dt``.
+SIGNALS_NNZ = 3 * sum(SIGNAL_SIZES)
+
+
+def loop_flags() -> tuple:
+    """Flags of :func:`~wmr_symbolic.studies.c_float_steps.float_library`'s library: the optimisation and floating-point flags of
+    the target (:data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS` without its warnings,
+    which do not change the code: CasADi's double C of the loop steps is not written for
+    ``-Wunsuffixed-float-constants``; the float folder is compiled with all of them by the
+    error table's program and the tests)."""
+    from wmr_symbolic.studies.c_target import TARGET_FLAGS
+    return tuple(f for f in TARGET_FLAGS if not f.startswith("-W"))
+
+
+def stage_signals(sig) -> list:
+    """The signals input of a loop step (``SIGNALS_NNZ``) as three tuples ``(ref, slip_rate,
+    slip_acc, tau_d)``: at ``t``, ``t + dt/2``, ``t + dt``."""
+    out, pos = [], 0
+    for _ in range(3):
+        parts = []
+        for n in SIGNAL_SIZES:
+            parts.append(sig[pos:pos + n])
+            pos += n
+        out.append(tuple(parts))
+    return out
+
+
+def scenario_step(loop, generic):
+    """A loop step of one scenario from a loop step of its preset.
+
+    ``generic(z, t, dt, p_plant, signals[, update])`` (a step of :data:`LOOP_STEPS`, compiled
+    or not) with the plant parameters of ``loop.config`` and its signals
+    (``loop.fns.signals``) at ``t``, ``t + dt/2``, ``t + dt``: ``closed_loop_step(z, t, dt
+    [, update]) -> (z_next, monitor)`` (MX), the signature of ``loop.fns.step``."""
+    import casadi as ca
+    z, t, dt = ca.MX.sym("z", loop.layout.nz), ca.MX.sym("t"), ca.MX.sym("dt")
+    sig = ca.vertcat(*[ca.vertcat(*loop.fns.signals(s)) for s in (t, t + dt / 2, t + dt)])
+    ins, names = [z, t, dt], ["z", "t", "dt"]
+    if generic.n_in() == 6:
+        ins.append(ca.MX.sym("update"))
+        names.append("update")
+    out = generic(*ins[:3], ca.DM(loop.config.plant_params.vector()), sig, *ins[3:])
+    return ca.Function("closed_loop_step", ins, list(out), names, ["z_next", "monitor"])
+
+
+def run_step(loop, generic, *, method: str):
+    """The scenario of ``loop`` (``loop.z0()`` at t = 0, its steps) run by
+    :func:`scenario_step` of ``generic``: a :class:`~wmr_symbolic.robot.results.
+    SimulationResult` whose method is ``method``."""
+    import copy
+
+    from wmr_symbolic.robot.closedloop import StepFunctions
+    from wmr_symbolic.robot.results import SimulationResult
+    other = copy.copy(loop)
+    other.__dict__.pop("horizon", None)
+    other.fns = StepFunctions(rhs=loop.fns.rhs, signals=loop.fns.signals,
+                              step=scenario_step(loop, generic))
+    Z, MON, _ = other.trajectory()
+    return SimulationResult.from_run(loop=other, Z=Z, MON=MON, wall_time=0.0, method=method)
+
+
+def load_library(library, *, build_cache=None, compiler: str = "cc") -> dict:
+    """The functions of :func:`~wmr_symbolic.studies.c_float_steps.library_source`'s text, compiled with :func:`loop_flags`:
+    ``{name: casadi.Function}`` (the wrappers under the float function's name, the loop steps
+    under theirs)."""
+    from wmr_symbolic.engines import build
+    loaded = build.load_source(library["source"], names=library["names"], name="wmr_float",
+                               flags=loop_flags(), build_cache=build_cache, compiler=compiler)
+    return {(n[:-len("_double")] if n.endswith("_double") else n): f
+            for n, f in loaded.items()}
