@@ -26,6 +26,25 @@ from wmr_symbolic.robot.outcome import OUTCOME_TEXT
 __all__ = ["controller_rows", "compare_markdown", "twins"]
 
 
+
+def _design_region(settings: dict) -> str:
+    """Where the designed critic's fitting points lie, from its recorded settings: the
+    region (a box of centre c and half sides r, or a ball), points per weight and seed, then
+    each further region, and the weighting of the regression's rows."""
+    def one(s):
+        c = ", ".join(f"{v:g}" for v in s["centre"])
+        r = s["radius"]
+        if s["region"] == "box":
+            side = (f"|x − ({c})|∞ ≤ {r:g}" if not isinstance(r, list) else
+                    f"the box ({c}) ± ({', '.join(f'{v:g}' for v in r)})")
+        else:
+            side = f"the ball |x − ({c})| ≤ {r:g}"
+        return f"{side} ({s['points_per_weight']:g} per weight, seed {s['seed']})"
+    parts = [one(settings)] + [one(a) for a in settings.get("also_regions", [])]
+    rows = settings.get("row_weights", "none")
+    return (" and ".join(parts)
+            + (", each row scaled by 1/r (relative HJB residual)" if rows == "relative" else ""))
+
 def _fmt(v, spec=".4g"):
     return "—" if v is None else format(v, spec)
 
@@ -344,7 +363,7 @@ def _section(name: str, rep: dict, twin: tuple | None) -> list[str]:
         md.append(f"Designed critic (`wmr_symbolic.studies.designed_critic`): {dc['n_weights']} "
                   f"weights (monomials of degrees {', '.join(map(str, dc['degrees']))}), "
                   f"least-squares policy iteration from the LQR weights at "
-                  f"{dc['points']['count']} points of the box |x − (0.15, 0, 0, 0)|∞ ≤ 0.3, "
+                  f"{dc['points']['count']} points of {_design_region(dc['settings'])}, "
                   f"ω = {dc['omega_ref']:.4g} rad/s: {dc['status']} in "
                   f"{len(dc['iterations'])} iterations, condition number "
                   f"{dc['condition_number']:.3g}, regression residual {dc['residual']:.2g}; HJB "
