@@ -344,6 +344,9 @@ def test_bench_codegen_reports_all_times(loop):
         assert np.isfinite(r[key]) and r[key] > 0, key
     assert r["c_guarded_over_step"] == r["c_guarded_ns_per_call"] / r["c_ns_per_call"]
     assert len(r["c_ns_repeats"]) == 3 and r["c_ns_min"] == min(r["c_ns_repeats"])
+    assert r["c_guarded_over_step_min"] == r["c_guarded_ns_min"] / r["c_ns_min"]
+    assert r["c_update_ns_min"] <= r["c_update_ns_per_call"]
+    assert r["c_guarded_ns_min"] <= r["c_guarded_ns_per_call"]
     assert r["c_ns_per_call"] < r["python_ns_per_call"]
     assert r["build_s"] is None
     # the designed preset's step (65 weights, W held) and its critic step, in the same run:

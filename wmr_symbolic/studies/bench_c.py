@@ -216,7 +216,11 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
         ``c_ns_per_call`` (pure C loop, median of the repetitions), ``c_ns_min``,
         ``c_ns_repeats`` (all), ``c_update_ns_per_call`` (``wmr_controller_update``, median),
         ``c_guarded_ns_per_call`` (``wmr_controller_guarded``, median),
-        ``c_guarded_over_step`` (the ratio of the two medians) and
+        ``c_guarded_over_step`` (the ratio of the two medians), ``c_update_ns_min``,
+        ``c_guarded_ns_min`` and ``c_guarded_over_step_min`` (the same from the fastest
+        repetition of each: the repetitions alternate between the three harnesses, so a
+        change of machine load moves the medians apart while the minima stay those of the
+        least disturbed runs) and
         ``c_guarded_over_step_target`` (:data:`GUARDED_OVER_STEP_TARGET`),
         ``c_instructions`` (operations of ``wmr_controller_step``: CasADi instructions),
         ``c_statements`` (statements of its generated C body), ``python_ns_per_call``
@@ -296,6 +300,8 @@ def bench_codegen(*, n_calls: int = 1_000_000, n_python_calls: int = 5000, repea
     return {"c_ns_per_call": step, "c_ns_min": float(min(times)),
             "c_ns_repeats": times, "c_update_ns_per_call": float(np.median(times_u)),
             "c_guarded_ns_per_call": guarded, "c_guarded_over_step": guarded / step,
+            "c_update_ns_min": float(min(times_u)), "c_guarded_ns_min": float(min(times_g)),
+            "c_guarded_over_step_min": float(min(times_g)) / float(min(times)),
             "c_guarded_over_step_target": GUARDED_OVER_STEP_TARGET,
             "c_instructions": ops["instructions"], "c_statements": ops["c_statements"],
             **py, "build_s": build_s, "codegen_s": codegen_s, "compile_s": compile_s,
