@@ -163,6 +163,9 @@ def test_bad_inputs_name_the_quantity(batched):
         loop.simulate(inputs={**good, "observer_gain": np.array([[5.0], [-1.0]])})
     with pytest.raises(ParameterError, match=r"alpha1.*expected finite values > 0.*run 0"):
         loop.simulate(inputs={**good, "alpha1": np.array([[0.0], [0.5]])})
+    with pytest.raises(ParameterError, match=r"compensate_nominal.*expected finite values 0 or "
+                                             r"1, found \[0.5\] in run 1"):
+        loop.simulate(inputs={**good, "compensate_nominal": np.array([[1.0], [0.5]])})
     with pytest.raises(WMRInputError, match=r"p_plant.*expected finite values"):
         loop.simulate(inputs={**good, "p_plant": np.full((2, 10), np.nan)})
     with pytest.raises(ParameterError, match=r"p_plant.*> 0 \(L >= 0\)"):
@@ -239,3 +242,38 @@ def test_a_line_and_a_switch_share_one_loop_and_each_equals_its_closed_loop():
         np.testing.assert_allclose(res.z_final[i], z_ref, rtol=1e-8, atol=1e-10)
         costs.append(ref.metrics["running_cost"])
     assert abs(costs[1] - costs[0]) > 1e-3 * costs[0]
+
+
+def test_nominal_compensation_on_and_off_share_one_loop_and_each_equals_its_closed_loop(batched):
+    """``compensate_nominal`` is a run input: the loop of BASE (compiled, built with it off)
+    runs the paper's controller with it off and on, from two poses, and each run equals the
+    single closed loop of its own configuration, whose observer, compensation and observer
+    error are built with the setting at compile time (tolerance as
+    test_batched_runs_equal_closed_loop_runs).  The two settings give costs and observer errors
+    that differ in the third digit, so a loop that ignored the input fails."""
+    from wmr_symbolic.robot.control import control_interface, controller_parts
+    loop, _ = batched
+    cfgs = [_cfg(pose0=pose, compensate_nominal=on)
+            for pose in ((-0.5, -0.5, 0.0), (-0.3, -0.8, 0.4)) for on in (False, True)]
+    assert len({compile_key(c) for c in cfgs}) == 1 and compile_key(cfgs[1]) == loop.key
+    np.testing.assert_array_equal(run_inputs(cfgs)["compensate_nominal"].ravel(), [0, 1, 0, 1])
+    res = loop.simulate(configs=cfgs)
+    for i, c in enumerate(cfgs):
+        ref = WMRClosedLoop(c, jit=False).simulate()
+        assert res.status[i] == ref.status == "ok"
+        z_ref = np.r_[ref.xp[-1], ref.W[-1], ref.eta[-1], ref.J[-1]]
+        np.testing.assert_allclose(res.z_final[i], z_ref, rtol=1e-8, atol=1e-10)
+        for key in METRICS:
+            want, got = ref.metrics[key], res.metrics[key][i]
+            if want is None:
+                assert np.isnan(got), (i, key)
+            else:
+                np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-12, err_msg=f"{i} {key}")
+    for off, on in ((0, 1), (2, 3)):
+        for key in ("running_cost", "observer_error_rms"):
+            a, b = res.metrics[key][off], res.metrics[key][on]
+            assert abs(b - a) > 1e-3 * abs(a), (key, a, b)
+    # the switch needs the observer with the input d_nominal
+    _, obs = controller_parts(BASE)
+    with pytest.raises(ConfigError, match="compensation_input.*compensate_nominal = true"):
+        control_interface(BASE, obs, compensation_input=True)

@@ -27,11 +27,11 @@ def test_one_representative_per_loop_and_every_loop_covered():
     keys = [_loop_of(r) for r in reps]
     assert len(set(keys)) == len(keys)                  # no loop is built twice
     assert set(keys) == {_loop_of(r) for r in runs}     # every loop is built
-    # the observer switch, the run inputs and the phases of the reference (a line and a switch)
-    # share a batched loop; the controller and the compensation do not ((paper, lqr) x
-    # compensation); the NMPC has one per reference, compensation and horizon
-    assert sum(k[0] != "nmpc" for k in keys) == 2 * 2
-    assert sum(k[0] == "nmpc" for k in keys) == 2 * 2 + 1
+    # the observer switch, the compensation of d_nominal, the run inputs and the phases of the
+    # reference (a line and a switch) share a batched loop; the controller does not (paper,
+    # lqr); the NMPC has one per reference and horizon (the compensation is a run input of it)
+    assert sum(k[0] != "nmpc" for k in keys) == 2
+    assert sum(k[0] == "nmpc" for k in keys) == 2 + 1
     # the NMPC's key is its own compile key (the horizon in it), the batched loop's the batch's
     from wmr_symbolic.robot.batch import compile_key
     from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key

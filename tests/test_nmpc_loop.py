@@ -171,3 +171,32 @@ def test_bench_reports_both_loops(build_cache):
     assert r["statuses"]["python"] == r["statuses"]["compiled"] == ["ok", "ok"]
     assert r["cost_rel_diff_max"] < 1e-8
     assert r["samples"] == 100 and r["compiled"]["runs_per_cpu_s"] > 0
+
+
+def test_nominal_compensation_on_and_off_share_one_loop(problem, compiled, monkeypatch):
+    """``compensate_nominal`` is a run input of the held plant: the one compiled loop (built for
+    the scored scenario) runs it on and off from one pose.  On is ``compiled.run`` of the
+    scenario bit for bit; off equals the Python receding horizon of the uncompensated
+    configuration (``rhc_closed_loop`` with its forcing of the compensation taken out, so
+    that its sampled plant, ``hold_function``, is built with the setting off at compile time)
+    to the tolerance of test_cost_equals_the_python_receding_horizon; the two costs differ in
+    the second digit, so a loop that ignored the input fails."""
+    from wmr_symbolic.studies import compare
+    from wmr_symbolic.studies.bench_nmpc import nmpc_compile_key
+    bm, design, st = problem
+    pose = (X0, Y0 - 0.5, TH0 + 0.5)
+    on = replace(compiled.config, pose0=pose)
+    off = replace(on, controller=replace(on.controller, compensate_nominal=False))
+    assert on.controller.compensate_nominal
+    assert nmpc_compile_key(on) == nmpc_compile_key(off)
+    r_on, r_off = compiled.run_configs([on, off])
+    own = compiled.run([pose])[0]
+    assert r_on.cost == own.cost and np.array_equal(r_on.x, own.x)
+    monkeypatch.setattr(compare, "_scored_config",
+                        lambda cfg, *, pose0=None: replace(cfg, pose0=tuple(pose0)))
+    ref = compare.rhc_closed_loop(cfg=off, bm=bm, design=design, settings=st, pose0=pose)
+    assert ref.status == r_off.status == r_on.status == "ok"
+    assert abs(r_off.cost / ref.cost - 1.0) < 1e-8, (r_off.cost, ref.cost)
+    np.testing.assert_allclose(r_off.x, ref.x, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(r_off.u_r, ref.u_r, rtol=0, atol=1e-6)
+    assert abs(r_off.cost / r_on.cost - 1.0) > 1e-2, (r_off.cost, r_on.cost)

@@ -20,13 +20,13 @@ Run inputs (one value per run, :data:`RUN_INPUTS`)
     (model error); the disturbance amplitudes, frequencies and onset of
     :class:`~wmr_symbolic.robot.scenarios.DisturbanceSpec`; the observer gain ``k``; α1 and
     α2 of (18); the stopping thresholds ``torque_bound`` and ``kappa_margin``; the phase times
-    of the reference.
+    of the reference; ``compensate_nominal`` (1 or 0).
 
 Compile time (one value per :class:`BatchedClosedLoop`)
     the reference's speed, radius, heading and start, and whether it starts on the line or
     on the circle (:func:`~wmr_symbolic.robot.batch_inputs.reference_class`; its phase times
     are a run input, so a line and a switch share a loop), ``dt``, ``Q``, ``R``, the critic basis, the
-    controller's nominal parameters (``params``: also λ and L), the ``actuator``, ``compensate_nominal``,
+    controller's nominal parameters (``params``: also λ and L), the ``actuator``,
     ``learning``, probing, ``stabilizing_switch``, ``critic_interval`` (multi-rate: the
     critic's Euler step at the samples whose index, carried in the state, is a multiple of
     it) and a replacement ``policy`` (e.g. LQR).
@@ -44,7 +44,12 @@ How the gains become inputs
     interface forms ``d̂ = η + k ρ₁(x)`` and the compensation from it) and
     ``η̇ = k η̇₁``.  Both identities are checked numerically when a loop is built
     (:meth:`BatchedClosedLoop._check_linearity`), and the whole loop against
-    ``WMRClosedLoop.simulate`` by ``tests/test_batch.py``.
+    ``WMRClosedLoop.simulate`` by ``tests/test_batch.py``.  The compensation of ``d_nominal``
+    is a switch, not a gain: the loop has the observer of ``compensate_nominal = true`` and
+    the run input selects ``d_nominal`` or exact zeros wherever the setting acts (``u_d``, the
+    observer's model, the true ``d − d_nominal`` of ``observer_error_rms``;
+    :func:`~wmr_symbolic.robot.control.control_interface`), so a run gives the bits of the
+    loop compiled with the setting (``x + 0 = x``).
 
 Status and metrics
     Codes :data:`STATUS`: a run stops at the first step ``k`` at which its state or controller
@@ -218,8 +223,9 @@ class BatchedClosedLoop:
             raise WMRTypeError(f"observer_error: expected true or false, found {observer_error!r}")
         self.observer_error = observer_error
         self.model = build_model(cache=self.build_cache)
+        # the observer with the input d_nominal: compensate_nominal is a run input
         unit = replace(self.key, controller=replace(self.key.controller, alpha1=1.0, alpha2=0.0,
-                                                     observer_gain=1.0))
+                                                     observer_gain=1.0, compensate_nominal=True))
         self._adp1, self.observer1 = controller_parts(unit)             # T1 + E
         #: where xp, W, eta and J are in z (N = the critic's basis size)
         self.layout: StateLayout = state_layout(self._adp1.N)
@@ -230,7 +236,7 @@ class BatchedClosedLoop:
                                                                            alpha2=1.0)))  # T1+T2+E
         self._adp2, _ = controller_parts(replace(unit, controller=replace(unit.controller,
                                                                           alpha1=2.0)))   # 2 T1 + E
-        self.interface = control_interface(unit, self.observer1)
+        self.interface = control_interface(unit, self.observer1, compensation_input=True)
         self._check_linearity()
         self.signals = self._signals()
         self.rhs_signals = self._rhs_signals()
@@ -244,7 +250,8 @@ class BatchedClosedLoop:
     def _check_linearity(self, n_points: int = 4):
         """Check the gain identities of the module docstring at pseudo-random points."""
         a1, a2, k = 0.37, 0.023, 7.0
-        c = replace(self.key.controller, alpha1=a1, alpha2=a2, observer_gain=k)
+        c = replace(self.key.controller, alpha1=a1, alpha2=a2, observer_gain=k,
+                    compensate_nominal=True)
         adp_k, obs_k = controller_parts(replace(self.key, controller=c))
         rng = np.random.default_rng(0)
         for _ in range(n_points):
@@ -300,11 +307,12 @@ class BatchedClosedLoop:
         ref = ca.SX.sym("ref", 6)
         sr, sa, td = ca.SX.sym("slip_rate", 3), ca.SX.sym("slip_acc", 3), ca.SX.sym("tau_d", 2)
         xp, W, eta = z[self.layout.xp], z[self.layout.W], z[self.layout.eta]
+        comp = th[THETA_SLICES["compensate_nominal"]]
         meas = measurement(xp, sr, p_true)
-        x_pre = self.interface(meas, ref, ca.DM.zeros(2))[0]
+        x_pre = self.interface(meas, ref, ca.DM.zeros(2), comp)[0]
         rho1 = self.observer1.rho_function(x_pre)
         eta_in = eta + (k_obs - 1) * rho1
-        x, omega, u_d, d_hat, w_obs = self.interface(meas, ref, eta_in)
+        x, omega, u_d, d_hat, w_obs = self.interface(meas, ref, eta_in, comp)
         if self.policy is None:
             u_r = self._adp1.policy(x, W, omega)
         else:
@@ -321,9 +329,9 @@ class BatchedClosedLoop:
         xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=u_r, signals=(sr, sa, td), p_plant=p_true,
                                     Q=key.controller.Q, R=key.controller.R)
         if self.observer_error:
-            d_true = m.d(xp, ref, sr, sa, td, p_true)
-            if key.controller.compensate_nominal:
-                d_true = d_true - m.d_nominal(xp, ref, p_nom)
+            # what the observer estimates: d - d_nominal when compensated (zeros subtracted else)
+            d_true = m.d(xp, ref, sr, sa, td, p_true) - ca.if_else(
+                comp, m.d_nominal(xp, ref, p_nom), ca.SX.zeros(2))
         else:
             d_true = ca.SX.zeros(2)   # not accumulated: not computed
         mon = ca.vertcat(monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat,
@@ -359,7 +367,8 @@ class BatchedClosedLoop:
         ref, sr = self.signals(kk * dt, th)[0:2]
         xp, W = s[self.layout.xp], s[self.layout.W]
         meas = measurement(xp, sr, th[THETA_SLICES["p_plant"]])
-        x, omega = self.interface(meas, ref, ca.DM.zeros(2))[0:2]
+        x, omega = self.interface(meas, ref, ca.DM.zeros(2),
+                                  th[THETA_SLICES["compensate_nominal"]])[0:2]
         W_dot = self._weight_rate(x, W, omega, th[THETA_SLICES["alpha1"]],
                                   th[THETA_SLICES["alpha2"]])
         W_new = ca.if_else(ca.fmod(kk, k_int) == 0, W + (k_int * dt) * W_dot, W)

@@ -64,6 +64,10 @@ RUN_INPUTS: dict = {
     "reference_phases": (2, "s", "(switch_time, circle_time) of the reference written as a "
                                  "switch reference (ReferenceSpec.phase_times): a line, a "
                                  "circle or a switch of the same speed, radius, heading and start"),
+    "compensate_nominal": (1, "-", "1: d_nominal compensated as well as d_hat, u_d = -Z^-1 "
+                                   "(d_nominal + d_hat), and the observer estimating d - "
+                                   "d_nominal (controller.compensate_nominal = true); 0: u_d = "
+                                   "-Z^-1 d_hat"),
 }
 #: The run inputs that make the initial state ``init``, in its order.
 INITIAL_KEYS = ("pose0", "wheel_speeds0", "W0", "d_hat0")
@@ -71,6 +75,7 @@ INITIAL_KEYS = ("pose0", "wheel_speeds0", "W0", "d_hat0")
 THETA_KEYS = tuple(k for k in RUN_INPUTS if k not in INITIAL_KEYS)
 _POSITIVE = ("tau_d_frequency", "slip_frequency", "alpha1", "torque_bound", "kappa_margin")
 _NONNEGATIVE = ("onset", "alpha2", "observer_gain")
+_BINARY = ("compensate_nominal",)   # exactly 0 or 1 (a switch, not a factor)
 
 
 def input_size(key: str, n_weights: int) -> int:
@@ -102,6 +107,11 @@ def compile_key(config: ScenarioConfig) -> ScenarioConfig:
     """The compile-time part of ``config``: run inputs and ``t_final`` reset to fixed values,
     the reference reduced to its :func:`reference_class` (its phase times are a run input).
 
+    ``controller.compensate_nominal`` is a run input (the loops are built with the observer of
+    ``compensate_nominal = true`` and select ``d_nominal`` or exact zeros per run,
+    :func:`~wmr_symbolic.robot.control.control_interface`): no fixed policy of the sweeps
+    depends on it (the LQR of (9) and the designed critic are of the nominal system (9)).
+
     Two configurations can share one :class:`~wmr_symbolic.robot.batch.BatchedClosedLoop`
     exactly when their keys are equal (any setting not listed in :data:`RUN_INPUTS` is
     compile-time, also settings added to :class:`ScenarioConfig` later).
@@ -111,7 +121,7 @@ def compile_key(config: ScenarioConfig) -> ScenarioConfig:
     c0 = ControllerSettings()
     ctrl = replace(config.controller, alpha1=c0.alpha1, alpha2=c0.alpha2,
                    observer_gain=c0.observer_gain, torque_bound=c0.torque_bound,
-                   kappa_margin=c0.kappa_margin)
+                   kappa_margin=c0.kappa_margin, compensate_nominal=c0.compensate_nominal)
     return replace(config, name="batch", t_final=config.dt, pose0=(0.0, 0.0, 0.0),
                    reference=reference_class(config.reference),
                    wheel_speeds0=(0.0, 0.0), W0=(0.0,) * config.controller.critic.n_weights,
@@ -158,7 +168,8 @@ def run_inputs(configs) -> dict:
                 "slip_lat": d.slip_lat, "slip_frequency": d.slip_frequency, "onset": d.onset,
                 "observer_gain": ct.observer_gain, "alpha1": ct.alpha1, "alpha2": ct.alpha2,
                 "torque_bound": ct.torque_bound, "kappa_margin": ct.kappa_margin,
-                "reference_phases": c.reference.phase_times()}
+                "reference_phases": c.reference.phase_times(),
+                "compensate_nominal": 1.0 if ct.compensate_nominal else 0.0}
         for k, v in vals.items():
             rows[k].append(np.ravel(np.asarray(v, dtype=float)))
     return {k: np.vstack(v) for k, v in rows.items()}
@@ -193,12 +204,15 @@ def check_inputs(inputs, *, n_weights: int) -> tuple[dict, int]:
             bad |= ~(a > 0).all(axis=1)
         if k in _NONNEGATIVE:
             bad |= ~(a >= 0).all(axis=1)
+        if k in _BINARY:
+            bad |= ~((a == 0) | (a == 1)).all(axis=1)
         if k == "p_plant":
             pos = np.array([nm != "L" for nm in PARAM_NAMES])
             bad |= ~((a[:, pos] > 0).all(axis=1) & (a[:, ~pos] >= 0).all(axis=1))
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             rule = ("> 0" if k in _POSITIVE else ">= 0" if k in _NONNEGATIVE else
+                    "0 or 1" if k in _BINARY else
                     "> 0 (L >= 0)" if k == "p_plant" else "finite")
             raise ParameterError(f"inputs[{k!r}] [{unit}]: expected finite values {rule}, found "
                                  f"{a[i].tolist()} in run {i}")

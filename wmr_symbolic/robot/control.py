@@ -27,7 +27,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from wmr_symbolic.core.errors import WMRTypeError
+from wmr_symbolic.core.errors import ConfigError, WMRTypeError
 from wmr_symbolic.engines.adp import OnlineADP
 from wmr_symbolic.engines.control_affine import ControlAffineSystem
 from wmr_symbolic.engines.observer import DisturbanceObserver
@@ -66,7 +66,8 @@ def controller_parts(cfg: ScenarioConfig):
     return adp, observer
 
 
-def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver) -> ca.Function:
+def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver, *,
+                      compensation_input: bool = False) -> ca.Function:
     """Measurement and compensation of the controller of ``cfg`` (see the module docstring).
 
     Parameters
@@ -75,15 +76,34 @@ def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver) -> ca.
         Nominal parameters and ``controller.compensate_nominal``.
     observer : DisturbanceObserver
         The observer of ``controller_parts(cfg)``.
+    compensation_input : bool
+        False (default): ``compensate_nominal`` as configured.  True: whether ``d_nominal`` is
+        compensated is a fourth input ``compensate_nominal`` (1: compensated, 0: not; the
+        compiled loops' run input), with ``cfg.controller.compensate_nominal = true`` (its
+        observer has the input ``d_nominal``).  Where the input is 0, ``d_nominal`` is replaced
+        by exact zeros (``if_else``, not a product: a non-finite ``d_nominal`` does not reach
+        the run), so ``u_d`` and the observer's model are the uncompensated ones: ``d_hat + 0
+        = d_hat`` and ``f + 0 = f`` in floating point; where it is 1, ``d_nominal`` itself.
 
     Returns
     -------
     casadi.Function
-        ``control_interface(meas (8), ref (6), eta (2)) -> (x (4), omega, u_d (2), d_hat (2),
-        w_obs)``; ``w_obs`` is the observer's exogenous input (``omega``, and ``d_nominal`` with
-        compensation), to be passed to ``observer.eta_rate(x, tau, eta, w_obs)`` with the
-        applied ``tau = u + u_d``.
+        ``control_interface(meas (8), ref (6), eta (2)[, compensate_nominal]) -> (x (4), omega,
+        u_d (2), d_hat (2), w_obs)``; ``w_obs`` is the observer's exogenous input (``omega``,
+        and ``d_nominal`` with compensation), to be passed to
+        ``observer.eta_rate(x, tau, eta, w_obs)`` with the applied ``tau = u + u_d``.
+
+    Raises
+    ------
+    ConfigError
+        ``compensation_input`` with ``compensate_nominal = false``.
     """
+    if not isinstance(compensation_input, bool):
+        raise WMRTypeError(f"compensation_input: expected true or false, found "
+                           f"{compensation_input!r}")
+    if compensation_input and not cfg.controller.compensate_nominal:
+        raise ConfigError("compensation_input: expected controller.compensate_nominal = true "
+                          "(the observer with the input d_nominal), found false")
     m = build_model()
     p_nom = ca.DM(cfg.params.vector())
     meas = ca.SX.sym("meas", 8)
@@ -92,15 +112,20 @@ def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver) -> ca.
     x = m.error_state_from_pose(meas[0:3], meas[3:6], ref, p_nom)
     omega = meas[5]
     d_hat = observer.d_hat(x, eta)
+    ins, names = [meas, ref, eta], ["meas", "ref", "eta"]
     if cfg.controller.compensate_nominal:
         d_nom = m.d_nominal(ca.vertcat(meas[0:3], meas[6:8]), ref, p_nom)
+        if compensation_input:
+            c = ca.SX.sym("compensate_nominal")
+            d_nom = ca.if_else(c, d_nom, ca.SX.zeros(2))
+            ins, names = ins + [c], names + ["compensate_nominal"]
         w_obs = ca.vertcat(omega, d_nom)
         d_comp = d_hat + d_nom
     else:
         w_obs, d_comp = omega, d_hat
     u_d = observer.compensation(x, d_comp, w_obs)
-    return ca.Function("control_interface", [meas, ref, eta], [x, omega, u_d, d_hat, w_obs],
-                       ["meas", "ref", "eta"], ["x", "omega", "u_d", "d_hat", "w_obs"])
+    return ca.Function("control_interface", ins, [x, omega, u_d, d_hat, w_obs],
+                       names, ["x", "omega", "u_d", "d_hat", "w_obs"])
 
 
 def check_policy(policy):

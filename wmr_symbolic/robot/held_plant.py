@@ -13,15 +13,19 @@ batched loop (:data:`~wmr_symbolic.robot.batch_inputs.THETA_KEYS`, layout
 * ``p_plant``: the plant's true parameter vector (10; model error),
 * the disturbance settings ``tau_d``, ``tau_d_frequency``, ``slip_long``, ``slip_lat``,
   ``slip_frequency``, ``onset`` (:func:`~wmr_symbolic.robot.scenarios.disturbance_signals`),
-* ``observer_gain``: the gain k of the observer, ``rho(x) = k rho_1(x)``, and
-* ``torque_bound``: the actuator's bound (``controller.actuator``);
+* ``observer_gain``: the gain k of the observer, ``rho(x) = k rho_1(x)``,
+* ``torque_bound``: the actuator's bound (``controller.actuator``), and
+* ``compensate_nominal``: 1 compensates ``d_nominal`` as well as ``d_hat``, 0 ``d_hat``
+  alone (as in the batched loop: the observer of ``compensate_nominal = true``, ``d_nominal``
+  or exact zeros selected per run, :func:`~wmr_symbolic.robot.control.control_interface`);
 
 ``alpha1``, ``alpha2`` (no critic) and ``kappa_margin`` (the NMPC keeps ``e_p1`` away from the
 singular set by a bound of its OCP, a compile-time setting) are not used.  So one compiled NMPC
 loop (:mod:`wmr_symbolic.robot.nmpc_loop`) serves every plant draw of a scenario.
 
 Compile time (from the configuration): the reference, the controller's nominal parameters (λ,
-L), ``Q``, ``R``, ``compensate_nominal`` and ``actuator``.
+L), ``Q``, ``R`` and ``actuator`` (``compensate_nominal`` of the configuration is not used:
+the run input is).
 
 The observer gain as an input
     As in the batched loop (:mod:`wmr_symbolic.robot.batch`): the observer's default design is
@@ -102,15 +106,16 @@ def held_plant_rhs(cfg: ScenarioConfig) -> HeldPlantRHS:
 
     ``u_r`` is held while the measurement and the compensation ``u_d`` are continuous (so with
     ``compensate_nominal``, ``u_d = -Z^{-1}(d_nominal + d_hat)`` and the nominal plant is system
-    (9)).  The plant and the observer get the torque ``u_r + u_d`` as the actuator applies it
+    (9); whether it is compensated is the run input ``compensate_nominal`` of ``theta``).
+    The plant and the observer get the torque ``u_r + u_d`` as the actuator applies it
     (:func:`~wmr_symbolic.robot.plant.applied_torque` with the run's ``torque_bound``), and
     ``tau_max`` is of that torque.
 
     Parameters
     ----------
     cfg : ScenarioConfig
-        The compile-time settings (see the module docstring); taken as given
-        (``compensate_nominal`` is not forced here).
+        The compile-time settings (see the module docstring); its ``compensate_nominal`` is
+        not used (the run input of ``theta`` is).
 
     Returns
     -------
@@ -119,21 +124,23 @@ def held_plant_rhs(cfg: ScenarioConfig) -> HeldPlantRHS:
     if not isinstance(cfg, ScenarioConfig):
         raise WMRTypeError(f"cfg: expected ScenarioConfig, found {type(cfg).__name__}")
     _, obs = controller_parts(cfg)
-    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0))
+    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0,
+                                           compensate_nominal=True))
     _, obs1 = controller_parts(unit)
-    interface = control_interface(unit, obs1)
+    interface = control_interface(unit, obs1, compensation_input=True)
     z, ur, t = ca.SX.sym("z", NZ_HELD), ca.SX.sym("u_r", 2), ca.SX.sym("t")
     th = ca.SX.sym("theta", N_THETA)
     p_true = th[THETA_SLICES["p_plant"]]
     k_obs = th[THETA_SLICES["observer_gain"]]
     bound = th[THETA_SLICES["torque_bound"]]
+    comp = th[THETA_SLICES["compensate_nominal"]]
     ref = cfg.reference.expression(t)
     signals = disturbance_signals(t, **{k: th[THETA_SLICES[k]] for k in _DISTURBANCE})
     xp, eta = z[XP], z[5:7]
     meas = measurement(xp, signals[0], p_true)
-    x_pre = interface(meas, ref, ca.DM.zeros(2))[0]
+    x_pre = interface(meas, ref, ca.DM.zeros(2), comp)[0]
     eta_in = eta + (k_obs - 1) * obs1.rho_function(x_pre)
-    x, _, u_d, _, w_obs = interface(meas, ref, eta_in)
+    x, _, u_d, _, w_obs = interface(meas, ref, eta_in, comp)
     tau = applied_torque(ur + u_d, actuator=cfg.controller.actuator, torque_bound=bound)
     xp_dot, J_dot = plant_rates(xp, tau, x=x, u_r=ur, signals=signals, p_plant=p_true,
                                 Q=cfg.controller.Q, R=cfg.controller.R)

@@ -10,8 +10,9 @@ closed loop with no Python between samples:
   ``s = (x, theta, t)``, then the plant held over the sample: ``sample / dt_sim`` RK4 steps of
   the plant + observer + cost right-hand side ``rhs`` the sampled plant of the comparison is
   integrated from (:func:`wmr_symbolic.robot.held_plant.held_plant_rhs`, whose run input
-  ``theta`` carries the plant parameters, the disturbance settings, the observer gain and the
-  torque bound of a run), with the same RK4 step, times and torque maximum;
+  ``theta`` carries the plant parameters, the disturbance settings, the observer gain, the
+  torque bound and the compensation of ``d_nominal`` of a run), with the same RK4 step,
+  times and torque maximum;
 * the run is the sample folded over ``t_final / sample`` samples (``mapaccum``), mapped over
   ``width`` runs per call and compiled once (:func:`wmr_symbolic.engines.build.compile_function`,
   through the build cache).
@@ -398,25 +399,28 @@ def _held_monitor(plant) -> ca.Function:
     from wmr_symbolic.robot.plant import XP, applied_torque, measurement
     from wmr_symbolic.robot.scenarios import disturbance_signals
     cfg = plant.config
-    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0))
+    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0,
+                                           compensate_nominal=True))
     _, obs1 = controller_parts(unit)
-    interface = control_interface(unit, obs1)
+    interface = control_interface(unit, obs1, compensation_input=True)
     z, ur, t = ca.SX.sym("z", _NZ_PLANT), ca.SX.sym("u_r", 2), ca.SX.sym("t")
     th = ca.SX.sym("theta", N_THETA)
     p_true, k_obs = th[THETA_SLICES["p_plant"]], th[THETA_SLICES["observer_gain"]]
+    comp = th[THETA_SLICES["compensate_nominal"]]
     ref = cfg.reference.expression(t)
     sr, sa, td = disturbance_signals(t, **{k: th[THETA_SLICES[k]] for k in (
         "tau_d", "tau_d_frequency", "slip_long", "slip_lat", "slip_frequency", "onset")})
     xp, eta = z[XP], z[5:7]
     meas = measurement(xp, sr, p_true)
-    eta_in = eta + (k_obs - 1) * obs1.rho_function(interface(meas, ref, ca.DM.zeros(2))[0])
-    x, _, u_d, d_hat, _ = interface(meas, ref, eta_in)
+    eta_in = eta + (k_obs - 1) * obs1.rho_function(interface(meas, ref, ca.DM.zeros(2),
+                                                             comp)[0])
+    x, _, u_d, d_hat, _ = interface(meas, ref, eta_in, comp)
     tau = applied_torque(ur + u_d, actuator=cfg.controller.actuator,
                          torque_bound=th[THETA_SLICES["torque_bound"]])
     m = build_model()
-    d = m.d(xp, ref, sr, sa, td, p_true)
-    if cfg.controller.compensate_nominal:
-        d = d - m.d_nominal(xp, ref, ca.DM(cfg.params.vector()))
+    # the observer estimates d - d_nominal where the run compensates d_nominal (theta)
+    d = m.d(xp, ref, sr, sa, td, p_true) - ca.if_else(
+        comp, m.d_nominal(xp, ref, ca.DM(cfg.params.vector())), ca.SX.zeros(2))
     return ca.Function("held_monitor", [z, ur, t, th],
                        [x, tau, d_hat, ref, m.pose_rate(xp, sr, p_true), d],
                        ["z", "u_r", "t", "theta"], ["x", "tau", "d_hat", "ref", "pose_rate", "d"])

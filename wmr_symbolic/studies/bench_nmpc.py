@@ -5,7 +5,8 @@
 :class:`~wmr_symbolic.robot.nmpc_loop.NMPCLoop`: the same prediction model, weights, horizon,
 singularity bound (:func:`~wmr_symbolic.studies.compare.rhc_settings`), LQR warm start of the
 first sample and sampled plant (:func:`~wmr_symbolic.robot.held_plant.held_plant_rhs`, whose
-run input ``theta`` is the plant, disturbance, observer gain and torque bound of a run),
+run input ``theta`` is the plant, disturbance, observer gain, torque bound and compensation of
+``d_nominal`` of a run),
 compiled once, any number of runs per call: the scenario's own plant from other poses
 (:meth:`CompiledRHC.run`) or configurations that share its compile key, each with its own
 plant draw (:meth:`CompiledRHC.run_configs`, :func:`nmpc_compile_key`).  :func:`bench_nmpc`
@@ -47,8 +48,9 @@ def nmpc_compile_key(cfg: ScenarioConfig) -> ScenarioConfig:
     exactly when their keys are equal.
 
     The batched loop's :func:`~wmr_symbolic.robot.batch_inputs.compile_key` (every run input
-    reset), with ``controller.kappa_margin`` kept (it is the singularity bound of the NMPC's
-    OCP, compile-time there), ``t_final`` kept (the loop folds a fixed number of samples) and
+    reset, ``compensate_nominal`` too: a run input of the held plant), with
+    ``controller.kappa_margin`` kept (it is the singularity bound of the NMPC's OCP,
+    compile-time there), ``t_final`` kept (the loop folds a fixed number of samples) and
     the whole reference kept (the prediction model, the LQR tail and the sampled plant are
     built for it).
     """
@@ -106,7 +108,8 @@ class CompiledRHC:
 
     def run_configs(self, configs) -> list[NMPCRun]:
         """One run per configuration: its pose, wheel speeds, ``d_hat(0)`` and run inputs
-        ``theta`` (plant, disturbance, observer gain, torque bound).
+        ``theta`` (plant, disturbance, observer gain, torque bound, compensation of
+        ``d_nominal``).
 
         Raises
         ------

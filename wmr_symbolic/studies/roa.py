@@ -31,8 +31,7 @@ Ablation (``ablation_scenario_runs/``, ``ablation_runs/``, in ``paired.md``)
     from their own pose and on the first ``ablation_samples`` points of the Monte Carlo design.
 
 The sweeps use the same compiled loops (the scenarios differ only in run inputs; the
-compensation of d_nominal is compile-time, one more loop per controller), so a worker compiles
-once per controller and compensation.
+compensation of d_nominal is a run input too), so a worker compiles once per controller.
 
 The NMPC (controller ``nmpc``) runs in every sweep as the compiled receding-horizon loop of
 :mod:`wmr_symbolic.studies.sweep_nmpc` (the plant draw, the disturbance and the observer gain
