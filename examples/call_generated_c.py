@@ -39,7 +39,9 @@ def main(build_dir: Path) -> None:
     out = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True)
     c_res = np.array([[float(v) for v in line.split()] for line in out.stdout.splitlines()])
 
-    step = build_functions()["wmr_controller_step"]    # the function the C code came from
+    # the function the C code came from (the paper preset's; generated/wmr.c also holds the
+    # learned and designed presets' functions, not needed here)
+    step = build_functions(variants={})["wmr_controller_step"]
     py_res = np.array([np.r_[np.array(o[0]).ravel(), np.array(o[5]).ravel()] for o in
                        (step(r[:8], r[8:14], r[14:24], r[24:26], r[26]) for r in rows)])
     print("tau from C [N m]:\n", np.array2string(c_res[:, :2], precision=6))

@@ -176,8 +176,10 @@ def test_c_example_loop_equals_python_loop_with_interval_10(designed, build_cach
     from wmr_symbolic.robot.closedloop import WMRClosedLoop
     from wmr_symbolic.studies import c_folder
     out = tmp_path / "generated"
+    # the round-trip check of every function (check=True) is tested with the default folder;
+    # here the closed loop of the C example is the check
     manifest = c_folder.write_codegen(out_dir=out, config=designed, variants={},
-                                      cache=build_cache)
+                                      cache=build_cache, check=False)
     assert "wmr_critic_step" in manifest["functions"]
     written = json.loads((out / "wmr.json").read_text())
     assert written["critic_interval"]["wmr_"] == {"interval": K, "function": "wmr_critic_step"}
