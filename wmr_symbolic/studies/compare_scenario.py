@@ -104,7 +104,9 @@ COMPARE_KEYS = {
            "status, solve-time median/max [s], mean iterations, number of failed solves (a "
            "failed solve ends the run and its cost is null)",
     "hjb_residual": "statistics of adp.hjb_residual(x, W, omega_ref) on sampled states for each "
-                    "preset's final weights (own x0) and for the LQR weights: mean |r|, median "
+                    "preset's final weights (own x0), for the LQR weights and (with the "
+                    "designed preset's basis) for the critic designed offline ('designed "
+                    "critic', its weights before any refinement): mean |r|, median "
                     "|r|, p95 |r|, max |r|, and the same relative to x'Qx + u_r'R u_r",
     "weights": "final weights of each preset (own x0) and the LQR quadratic-basis weights, and "
                "their labels (the quadratic basis'; labels_by_preset: each preset's basis, when "
@@ -153,17 +155,25 @@ class HJBResiduals:
                 for k in self.absolute}
 
 
-def _hjb_residuals(cfg, design, W_learned, *, samples, seed, controllers=None) -> HJBResiduals:
-    # each preset's weights with its own critic basis; the LQR's with the quadratic one
+def _hjb_residuals(cfg, design, W_learned, *, samples, seed, controllers=None,
+                   offline=None) -> HJBResiduals:
+    # each preset's weights with its own critic basis; the LQR's with the quadratic one; the
+    # offline design's (``offline``, its weights) with the basis of the designed preset, when
+    # that preset is compared (its basis is the design's)
     adp_of = {p: controller_parts(_scored_config(cfg if controllers is None else controllers[p]))[0]
               for p in W_learned}
     adp_of["lqr"] = controller_parts(_quadratic_config(_scored_config(cfg)))[0]
+    extra = []
+    if offline is not None and "designed" in adp_of and (
+            adp_of["designed"].basis.n == len(offline)):
+        adp_of["designed critic"] = adp_of["designed"]
+        extra = [("designed critic", np.asarray(offline, dtype=float))]
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-0.2, 0.5, samples), rng.uniform(-0.5, 0.5, samples),
                          rng.uniform(-0.5, 0.5, samples), rng.uniform(-0.5, 0.5, samples)])
     Q, R = cfg.controller.Q, cfg.controller.R
     absolute, relative = {}, {}
-    sets = [(p, np.asarray(W)) for p, W in W_learned.items()] + [("lqr", design.weights)]
+    sets = [(p, np.asarray(W)) for p, W in W_learned.items()] + [("lqr", design.weights)] + extra
     for name, W in sets:
         pol = adp_of[name].policy.map(samples)
         res_f = adp_of[name].hjb_residual.map(samples)
@@ -618,7 +628,8 @@ def compare_scenario(*, cfg: ScenarioConfig, controllers: dict | None = None,
             final_weights=Ws, check=js if own else None,
             rhc=None if rhc is None or not own else _rhc_entry(rhc, settings)))
     hjb = _hjb_residuals(cfg, design, W_own, samples=settings.grid.hjb_samples,
-                         seed=settings.grid.seed, controllers=controllers)
+                         seed=settings.grid.seed, controllers=controllers,
+                         offline=designed.design.W)
     tick.update(1, "HJB")
     study = None
     if with_rhc and settings.grid.study_scenario == cfg.name and with_study:
