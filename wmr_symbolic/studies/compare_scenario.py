@@ -165,7 +165,7 @@ def _hjb_residuals(cfg, design, W_learned, *, samples, seed, controllers=None,
     adp_of["lqr"] = controller_parts(_quadratic_config(_scored_config(cfg)))[0]
     extra = []
     if offline is not None and "designed" in adp_of and (
-            adp_of["designed"].basis.n == len(offline)):
+            adp_of["designed"].basis.size == len(offline)):
         adp_of["designed critic"] = adp_of["designed"]
         extra = [("designed critic", np.asarray(offline, dtype=float))]
     rng = np.random.default_rng(seed)
