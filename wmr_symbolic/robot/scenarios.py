@@ -507,8 +507,9 @@ SMALL_BOX = ExtrapolationSettings(region="box", radius=0.02, n_points=24, seed=0
 #: The critic of the ``designed`` preset: the polynomial basis of degrees 2, 3 and 4 of x
 #: (4 + 10 + 20 + 35 = 65 weights; no constant or linear terms, which a value function that is
 #: zero with zero gradient at x = 0 does not have), its initial weights designed offline
-#: (:func:`wmr_symbolic.robot.critic.designed_weights`).  Frozen, it cost 1.0017–1.0024 × J*₀
-#: from the own pose of the nominal scenarios (the quadratic basis so designed 1.034 × J*(h)).
+#: (:func:`wmr_symbolic.robot.critic.designed_weights`).  Frozen, it costs 1.0016–1.0022 × J*₀
+#: from the own pose of the nominal scenarios and at most 1.0062 over the comparison's 10 poses
+#: each (the quadratic basis so designed 1.034 × J*(h)).
 DESIGNED_CRITIC = CriticSpec(degrees=(2, 3, 4), design=True)
 
 #: Online refinement of the ``designed`` preset: Bellman-error extrapolation alone (no
@@ -518,9 +519,11 @@ DESIGNED_CRITIC = CriticSpec(degrees=(2, 3, 4), design=True)
 #: ``controller.critic_interval``).  Measured with the compare's functional on 10 poses
 #: (cost / J*₀, own pose / mean / max):
 #:
-#: * line_nominal 1.0011 / 1.0009 / 1.0026, circle_nominal 1.0009 / 1.0009 / 1.0029, against
-#:   1.0024 / 1.0029 / 1.0098 frozen; law (18) + 4 box points with the gradient gain at
-#:   rate 2 refines nothing (1.0024 own pose);
+#: * line_nominal 1.0011 / 1.0012 / 1.0036, circle_nominal 1.0009 / 1.0012 / 1.0042, against
+#:   1.0022 / 1.0019 / 1.0053 and 1.0016 / 1.0020 / 1.0062 for the design frozen; the points
+#:   below were chosen with an earlier design on the inner box alone (frozen 1.0024 / 1.0029 /
+#:   1.0098 on line_nominal), where law (18) + 4 box points with the gradient gain at rate 2
+#:   refined nothing (1.0024 own pose);
 #: * no −e1 offset: the pose set has e_p1 = −0.279 with L = 0.3, and x − 0.2 e1 lies past κ's
 #:   singular set e_p1 = −L (with the symmetric set those poses cost 1.0069 and 1.0043, with
 #:   this one 1.0005 and 1.0007);
