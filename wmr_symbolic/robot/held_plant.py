@@ -53,7 +53,7 @@ from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.plant import XP, applied_torque, measurement, plant_rates
 from wmr_symbolic.robot.scenarios import ScenarioConfig, disturbance_signals
 
-__all__ = ["NZ_HELD", "HeldPlantRHS", "held_plant_rhs", "held_theta"]
+__all__ = ["NZ_HELD", "HeldPlantRHS", "held_plant_rhs", "held_theta", "unit_interface"]
 
 #: Size of the held plant's state ``z = (xp (5), eta (2), J (1))``.
 NZ_HELD = 8
@@ -101,6 +101,22 @@ class HeldPlantRHS:
     config: ScenarioConfig
 
 
+def unit_interface(cfg: ScenarioConfig) -> tuple:
+    """The observer of ``cfg`` with gain 1 and the input ``d_nominal``, and the control
+    interface with nominal compensation as its input ``compensate_nominal``
+    (:func:`~wmr_symbolic.robot.control.control_interface`): what a loop whose observer gain
+    and compensation are run inputs is built from.
+
+    Returns
+    -------
+    (DisturbanceObserver, casadi.Function)
+    """
+    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0,
+                                           compensate_nominal=True))
+    _, obs1 = controller_parts(unit)
+    return obs1, control_interface(unit, obs1, compensation_input=True)
+
+
 def held_plant_rhs(cfg: ScenarioConfig) -> HeldPlantRHS:
     """The right-hand side of the NMPC's sampled plant, with ``theta`` as a run input.
 
@@ -124,10 +140,7 @@ def held_plant_rhs(cfg: ScenarioConfig) -> HeldPlantRHS:
     if not isinstance(cfg, ScenarioConfig):
         raise WMRTypeError(f"cfg: expected ScenarioConfig, found {type(cfg).__name__}")
     _, obs = controller_parts(cfg)
-    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0,
-                                           compensate_nominal=True))
-    _, obs1 = controller_parts(unit)
-    interface = control_interface(unit, obs1, compensation_input=True)
+    obs1, interface = unit_interface(cfg)
     z, ur, t = ca.SX.sym("z", NZ_HELD), ca.SX.sym("u_r", 2), ca.SX.sym("t")
     th = ca.SX.sym("theta", N_THETA)
     p_true = th[THETA_SLICES["p_plant"]]

@@ -391,18 +391,13 @@ def _held_monitor(plant) -> ca.Function:
     rate and the true disturbance the observer estimates (d − d_nominal when compensated), as
     :meth:`SimulationResult.from_run <wmr_symbolic.robot.results.SimulationResult.from_run>`
     records them."""
-    from dataclasses import replace
-
     from wmr_symbolic.robot.batch_inputs import N_THETA, THETA_SLICES
-    from wmr_symbolic.robot.control import control_interface, controller_parts
+    from wmr_symbolic.robot.held_plant import unit_interface
     from wmr_symbolic.robot.model import build_model
     from wmr_symbolic.robot.plant import XP, applied_torque, measurement
     from wmr_symbolic.robot.scenarios import disturbance_signals
     cfg = plant.config
-    unit = replace(cfg, controller=replace(cfg.controller, observer_gain=1.0,
-                                           compensate_nominal=True))
-    _, obs1 = controller_parts(unit)
-    interface = control_interface(unit, obs1, compensation_input=True)
+    obs1, interface = unit_interface(cfg)
     z, ur, t = ca.SX.sym("z", _NZ_PLANT), ca.SX.sym("u_r", 2), ca.SX.sym("t")
     th = ca.SX.sym("theta", N_THETA)
     p_true, k_obs = th[THETA_SLICES["p_plant"]], th[THETA_SLICES["observer_gain"]]
