@@ -6,8 +6,9 @@ folder; :func:`load_float_controllers` compiles it for the host with the target'
 loads it as CasADi functions, so that the float controller can be compared with the double
 one (:mod:`wmr_symbolic.studies.c_float`) and run in a closed loop
 (:mod:`wmr_symbolic.studies.c_float_loop`).  The two closed-loop tables share the cases they
-run (:func:`exported_cases`), the library they load (:func:`~wmr_symbolic.studies.c_float_steps.float_library`) and the row that
-compares a float run with its double twin (:func:`precision_row`, :data:`LOOP_TARGETS`).
+run (:func:`exported_cases`), the library they load
+(:func:`~wmr_symbolic.studies.c_float_steps.float_library`) and the row that compares a float run
+with its double twin (:func:`precision_row`, :data:`LOOP_TARGETS`).
 """
 
 from __future__ import annotations
@@ -38,9 +39,9 @@ def double_wrapper_source(c_text: str, *, functions: dict, stub: bool = False) -
     ``<name>_double`` with CasADi's external API in double precision (``casadi_int`` of the
     Python build, ``long long``): each input is rounded to float (a null pointer is zeros),
     the float function is called, and each output is widened to double (``<name>_double_checkout``,
-    ``_release``, ``_incref`` and ``_decref`` are CasADi's memory hooks, with nothing to do).  Loaded with
-    :func:`casadi.external` (:func:`wmr_symbolic.engines.build.load_source`), the float
-    controller can then drive the double plant of a CasADi graph.
+    ``_release``, ``_incref`` and ``_decref`` are CasADi's memory hooks, with nothing to do).
+    Loaded with :func:`casadi.external` (:func:`wmr_symbolic.engines.build.load_source`), the
+    float controller can then drive the double plant of a CasADi graph.
 
     Parameters
     ----------
@@ -51,7 +52,8 @@ def double_wrapper_source(c_text: str, *, functions: dict, stub: bool = False) -
     stub : bool
         Wrappers that do not call the float functions (they return 1; ``c_text`` may be
         empty): loaded, they are CasADi functions of the wrappers' names and sparsity, from
-        which CasADi generates C that calls the real wrappers (:func:`~wmr_symbolic.studies.c_float_steps.library_source`).
+        which CasADi generates C that calls the real wrappers
+        (:func:`~wmr_symbolic.studies.c_float_steps.library_source`).
 
     Returns
     -------
@@ -210,10 +212,11 @@ def precision_row(*, label: str, preset: str, double, single, targets=LOOP_TARGE
 # the library of the closed loops in float: the wrappers and the loop steps, compiled together
 # ----------------------------------------------------------------------------------------------
 
-#: The loop steps of :func:`~wmr_symbolic.studies.c_float_steps.float_library` per exported prefix (after the prefix): the float
-#: ``controller_step`` in the simulator's RK4 (:func:`~wmr_symbolic.studies.c_float_steps.
-#: rk4_generic_step`), the float ``controller_update`` once per sample and the same sample
-#: with the double functions (:func:`~wmr_symbolic.studies.c_float_steps.sampled_generic_step`).
+#: The loop steps of :func:`~wmr_symbolic.studies.c_float_steps.float_library` per exported
+#: prefix (after the prefix): the float ``controller_step`` in the simulator's RK4
+#: (:func:`~wmr_symbolic.studies.c_float_steps.rk4_generic_step`), the float
+#: ``controller_update`` once per sample and the same sample with the double functions
+#: (:func:`~wmr_symbolic.studies.c_float_steps.sampled_generic_step`).
 LOOP_STEPS = ("float_rk4_step", "float_sampled_step", "double_sampled_step")
 #: Entries of the exogenous signals ``(ref 6, slip_rate 3, slip_acc 3, tau_d 2)`` at one time.
 SIGNAL_SIZES = (6, 3, 3, 2)
@@ -222,9 +225,10 @@ SIGNALS_NNZ = 3 * sum(SIGNAL_SIZES)
 
 
 def loop_flags() -> tuple:
-    """Flags of :func:`~wmr_symbolic.studies.c_float_steps.float_library`'s library: the optimisation and floating-point flags of
-    the target (:data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS` without its warnings,
-    which do not change the code: CasADi's double C of the loop steps is not written for
+    """Flags of :func:`~wmr_symbolic.studies.c_float_steps.float_library`'s library: the
+    optimisation and floating-point flags of the target
+    (:data:`~wmr_symbolic.studies.c_target.TARGET_FLAGS` without its warnings, which do not
+    change the code: CasADi's double C of the loop steps is not written for
     ``-Wunsuffixed-float-constants``; the float folder is compiled with all of them by the
     error table's program and the tests)."""
     from wmr_symbolic.studies.c_target import TARGET_FLAGS
@@ -279,9 +283,9 @@ def run_step(loop, generic, *, method: str):
 
 
 def load_library(library, *, build_cache=None, compiler: str = "cc") -> dict:
-    """The functions of :func:`~wmr_symbolic.studies.c_float_steps.library_source`'s text, compiled with :func:`loop_flags`:
-    ``{name: casadi.Function}`` (the wrappers under the float function's name, the loop steps
-    under theirs)."""
+    """The functions of :func:`~wmr_symbolic.studies.c_float_steps.library_source`'s text,
+    compiled with :func:`loop_flags`: ``{name: casadi.Function}`` (the wrappers under the float
+    function's name, the loop steps under theirs)."""
     from wmr_symbolic.engines import build
     loaded = build.load_source(library["source"], names=library["names"], name="wmr_float",
                                flags=loop_flags(), build_cache=build_cache, compiler=compiler)
