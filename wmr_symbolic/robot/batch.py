@@ -82,6 +82,7 @@ from wmr_symbolic.robot.control import (
     check_policy,
     control_interface,
     controller_parts,
+    estimated_disturbance,
     policy_control,
 )
 from wmr_symbolic.robot.model import build_model
@@ -330,8 +331,7 @@ class BatchedClosedLoop:
                                     Q=key.controller.Q, R=key.controller.R)
         if self.observer_error:
             # what the observer estimates: d - d_nominal when compensated (zeros subtracted else)
-            d_true = m.d(xp, ref, sr, sa, td, p_true) - ca.if_else(
-                comp, m.d_nominal(xp, ref, p_nom), ca.SX.zeros(2))
+            d_true = estimated_disturbance(m, xp, ref, (sr, sa, td), p_true, p_nom, comp)
         else:
             d_true = ca.SX.zeros(2)   # not accumulated: not computed
         mon = ca.vertcat(monitor(tau=tau, u_r=u_r, x=x, d_hat=d_hat,

@@ -35,7 +35,8 @@ from wmr_symbolic.robot.critic import basis_of, nominal_system
 from wmr_symbolic.robot.model import build_model
 from wmr_symbolic.robot.scenarios import ScenarioConfig
 
-__all__ = ["nominal_system", "controller_parts", "control_interface", "check_policy",
+__all__ = ["nominal_system", "controller_parts", "control_interface", "nominal_switched",
+           "estimated_disturbance", "check_policy",
            "policy_control"]
 
 
@@ -64,6 +65,51 @@ def controller_parts(cfg: ScenarioConfig):
         obs_system = system
     observer = DisturbanceObserver(system=obs_system, g_d=g_d, gain=c.observer_gain)
     return adp, observer
+
+
+def nominal_switched(d_nominal, switch):
+    """``d_nominal`` where the run input ``switch`` (``compensate_nominal``) is 1, exact zeros
+    where it is 0: what compensation off means in a loop that has it as a run input
+    (``if_else``, not a product: a non-finite ``d_nominal`` does not reach the run, and
+    ``x + 0 = x``, so the run has the bits of a loop built without it).
+
+    Parameters
+    ----------
+    d_nominal : casadi.SX, shape (2, 1)
+    switch : casadi.SX scalar
+        1 or 0.
+
+    Returns
+    -------
+    casadi.SX, shape (2, 1)
+    """
+    return ca.if_else(switch, d_nominal, ca.SX.zeros(d_nominal.sparsity()))
+
+
+def estimated_disturbance(model, xp, ref, signals, p_plant, p_nominal, switch):
+    """The disturbance the observer of a run estimates: the true ``d`` of the plant, minus
+    ``d_nominal`` where the run compensates it (:func:`nominal_switched`).
+
+    Parameters
+    ----------
+    model : wmr_symbolic.robot.model.WMRModel
+    xp : casadi.SX, shape (5, 1)
+        Plant state (pose, wheel speeds).
+    ref : casadi.SX, shape (6, 1)
+    signals : tuple of casadi.SX
+        ``(slip_rate (3), slip_acc (3), tau_d (2))``.
+    p_plant, p_nominal : casadi.SX or casadi.DM
+        True and nominal parameters.
+    switch : casadi.SX scalar
+        The run input ``compensate_nominal``.
+
+    Returns
+    -------
+    casadi.SX, shape (2, 1)
+    """
+    sr, sa, td = signals
+    return model.d(xp, ref, sr, sa, td, p_plant) - nominal_switched(
+        model.d_nominal(xp, ref, p_nominal), switch)
 
 
 def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver, *,
@@ -117,7 +163,7 @@ def control_interface(cfg: ScenarioConfig, observer: DisturbanceObserver, *,
         d_nom = m.d_nominal(ca.vertcat(meas[0:3], meas[6:8]), ref, p_nom)
         if compensation_input:
             c = ca.SX.sym("compensate_nominal")
-            d_nom = ca.if_else(c, d_nom, ca.SX.zeros(2))
+            d_nom = nominal_switched(d_nom, c)
             ins, names = ins + [c], names + ["compensate_nominal"]
         w_obs = ca.vertcat(omega, d_nom)
         d_comp = d_hat + d_nom

@@ -392,6 +392,7 @@ def _held_monitor(plant) -> ca.Function:
     :meth:`SimulationResult.from_run <wmr_symbolic.robot.results.SimulationResult.from_run>`
     records them."""
     from wmr_symbolic.robot.batch_inputs import N_THETA, THETA_SLICES
+    from wmr_symbolic.robot.control import estimated_disturbance
     from wmr_symbolic.robot.held_plant import unit_interface
     from wmr_symbolic.robot.model import build_model
     from wmr_symbolic.robot.plant import XP, applied_torque, measurement
@@ -414,8 +415,8 @@ def _held_monitor(plant) -> ca.Function:
                          torque_bound=th[THETA_SLICES["torque_bound"]])
     m = build_model()
     # the observer estimates d - d_nominal where the run compensates d_nominal (theta)
-    d = m.d(xp, ref, sr, sa, td, p_true) - ca.if_else(
-        comp, m.d_nominal(xp, ref, ca.DM(cfg.params.vector())), ca.SX.zeros(2))
+    d = estimated_disturbance(m, xp, ref, (sr, sa, td), p_true, ca.DM(cfg.params.vector()),
+                              comp)
     return ca.Function("held_monitor", [z, ur, t, th],
                        [x, tau, d_hat, ref, m.pose_rate(xp, sr, p_true), d],
                        ["z", "u_r", "t", "theta"], ["x", "tau", "d_hat", "ref", "pose_rate", "d"])
